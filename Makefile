@@ -1,0 +1,32 @@
+# Two commands do everything on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench lint vcan clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/vstb demo
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+vcan: $(STAMP)
+	$(VENV)/bin/vstb vcan
+
+clean:
+	rm -rf $(VENV) out runs .pytest_cache .hypothesis

@@ -1,0 +1,1 @@
+"""The gateway process: CAN and MAVLink to the testbed, zenoh to the ground, the mobility model in between."""

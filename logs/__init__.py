@@ -1,0 +1,1 @@
+"""MCAP recording of a run and its review."""

@@ -1,0 +1,1 @@
+"""The test conductor's side: procedure API, test matrix, campaign, wear study, console."""

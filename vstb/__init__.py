@@ -1,0 +1,1 @@
+"""The `vstb` command line."""
