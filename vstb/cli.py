@@ -17,6 +17,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "gateway.cli",
     "logs.cli",
     "procedures.cli",
+    "procedures.console",
 )
 
 
