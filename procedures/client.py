@@ -1,0 +1,266 @@
+"""A thin zenoh client of the gateway's ground interface (DESIGN.md, "zenoh (ground side)").
+
+`GroundClient` is what a test conductor, a test buddy or the console holds: it sends the
+queries (`vstb/cmd`, `vstb/authority`, `vstb/panic`, `vstb/reset`, `vstb/status`,
+`vstb/sim/control`), subscribes to the publications (`vstb/telemetry`, `vstb/events`,
+`vstb/sim/truth`) and publishes verdicts (`vstb/verdict`). It holds no test logic; the
+procedure API (`procedures.api`) builds on it.
+
+The session comes from `wire.zenoh_config.open_session`, so it is loopback only with
+scouting and gossip off.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from wire.zenoh_config import open_session
+
+log = logging.getLogger(__name__)
+
+KEY_CMD = "vstb/cmd"
+KEY_AUTHORITY = "vstb/authority"
+KEY_PANIC = "vstb/panic"
+KEY_RESET = "vstb/reset"
+KEY_STATUS = "vstb/status"
+KEY_EVENTS = "vstb/events"
+KEY_TELEMETRY = "vstb/telemetry"
+KEY_VERDICT = "vstb/verdict"
+KEY_TRUTH = "vstb/sim/truth"
+KEY_SIM_CONTROL = "vstb/sim/control"
+
+DEFAULT_QUERY_TIMEOUT_S = 5.0
+"""Wall-clock bound on one query: a query is answered at once, so this only catches a dead peer."""
+
+DEFAULT_KEEPALIVE_S = 0.5
+"""Wall-clock interval of authority keepalives while authority is held."""
+
+
+class GroundClientError(RuntimeError):
+    """A query got no usable answer: the message names the key, the request and what came back."""
+
+
+@dataclass(frozen=True)
+class CommandReply:
+    """The gateway's immediate answer to a command: accepted with an id, or rejected with a reason."""
+
+    status: str
+    command_id: int | None
+    reason: str
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == "accepted"
+
+
+@dataclass(frozen=True)
+class AuthorityReply:
+    """The gateway's answer to take/release/keepalive: granted, released, refused or ok."""
+
+    status: str
+    holder: str | None
+    reason: str
+
+    @property
+    def held(self) -> bool:
+        return self.status in ("granted", "ok")
+
+
+JsonCallback = Callable[[dict[str, Any]], None]
+
+
+class GroundClient:
+    """One ground-side participant on the gateway's zenoh interface.
+
+    Connects to the gateway listening on `tcp/127.0.0.1:zenoh_port`. `client_id` names this
+    participant in every request (command authority is held per client id). Callbacks run
+    on zenoh's threads: keep them short and thread-safe.
+    """
+
+    def __init__(
+        self,
+        zenoh_port: int,
+        client_id: str,
+        query_timeout_s: float = DEFAULT_QUERY_TIMEOUT_S,
+        keepalive_s: float = DEFAULT_KEEPALIVE_S,
+    ) -> None:
+        self.zenoh_port = zenoh_port
+        self.client_id = client_id
+        self.query_timeout_s = query_timeout_s
+        self.keepalive_s = keepalive_s
+        self._session = open_session(connect_port=zenoh_port)
+        self._subscribers: list[Any] = []
+        self._keepalive_stop = threading.Event()
+        self._keepalive_thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # ---- queries -------------------------------------------------------------------
+
+    def _query(self, key: str, request: dict[str, Any], timeout_s: float | None = None) -> dict[str, Any]:
+        """Send one JSON query and return the first JSON reply; raise if none or an error came back."""
+        timeout = self.query_timeout_s if timeout_s is None else timeout_s
+        payload = json.dumps(request)
+        replies = self._session.get(key, payload=payload, timeout=timeout)
+        errors: list[str] = []
+        for reply in replies:
+            if reply.ok is not None:
+                text = reply.ok.payload.to_string()
+                try:
+                    answer = json.loads(text)
+                except json.JSONDecodeError as exc:
+                    raise GroundClientError(
+                        f"{key}: reply to {payload} is not JSON ({exc}): {text[:200]!r}"
+                    ) from exc
+                if not isinstance(answer, dict):
+                    raise GroundClientError(f"{key}: reply to {payload} is not a JSON object: {text[:200]!r}")
+                return answer
+            errors.append(reply.err.payload.to_string() if reply.err is not None else "empty reply")
+        seen = f"error replies {errors}" if errors else f"no reply within {timeout:.1f} s (wall)"
+        raise GroundClientError(
+            f"{key}: expected a reply to {payload} from the peer on "
+            f"tcp/127.0.0.1:{self.zenoh_port}; seen {seen}"
+        )
+
+    def command(self, name: str, args: dict[str, Any] | None = None) -> CommandReply:
+        """Send one mobility command; the gateway answers at once with accepted or rejected."""
+        answer = self._query(KEY_CMD, {"client": self.client_id, "command": name, "args": dict(args or {})})
+        command_id = answer.get("command_id")
+        return CommandReply(
+            status=str(answer.get("status", "")),
+            command_id=int(command_id) if command_id is not None else None,
+            reason=str(answer.get("reason") or ""),
+        )
+
+    def _authority(self, action: str) -> AuthorityReply:
+        answer = self._query(KEY_AUTHORITY, {"client": self.client_id, "action": action})
+        holder = answer.get("holder")
+        return AuthorityReply(
+            status=str(answer.get("status", "")),
+            holder=str(holder) if holder is not None else None,
+            reason=str(answer.get("reason") or ""),
+        )
+
+    def take_authority(self) -> AuthorityReply:
+        """Ask for command authority; while granted, a thread sends keepalives so it does not expire."""
+        reply = self._authority("take")
+        if reply.status == "granted":
+            self._start_keepalive()
+        return reply
+
+    def release_authority(self) -> AuthorityReply:
+        """Stop the keepalives and give command authority back."""
+        self._stop_keepalive()
+        return self._authority("release")
+
+    def _start_keepalive(self) -> None:
+        with self._lock:
+            if self._keepalive_thread is not None and self._keepalive_thread.is_alive():
+                return
+            self._keepalive_stop.clear()
+            self._keepalive_thread = threading.Thread(
+                target=self._keepalive_loop, name=f"authority-keepalive-{self.client_id}", daemon=True
+            )
+            self._keepalive_thread.start()
+
+    def _stop_keepalive(self) -> None:
+        with self._lock:
+            thread = self._keepalive_thread
+            self._keepalive_thread = None
+        self._keepalive_stop.set()
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=self.query_timeout_s + 1.0)
+
+    def _keepalive_loop(self) -> None:
+        while not self._keepalive_stop.wait(self.keepalive_s):
+            try:
+                reply = self._authority("keepalive")
+            except GroundClientError as exc:
+                log.warning("authority keepalive for %s got no answer: %s", self.client_id, exc)
+                continue
+            if not reply.held:
+                log.warning(
+                    "authority keepalive for %s: %s (holder %s) %s",
+                    self.client_id, reply.status, reply.holder, reply.reason,
+                )
+                return
+
+    def panic(self, source: str = "") -> dict[str, Any]:
+        """Latch the panic stop (anyone may); returns {"status": "latched", "time_s"}."""
+        return self._query(KEY_PANIC, {"client": self.client_id, "source": source or self.client_id})
+
+    def reset(self) -> dict[str, Any]:
+        """Clear the panic latch and faults (needs authority); returns {"status": "reset"} or a rejection."""
+        return self._query(KEY_RESET, {"client": self.client_id})
+
+    def status(self) -> dict[str, Any]:
+        """The gateway's latest telemetry object."""
+        return self._query(KEY_STATUS, {})
+
+    def sim_control(self, action: str, **kwargs: Any) -> dict[str, Any]:
+        """Ask the emulator (not the rover): move_anchor, inject_fault, add_obstacle or state."""
+        return self._query(KEY_SIM_CONTROL, {"action": action, **kwargs})
+
+    # ---- publications --------------------------------------------------------------
+
+    def _subscribe(self, key: str, callback: JsonCallback) -> None:
+        def on_sample(sample: Any) -> None:
+            try:
+                message = json.loads(sample.payload.to_string())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                log.warning("%s: dropped a sample that is not JSON: %s", key, exc)
+                return
+            try:
+                callback(message)
+            except Exception:  # a bad callback must not kill zenoh's delivery thread
+                log.exception("%s: subscriber callback raised", key)
+
+        self._subscribers.append(self._session.declare_subscriber(key, on_sample))
+
+    def on_telemetry(self, callback: JsonCallback) -> None:
+        """Call `callback(telemetry)` for every tick's telemetry from the gateway."""
+        self._subscribe(KEY_TELEMETRY, callback)
+
+    def on_event(self, callback: JsonCallback) -> None:
+        """Call `callback(event)` for every event (accepted, started, completed, faulted, panic, ...)."""
+        self._subscribe(KEY_EVENTS, callback)
+
+    def on_truth(self, callback: JsonCallback) -> None:
+        """Call `callback(truth)` for every tick's ground truth from the emulator."""
+        self._subscribe(KEY_TRUTH, callback)
+
+    def publish_verdict(self, verdict: dict[str, Any]) -> None:
+        """Publish one procedure verdict on vstb/verdict so the gateway records it into the MCAP."""
+        self._session.put(KEY_VERDICT, json.dumps(verdict))
+
+    # ---- lifecycle -----------------------------------------------------------------
+
+    def close(self) -> None:
+        """Give back authority if held, undeclare subscribers, close the session. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._keepalive_thread is not None:
+            try:
+                self.release_authority()
+            except GroundClientError as exc:
+                log.warning("could not release authority on close: %s", exc)
+        self._stop_keepalive()
+        for subscriber in self._subscribers:
+            try:
+                subscriber.undeclare()
+            except Exception:  # the session may already be going away
+                log.debug("undeclare failed", exc_info=True)
+        self._subscribers.clear()
+        self._session.close()
+
+    def __enter__(self) -> GroundClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
