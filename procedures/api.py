@@ -1,0 +1,620 @@
+"""The test conductor's procedure API: send, await, assert, with every timeout in sim time.
+
+In the spirit of F Prime's IntegrationTestAPI (`send_and_assert_command`, `await_event` with
+predicates over a history) and ArduPilot's autotest (one waiting primitive under every wait,
+typed timeout errors). A `Conductor` keeps histories of what the gateway and the emulator
+publish, and every wait goes through `Conductor.wait_until`, which measures the timeout on the
+testbed clock (`time_s` of telemetry and truth) and keeps a wall-clock safety net in case the
+testbed stops ticking. Every failure is an `AssertionError` subclass whose message says what
+was expected, what was seen, and where the log is, so it reads well in pytest and in a report.
+
+    with Conductor.connect(stack.zenoh_port, log_path=stack.log_path) as tc:
+        tc.send_and_assert("NAV_GOAL", {"x_m": 3.0, "y_m": 1.0})
+        reply = tc.send_and_assert("ARC_TO", {"arc_length_m": 4.0, "waydisc_m": 0.0})
+        tc.await_completion(reply.command_id, timeout_sim_s=200.0)
+        tc.assert_pointing((3.0, 1.0), end="front", tol_rad=0.03)
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from procedures.client import CommandReply, GroundClient
+
+T = TypeVar("T")
+
+DEFAULT_TIMEOUT_SIM_S = 60.0
+STALL_WALL_S = 20.0
+"""Wall seconds without any sim-time progress after which a wait gives up: the testbed is not ticking."""
+WALL_PER_SIM = 20.0
+"""Wall-clock safety net of a wait: this many wall seconds per sim second (plus STALL_WALL_S)."""
+POLL_WALL_S = 0.05
+
+
+# ---- failures -------------------------------------------------------------------------
+
+
+class ProcedureFailure(AssertionError):
+    """A procedure step failed: what was expected, what was seen, and where the log is."""
+
+    def __init__(self, step: str, expected: str, seen: str, log_path: str | None) -> None:
+        self.step = step
+        self.expected = expected
+        self.seen = seen
+        self.log_path = log_path
+        super().__init__(f"{step}: expected {expected}; seen {seen}; log: {log_path or 'not recorded'}")
+
+
+class CommandOutcomeError(ProcedureFailure):
+    """A command was accepted when it should have been rejected, or the other way round, or faulted."""
+
+
+class PoseAssertionError(ProcedureFailure):
+    """The rover is not where (or not pointing where) the procedure expected."""
+
+
+class MotionAssertionError(ProcedureFailure):
+    """The rover moved when it should not have (or the other way round)."""
+
+
+class WaitTimeout(ProcedureFailure):
+    """A wait ran out of time. `SimTimeout` and `WallClockTimeout` say which clock ran out."""
+
+
+class SimTimeout(WaitTimeout):
+    """The condition did not hold within the allowed sim time."""
+
+
+class WallClockTimeout(WaitTimeout):
+    """The testbed stopped ticking (no sim-time progress), or the wall-clock safety net ran out."""
+
+
+# ---- values ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A planar pose in the site frame (m, rad); heading from +x toward +y."""
+
+    x: float
+    y: float
+    heading: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"x": self.x, "y": self.y, "heading": self.heading}
+
+    def to_site(self, rover_xy: tuple[float, float]) -> tuple[float, float]:
+        """A point given in this pose's rover frame (x forward, y right), in the site frame."""
+        fx, fy = rover_xy
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        return (self.x + c * fx - s * fy, self.y + s * fx + c * fy)
+
+    def to_rover(self, site_xy: tuple[float, float]) -> tuple[float, float]:
+        """A site-frame point in this pose's rover frame (x forward, y right)."""
+        dx, dy = site_xy[0] - self.x, site_xy[1] - self.y
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        return (c * dx + s * dy, -s * dx + c * dy)
+
+    def __str__(self) -> str:
+        return f"(x={self.x:.3f} m, y={self.y:.3f} m, heading={math.degrees(self.heading):.2f} deg)"
+
+
+def wrap_angle_rad(angle: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def pointing_error_rad(pose: Pose, goal_xy: tuple[float, float], end: str = "front") -> float:
+    """Signed angle between the rover's front (or rear) axis and the ray to the goal (rad)."""
+    bearing = math.atan2(goal_xy[1] - pose.y, goal_xy[0] - pose.x)
+    axis = pose.heading if end == "front" else pose.heading + math.pi
+    return wrap_angle_rad(bearing - axis)
+
+
+def pose_from_telemetry(telemetry: dict[str, Any]) -> Pose:
+    """The onboard estimate out of one vstb/telemetry message."""
+    pose = telemetry["pose"]
+    return Pose(float(pose["x"]), float(pose["y"]), float(pose["heading"]))
+
+
+def pose_from_truth(truth: dict[str, Any]) -> Pose:
+    """The emulator's ground truth out of one vstb/sim/truth message."""
+    return Pose(float(truth["x"]), float(truth["y"]), float(truth["heading"]))
+
+
+# ---- the conductor --------------------------------------------------------------------
+
+
+class Conductor:
+    """The test conductor: one GroundClient plus histories, waits and assertions.
+
+    Events are kept in arrival order; `mark()` returns the current position so a later
+    `await_event(start=mark)` only looks at what came after. `send_and_assert` sets the mark
+    itself just before sending, as F Prime's API does with its histories.
+    """
+
+    def __init__(self, client: GroundClient, log_path: str | None = None, owns_client: bool = False) -> None:
+        self.client = client
+        self.log_path = log_path
+        self._owns_client = owns_client
+        self._cond = threading.Condition()
+        self.events: list[dict[str, Any]] = []
+        self.telemetry: dict[str, Any] | None = None
+        self.truth: dict[str, Any] | None = None
+        self.sim_time_s: float | None = None
+        self._event_mark = 0
+        client.on_event(self._on_event)
+        client.on_telemetry(self._on_telemetry)
+        client.on_truth(self._on_truth)
+
+    @classmethod
+    def connect(
+        cls,
+        zenoh_port: int,
+        client_id: str = "conductor",
+        log_path: str | None = None,
+        take_authority: bool = True,
+    ) -> Conductor:
+        """Connect to the gateway on `zenoh_port`, wait for telemetry, and by default take authority."""
+        client = GroundClient(zenoh_port, client_id)
+        conductor = cls(client, log_path=log_path, owns_client=True)
+        try:
+            conductor.wait_for_telemetry()
+            if take_authority:
+                conductor.take_authority()
+        except BaseException:
+            conductor.close()
+            raise
+        return conductor
+
+    # ---- history callbacks (zenoh threads) -------------------------------------------
+
+    def _advance_time(self, message: dict[str, Any]) -> None:
+        time_s = message.get("time_s")
+        if isinstance(time_s, (int, float)) and (self.sim_time_s is None or time_s > self.sim_time_s):
+            self.sim_time_s = float(time_s)
+
+    def _on_event(self, event: dict[str, Any]) -> None:
+        with self._cond:
+            self.events.append(event)
+            self._advance_time(event)
+            self._cond.notify_all()
+
+    def _on_telemetry(self, telemetry: dict[str, Any]) -> None:
+        with self._cond:
+            self.telemetry = telemetry
+            self._advance_time(telemetry)
+            self._cond.notify_all()
+
+    def _on_truth(self, truth: dict[str, Any]) -> None:
+        with self._cond:
+            self.truth = truth
+            self._advance_time(truth)
+            self._cond.notify_all()
+
+    # ---- the one wait primitive ------------------------------------------------------
+
+    def wait_until(
+        self,
+        description: str,
+        condition: Callable[[], T | None],
+        timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S,
+        seen: Callable[[], str] | None = None,
+    ) -> T:
+        """Wait until `condition()` returns something other than None or False, and return it.
+
+        The timeout is in sim time, measured from the testbed clock at the start of the wait.
+        Safety nets on the wall clock: no sim-time progress for STALL_WALL_S, or more than
+        WALL_PER_SIM x timeout_sim_s + STALL_WALL_S in all, raises WallClockTimeout. `seen()`
+        describes the last state for the failure message.
+        """
+        describe = seen or self._describe_state
+        wall_start = time.monotonic()
+        wall_limit = wall_start + STALL_WALL_S + WALL_PER_SIM * timeout_sim_s
+        with self._cond:
+            sim_start = self.sim_time_s
+            last_progress_wall = wall_start
+            last_sim = sim_start
+            while True:
+                result = condition()
+                if result is not None and result is not False:
+                    return result
+                now_sim = self.sim_time_s
+                now_wall = time.monotonic()
+                if now_sim is not None and now_sim != last_sim:
+                    last_sim = now_sim
+                    last_progress_wall = now_wall
+                    if sim_start is None:
+                        sim_start = now_sim
+                if sim_start is not None and now_sim is not None and now_sim - sim_start > timeout_sim_s:
+                    raise SimTimeout(
+                        description,
+                        f"within {timeout_sim_s:.1f} s of sim time",
+                        f"nothing after {now_sim - sim_start:.1f} s of sim time; {describe()}",
+                        self.log_path,
+                    )
+                if now_wall - last_progress_wall > STALL_WALL_S:
+                    raise WallClockTimeout(
+                        description,
+                        "the testbed clock to advance",
+                        f"no sim-time progress for {now_wall - last_progress_wall:.1f} s of wall time "
+                        f"(sim time stuck at {now_sim}); {describe()}",
+                        self.log_path,
+                    )
+                if now_wall > wall_limit:
+                    raise WallClockTimeout(
+                        description,
+                        f"within {timeout_sim_s:.1f} s of sim time "
+                        f"(wall safety net {wall_limit - wall_start:.0f} s)",
+                        f"{now_wall - wall_start:.1f} s of wall time passed; {describe()}",
+                        self.log_path,
+                    )
+                self._cond.wait(POLL_WALL_S)
+
+    def _describe_state(self) -> str:
+        parts = [f"sim time {self.sim_time_s}"]
+        if self.telemetry is not None:
+            parts.append(f"estimate {pose_from_telemetry(self.telemetry)}")
+            parts.append(f"active {self.telemetry.get('active')}")
+            if self.telemetry.get("faults"):
+                parts.append(f"faults {self.telemetry.get('faults')}")
+        if self.truth is not None:
+            parts.append(f"truth {pose_from_truth(self.truth)}")
+        if self.events:
+            parts.append(f"last event {_event_str(self.events[-1])}")
+        return ", ".join(parts)
+
+    def wait_for_telemetry(self, timeout_sim_s: float = 5.0) -> dict[str, Any]:
+        """Wait until both the gateway's telemetry and the emulator's truth have been heard."""
+        self.wait_until(
+            "wait for telemetry and truth",
+            lambda: self.telemetry is not None and self.truth is not None,
+            timeout_sim_s,
+        )
+        assert self.telemetry is not None
+        return self.telemetry
+
+    def wait_sim_s(self, duration_sim_s: float) -> None:
+        """Let `duration_sim_s` of testbed time pass."""
+        with self._cond:
+            start = self.sim_time_s
+        self.wait_until(
+            f"let {duration_sim_s:.2f} s of sim time pass",
+            lambda: self.sim_time_s is not None and start is not None
+            and self.sim_time_s - start >= duration_sim_s,
+            duration_sim_s + 5.0,
+        )
+
+    # ---- poses -----------------------------------------------------------------------
+
+    def estimate(self) -> Pose:
+        """The onboard pose estimate from the latest telemetry (site frame)."""
+        with self._cond:
+            if self.telemetry is None:
+                raise PoseAssertionError("read the estimate", "telemetry", "none yet", self.log_path)
+            return pose_from_telemetry(self.telemetry)
+
+    def truth_pose(self) -> Pose:
+        """The emulator's ground-truth pose from the latest truth message (site frame)."""
+        with self._cond:
+            if self.truth is None:
+                raise PoseAssertionError("read the truth pose", "truth", "none yet", self.log_path)
+            return pose_from_truth(self.truth)
+
+    def pose(self, source: str = "truth") -> Pose:
+        """`truth` (what the rover did) or `estimate` (what the rover believes)."""
+        return self.truth_pose() if source == "truth" else self.estimate()
+
+    # ---- authority, commands ---------------------------------------------------------
+
+    def take_authority(self) -> None:
+        """Take command authority or fail saying who holds it."""
+        reply = self.client.take_authority()
+        if reply.status != "granted":
+            raise CommandOutcomeError(
+                "take command authority", "granted",
+                f"{reply.status} (holder {reply.holder}) {reply.reason}".strip(), self.log_path,
+            )
+
+    def release_authority(self) -> None:
+        self.client.release_authority()
+
+    def mark(self) -> int:
+        """The current position in the event history, for `await_event(start=...)`."""
+        with self._cond:
+            return len(self.events)
+
+    def send(self, command: str, args: dict[str, Any] | None = None) -> CommandReply:
+        """Send a command without asserting its outcome; the event mark moves to just before it."""
+        with self._cond:
+            self._event_mark = len(self.events)
+        return self.client.command(command, args or {})
+
+    def send_and_assert(
+        self,
+        command: str,
+        args: dict[str, Any] | None = None,
+        outcome: str = "accepted",
+        reason_contains: str | None = None,
+    ) -> CommandReply:
+        """Send a command and assert the gateway's immediate answer (accepted or rejected, and why)."""
+        if outcome not in ("accepted", "rejected"):
+            raise ValueError(f"outcome must be 'accepted' or 'rejected', not {outcome!r}")
+        reply = self.send(command, args)
+        step = f"send {command} {args or {}}"
+        if reply.status != outcome:
+            raise CommandOutcomeError(step, outcome, f"{reply.status} {reply.reason}".strip(), self.log_path)
+        if reason_contains is not None and reason_contains.lower() not in reply.reason.lower():
+            raise CommandOutcomeError(
+                step, f"{outcome} with a reason containing {reason_contains!r}",
+                f"{reply.status} with reason {reply.reason!r}", self.log_path,
+            )
+        return reply
+
+    # ---- events ----------------------------------------------------------------------
+
+    def await_event(
+        self,
+        predicate: Callable[[dict[str, Any]], bool] | None = None,
+        *,
+        kind: str | tuple[str, ...] | None = None,
+        command_id: int | None = None,
+        timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S,
+        start: int | None = None,
+    ) -> dict[str, Any]:
+        """Wait for the first event at or after `start` (default: the last send's mark) that matches.
+
+        Matches `kind` (one or several), `command_id` and `predicate`, all that are given.
+        """
+        first = self._event_mark if start is None else start
+        kinds = (kind,) if isinstance(kind, str) else kind
+
+        def matches(event: dict[str, Any]) -> bool:
+            if kinds is not None and event.get("kind") not in kinds:
+                return False
+            if command_id is not None and event.get("command_id") != command_id:
+                return False
+            return predicate is None or bool(predicate(event))
+
+        def found() -> dict[str, Any] | None:
+            for event in self.events[first:]:
+                if matches(event):
+                    return event
+            return None
+
+        wanted = ", ".join(
+            part for part in (
+                f"kind {'/'.join(kinds)}" if kinds else "",
+                f"command_id {command_id}" if command_id is not None else "",
+                "matching the predicate" if predicate is not None else "",
+            ) if part
+        ) or "any"
+        return self.wait_until(
+            f"await event ({wanted})", found, timeout_sim_s,
+            seen=lambda: "events since the mark: " + (
+                "; ".join(_event_str(e) for e in self.events[first:][-6:]) or "none"
+            ),
+        )
+
+    def await_completion(
+        self, command_id: int, timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S, expect: str | None = "completed",
+        reason_contains: str | None = None,
+    ) -> dict[str, Any]:
+        """Wait for command `command_id` to end (completed or faulted); assert it ended as `expect`.
+
+        `expect=None` returns either ending without asserting. `reason_contains` checks the
+        ending's reason (termination reason or fault).
+        """
+        event = self.await_event(kind=("completed", "faulted"), command_id=command_id,
+                                 timeout_sim_s=timeout_sim_s, start=0)
+        step = f"await the end of command {command_id}"
+        if expect is not None and event.get("kind") != expect:
+            raise CommandOutcomeError(step, expect, _event_str(event), self.log_path)
+        reason = str(event.get("reason") or "")
+        if reason_contains is not None and reason_contains.lower() not in reason.lower():
+            raise CommandOutcomeError(
+                step, f"{expect or 'an ending'} with a reason containing {reason_contains!r}",
+                _event_str(event), self.log_path,
+            )
+        return event
+
+    def await_idle(self, timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S) -> None:
+        """Wait until the gateway reports no active command and an empty queue."""
+        self.wait_until(
+            "await no active command",
+            lambda: self.telemetry is not None and not self.telemetry.get("active")
+            and not self.telemetry.get("queue"),
+            timeout_sim_s,
+        )
+
+    # ---- assertions ------------------------------------------------------------------
+
+    def assert_pose(
+        self,
+        x: float | None = None,
+        y: float | None = None,
+        heading: float | None = None,
+        tol_m: float = 0.05,
+        tol_rad: float = math.radians(2.0),
+        source: str = "truth",
+    ) -> Pose:
+        """Assert the rover's pose (truth by default, or the estimate) within tolerances; return it."""
+        pose = self.pose(source)
+        errors = []
+        if x is not None and abs(pose.x - x) > tol_m:
+            errors.append(f"x off by {pose.x - x:+.3f} m")
+        if y is not None and abs(pose.y - y) > tol_m:
+            errors.append(f"y off by {pose.y - y:+.3f} m")
+        if heading is not None and abs(wrap_angle_rad(pose.heading - heading)) > tol_rad:
+            errors.append(f"heading off by {math.degrees(wrap_angle_rad(pose.heading - heading)):+.2f} deg")
+        if errors:
+            wanted = (("x", x), ("y", y), ("heading", heading))
+            want = ", ".join(f"{name}={value:.3f}" for name, value in wanted if value is not None)
+            raise PoseAssertionError(
+                f"assert {source} pose", f"{want} within {tol_m} m / {math.degrees(tol_rad):.2f} deg",
+                f"{pose}: {', '.join(errors)}", self.log_path,
+            )
+        return pose
+
+    def assert_pointing(
+        self, goal_xy: tuple[float, float], end: str = "front", tol_rad: float = math.radians(2.0),
+        source: str = "truth",
+    ) -> float:
+        """Assert the front (or rear) points at the site-frame goal within `tol_rad`; return the error."""
+        pose = self.pose(source)
+        error = pointing_error_rad(pose, goal_xy, end)
+        if abs(error) > tol_rad:
+            raise PoseAssertionError(
+                f"assert the {end} points at goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f})",
+                f"pointing error within {math.degrees(tol_rad):.2f} deg",
+                f"{math.degrees(error):+.2f} deg at {source} pose {pose}", self.log_path,
+            )
+        return error
+
+    def _wear(self) -> tuple[float, float]:
+        wear = (self.telemetry or {}).get("wear") or {}
+        return float(wear.get("wheel_deg", 0.0)), float(wear.get("steer_deg", 0.0))
+
+    def assert_no_motion(
+        self, duration_sim_s: float, tol_m: float = 0.01, tol_rad: float = math.radians(0.5),
+        tol_wheel_deg: float = 2.0,
+    ) -> None:
+        """Watch for `duration_sim_s` of sim time and fail at once if the rover moves.
+
+        Moving means the truth pose leaves `tol_m` / `tol_rad` of where it was at the start, or
+        the wheels (sum of six, from the encoders) turn more than `tol_wheel_deg`.
+        """
+        start_pose = self.truth_pose()
+        start_wheel_deg, _ = self._wear()
+        with self._cond:
+            start_time = self.sim_time_s
+        moved: list[str] = []
+
+        def check() -> bool:
+            pose = pose_from_truth(self.truth) if self.truth is not None else start_pose
+            distance = math.hypot(pose.x - start_pose.x, pose.y - start_pose.y)
+            turn = abs(wrap_angle_rad(pose.heading - start_pose.heading))
+            wheel = abs(self._wear()[0] - start_wheel_deg)
+            if distance > tol_m or turn > tol_rad or wheel > tol_wheel_deg:
+                moved.append(
+                    f"moved {distance:.3f} m, turned {math.degrees(turn):.2f} deg, wheels {wheel:.1f} deg "
+                    f"by sim time {self.sim_time_s}: now at {pose}"
+                )
+                return True
+            return self.sim_time_s is not None and start_time is not None and (
+                self.sim_time_s - start_time >= duration_sim_s
+            )
+
+        self.wait_until(f"watch for no motion during {duration_sim_s:.1f} s", check, duration_sim_s + 5.0)
+        if moved:
+            raise MotionAssertionError(
+                "assert no motion",
+                f"no motion for {duration_sim_s:.1f} s of sim time (tolerance {tol_m} m, "
+                f"{math.degrees(tol_rad):.2f} deg, {tol_wheel_deg} wheel deg) from {start_pose}",
+                moved[0], self.log_path,
+            )
+
+    def await_stopped(self, timeout_sim_s: float = 10.0, rate_tol_rad_s: float = 1e-3) -> float:
+        """Wait until every drive wheel reports (about) zero rate; return the sim time it happened."""
+        def stopped() -> float | None:
+            if self.telemetry is None:
+                return None
+            rates = _drive_rates(self.telemetry)
+            if rates and all(abs(rate) <= rate_tol_rad_s for rate in rates):
+                return self.sim_time_s
+            return None
+
+        return self.wait_until(
+            "await every wheel stopped", stopped, timeout_sim_s,
+            seen=lambda: f"drive rates {_drive_rates(self.telemetry or {})}; {self._describe_state()}",
+        )
+
+    # ---- panic and reset -------------------------------------------------------------
+
+    def panic(self, source: str = "test conductor") -> dict[str, Any]:
+        """Press the panic stop; assert it latched."""
+        answer = self.client.panic(source)
+        if answer.get("status") != "latched":
+            raise CommandOutcomeError("panic stop", "latched", str(answer), self.log_path)
+        return answer
+
+    def reset(self) -> dict[str, Any]:
+        """Clear the panic latch and faults (needs authority); assert it was reset."""
+        answer = self.client.reset()
+        if answer.get("status") != "reset":
+            raise CommandOutcomeError("reset", "reset", str(answer), self.log_path)
+        return answer
+
+    def publish_verdict(self, verdict: dict[str, Any]) -> None:
+        self.client.publish_verdict(verdict)
+
+    # ---- lifecycle -------------------------------------------------------------------
+
+    def close(self) -> None:
+        if self._owns_client:
+            self.client.close()
+
+    def __enter__(self) -> Conductor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _drive_rates(telemetry: dict[str, Any]) -> list[float]:
+    """Wheel rates (rad/s) from telemetry's `drive` entry, whichever of the documented shapes it has."""
+    drive = telemetry.get("drive")
+    rates: list[float] = []
+    if isinstance(drive, dict):
+        drive = list(drive.values())
+    for entry in drive or []:
+        if isinstance(entry, dict):
+            value = entry.get("rate_rad_s", entry.get("rate"))
+            if isinstance(value, (int, float)):
+                rates.append(float(value))
+        elif isinstance(entry, (int, float)):
+            rates.append(float(entry))
+    return rates
+
+
+def _event_str(event: dict[str, Any]) -> str:
+    text = f"{event.get('kind')} {event.get('command') or ''}#{event.get('command_id')}"
+    text += f" at {event.get('time_s')}"
+    if event.get("reason"):
+        text += f": {event['reason']}"
+    return text
+
+
+class TestBuddies:
+    """The two test buddies: they carry the umbilical along and hold the panic button.
+
+    They act through the emulator (moving the anchor is the buddies walking) and through the
+    gateway's panic key, which anyone may press. They use their own client id.
+    """
+
+    __test__ = False  # not a pytest test class
+
+    def __init__(self, client: GroundClient, log_path: str | None = None) -> None:
+        self.client = client
+        self.log_path = log_path
+
+    def walk_umbilical_to(self, x_m: float, y_m: float) -> dict[str, Any]:
+        """Walk the umbilical's anchor to (x_m, y_m) in the site frame; assert the emulator did it."""
+        answer = self.client.sim_control("move_anchor", x=x_m, y=y_m)
+        if answer.get("status") != "ok":
+            step = f"test buddies walk the umbilical anchor to ({x_m:.2f}, {y_m:.2f})"
+            raise CommandOutcomeError(step, "ok", str(answer), self.log_path)
+        return answer
+
+    def press_panic(self) -> dict[str, Any]:
+        """Press the panic button; assert the gateway latched it."""
+        answer = self.client.panic("test buddy")
+        if answer.get("status") != "latched":
+            raise CommandOutcomeError("test buddy presses panic", "latched", str(answer), self.log_path)
+        return answer
