@@ -149,6 +149,8 @@ class Conductor:
         self.truth: dict[str, Any] | None = None
         self.sim_time_s: float | None = None
         self._event_mark = 0
+        self.stall_wall_s = STALL_WALL_S
+        self.wall_per_sim = WALL_PER_SIM
         client.on_event(self._on_event)
         client.on_telemetry(self._on_telemetry)
         client.on_truth(self._on_truth)
@@ -210,13 +212,13 @@ class Conductor:
         """Wait until `condition()` returns something other than None or False, and return it.
 
         The timeout is in sim time, measured from the testbed clock at the start of the wait.
-        Safety nets on the wall clock: no sim-time progress for STALL_WALL_S, or more than
-        WALL_PER_SIM x timeout_sim_s + STALL_WALL_S in all, raises WallClockTimeout. `seen()`
+        Safety nets on the wall clock: no sim-time progress for `stall_wall_s`, or more than
+        `wall_per_sim` x timeout_sim_s + `stall_wall_s` in all, raises WallClockTimeout. `seen()`
         describes the last state for the failure message.
         """
         describe = seen or self._describe_state
         wall_start = time.monotonic()
-        wall_limit = wall_start + STALL_WALL_S + WALL_PER_SIM * timeout_sim_s
+        wall_limit = wall_start + self.stall_wall_s + self.wall_per_sim * timeout_sim_s
         with self._cond:
             sim_start = self.sim_time_s
             last_progress_wall = wall_start
@@ -239,7 +241,7 @@ class Conductor:
                         f"nothing after {now_sim - sim_start:.1f} s of sim time; {describe()}",
                         self.log_path,
                     )
-                if now_wall - last_progress_wall > STALL_WALL_S:
+                if now_wall - last_progress_wall > self.stall_wall_s:
                     raise WallClockTimeout(
                         description,
                         "the testbed clock to advance",
@@ -286,8 +288,11 @@ class Conductor:
             start = self.sim_time_s
         self.wait_until(
             f"let {duration_sim_s:.2f} s of sim time pass",
-            lambda: self.sim_time_s is not None and start is not None
-            and self.sim_time_s - start >= duration_sim_s,
+            lambda: (
+                self.sim_time_s is not None
+                and start is not None
+                and self.sim_time_s - start >= duration_sim_s
+            ),
             duration_sim_s + 5.0,
         )
 
@@ -318,8 +323,10 @@ class Conductor:
         reply = self.client.take_authority()
         if reply.status != "granted":
             raise CommandOutcomeError(
-                "take command authority", "granted",
-                f"{reply.status} (holder {reply.holder}) {reply.reason}".strip(), self.log_path,
+                "take command authority",
+                "granted",
+                f"{reply.status} (holder {reply.holder}) {reply.reason}".strip(),
+                self.log_path,
             )
 
     def release_authority(self) -> None:
@@ -352,8 +359,10 @@ class Conductor:
             raise CommandOutcomeError(step, outcome, f"{reply.status} {reply.reason}".strip(), self.log_path)
         if reason_contains is not None and reason_contains.lower() not in reply.reason.lower():
             raise CommandOutcomeError(
-                step, f"{outcome} with a reason containing {reason_contains!r}",
-                f"{reply.status} with reason {reply.reason!r}", self.log_path,
+                step,
+                f"{outcome} with a reason containing {reason_contains!r}",
+                f"{reply.status} with reason {reply.reason!r}",
+                self.log_path,
             )
         return reply
 
@@ -388,22 +397,33 @@ class Conductor:
                     return event
             return None
 
-        wanted = ", ".join(
-            part for part in (
-                f"kind {'/'.join(kinds)}" if kinds else "",
-                f"command_id {command_id}" if command_id is not None else "",
-                "matching the predicate" if predicate is not None else "",
-            ) if part
-        ) or "any"
+        wanted = (
+            ", ".join(
+                part
+                for part in (
+                    f"kind {'/'.join(kinds)}" if kinds else "",
+                    f"command_id {command_id}" if command_id is not None else "",
+                    "matching the predicate" if predicate is not None else "",
+                )
+                if part
+            )
+            or "any"
+        )
         return self.wait_until(
-            f"await event ({wanted})", found, timeout_sim_s,
-            seen=lambda: "events since the mark: " + (
-                "; ".join(_event_str(e) for e in self.events[first:][-6:]) or "none"
+            f"await event ({wanted})",
+            found,
+            timeout_sim_s,
+            seen=lambda: (
+                "events since the mark: "
+                + ("; ".join(_event_str(e) for e in self.events[first:][-6:]) or "none")
             ),
         )
 
     def await_completion(
-        self, command_id: int, timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S, expect: str | None = "completed",
+        self,
+        command_id: int,
+        timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S,
+        expect: str | None = "completed",
         reason_contains: str | None = None,
     ) -> dict[str, Any]:
         """Wait for command `command_id` to end (completed or faulted); assert it ended as `expect`.
@@ -411,16 +431,19 @@ class Conductor:
         `expect=None` returns either ending without asserting. `reason_contains` checks the
         ending's reason (termination reason or fault).
         """
-        event = self.await_event(kind=("completed", "faulted"), command_id=command_id,
-                                 timeout_sim_s=timeout_sim_s, start=0)
+        event = self.await_event(
+            kind=("completed", "faulted"), command_id=command_id, timeout_sim_s=timeout_sim_s, start=0
+        )
         step = f"await the end of command {command_id}"
         if expect is not None and event.get("kind") != expect:
             raise CommandOutcomeError(step, expect, _event_str(event), self.log_path)
         reason = str(event.get("reason") or "")
         if reason_contains is not None and reason_contains.lower() not in reason.lower():
             raise CommandOutcomeError(
-                step, f"{expect or 'an ending'} with a reason containing {reason_contains!r}",
-                _event_str(event), self.log_path,
+                step,
+                f"{expect or 'an ending'} with a reason containing {reason_contains!r}",
+                _event_str(event),
+                self.log_path,
             )
         return event
 
@@ -428,8 +451,11 @@ class Conductor:
         """Wait until the gateway reports no active command and an empty queue."""
         self.wait_until(
             "await no active command",
-            lambda: self.telemetry is not None and not self.telemetry.get("active")
-            and not self.telemetry.get("queue"),
+            lambda: (
+                self.telemetry is not None
+                and not self.telemetry.get("active")
+                and not self.telemetry.get("queue")
+            ),
             timeout_sim_s,
         )
 
@@ -457,13 +483,18 @@ class Conductor:
             wanted = (("x", x), ("y", y), ("heading", heading))
             want = ", ".join(f"{name}={value:.3f}" for name, value in wanted if value is not None)
             raise PoseAssertionError(
-                f"assert {source} pose", f"{want} within {tol_m} m / {math.degrees(tol_rad):.2f} deg",
-                f"{pose}: {', '.join(errors)}", self.log_path,
+                f"assert {source} pose",
+                f"{want} within {tol_m} m / {math.degrees(tol_rad):.2f} deg",
+                f"{pose}: {', '.join(errors)}",
+                self.log_path,
             )
         return pose
 
     def assert_pointing(
-        self, goal_xy: tuple[float, float], end: str = "front", tol_rad: float = math.radians(2.0),
+        self,
+        goal_xy: tuple[float, float],
+        end: str = "front",
+        tol_rad: float = math.radians(2.0),
         source: str = "truth",
     ) -> float:
         """Assert the front (or rear) points at the site-frame goal within `tol_rad`; return the error."""
@@ -473,7 +504,8 @@ class Conductor:
             raise PoseAssertionError(
                 f"assert the {end} points at goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f})",
                 f"pointing error within {math.degrees(tol_rad):.2f} deg",
-                f"{math.degrees(error):+.2f} deg at {source} pose {pose}", self.log_path,
+                f"{math.degrees(error):+.2f} deg at {source} pose {pose}",
+                self.log_path,
             )
         return error
 
@@ -482,7 +514,10 @@ class Conductor:
         return float(wear.get("wheel_deg", 0.0)), float(wear.get("steer_deg", 0.0))
 
     def assert_no_motion(
-        self, duration_sim_s: float, tol_m: float = 0.01, tol_rad: float = math.radians(0.5),
+        self,
+        duration_sim_s: float,
+        tol_m: float = 0.01,
+        tol_rad: float = math.radians(0.5),
         tol_wheel_deg: float = 2.0,
     ) -> None:
         """Watch for `duration_sim_s` of sim time and fail at once if the rover moves.
@@ -507,8 +542,10 @@ class Conductor:
                     f"by sim time {self.sim_time_s}: now at {pose}"
                 )
                 return True
-            return self.sim_time_s is not None and start_time is not None and (
-                self.sim_time_s - start_time >= duration_sim_s
+            return (
+                self.sim_time_s is not None
+                and start_time is not None
+                and (self.sim_time_s - start_time >= duration_sim_s)
             )
 
         self.wait_until(f"watch for no motion during {duration_sim_s:.1f} s", check, duration_sim_s + 5.0)
@@ -517,11 +554,13 @@ class Conductor:
                 "assert no motion",
                 f"no motion for {duration_sim_s:.1f} s of sim time (tolerance {tol_m} m, "
                 f"{math.degrees(tol_rad):.2f} deg, {tol_wheel_deg} wheel deg) from {start_pose}",
-                moved[0], self.log_path,
+                moved[0],
+                self.log_path,
             )
 
     def await_stopped(self, timeout_sim_s: float = 10.0, rate_tol_rad_s: float = 1e-3) -> float:
         """Wait until every drive wheel reports (about) zero rate; return the sim time it happened."""
+
         def stopped() -> float | None:
             if self.telemetry is None:
                 return None
@@ -531,7 +570,9 @@ class Conductor:
             return None
 
         return self.wait_until(
-            "await every wheel stopped", stopped, timeout_sim_s,
+            "await every wheel stopped",
+            stopped,
+            timeout_sim_s,
             seen=lambda: f"drive rates {_drive_rates(self.telemetry or {})}; {self._describe_state()}",
         )
 

@@ -186,7 +186,10 @@ class GroundClient:
             if not reply.held:
                 log.warning(
                     "authority keepalive for %s: %s (holder %s) %s",
-                    self.client_id, reply.status, reply.holder, reply.reason,
+                    self.client_id,
+                    reply.status,
+                    reply.holder,
+                    reply.reason,
                 )
                 return
 

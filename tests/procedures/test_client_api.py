@@ -1,0 +1,212 @@
+"""GroundClient and Conductor against a scripted stand-in gateway (no emulator, no model).
+
+These pin the client's request shapes to DESIGN.md's zenoh table and the procedure API's
+waiting and failure behaviour; the live-stack tests (test_live_api.py) check the same API
+against the real gateway and emulator.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from procedures.api import (
+    CommandOutcomeError,
+    Conductor,
+    MotionAssertionError,
+    Pose,
+    PoseAssertionError,
+    SimTimeout,
+    TestBuddies,
+    WallClockTimeout,
+    pointing_error_rad,
+)
+from procedures.client import GroundClient
+
+
+def _wait_for(condition: Callable[[], bool], what: str, attempts: int = 400) -> None:
+    """Poll `condition` (bounded, not timed: the count only guards against hanging)."""
+    event = threading.Event()
+    for _ in range(attempts):
+        if condition():
+            return
+        event.wait(0.01)
+    raise AssertionError(f"expected {what}; never seen after {attempts} polls")
+
+
+class Ticker:
+    """Publishes a tick every few milliseconds of wall time from a thread; `pose_at(t)` gives the pose."""
+
+    def __init__(
+        self,
+        gateway,
+        pose_at: Callable[[float], tuple[float, float, float]] = lambda t: (0, 0, 0),
+        tick_s: float = 0.125,
+    ) -> None:
+        self.gateway = gateway
+        self.pose_at = pose_at
+        self.tick_s = tick_s
+        self.time_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.002):
+            self.time_s += self.tick_s
+            x, y, heading = self.pose_at(self.time_s)
+            self.gateway.publish_tick(self.time_s, x, y, heading, wheel_deg=abs(x) * 100.0)
+
+    def __enter__(self) -> Ticker:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+@pytest.fixture
+def conductor(fake_gateway) -> Iterator[Conductor]:
+    with Ticker(fake_gateway):
+        tc = Conductor.connect(fake_gateway.port, client_id="tc", log_path="/runs/x/run.mcap")
+    try:
+        yield tc
+    finally:
+        tc.close()
+
+
+def test_command_needs_authority_and_keepalive_runs_while_held(fake_gateway) -> None:
+    with GroundClient(fake_gateway.port, "tc", keepalive_s=0.02) as client:
+        refused = client.command("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+        assert (refused.status, refused.reason) == ("rejected", "no command authority")
+        assert client.take_authority().status == "granted"
+        accepted = client.command("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+        assert accepted.accepted and accepted.command_id == 1
+        assert fake_gateway.requests["vstb/cmd"][-1] == {
+            "client": "tc",
+            "command": "ARC",
+            "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0},
+        }
+        _wait_for(
+            lambda: fake_gateway.count("vstb/authority", action="keepalive", client="tc") >= 2,
+            "two keepalives while authority is held",
+        )
+        assert client.release_authority().status == "released"
+        assert fake_gateway.holder is None
+
+
+def test_second_client_is_refused_while_one_holds_authority(fake_gateway) -> None:
+    with GroundClient(fake_gateway.port, "tc") as first, GroundClient(fake_gateway.port, "other") as second:
+        assert first.take_authority().status == "granted"
+        refused = second.take_authority()
+        assert (refused.status, refused.holder) == ("refused", "tc")
+        assert not second.command("TURN", {"delta_heading_rad": 0.1}).accepted
+
+
+def test_close_releases_authority(fake_gateway) -> None:
+    client = GroundClient(fake_gateway.port, "tc")
+    client.take_authority()
+    client.close()
+    assert fake_gateway.holder is None, (
+        f"expected authority released on close; holder is {fake_gateway.holder}"
+    )
+
+
+def test_subscriptions_verdicts_and_sim_control(fake_gateway) -> None:
+    with GroundClient(fake_gateway.port, "tc") as client:
+        seen: list[dict] = []
+        client.on_telemetry(seen.append)
+        client.publish_verdict({"test": "t1", "passed": True, "reason": ""})
+        _wait_for(
+            lambda: fake_gateway.verdicts == [{"test": "t1", "passed": True, "reason": ""}],
+            "the verdict at the gateway",
+        )
+        with Ticker(fake_gateway):
+            _wait_for(lambda: len(seen) >= 3, "three telemetry messages")
+        assert seen[0]["pose"] == {"x": 0, "y": 0, "heading": 0}
+        assert client.sim_control("move_anchor", x=1.0, y=2.0)["status"] == "ok"
+        assert fake_gateway.requests["vstb/sim/control"][-1] == {"action": "move_anchor", "x": 1.0, "y": 2.0}
+
+
+def test_send_and_assert_reports_expected_and_seen(conductor, fake_gateway) -> None:
+    fake_gateway.reject_commands["ARC_TO"] = "waydisc_m must be >= 0 (got -1)"
+    reply = conductor.send_and_assert(
+        "ARC_TO", {"arc_length_m": 1.0, "waydisc_m": -1.0}, outcome="rejected", reason_contains="waydisc_m"
+    )
+    assert reply.reason.startswith("waydisc_m")
+    with pytest.raises(CommandOutcomeError) as failure:
+        conductor.send_and_assert("ARC_TO", {"arc_length_m": 1.0, "waydisc_m": -1.0})
+    message = str(failure.value)
+    assert "expected accepted" in message and "seen rejected waydisc_m" in message
+    assert "log: /runs/x/run.mcap" in message
+
+
+def test_await_completion_and_fault_are_told_apart(conductor, fake_gateway) -> None:
+    reply = conductor.send_and_assert("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    fake_gateway.publish_event("completed", 2.0, reply.command_id, "complete")
+    event = conductor.await_completion(reply.command_id, timeout_sim_s=5.0)
+    assert event["reason"] == "complete"
+    second = conductor.send_and_assert("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    fake_gateway.publish_event("faulted", 3.0, second.command_id, "panic stop")
+    with pytest.raises(
+        CommandOutcomeError, match="expected completed; seen faulted ARC_TO#2 at 3.0: panic stop"
+    ):
+        conductor.await_completion(second.command_id, timeout_sim_s=5.0)
+    assert conductor.await_completion(second.command_id, expect="faulted", reason_contains="panic")
+
+
+def test_wait_times_out_in_sim_time(conductor, fake_gateway) -> None:
+    with Ticker(fake_gateway), pytest.raises(SimTimeout) as failure:
+        conductor.await_event(kind="completed", command_id=99, timeout_sim_s=2.0)
+    assert "within 2.0 s of sim time" in str(failure.value)
+    assert conductor.sim_time_s is not None
+
+
+def test_wait_gives_up_on_the_wall_clock_when_the_testbed_stops_ticking(conductor) -> None:
+    conductor.stall_wall_s = 0.3
+    with pytest.raises(WallClockTimeout, match="no sim-time progress"):
+        conductor.await_event(kind="completed", timeout_sim_s=1000.0)
+
+
+def test_assert_no_motion_catches_a_drift(conductor, fake_gateway) -> None:
+    with Ticker(fake_gateway, pose_at=lambda t: (0.0, 0.0, 0.0)):
+        conductor.assert_no_motion(1.0)
+    with (
+        Ticker(fake_gateway, pose_at=lambda t: (0.01 * t, 0.0, 0.0)),
+        pytest.raises(MotionAssertionError) as failure,
+    ):
+        conductor.assert_no_motion(30.0)
+    assert "expected no motion for 30.0 s" in str(failure.value) and "moved" in str(failure.value)
+
+
+def test_assert_pointing_front_and_rear(conductor, fake_gateway) -> None:
+    with Ticker(fake_gateway, pose_at=lambda t: (1.0, 1.0, math.pi / 4)):
+        conductor.wait_sim_s(0.5)
+    assert abs(conductor.assert_pointing((3.0, 3.0), end="front", tol_rad=1e-6)) < 1e-9
+    assert abs(conductor.assert_pointing((0.0, 0.0), end="rear", tol_rad=1e-6)) < 1e-9
+    with pytest.raises(PoseAssertionError, match="pointing error within 1.00 deg"):
+        conductor.assert_pointing((3.0, 1.0), end="front", tol_rad=math.radians(1.0))
+
+
+def test_pose_frames_round_trip() -> None:
+    pose = Pose(2.0, -1.0, math.radians(30.0))
+    site = pose.to_site((1.5, -0.5))
+    back = pose.to_rover(site)
+    assert back == pytest.approx((1.5, -0.5), abs=1e-12)
+    assert pose.to_site((1.0, 0.0)) == pytest.approx(
+        (2.0 + math.cos(pose.heading), -1.0 + math.sin(pose.heading))
+    )
+    # A goal to the right (+y in RNAV) of a rover facing +x is at +90 deg from its front.
+    assert pointing_error_rad(Pose(0, 0, 0), (0.0, 1.0)) == pytest.approx(math.pi / 2)
+
+
+def test_buddies_walk_the_anchor_and_press_panic(fake_gateway) -> None:
+    with GroundClient(fake_gateway.port, "buddies") as client:
+        buddies = TestBuddies(client)
+        assert buddies.walk_umbilical_to(3.0, -1.0)["status"] == "ok"
+        assert fake_gateway.requests["vstb/sim/control"][-1] == {"action": "move_anchor", "x": 3.0, "y": -1.0}
+        assert buddies.press_panic()["status"] == "latched"
+        assert fake_gateway.requests["vstb/panic"][-1] == {"client": "buddies", "source": "test buddy"}
