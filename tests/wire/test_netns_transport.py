@@ -1,0 +1,223 @@
+"""Bus specs, the private namespace as the wire, and refusal of multicast outside one."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import threading
+
+import can
+import pytest
+
+from wire.netns import NetnsError, PrivateNamespace, enter_netns, thread_in_private_netns
+from wire.transport import (
+    DEFAULT_GROUP,
+    UDP_MULTICAST_PORT,
+    BusSpecError,
+    PrivateUdpMulticastBus,
+    open_bus,
+    parse_spec,
+    resolve_spec,
+    vcan0_present,
+)
+
+
+def test_parse_specs() -> None:
+    assert str(parse_spec("socketcan:vcan0")) == "socketcan:vcan0"
+    assert str(parse_spec("virtual:bench")) == "virtual:bench"
+    spec = parse_spec("udp_multicast:239.74.163.2@vstb-ns")
+    assert (spec.interface, spec.channel, spec.netns) == ("udp_multicast", "239.74.163.2", "vstb-ns")
+    assert parse_spec("udp_multicast@ns1").channel == DEFAULT_GROUP
+    assert parse_spec("udp_multicast").netns is None
+
+
+@pytest.mark.parametrize(
+    ("spec", "needle"),
+    [
+        ("", "empty bus spec"),
+        ("canbus:0", "unknown transport 'canbus'"),
+        ("socketcan:", "needs a device"),
+        ("virtual:", "needs a channel name"),
+        ("udp_multicast:ff15::1@ns", "not an IPv4 multicast group"),
+        ("udp_multicast:10.0.0.1@ns", "not an IPv4 multicast group"),
+        ("udp_multicast:bogus@ns", "not an IP address"),
+        ("udp_multicast:239.74.163.2@", "empty namespace name"),
+    ],
+)
+def test_bad_specs_say_what_is_wrong(spec: str, needle: str) -> None:
+    with pytest.raises(BusSpecError, match=needle):
+        open_bus(spec)
+
+
+def test_socketcan_without_device_says_make_vcan() -> None:
+    if vcan0_present("vstbnodev0"):
+        pytest.skip("a device named vstbnodev0 exists")
+    with pytest.raises(BusSpecError, match="make vcan"):
+        open_bus("socketcan:vstbnodev0")
+
+
+def test_missing_namespace_says_how_to_create_it() -> None:
+    with pytest.raises(BusSpecError, match="does not exist.*ip netns add"):
+        open_bus("udp_multicast:239.74.163.2@vstb-no-such-ns")
+
+
+def test_udp_multicast_refused_outside_private_namespace() -> None:
+    if thread_in_private_netns():
+        pytest.skip("this test runs inside a loopback-only namespace already")
+    with pytest.raises(BusSpecError, match="refusing.*interfaces other than lo"):
+        open_bus(f"udp_multicast:{DEFAULT_GROUP}")
+
+
+def test_auto_resolution(monkeypatch: pytest.MonkeyPatch, private_netns: PrivateNamespace) -> None:
+    monkeypatch.delenv("VSTB_NETNS", raising=False)
+    if vcan0_present():
+        assert resolve_spec("auto") == "socketcan:vcan0"
+        return
+    assert (
+        resolve_spec("auto", netns=private_netns.name)
+        == f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}"
+    )
+    monkeypatch.setenv("VSTB_NETNS", private_netns.name)
+    assert resolve_spec("auto") == f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}"
+    monkeypatch.setenv("VSTB_NETNS", "vstb-missing-ns")
+    with pytest.raises(BusSpecError, match="vstb-missing-ns.*does not exist"):
+        resolve_spec("auto")
+    monkeypatch.delenv("VSTB_NETNS")
+    if not thread_in_private_netns():
+        assert resolve_spec("auto") == "virtual:vstb"
+    assert resolve_spec("virtual:x") == "virtual:x"
+
+
+def test_virtual_bus_exchanges_frames() -> None:
+    a = open_bus("virtual:test-virtual-exchange")
+    b = open_bus("virtual:test-virtual-exchange")
+    try:
+        a.send(can.Message(arbitration_id=0x10, data=b"\x01\x02", is_extended_id=False))
+        got = b.recv(timeout=1.0)
+        assert got is not None and got.arbitration_id == 0x10 and bytes(got.data) == b"\x01\x02"
+        assert a.recv(timeout=0.0) is None  # no echo of own frames
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def _udp_socket_lines(ss_output: str) -> list[str]:
+    pid = f"pid={os.getpid()},"
+    return [line for line in ss_output.splitlines() if f":{UDP_MULTICAST_PORT}" in line and pid in line]
+
+
+def test_socket_lives_only_in_the_namespace(private_netns: PrivateNamespace) -> None:
+    bus = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+    try:
+        assert isinstance(bus, PrivateUdpMulticastBus)
+        inside = private_netns.run(["ss", "-uanp"])
+        assert inside.returncode == 0, inside.stderr
+        assert len(_udp_socket_lines(inside.stdout)) == 1
+        host = subprocess.run(["ss", "-uanp"], capture_output=True, text=True, check=True)
+        assert _udp_socket_lines(host.stdout) == []
+        assert not thread_in_private_netns()  # this thread was switched back
+    finally:
+        bus.shutdown()
+
+
+def test_two_buses_in_namespace_exchange_and_drop_own_echo(private_netns: PrivateNamespace) -> None:
+    spec = f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}"
+    a = open_bus(spec)
+    b = open_bus(spec)
+    try:
+        for i in range(50):
+            a.send(can.Message(arbitration_id=0x100 + i, data=bytes([i] * 8), is_extended_id=False))
+        got = [b.recv(timeout=2.0) for _ in range(50)]
+        assert [m.arbitration_id for m in got if m] == [0x100 + i for i in range(50)]
+        assert bytes(got[7].data) == bytes([7] * 8)
+        assert a.recv(timeout=0.1) is None
+        assert a.own_echoes == 50  # type: ignore[attr-defined]
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_malformed_datagram_counted_and_dropped(private_netns: PrivateNamespace) -> None:
+    bus = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+    try:
+        with enter_netns(private_netns.name):
+            raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            raw.sendto(b"\xc1not msgpack", (DEFAULT_GROUP, UDP_MULTICAST_PORT))
+            raw.sendto(b"\x81\xa3foo\x01", (DEFAULT_GROUP, UDP_MULTICAST_PORT))  # a map with a bad key
+        finally:
+            raw.close()
+        peer = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+        try:
+            peer.send(can.Message(arbitration_id=0x42, data=b"\x00", is_extended_id=False))
+        finally:
+            peer.shutdown()
+        got = bus.recv(timeout=2.0)
+        assert got is not None and got.arbitration_id == 0x42
+        assert bus.malformed == 2  # type: ignore[attr-defined]
+    finally:
+        bus.shutdown()
+
+
+def test_namespaces_isolate_buses(private_netns: PrivateNamespace) -> None:
+    with PrivateNamespace() as other:
+        a = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+        b = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{other.name}")
+        try:
+            a.send(can.Message(arbitration_id=0x11, data=b"", is_extended_id=False))
+            assert b.recv(timeout=0.3) is None
+        finally:
+            a.shutdown()
+            b.shutdown()
+    assert not os.path.exists(f"/run/netns/{other.name}")
+
+
+def test_enter_netns_is_per_thread(private_netns: PrivateNamespace) -> None:
+    """A thread already running keeps the host namespace while another thread is switched."""
+    seen: dict[str, bool] = {}
+    main_inside = threading.Event()
+    looked = threading.Event()
+
+    def other_thread() -> None:
+        main_inside.wait(5.0)
+        seen["other"] = thread_in_private_netns()
+        looked.set()
+
+    worker = threading.Thread(target=other_thread)
+    worker.start()
+    with enter_netns(private_netns.name):
+        seen["inside"] = thread_in_private_netns()
+        main_inside.set()
+        looked.wait(5.0)
+    worker.join()
+    seen["after"] = thread_in_private_netns()
+    assert seen == {"inside": True, "other": False, "after": False}
+
+
+def test_namespace_deleted_on_exception() -> None:
+    namespace = PrivateNamespace()
+    try:
+        with namespace:
+            name = namespace.name
+            assert os.path.exists(f"/run/netns/{name}")
+            raise RuntimeError("boom")
+    except NetnsError as exc:
+        pytest.skip(str(exc))
+    except RuntimeError:
+        pass
+    assert not os.path.exists(f"/run/netns/{name}")
+
+
+def test_enter_missing_namespace_error() -> None:
+    with pytest.raises(NetnsError, match="does not exist"), enter_netns("vstb-never-made"):
+        pass
+
+
+def test_namespace_creation_failure_says_what_to_do(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    with pytest.raises(NetnsError, match="needs root"):
+        PrivateNamespace().create()
+    monkeypatch.undo()
+    with pytest.raises(NetnsError, match="cannot create network namespace"):
+        PrivateNamespace(name="bad/name").create()

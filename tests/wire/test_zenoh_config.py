@@ -1,0 +1,137 @@
+"""zenoh: the gateway (router) relays publications and queries between clients, on loopback only."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections.abc import Callable
+
+import pytest
+import zenoh
+
+from wire.zenoh_config import CONNECT_MODE, LISTEN_MODE, ZenohConfigError, make_config, open_session
+
+ZENOH_SCOUTING_GROUP_HEX = "E00000E0"  # 224.0.0.224 as /proc/net/igmp prints it (little-endian hex)
+
+
+def _own_socket_inodes() -> set[str]:
+    inodes = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:[") : -1])
+    return inodes
+
+
+def _own_inet_sockets(table: str, inodes: set[str]) -> list[tuple[str, str]]:
+    """(local address hex, state) of this process's sockets in /proc/net/<table>."""
+    rows = []
+    with open(f"/proc/net/{table}") as handle:
+        next(handle)
+        for line in handle:
+            fields = line.split()
+            if fields[9] in inodes:
+                rows.append((fields[1], fields[3]))
+    return rows
+
+
+def test_config_builder_settings() -> None:
+    listen = json.loads(str(make_config(listen_port=7447)))
+    assert listen["mode"] == LISTEN_MODE == "router"
+    assert listen["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert listen["scouting"]["multicast"]["enabled"] is False
+    assert listen["scouting"]["gossip"]["enabled"] is False
+    connect = json.loads(str(make_config(connect_port=7447)))
+    assert connect["mode"] == CONNECT_MODE == "client"
+    assert connect["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert connect["listen"]["endpoints"] == []
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({}, "exactly one"),
+        ({"listen_port": 1, "connect_port": 2}, "exactly one"),
+        ({"connect_port": 0}, "port 0"),
+    ],
+)
+def test_config_builder_rejects(kwargs: dict, needle: str) -> None:
+    with pytest.raises(ZenohConfigError, match=needle):
+        make_config(**kwargs)
+
+
+def test_clients_exchange_through_listener_on_loopback_only(free_port: Callable[[], int]) -> None:
+    port = free_port()
+    gateway = open_session(listen_port=port)
+    sim = open_session(connect_port=port)
+    console = open_session(connect_port=port)
+    try:
+        received: list[dict] = []
+        got_three = threading.Event()
+
+        def on_truth(sample: zenoh.Sample) -> None:
+            received.append(json.loads(sample.payload.to_bytes()))
+            if len(received) >= 3:
+                got_three.set()
+
+        def on_control(query: zenoh.Query) -> None:
+            request = json.loads(query.payload.to_bytes()) if query.payload else {}
+            query.reply(query.key_expr, json.dumps({"status": "ok", "echo": request.get("action")}))
+
+        subscriber = console.declare_subscriber("vstb/sim/truth", on_truth)
+        queryable = sim.declare_queryable("vstb/sim/control", on_control)
+        # Interest propagation is asynchronous: publish until the console hears three, bounded.
+        tick = 0
+        while not got_three.is_set() and tick < 200:
+            sim.put("vstb/sim/truth", json.dumps({"tick": tick}))
+            tick += 1
+            got_three.wait(0.05)
+        assert len(received) >= 3
+        ticks = [r["tick"] for r in received]
+        assert ticks == sorted(ticks)
+
+        replies = []
+        for _attempt in range(20):
+            replies = [
+                json.loads(r.ok.payload.to_bytes())
+                for r in console.get("vstb/sim/control", payload=json.dumps({"action": "state"}), timeout=2.0)
+                if r.ok is not None
+            ]
+            if replies:
+                break
+        assert replies == [{"status": "ok", "echo": "state"}]
+
+        inodes = _own_socket_inodes()
+        tcp = _own_inet_sockets("tcp", inodes)
+        assert tcp, "the sessions should hold TCP sockets"
+        assert all(local.startswith("0100007F:") for local, _state in tcp), tcp  # 127.0.0.1
+        assert _own_inet_sockets("tcp6", inodes) == []
+        assert _own_inet_sockets("udp", inodes) == []
+        assert _own_inet_sockets("udp6", inodes) == []
+        # A multicast membership needs a UDP or raw socket: with none, this process has none.
+        assert _own_inet_sockets("raw", inodes) == []
+        assert _own_inet_sockets("raw6", inodes) == []
+        with open("/proc/net/igmp") as handle:
+            assert ZENOH_SCOUTING_GROUP_HEX not in handle.read()
+        subscriber.undeclare()
+        queryable.undeclare()
+    finally:
+        console.close()
+        sim.close()
+        gateway.close()
+
+
+def test_connect_without_listener_and_port_in_use(free_port: Callable[[], int]) -> None:
+    port = free_port()
+    with pytest.raises(ZenohConfigError, match="is the gateway running"):
+        open_session(connect_port=port)
+    first = open_session(listen_port=port)
+    try:
+        with pytest.raises(ZenohConfigError, match="already listening"):
+            open_session(listen_port=port)
+    finally:
+        first.close()

@@ -1,0 +1,240 @@
+"""Open a python-can bus from one spec string (see DESIGN.md, "Bus specs").
+
+Specs:
+  socketcan:CHANNEL                 a SocketCAN device, e.g. socketcan:vcan0
+  udp_multicast[:GROUP][@NETNS]     python-can udp_multicast on an IPv4 group (default 239.74.163.2),
+                                    created inside private namespace NETNS, or in the calling thread's
+                                    namespace when that one is private (loopback only); refused otherwise
+  virtual:NAME                      python-can virtual channel NAME (one process only)
+  auto                              socketcan:vcan0 if /sys/class/net/vcan0 exists; else udp_multicast in
+                                    the namespace `netns` or $VSTB_NETNS; else virtual:vstb
+
+`can.detect_available_configs()` is never called: without arguments it starts a socketcand
+beacon listener on a UDP port. vcan0 is detected by reading /sys/class/net.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import os
+import time
+from dataclasses import dataclass
+
+import can
+import msgpack
+from can.interfaces.udp_multicast import UdpMulticastBus
+
+from wire.netns import NetnsError, enter_netns, netns_exists, thread_in_private_netns
+
+DEFAULT_GROUP = "239.74.163.2"
+"""IPv4 multicast group: python-can's IPv6 default does not deliver in a loopback-only namespace."""
+
+UDP_MULTICAST_PORT = 43113
+"""python-can's udp_multicast port (the namespace, not the port, keeps buses apart)."""
+
+SYS_CLASS_NET = "/sys/class/net"
+NETNS_ENV = "VSTB_NETNS"
+AUTO_VIRTUAL_CHANNEL = "vstb"
+
+_USAGE = "use one of socketcan:vcan0, udp_multicast:239.74.163.2@NETNS, virtual:NAME, auto (see docs/wire.md)"
+
+
+class BusSpecError(ValueError):
+    """A bus spec is malformed or cannot be opened here; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A parsed bus spec."""
+
+    interface: str
+    """python-can interface: socketcan, udp_multicast or virtual."""
+    channel: str
+    netns: str | None = None
+    """For udp_multicast: the namespace to create the socket in (None: the calling thread's)."""
+
+    def __str__(self) -> str:
+        text = f"{self.interface}:{self.channel}"
+        return f"{text}@{self.netns}" if self.netns else text
+
+
+def vcan0_present(device: str = "vcan0") -> bool:
+    """True when the kernel has a network device of that name (SocketCAN's vcan0)."""
+    return os.path.exists(os.path.join(SYS_CLASS_NET, device))
+
+
+def resolve_spec(spec: str, netns: str | None = None) -> str:
+    """Return the concrete spec that `spec` means on this machine (only `auto` changes).
+
+    `auto`: socketcan:vcan0 when /sys/class/net/vcan0 exists; else udp_multicast in namespace
+    `netns` (or $VSTB_NETNS) when it exists; else udp_multicast in the calling thread's namespace
+    when that is private (loopback only); else virtual:vstb (one process only).
+    """
+    if spec.strip() != "auto":
+        return spec.strip()
+    if vcan0_present():
+        return "socketcan:vcan0"
+    name = netns or os.environ.get(NETNS_ENV) or None
+    if name:
+        if not netns_exists(name):
+            raise BusSpecError(
+                f"auto: network namespace {name!r} (from {'netns' if netns else '$' + NETNS_ENV}) does "
+                f"not exist; create it (wire.netns.PrivateNamespace or `ip netns add {name}`) "
+                f"or unset {NETNS_ENV}"
+            )
+        return f"udp_multicast:{DEFAULT_GROUP}@{name}"
+    if thread_in_private_netns():
+        return f"udp_multicast:{DEFAULT_GROUP}"
+    return f"virtual:{AUTO_VIRTUAL_CHANNEL}"
+
+
+def parse_spec(spec: str) -> BusSpec:
+    """Parse a concrete spec (not `auto`) into a BusSpec; BusSpecError names what is wrong."""
+    text = spec.strip()
+    if not text:
+        raise BusSpecError(f"empty bus spec; {_USAGE}")
+    interface, _, rest = text.partition(":")
+    if interface.startswith("udp_multicast"):
+        interface, _, netns_part = interface.partition("@")
+        if netns_part:
+            rest = f"{rest}@{netns_part}" if rest else f"@{netns_part}"
+    if interface == "socketcan":
+        if not rest:
+            raise BusSpecError(f"bus spec {spec!r}: socketcan needs a device, e.g. socketcan:vcan0")
+        return BusSpec("socketcan", rest)
+    if interface == "virtual":
+        if not rest:
+            raise BusSpecError(f"bus spec {spec!r}: virtual needs a channel name, e.g. virtual:vstb")
+        return BusSpec("virtual", rest)
+    if interface == "udp_multicast":
+        group, _, netns = rest.partition("@")
+        group = group or DEFAULT_GROUP
+        try:
+            address = ipaddress.ip_address(group)
+        except ValueError:
+            raise BusSpecError(
+                f"bus spec {spec!r}: {group!r} is not an IP address; use an IPv4 multicast group "
+                f"such as {DEFAULT_GROUP}"
+            ) from None
+        if address.version != 4 or not address.is_multicast:
+            raise BusSpecError(
+                f"bus spec {spec!r}: {group} is not an IPv4 multicast group (224.0.0.0/4); IPv6 groups do "
+                f"not deliver in a loopback-only namespace, use {DEFAULT_GROUP}"
+            )
+        if "@" in rest and not netns:
+            raise BusSpecError(f"bus spec {spec!r}: empty namespace name after '@'")
+        return BusSpec("udp_multicast", group, netns or None)
+    if interface == "auto":
+        raise BusSpecError("bus spec 'auto' must be resolved first: call resolve_spec('auto')")
+    raise BusSpecError(f"bus spec {spec!r}: unknown transport {interface!r}; {_USAGE}")
+
+
+def _open_udp_multicast(parsed: BusSpec, spec: str) -> can.BusABC:
+    if parsed.netns is not None and not netns_exists(parsed.netns):
+        raise BusSpecError(
+            f"bus spec {spec!r}: network namespace {parsed.netns!r} does not exist; create it "
+            f"(wire.netns.PrivateNamespace, or `ip netns add {parsed.netns}`, lo up, "
+            f"`ip -n {parsed.netns} route add 224.0.0.0/4 dev lo`)"
+        )
+    entering = enter_netns(parsed.netns) if parsed.netns else contextlib.nullcontext()
+    try:
+        with entering:
+            if not thread_in_private_netns():
+                where = f"namespace {parsed.netns!r}" if parsed.netns else "the host namespace"
+                raise BusSpecError(
+                    f"refusing to open {spec!r}: {where} has interfaces other than lo, so multicast CAN "
+                    "frames could leave this machine and reach other testbeds; name a private namespace "
+                    "(udp_multicast:GROUP@NETNS, made by wire.netns.PrivateNamespace) or use virtual:NAME"
+                )
+            return PrivateUdpMulticastBus(parsed.channel)
+    except NetnsError as exc:
+        raise BusSpecError(f"bus spec {spec!r}: {exc}") from exc
+    except can.CanError as exc:
+        raise BusSpecError(f"bus spec {spec!r}: python-can could not open udp_multicast: {exc}") from exc
+
+
+def open_bus(spec: str, netns: str | None = None) -> can.BusABC:
+    """Open the python-can bus that `spec` names (`auto` is resolved with `netns` first).
+
+    Raises BusSpecError with what was wrong and what to do.
+    """
+    concrete = resolve_spec(spec, netns=netns)
+    parsed = parse_spec(concrete)
+    if parsed.interface == "virtual":
+        return can.Bus(interface="virtual", channel=parsed.channel, receive_own_messages=False)
+    if parsed.interface == "socketcan":
+        if not vcan0_present(parsed.channel):
+            raise BusSpecError(
+                f"bus spec {concrete!r}: no CAN device {parsed.channel!r} in {SYS_CLASS_NET}; create it with "
+                "`make vcan` (needs SocketCAN in the kernel) or use --can auto"
+            )
+        try:
+            return can.Bus(interface="socketcan", channel=parsed.channel)
+        except (OSError, can.CanError) as exc:
+            raise BusSpecError(
+                f"bus spec {concrete!r}: cannot open SocketCAN {parsed.channel!r}: {exc}"
+            ) from exc
+    return _open_udp_multicast(parsed, concrete)
+
+
+class PrivateUdpMulticastBus(UdpMulticastBus):
+    """python-can udp_multicast that behaves like one SocketCAN socket on a shared wire.
+
+    Multicast on `lo` loops a socket's own frames back to it; SocketCAN does not (by default), so
+    this bus tags what it sends (the packed `channel` field) and drops its own echoes. A datagram
+    that does not unpack as a CAN frame is counted in `malformed` and dropped, never raised.
+    """
+
+    def __init__(self, channel: str, port: int = UDP_MULTICAST_PORT, hop_limit: int = 1) -> None:
+        super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=False)
+        self._tag = f"vstb-{os.getpid()}-{id(self):x}"
+        self.channel_info = f"udp_multicast:{channel}"
+        self.malformed = 0
+        """Datagrams dropped because they did not unpack as a CAN frame."""
+        self.own_echoes = 0
+        """Own frames looped back by multicast and dropped."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send `msg` to every other bus in the namespace (the caller's message is not modified)."""
+        data = msgpack.packb(
+            {
+                "timestamp": msg.timestamp,
+                "arbitration_id": msg.arbitration_id,
+                "is_extended_id": msg.is_extended_id,
+                "is_remote_frame": msg.is_remote_frame,
+                "is_error_frame": msg.is_error_frame,
+                "channel": self._tag,
+                "dlc": msg.dlc,
+                "data": bytes(msg.data),
+                "is_fd": False,
+                "bitrate_switch": False,
+                "error_state_indicator": False,
+            },
+            use_bin_type=True,
+        )
+        self._multicast.send(data, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            result = self._multicast.recv(remaining)
+            if not result:
+                return None, False
+            data, _sender, timestamp = result
+            try:
+                fields = msgpack.unpackb(data, raw=False)
+                if fields.get("is_fd"):
+                    raise ValueError("CAN FD frame on a CAN 2.0 bus")
+                channel = fields.get("channel")
+                fields["timestamp"] = timestamp
+                fields["channel"] = self.channel_info
+                message = can.Message(check=True, **fields)
+            except Exception:  # msgpack, TypeError, ValueError: anything malformed is dropped
+                self.malformed += 1
+                continue
+            if channel == self._tag:
+                self.own_echoes += 1
+                continue
+            return message, False
