@@ -1,0 +1,224 @@
+"""One MCAP file per run, written by a background thread so the control tick never blocks.
+
+Producers (the CAN receive thread, the tick, zenoh handlers) call `record_*`, which only
+appends a small tuple to a bounded deque: no serialisation, no I/O, no lock on the hot path.
+The writer thread serialises (JSON or the 14-byte `vstb.can` record), writes into small
+chunks (32 KiB by default) and flushes at least every `flush_interval_s` (0.25 s default), so
+a `kill -9` loses at most the chunk being built plus what is still queued: well under ~1 s.
+When the queue is full the record is dropped and counted in `stats.dropped` (the goal is 0).
+`close()` drains the queue and writes the summary (statistics, indexes) so readers can seek.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import threading
+import time
+from dataclasses import asdict, dataclass, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from logs import schemas
+
+DEFAULT_CHUNK_SIZE = 32 * 1024
+DEFAULT_FLUSH_INTERVAL_S = 0.25
+DEFAULT_QUEUE_MAX = 500_000
+"""Records queued before dropping: about a minute of a saturated bus (8,000 frames/s)."""
+
+_KIND_CAN = 0
+_KIND_JSON = 1
+
+
+@dataclass
+class RecorderStats:
+    """Counters of one recorder; `dropped` should stay 0."""
+
+    enqueued: int = 0
+    written: int = 0
+    dropped: int = 0
+    flushes: int = 0
+    errors: int = 0
+    """Records that could not be serialised (bad value); counted and skipped."""
+    max_queue_depth: int = 0
+    after_close: int = 0
+    """Records offered after `close()` (not written; the run's log was already finished)."""
+
+
+def _json_default(value: Any) -> Any:
+    """JSON for dataclasses, tuples-in-dataclasses and bytes (hex); anything else is an error."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return asdict(value)
+    if isinstance(value, bytes | bytearray):
+        return value.hex()
+    if isinstance(value, set | frozenset):
+        return sorted(value)
+    raise TypeError(f"cannot record a {type(value).__name__} as JSON")
+
+
+class Recorder:
+    """An MCAP writer for one run with a bounded queue and a writer thread.
+
+    `path` is the .mcap file to create (its folder is created). Records are timestamped with
+    the wall clock (ns since the Unix epoch) unless the caller gives `log_time_ns`.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+        queue_max: int = DEFAULT_QUEUE_MAX,
+        compression: CompressionType = CompressionType.LZ4,
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        if chunk_size < 1024:
+            raise ValueError(f"chunk_size {chunk_size} B is too small; use at least 1024 B")
+        if flush_interval_s <= 0:
+            raise ValueError(f"flush_interval_s must be > 0 s, got {flush_interval_s}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.stats = RecorderStats()
+        self._flush_interval_s = flush_interval_s
+        self._queue_max = queue_max
+        self._queue: collections.deque[tuple] = collections.deque()
+        self._stop = threading.Event()
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+        self._writer.start(profile="", library="vstb-recorder")
+        self._channels: dict[str, int] = {}
+        for topic in schemas.TOPICS:
+            encoding = "jsonschema" if topic.schema is not None else schemas.CAN_SCHEMA_ENCODING
+            schema_id = self._writer.register_schema(topic.schema_name, encoding, schemas.schema_bytes(topic))
+            message_encoding = "json" if topic.schema is not None else schemas.CAN_MESSAGE_ENCODING
+            self._channels[topic.name] = self._writer.register_channel(
+                topic.name, message_encoding, schema_id)
+        if metadata:
+            self._writer.add_metadata("run", {str(k): str(v) for k, v in metadata.items()})
+        now = time.time_ns()
+        self._writer.add_message(self._channels["/tf"], now,
+                                 json.dumps(schemas.world_to_site(now)).encode(), now)
+        self._writer.flush()
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    # ---- producers (any thread; never block) ------------------------------------------------
+
+    def _put(self, item: tuple) -> bool:
+        if self._closed:
+            self.stats.after_close += 1
+            return False
+        depth = len(self._queue)
+        if depth >= self._queue_max:
+            self.stats.dropped += 1
+            return False
+        self._queue.append(item)
+        self.stats.enqueued += 1
+        if depth >= self.stats.max_queue_depth:
+            self.stats.max_queue_depth = depth + 1
+        return True
+
+    def record_can(self, direction: str, arbitration_id: int, data: bytes, *,
+                   log_time_ns: int | None = None, flags: int = 0) -> bool:
+        """Queue one raw frame for /can/rx (`direction='rx'`) or /can/tx ('tx'). False if dropped."""
+        topic = "/can/rx" if direction == "rx" else "/can/tx" if direction == "tx" else None
+        if topic is None:
+            raise ValueError(f"CAN direction must be 'rx' or 'tx', got {direction!r}")
+        return self._put((_KIND_CAN, self._channels[topic], log_time_ns or time.time_ns(),
+                          arbitration_id, bytes(data), flags))
+
+    def record(self, topic: str, message: dict, *, log_time_ns: int | None = None) -> bool:
+        """Queue one JSON message (a dict, dataclasses allowed inside) on a known topic."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            raise ValueError(f"unknown MCAP topic {topic!r}; known: {sorted(schemas.TOPIC_NAMES)}")
+        return self._put((_KIND_JSON, channel, log_time_ns or time.time_ns(), message))
+
+    def record_event(self, event: dict, *, log_time_ns: int | None = None) -> bool:
+        """Queue a model event as foxglove.Log on /events."""
+        t = log_time_ns or time.time_ns()
+        return self.record("/events", schemas.event_log(t, event), log_time_ns=t)
+
+    def record_pose(self, which: str, x_m: float, y_m: float, heading_rad: float, *,
+                    time_s: float | None = None, z_m: float = 0.0, roll_rad: float = 0.0,
+                    pitch_rad: float = 0.0, log_time_ns: int | None = None) -> bool:
+        """Queue a rover pose (`which` = 'estimate' or 'truth') on /pose/<which> and /tf."""
+        if which not in ("estimate", "truth"):
+            raise ValueError(f"pose must be 'estimate' or 'truth', got {which!r}")
+        t = log_time_ns or time.time_ns()
+        child = schemas.ESTIMATE_FRAME if which == "estimate" else schemas.TRUTH_FRAME
+        kw = {"z_m": z_m, "roll_rad": roll_rad, "pitch_rad": pitch_rad}
+        pose = schemas.pose_in_frame(t, x_m, y_m, heading_rad, time_s=time_s, **kw)
+        ok = self.record(f"/pose/{which}", pose, log_time_ns=t)
+        return self.record("/tf", schemas.frame_transform(t, child, x_m, y_m, heading_rad, **kw),
+                           log_time_ns=t) and ok
+
+    # ---- writer thread ------------------------------------------------------------------------
+
+    def _write_one(self, item: tuple) -> None:
+        if item[0] == _KIND_CAN:
+            _, channel, t, arbitration_id, data, flags = item
+            payload = schemas.pack_can(arbitration_id, data, flags)
+        else:
+            _, channel, t, message = item
+            payload = json.dumps(message, separators=(",", ":"), default=_json_default,
+                                 allow_nan=True).encode()
+        self._writer.add_message(channel, t, payload, t)
+
+    def _drain(self) -> int:
+        count = 0
+        queue = self._queue
+        while queue:
+            item = queue.popleft()
+            try:
+                self._write_one(item)
+            except (TypeError, ValueError, OverflowError):
+                self.stats.errors += 1
+                continue
+            count += 1
+        self.stats.written += count
+        return count
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while not self._stop.is_set():
+            wrote = self._drain()
+            now = time.monotonic()
+            if now - last_flush >= self._flush_interval_s:
+                self._writer.flush()
+                self.stats.flushes += 1
+                last_flush = now
+            if not wrote:
+                self._stop.wait(0.005)
+        self._drain()
+
+    # ---- shutdown ---------------------------------------------------------------------------
+
+    def close(self) -> RecorderStats:
+        """Drain the queue, write the summary and close the file. Safe to call twice."""
+        with self._close_lock:
+            if self._closed:
+                return self.stats
+            self._closed = True
+            self._stop.set()
+            self._thread.join()
+            self._drain()
+            self._writer.finish()
+            self._file.close()
+            return self.stats
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

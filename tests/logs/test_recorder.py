@@ -1,0 +1,104 @@
+"""The MCAP recorder: every record lands, schemas are registered, chunks stay small, drops are counted."""
+
+from __future__ import annotations
+
+import json
+
+from mcap.reader import make_reader
+
+from logs import schemas
+from logs.recorder import Recorder
+
+
+def test_every_record_lands_on_its_topic_with_its_schema(tmp_path):
+    path = tmp_path / "run.mcap"
+    with Recorder(path, chunk_size=4096) as rec:
+        for i in range(3000):
+            rec.record_can("rx", 0x100 + i % 6, bytes([i % 256] * 8))
+        for i in range(500):
+            rec.record_can("tx", 0x20 + i % 6, bytes(6))
+        rec.record("/telemetry", {"time_s": 1.0, "tick": 8, "pose": {"x": 1.0, "y": 2.0, "heading": 0.5}})
+        rec.record_event({"kind": "panic", "time_s": 2.0, "command_id": None, "command": None,
+                          "reason": "button", "detail": {}})
+        rec.record_pose("truth", 1.0, 2.0, 0.5, time_s=2.0)
+    assert rec.stats.dropped == 0 and rec.stats.errors == 0
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        by_topic = {ch.topic: summary.statistics.channel_message_counts.get(ch.id, 0)
+                    for ch in summary.channels.values()}
+        schema_names = {summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+        assert by_topic["/can/rx"] == 3000
+        assert by_topic["/can/tx"] == 500
+        assert by_topic["/events"] == 1
+        assert by_topic["/pose/truth"] == 1
+        assert by_topic["/tf"] == 2  # world->site at start, rover_truth in site
+        assert {"foxglove.Log", "foxglove.PoseInFrame", "foxglove.FrameTransform", "vstb.can"} <= schema_names
+        assert len(summary.chunk_indexes) > 5  # 4 KiB chunks: many small chunks, not one big one
+
+        frames = []
+        for _schema, channel, message in reader.iter_messages(topics=["/can/rx", "/events"]):
+            if channel.topic == "/can/rx":
+                frames.append(schemas.unpack_can(message.data))
+            else:
+                log = json.loads(message.data)
+                assert log["level"] == 4 and log["message"].startswith("panic")
+                assert log["event"]["reason"] == "button"
+    assert frames[7].arbitration_id == 0x101 and frames[7].data == bytes([7] * 8)
+
+
+def test_a_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
+    rec = Recorder(tmp_path / "small.mcap", queue_max=4)
+    offered = 20000
+    accepted = sum(rec.record_can("rx", 0x10, b"\x01\x02") for _ in range(offered))
+    stats = rec.close()
+    assert accepted == stats.enqueued
+    assert stats.enqueued + stats.dropped == offered
+    assert stats.written == stats.enqueued
+    with open(tmp_path / "small.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    # the world->site transform written at start is the one record not counted by the queue
+    assert summary.statistics.message_count == stats.written + 1
+
+
+def test_bad_topic_and_direction_are_named(tmp_path):
+    with Recorder(tmp_path / "x.mcap") as rec:
+        for call, expected in ((lambda: rec.record("/nope", {}), "unknown MCAP topic '/nope'"),
+                               (lambda: rec.record_can("up", 1, b""), "'rx' or 'tx'")):
+            try:
+                call()
+            except ValueError as exc:
+                assert expected in str(exc)
+            else:
+                raise AssertionError(f"expected ValueError containing {expected!r}")
+
+
+def test_unserialisable_record_is_counted_and_skipped(tmp_path):
+    path = tmp_path / "e.mcap"
+    with Recorder(path) as rec:
+        rec.record("/telemetry", {"bad": object()})
+        rec.record("/telemetry", {"time_s": 1.0})
+    assert rec.stats.errors == 1 and rec.stats.written == 1
+    with open(path, "rb") as f:
+        msgs = [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/telemetry"])]
+    assert msgs == [{"time_s": 1.0}]
+
+
+def test_can_record_round_trip_and_rejections():
+    blob = schemas.pack_can(0x7FF, b"\xaa\xbb\xcc", flags=schemas.CAN_FLAG_REMOTE)
+    assert len(blob) == 14
+    rec = schemas.unpack_can(blob)
+    assert (rec.arbitration_id, rec.dlc, rec.data, rec.flags) == (0x7FF, 3, b"\xaa\xbb\xcc", 2)
+    for bad, needle in ((b"\x00" * 13, "13 bytes"), (schemas.CAN_RECORD.pack(1, 0, 9, bytes(8)), "dlc 9")):
+        try:
+            schemas.unpack_can(bad)
+        except ValueError as exc:
+            assert needle in str(exc)
+        else:
+            raise AssertionError("expected ValueError")
+
+
+def test_quaternion_heading_round_trip():
+    for heading in (-3.0, -1.0, 0.0, 0.7, 3.1):
+        assert abs(schemas.yaw_of(schemas.quaternion(0.0, 0.0, heading)) - heading) < 1e-12
