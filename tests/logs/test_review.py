@@ -1,0 +1,164 @@
+"""`vstb review`: metrics computed from the encoder frames, commands with outcomes, truncation recovery."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from firmware_model.geometry import STEERED, WHEELS
+from logs.recorder import Recorder
+from logs.review import PoseSample, read_log, review, wheel_tracks
+from vstb.cli import main as vstb_main
+from wire.codec import DRIVE_ANGLE_SPAN_RAD, Codec, wrap_drive_angle
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _drive_status(codec: Codec, wheel: str, angle_rad: float):
+    return codec.encode(f"DRIVE_STATUS_{wheel}", {"ANGLE": wrap_drive_angle(angle_rad), "RATE": 0.1,
+                                                 "CURRENT": 1.0, "FAULT": 0})
+
+
+def _steer_status(codec: Codec, corner: str, angle_rad: float, fault: int = 0):
+    return codec.encode(f"STEER_STATUS_{corner}", {"ANGLE": angle_rad, "RATE": 0.0, "CURRENT": 0.5,
+                                                  "FAULT": fault})
+
+
+def _write_run(path: Path, start_angle_rad: float = 0.0) -> None:
+    """A scripted run: 1 turn of every wheel, steer 0 -> 0.5 -> 0 rad on every corner, one command."""
+    codec = Codec()
+    with Recorder(path) as rec:
+        t0 = 1_700_000_000_000_000_000
+        n = 40
+        for k in range(n + 1):
+            t = t0 + k * 125_000_000
+            sync = codec.encode("SYNC", {"TICK": k, "IMU_COUNT": k % 256, "SIM_TIME_MS": k * 125})
+            for wheel in WHEELS:
+                frame = _drive_status(codec, wheel, start_angle_rad + 2 * math.pi * k / n)
+                rec.record_can("rx", frame.arbitration_id, frame.data, log_time_ns=t)
+            steer = 0.5 * math.sin(math.pi * k / n)  # 0 -> 0.5 -> 0: 1.0 rad of travel
+            for corner in STEERED:
+                frame = _steer_status(codec, corner, steer, fault=0x01 if (k == 30 and corner == "LF") else 0)
+                rec.record_can("rx", frame.arbitration_id, frame.data, log_time_ns=t)
+            umb = codec.encode("UMBILICAL_STATUS", {"PAID_OUT": 3.0 + k * 0.05, "LENGTH": 30.0,
+                                                    "TENSION": 5.0, "TAUT": 0})
+            rec.record_can("rx", umb.arbitration_id, umb.data, log_time_ns=t)
+            rec.record_can("rx", sync.arbitration_id, sync.data, log_time_ns=t)
+            hb = codec.encode("GATEWAY_HEARTBEAT", {"TICK": k, "STATE": 1, "COUNTER": k % 256})
+            rec.record_can("tx", hb.arbitration_id, hb.data, log_time_ns=t)
+            rec.record_pose("truth", 0.05 * k, 0.0, 0.0, time_s=k * 0.125, log_time_ns=t)
+            rec.record_pose("estimate", 0.05 * k + 0.01, 0.0, 0.0, time_s=k * 0.125, log_time_ns=t)
+            rec.record("/telemetry", {"time_s": k * 0.125, "tick": k, "goal": [5.0, 0.0]}, log_time_ns=t)
+        rec.record("/commands", {"kind": "request", "client": "tc", "command": "ARC_TO",
+                                 "args": {"arc_length_m": 2.0},
+                                 "reply": {"status": "accepted", "command_id": 1}},
+                   log_time_ns=t0)
+        rec.record("/commands", {"kind": "request", "client": "other", "command": "ARC",
+                                 "args": {},
+                                 "reply": {"status": "rejected", "reason": "no command authority"}},
+                   log_time_ns=t0)
+        rec.record("/commands", {"kind": "completed", "command_id": 1, "command": "ARC_TO",
+                                 "reason": "arc length reached", "time_s": 5.0}, log_time_ns=t0 + 1)
+        rec.record_event({"kind": "panic", "time_s": 4.0, "command_id": None, "command": None,
+                          "reason": "test buddy", "detail": {}}, log_time_ns=t0 + 2)
+        rec.record("/verdicts", {"test": "T1", "passed": True, "reason": ""}, log_time_ns=t0 + 3)
+
+
+def test_review_computes_rotation_from_encoder_frames_and_lists_outcomes(tmp_path):
+    log = tmp_path / "run.mcap"
+    _write_run(log)
+    r = review(log)
+    assert r["truncated"] is False
+    assert r["wheel_deg"] == pytest.approx(6 * 360.0, abs=0.05)
+    assert r["steer_deg"] == pytest.approx(4 * math.degrees(1.0), abs=0.05)
+    assert r["duration_s"] == pytest.approx(5.0)
+    assert r["distance_m"] == pytest.approx(2.0, abs=1e-9) and r["distance_source"] == "truth"
+    assert r["umbilical_max_m"] == pytest.approx(5.0, abs=1e-3)
+    assert r["panic_stops"] == 1
+    assert r["frames_by_id"]["0x010"] == 41 and r["frame_names"]["0x010"] == "SYNC"
+    assert r["frames_by_id"]["0x100"] == 41 and r["frames_by_id"]["0x040"] == 41
+    statuses = [(c["command"], c["status"], c["reason"]) for c in r["commands"]]
+    assert statuses == [("ARC_TO", "completed", "arc length reached"),
+                        ("ARC", "rejected", "no command authority")]
+    assert any(f["source"] == "STEER_STATUS_LF" and f["reason"] == "stall" for f in r["faults"])
+    assert r["final"]["estimate_error_m"] == pytest.approx(0.01, abs=1e-6)
+    assert r["final"]["goal"] == [5.0, 0.0]
+    assert r["verdicts"] == [{"test": "T1", "passed": True, "reason": ""}]
+
+
+def test_wheel_rotation_survives_the_32_bit_encoder_wrap(tmp_path):
+    log = tmp_path / "wrap.mcap"
+    _write_run(log, start_angle_rad=DRIVE_ANGLE_SPAN_RAD / 2 - math.pi)  # crosses the wire wrap mid-run
+    assert review(log)["wheel_deg"] == pytest.approx(6 * 360.0, abs=0.05)
+
+
+def test_truncated_log_recovers_complete_chunks_and_says_what_was_lost(tmp_path):
+    log = tmp_path / "run.mcap"
+    _write_run(log)
+    whole = read_log(log)
+    cut = tmp_path / "cut.mcap"
+    data = log.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    r = review(cut)
+    assert r["truncated"] is True
+    assert 0 < r["recovered_messages"] < whole.messages
+    assert r["lost_bytes"] > 0 and r["lost_bytes"] == cut.stat().st_size - read_log(cut).read_bytes
+
+
+def test_a_killed_writer_leaves_a_readable_log(tmp_path):
+    log = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import os, signal, time
+        from logs.recorder import Recorder
+        rec = Recorder({str(log)!r}, flush_interval_s=0.05)
+        for i in range(5000):
+            rec.record_can("rx", 0x100 + i % 6, bytes(8))
+        while rec.stats.written < 5000 or rec.stats.flushes < 2:
+            time.sleep(0.01)
+        time.sleep(0.1)  # one more flush interval
+        rec.record_can("rx", 0x7FF, bytes(8))  # still in memory when the process dies
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == -signal.SIGKILL
+    r = review(log)
+    assert r["truncated"] is True
+    assert r["frames_rx"] == 5000  # every flushed frame recovered; the last one was never written
+
+
+def test_review_cli_json_and_plots(tmp_path, capsys):
+    log = tmp_path / "run.mcap"
+    _write_run(log)
+    assert vstb_main(["review", str(log), "--json", "--plot", str(tmp_path / "plots")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("wheel_deg", "steer_deg", "distance_m", "duration_s", "commands", "faults", "panic_stops",
+                "frames_by_id", "truncated", "recovered_messages"):
+        assert key in out
+    for name in ("tracks.png", "heading_steer.png"):
+        png = (tmp_path / "plots" / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_review_cli_names_a_missing_or_foreign_file(tmp_path, capsys):
+    assert vstb_main(["review", str(tmp_path / "none.mcap")]) == 2
+    assert "no such log file" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap at all" * 10)
+    assert vstb_main(["review", str(junk)]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_wheel_tracks_follow_the_rover_geometry():
+    tracks = wheel_tracks([PoseSample(0.0, 1.0, 2.0, math.pi / 2)])
+    # heading +90 deg (east): the left-front wheel (x 1.184, y -1.063) is at north +1.063, east +1.184
+    x, y = tracks["LF"][0]
+    assert x == pytest.approx(1.0 + 1.063) and y == pytest.approx(2.0 + 1.184)
