@@ -50,3 +50,34 @@ CONTROL_TICK_S = 0.125
 """One control tick of the mobility model and the emulator in lockstep (8 Hz, one IMU packet a tick)."""
 
 ROVER_MASS_KG = 900.0
+
+# --- Command argument limits (the flight software rejects anything outside these) ---
+
+MAX_ARC_LENGTH_M = 50.0
+"""Largest |arc length| (m) one ARC / ARC_UNTIL / ARC_TO / ARC_UNTIL_TO may command."""
+
+MAX_DELTA_HEADING_RAD = 4.0 * math.pi
+"""Largest |heading change| (rad) of one arc or relative turn: two revolutions."""
+
+MAX_DISC_M = 50.0
+"""Largest waydisc, standoff or GO_TO tolerance radius (m)."""
+
+MIN_GO_TO_TOLERANCE_M = 0.1
+"""Smallest GO_TO tolerance (m): GO_TO does no fine positioning."""
+
+MAX_SITE_COORD_M = 1000.0
+"""Largest |x| or |y| (m) of a goal in the site frame."""
+
+MAX_HEADING_RAD = 2.0 * math.pi
+"""Largest |absolute heading| (rad) TURN_TO accepts."""
+
+MAX_DEADBAND_RAD = math.pi
+"""Largest TURN_TO / ARC_UNTIL_TO deadband (rad)."""
+
+ROVER_FOOTPRINT_M: tuple[float, float, float, float] = (
+    -1.074 - WHEEL_RADIUS_M,
+    1.184 + WHEEL_RADIUS_M,
+    -1.194 - WHEEL_RADIUS_M,
+    1.194 + WHEEL_RADIUS_M,
+)
+"""Rover footprint in RNAV (x_min, x_max, y_min, y_max), m: the wheel centres grown by a wheel radius."""
