@@ -1,0 +1,140 @@
+"""`vstb gateway`: the gateway process (CAN + MAVLink <-> model <-> zenoh, recorded to MCAP).
+
+Prints one flushed line `vstb gateway ready can=... imu=... zenoh=... log=... clock=...` once the
+bus, the IMU socket and zenoh are up; SIGINT or SIGTERM stops it cleanly (stop setpoints on the
+bus, the MCAP closed with its summary) and exit status 0. A startup error prints
+`vstb gateway: error: ...` naming what was wrong and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
+from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
+from logs.recorder import Recorder
+
+READY_PREFIX = "vstb gateway ready"
+
+
+class GatewayArgError(ValueError):
+    """A command-line value that cannot be used; the message names the option."""
+
+
+def parse_imu_spec(spec: str) -> int:
+    """The UDP port of `udp:127.0.0.1:PORT` (the IMU link is loopback only)."""
+    scheme, _, rest = spec.partition(":")
+    host, _, port_text = rest.rpartition(":")
+    if scheme != "udp" or host != "127.0.0.1" or not port_text.isdigit():
+        raise GatewayArgError(f"--imu {spec!r}: expected udp:127.0.0.1:PORT (the IMU link is loopback only)")
+    port = int(port_text)
+    if not 1 <= port <= 65535:
+        raise GatewayArgError(f"--imu {spec!r}: port {port} is not in 1..65535")
+    return port
+
+
+def log_file_for(log: str) -> Path:
+    """The MCAP path for `--log`: a .mcap path is used as is, anything else is a folder for a new file."""
+    path = Path(log)
+    if path.suffix == ".mcap":
+        return path
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return path / f"gateway-{stamp}-{os.getpid()}.mcap"
+
+
+def make_model() -> Any:
+    """The mobility model with its default configuration."""
+    from firmware_model.model import MobilityModel, ModelConfig
+
+    return MobilityModel(ModelConfig())
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "gateway",
+        help="run the gateway: CAN and MAVLink to the testbed, zenoh to the ground, MCAP log",
+        description="Run the gateway process (see docs/gateway.md).",
+    )
+    parser.add_argument("--can", default="auto", metavar="SPEC",
+                        help="bus spec: socketcan:vcan0, udp_multicast:GROUP@NETNS, virtual:NAME or auto")
+    parser.add_argument("--netns", default=None, help="namespace for --can auto (else $VSTB_NETNS)")
+    parser.add_argument("--imu", required=True, metavar="udp:127.0.0.1:PORT", help="IMU link to listen on")
+    parser.add_argument("--zenoh", required=True, type=int, metavar="PORT",
+                        help="zenoh port to listen on (tcp/127.0.0.1:PORT)")
+    parser.add_argument("--log", required=True, metavar="DIR",
+                        help="folder for this run's MCAP (or a path ending in .mcap)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                        help="lockstep: tick on SYNC; realtime: tick on the gateway's own timer (hardware)")
+    parser.add_argument("--authority-timeout", type=float, default=DEFAULT_AUTHORITY_TIMEOUT_S, metavar="S",
+                        help="wall seconds of holder silence before command authority expires")
+    parser.add_argument("--silence", type=float, default=DEFAULT_SILENCE_S, metavar="S",
+                        help="wall seconds without SYNC/status before all motion is stopped")
+    parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
+                        help="wall seconds to wait for the IMU packet a SYNC announces")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    with contextlib.ExitStack() as cleanup:
+        try:
+            gateway, ready = _start(args, cleanup)
+        except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
+            print(f"vstb gateway: error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        print(ready, flush=True)
+        while not stop.wait(0.2):
+            if not gateway.running:
+                print("vstb gateway: error: the tick loop ended unexpectedly", file=sys.stderr, flush=True)
+                break
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+    return 0
+
+
+def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
+    from wire.imu_link import ImuReceiver
+    from wire.transport import open_bus, resolve_spec
+    from wire.zenoh_config import open_session
+
+    if args.authority_timeout <= 0:
+        raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
+    imu_port = parse_imu_spec(args.imu)
+    config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait)
+    can_spec = resolve_spec(args.can, netns=args.netns)
+    log_path = log_file_for(args.log)
+
+    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
+                                            "clock": args.clock, "pid": str(os.getpid())})
+    cleanup.callback(_close_recorder, recorder)
+    bus = open_bus(can_spec)
+    cleanup.callback(bus.shutdown)
+    imu = ImuReceiver(imu_port)
+    cleanup.callback(imu.close)
+    session = open_session(listen_port=args.zenoh)
+    cleanup.callback(session.close)
+    model = make_model()
+    gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
+    ground = GroundServer(session, gateway, Authority(args.authority_timeout))
+    cleanup.callback(ground.close)
+    gateway.publisher = ground
+    gateway.start()
+    cleanup.callback(gateway.stop)
+    ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
+             f"log={log_path} clock={args.clock} pid={os.getpid()}")
+    return gateway, ready
+
+
+def _close_recorder(recorder: Recorder) -> None:
+    stats = recorder.close()
+    print(f"vstb gateway: log {recorder.path} closed: {stats.written} records written, "
+          f"{stats.dropped} dropped", file=sys.stderr, flush=True)

@@ -1,0 +1,260 @@
+"""The gateway's zenoh interface (DESIGN.md "zenoh (ground side)") and command authority.
+
+Queryables answer at once: validation is pure and never waits for a tick. Handlers run on
+zenoh's threads; everything they touch in the gateway is behind the gateway's model lock.
+Every reply is a JSON object; a malformed request gets `{"status": "rejected", "reason"}` naming
+what was wrong and is counted in `GroundStats.bad_requests`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+KEY_CMD = "vstb/cmd"
+KEY_AUTHORITY = "vstb/authority"
+KEY_PANIC = "vstb/panic"
+KEY_RESET = "vstb/reset"
+KEY_STATUS = "vstb/status"
+KEY_EVENTS = "vstb/events"
+KEY_TELEMETRY = "vstb/telemetry"
+KEY_VERDICT = "vstb/verdict"
+KEY_TRUTH = "vstb/sim/truth"
+
+NO_AUTHORITY = "no command authority"
+DEFAULT_AUTHORITY_TIMEOUT_S = 5.0
+"""Wall-clock silence after which the holder loses authority (clients keep alive every ~0.5 s)."""
+
+
+class AuthorityError(ValueError):
+    """A bad authority request (unknown action, missing client)."""
+
+
+class Authority:
+    """Command authority: one holder at a time, expiring after `timeout_s` of holder silence (wall).
+
+    Any request from the holder (take, keepalive, a command, a reset) counts as a sign of life.
+    Thread-safe; `clock` is injectable so tests step time instead of sleeping.
+    """
+
+    def __init__(self, timeout_s: float = DEFAULT_AUTHORITY_TIMEOUT_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if timeout_s <= 0:
+            raise ValueError(f"authority timeout must be > 0 s, got {timeout_s}")
+        self.timeout_s = timeout_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._holder: str | None = None
+        self._last_seen = 0.0
+        self.expired_holders: list[str] = []
+        """Holders that lost authority by silence, oldest first (for the log and tests)."""
+
+    def _expire(self) -> None:
+        if self._holder is not None and self._clock() - self._last_seen > self.timeout_s:
+            self.expired_holders.append(self._holder)
+            self._holder = None
+
+    @property
+    def holder(self) -> str | None:
+        """The current holder, after expiry is applied."""
+        with self._lock:
+            self._expire()
+            return self._holder
+
+    def request(self, client: str, action: str) -> dict[str, Any]:
+        """Handle take / release / keepalive; returns the reply object of DESIGN.md's table."""
+        if not client:
+            raise AuthorityError("missing 'client': every authority request names its client id")
+        with self._lock:
+            self._expire()
+            holder = self._holder
+            if action == "take":
+                if holder is None or holder == client:
+                    self._holder, self._last_seen = client, self._clock()
+                    return {"status": "granted", "holder": client, "reason": ""}
+                return {"status": "refused", "holder": holder, "reason": f"authority is held by {holder}"}
+            if action == "release":
+                if holder == client:
+                    self._holder = None
+                    return {"status": "released", "holder": None, "reason": ""}
+                why = "nobody holds authority" if holder is None else f"authority is held by {holder}"
+                return {"status": "refused", "holder": holder, "reason": why}
+            if action == "keepalive":
+                if holder == client:
+                    self._last_seen = self._clock()
+                    return {"status": "ok", "holder": client, "reason": ""}
+                why = ("authority expired or was never taken" if holder is None
+                       else f"authority is held by {holder}")
+                return {"status": "refused", "holder": holder, "reason": why}
+        raise AuthorityError(f"unknown authority action {action!r}; use take, release or keepalive")
+
+    def check(self, client: str | None) -> str | None:
+        """None if `client` holds authority (and refresh it), else the rejection reason."""
+        with self._lock:
+            self._expire()
+            if client and client == self._holder:
+                self._last_seen = self._clock()
+                return None
+            return NO_AUTHORITY
+
+
+class GatewayCore(Protocol):
+    """What the ground interface needs from the gateway (gateway.tick.Gateway implements it)."""
+
+    def submit(self, client: str, command: Any, args: Any) -> dict[str, Any]: ...
+    def panic(self, client: str, source: str) -> dict[str, Any]: ...
+    def reset(self, client: str) -> dict[str, Any]: ...
+    def status(self) -> dict[str, Any]: ...
+    def record_command_request(self, client: str | None, command: Any, args: Any,
+                               reply: dict[str, Any]) -> None: ...
+    def record_external(self, topic: str, obj: dict[str, Any]) -> None: ...
+
+
+@dataclass
+class GroundStats:
+    """Counters of the zenoh interface."""
+
+    queries: int = 0
+    bad_requests: int = 0
+    published: int = 0
+    publish_errors: int = 0
+    bad_samples: int = 0
+    """vstb/verdict or vstb/sim/truth samples that were not JSON objects: dropped."""
+
+
+def _parse(payload: Any) -> dict[str, Any]:
+    """The JSON object of a query/sample payload; ValueError naming what is wrong."""
+    if payload is None:
+        return {}
+    text = payload.to_string() if hasattr(payload, "to_string") else bytes(payload).decode()
+    if not text.strip():
+        return {}
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"payload is not JSON ({exc.msg} at char {exc.pos}): {text[:80]!r}") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"payload must be a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+class GroundServer:
+    """Declares the gateway's queryables, publishers and log-only subscribers on one session."""
+
+    def __init__(self, session: Any, gateway: GatewayCore, authority: Authority) -> None:
+        self.session = session
+        self.gateway = gateway
+        self.authority = authority
+        self.stats = GroundStats()
+        self._events_pub = session.declare_publisher(KEY_EVENTS)
+        self._telemetry_pub = session.declare_publisher(KEY_TELEMETRY)
+        handlers: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
+            KEY_CMD: self._on_cmd,
+            KEY_AUTHORITY: self._on_authority,
+            KEY_PANIC: self._on_panic,
+            KEY_RESET: self._on_reset,
+            KEY_STATUS: self._on_status,
+        }
+        self._entities: list[Any] = []
+        for key, handler in handlers.items():
+            self._entities.append(session.declare_queryable(key, self._query_handler(key, handler)))
+        self._entities.append(session.declare_subscriber(KEY_VERDICT, self._sample_handler("/verdicts")))
+        self._entities.append(session.declare_subscriber(KEY_TRUTH, self._sample_handler("truth")))
+
+    # ---- publishing (called by the gateway's tick) ----------------------------------------------
+
+    def publish_event(self, event: dict[str, Any]) -> None:
+        self._publish(self._events_pub, event)
+
+    def publish_telemetry(self, telemetry: dict[str, Any]) -> None:
+        self._publish(self._telemetry_pub, telemetry)
+
+    def _publish(self, publisher: Any, obj: dict[str, Any]) -> None:
+        try:
+            publisher.put(json.dumps(obj, default=str))
+            self.stats.published += 1
+        except Exception:  # zenoh.ZError when the session is closing: count, never raise into the tick
+            self.stats.publish_errors += 1
+
+    # ---- queries --------------------------------------------------------------------------------
+
+    def _query_handler(self, key: str, handler: Callable[[dict[str, Any]], dict[str, Any]]
+                       ) -> Callable[[Any], None]:
+        def on_query(query: Any) -> None:
+            self.stats.queries += 1
+            try:
+                request = _parse(query.payload)
+                reply = handler(request)
+            except (ValueError, AuthorityError) as exc:
+                self.stats.bad_requests += 1
+                reply = {"status": "rejected", "reason": f"{key}: {exc}"}
+            try:
+                query.reply(key, json.dumps(reply, default=str))
+            except Exception:  # the querier went away: nothing to answer
+                self.stats.publish_errors += 1
+        return on_query
+
+    @staticmethod
+    def _client(request: dict[str, Any]) -> str:
+        client = request.get("client")
+        if not isinstance(client, str) or not client:
+            raise ValueError("missing 'client' (a non-empty string naming the requester)")
+        return client
+
+    def _on_cmd(self, request: dict[str, Any]) -> dict[str, Any]:
+        client = request.get("client") if isinstance(request.get("client"), str) else None
+        command, args = request.get("command"), request.get("args", {})
+        reason = self.authority.check(client)
+        if reason is not None:
+            reply = {"status": "rejected", "reason": reason}
+            self.gateway.record_command_request(client, command, args, reply)
+            return reply
+        return self.gateway.submit(client or "", command, args)
+
+    def _on_authority(self, request: dict[str, Any]) -> dict[str, Any]:
+        client = self._client(request)
+        action = request.get("action")
+        if not isinstance(action, str):
+            raise ValueError("missing 'action' (take, release or keepalive)")
+        return self.authority.request(client, action)
+
+    def _on_panic(self, request: dict[str, Any]) -> dict[str, Any]:
+        client = request.get("client") if isinstance(request.get("client"), str) else "anonymous"
+        source = request.get("source") if isinstance(request.get("source"), str) else client
+        return self.gateway.panic(client, source)
+
+    def _on_reset(self, request: dict[str, Any]) -> dict[str, Any]:
+        client = self._client(request)
+        reason = self.authority.check(client)
+        if reason is not None:
+            return {"status": "rejected", "reason": reason}
+        return self.gateway.reset(client)
+
+    def _on_status(self, _request: dict[str, Any]) -> dict[str, Any]:
+        status = dict(self.gateway.status())
+        status["authority"] = self.authority.holder
+        return status
+
+    # ---- log-only subscriptions -----------------------------------------------------------------
+
+    def _sample_handler(self, topic: str) -> Callable[[Any], None]:
+        def on_sample(sample: Any) -> None:
+            try:
+                obj = _parse(sample.payload)
+            except ValueError:
+                self.stats.bad_samples += 1
+                return
+            self.gateway.record_external(topic, obj)
+        return on_sample
+
+    def close(self) -> None:
+        """Undeclare everything (the session itself belongs to the caller)."""
+        for entity in (*self._entities, self._events_pub, self._telemetry_pub):
+            with contextlib.suppress(Exception):  # already closed with the session
+                entity.undeclare()
+        self._entities.clear()

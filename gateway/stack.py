@@ -1,0 +1,304 @@
+"""`Stack`: the emulator and the gateway as two processes over the transport, cleaned up always.
+
+    with Stack(plant="kinematic", seed=1) as stack:
+        client = GroundClient(stack.zenoh_port, "tc")
+        ...
+    # both processes stopped by PID, the namespace deleted, stack.log_path closed with its summary
+
+The transport is chosen like `--can auto`: socketcan:vcan0 where it exists, else udp_multicast in
+a private namespace (the given `netns`, or one the Stack creates and deletes), else it refuses
+(virtual buses do not cross processes). Ports are free ones on 127.0.0.1. The gateway starts first
+(it is the zenoh router and binds the IMU port), then the emulator; each must print its ready line
+(`vstb gateway ready ...`, `vstb sim ready ...`) within `start_timeout_s`, otherwise StackError names
+the process and shows the tail of its stderr. Output goes to files in `run_dir`.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO
+
+GATEWAY_READY = "vstb gateway ready"
+SIM_READY = "vstb sim ready"
+DEFAULT_START_TIMEOUT_S = 60.0
+DEFAULT_STOP_TIMEOUT_S = 15.0
+
+
+class StackError(RuntimeError):
+    """The stack could not start (or a process died); the message names the process and why."""
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port on 127.0.0.1 that is free now (TCP by default, SOCK_DGRAM for UDP)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _Process:
+    """One child process: stdout read line by line into a file (and watched for the ready line)."""
+
+    def __init__(self, name: str, argv: list[str], run_dir: Path, env: dict[str, str]) -> None:
+        self.name = name
+        self.argv = argv
+        self.stdout_path = run_dir / f"{name}.stdout.log"
+        self.stderr_path = run_dir / f"{name}.stderr.log"
+        self._stderr: IO[bytes] = open(self.stderr_path, "wb")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._stderr,
+                                     stdin=subprocess.DEVNULL, env=env, cwd=str(run_dir))
+        self.ready_line: str | None = None
+        self._ready = threading.Event()
+        self._lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, name=f"stack-{name}-stdout", daemon=True)
+        self._reader.start()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        with open(self.stdout_path, "w") as out:
+            for raw in self.proc.stdout:
+                line = raw.decode(errors="replace").rstrip("\n")
+                out.write(line + "\n")
+                out.flush()
+                self._lines.append(line)
+                if self.ready_line is None and line.startswith(f"vstb {self.name} ready"):
+                    self.ready_line = line
+                    self._ready.set()
+        self._ready.set()  # EOF: the process ended (ready_line stays None if it never got there)
+
+    def stderr_tail(self, lines: int = 15) -> str:
+        try:
+            text = self.stderr_path.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+    def wait_ready(self, timeout_s: float) -> str:
+        if not self._ready.wait(timeout_s) or self.ready_line is None:
+            code = self.proc.poll()
+            state = (f"exited with status {code}" if code is not None
+                     else f"still running after {timeout_s:.0f} s")
+            tail = self.stderr_tail()
+            raise StackError(
+                f"vstb {self.name} (pid {self.pid}) did not print '{f'vstb {self.name} ready'}': {state}; "
+                f"command: {' '.join(self.argv)}\n--- stderr tail ({self.stderr_path}) ---\n{tail}"
+            )
+        return self.ready_line
+
+    def stop(self, sig: int, timeout_s: float) -> int | None:
+        """Send `sig` to this PID, wait, then SIGKILL if it is still alive; the exit status."""
+        if self.proc.poll() is None:
+            try:
+                self.proc.send_signal(sig)
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=timeout_s)
+            except ProcessLookupError:
+                pass
+        self._reader.join(timeout=5.0)
+        return self.proc.returncode
+
+    def close(self) -> None:
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        self._stderr.close()
+
+
+class Stack:
+    """Start `vstb gateway` and `vstb sim` as subprocesses; always stop both and delete the namespace.
+
+    Options: `plant` (kinematic|physics), `terrain`, `seed`, `clock` (lockstep|realtime),
+    `sim_args` (extra emulator arguments: obstacles, faults, start pose, cable length, anchor),
+    `gateway_args` (extra gateway arguments, e.g. ["--silence", "2"]), `authority_timeout_s`,
+    `log_dir` (where the MCAP goes; default run_dir), `run_dir` (default a new temp folder),
+    `can` (a concrete bus spec to use instead of choosing), `netns` (an existing namespace to use:
+    the caller owns it), `start_sim` (False starts the gateway only; call `start_sim()` later).
+    """
+
+    def __init__(
+        self,
+        *,
+        plant: str = "kinematic",
+        terrain: str | None = None,
+        seed: int = 0,
+        clock: str = "lockstep",
+        sim_args: Sequence[str] = (),
+        gateway_args: Sequence[str] = (),
+        authority_timeout_s: float | None = None,
+        log_dir: str | os.PathLike[str] | None = None,
+        run_dir: str | os.PathLike[str] | None = None,
+        can: str | None = None,
+        netns: str | None = None,
+        start_sim: bool = True,
+        start_timeout_s: float = DEFAULT_START_TIMEOUT_S,
+        stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S,
+    ) -> None:
+        if plant not in ("kinematic", "physics"):
+            raise StackError(f"plant must be 'kinematic' or 'physics', got {plant!r}")
+        if clock not in ("lockstep", "realtime"):
+            raise StackError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
+        self.plant, self.terrain, self.seed, self.clock = plant, terrain, seed, clock
+        self.sim_args = [str(a) for a in sim_args]
+        self.gateway_args = [str(a) for a in gateway_args]
+        self.authority_timeout_s = authority_timeout_s
+        self.run_dir = Path(run_dir) if run_dir is not None else Path(tempfile.mkdtemp(prefix="vstb-run-"))
+        self.log_dir = Path(log_dir) if log_dir is not None else self.run_dir
+        self._can_request = can
+        self._netns_request = netns
+        self._start_sim_now = start_sim
+        self.start_timeout_s = start_timeout_s
+        self.stop_timeout_s = stop_timeout_s
+        self.can_spec = ""
+        self.netns: str | None = None
+        self.zenoh_port = 0
+        self.imu_port = 0
+        self.log_path: Path | None = None
+        self.gateway: _Process | None = None
+        self.sim: _Process | None = None
+        self._namespace = None  # wire.netns.PrivateNamespace when this Stack created it
+
+    # ---- start ----------------------------------------------------------------------------------
+
+    def _choose_transport(self) -> None:
+        from wire.netns import PrivateNamespace, namespaces_supported
+        from wire.transport import DEFAULT_GROUP, vcan0_present
+
+        if self._can_request:
+            self.can_spec = self._can_request
+            if self.can_spec.startswith("virtual"):
+                raise StackError(f"--can {self.can_spec}: a virtual bus does not cross processes; "
+                                 "use socketcan:vcan0 or udp_multicast in a namespace")
+            return
+        if vcan0_present():
+            self.can_spec = "socketcan:vcan0"
+            return
+        if self._netns_request:
+            self.netns = self._netns_request
+        else:
+            ok, reason = namespaces_supported()
+            if not ok:
+                raise StackError(f"no CAN transport between processes here: no vcan0, and {reason}")
+            self._namespace = PrivateNamespace().create()
+            self.netns = self._namespace.name
+        self.can_spec = f"udp_multicast:{DEFAULT_GROUP}@{self.netns}"
+
+    def _env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env["PYTHONUNBUFFERED"] = "1"
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        return env
+
+    def start(self) -> Stack:
+        """Choose the transport, start the gateway, then the emulator; StackError on any failure."""
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self._choose_transport()
+            self.zenoh_port = free_port()
+            self.imu_port = free_port(socket.SOCK_DGRAM)
+            argv = [sys.executable, "-m", "vstb.cli", "gateway", "--can", self.can_spec,
+                    "--imu", f"udp:127.0.0.1:{self.imu_port}", "--zenoh", str(self.zenoh_port),
+                    "--log", str(self.log_dir), "--clock", self.clock]
+            if self.authority_timeout_s is not None:
+                argv += ["--authority-timeout", str(self.authority_timeout_s)]
+            self.gateway = _Process("gateway", argv + self.gateway_args, self.run_dir, self._env())
+            ready = self.gateway.wait_ready(self.start_timeout_s)
+            fields = dict(part.split("=", 1) for part in ready.split() if "=" in part)
+            if "log" not in fields:
+                raise StackError(f"vstb gateway ready line has no log=PATH: {ready!r}")
+            self.log_path = Path(fields["log"])
+            if self._start_sim_now:
+                self.start_sim()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def start_sim(self) -> None:
+        """Start the emulator (when the Stack was made with start_sim=False)."""
+        if self.sim is not None:
+            raise StackError("the emulator is already started")
+        argv = [sys.executable, "-m", "vstb.cli", "sim", "--can", self.can_spec,
+                "--imu", f"udp:127.0.0.1:{self.imu_port}", "--zenoh", str(self.zenoh_port),
+                "--clock", self.clock, "--plant", self.plant, "--seed", str(self.seed)]
+        if self.terrain is not None:
+            argv += ["--terrain", self.terrain]
+        self.sim = _Process("sim", argv + self.sim_args, self.run_dir, self._env())
+        self.sim.wait_ready(self.start_timeout_s)
+
+    # ---- control --------------------------------------------------------------------------------
+
+    @property
+    def pids(self) -> dict[str, int]:
+        """PIDs of the processes this Stack started."""
+        out = {}
+        if self.gateway is not None:
+            out["gateway"] = self.gateway.pid
+        if self.sim is not None:
+            out["sim"] = self.sim.pid
+        return out
+
+    def kill_gateway(self, sig: int = signal.SIGKILL) -> int | None:
+        """Signal the gateway by PID and wait for it; its exit status (negative: the signal)."""
+        if self.gateway is None:
+            raise StackError("no gateway was started")
+        return self.gateway.stop(sig, self.stop_timeout_s)
+
+    def kill_sim(self, sig: int = signal.SIGKILL) -> int | None:
+        """Signal the emulator by PID and wait for it; its exit status."""
+        if self.sim is None:
+            raise StackError("no emulator was started")
+        return self.sim.stop(sig, self.stop_timeout_s)
+
+    def alive(self) -> dict[str, bool]:
+        """Which of the processes are still running."""
+        return {name: p.proc.poll() is None for name, p in (("gateway", self.gateway), ("sim", self.sim))
+                if p is not None}
+
+    # ---- stop -----------------------------------------------------------------------------------
+
+    def stop(self) -> dict[str, int | None]:
+        """Stop the emulator (SIGTERM), then the gateway (SIGINT: the MCAP closes with its summary),
+        each by PID with a SIGKILL fallback; delete the namespace if this Stack made it."""
+        codes: dict[str, int | None] = {}
+        for name, proc, sig in (("sim", self.sim, signal.SIGTERM), ("gateway", self.gateway, signal.SIGINT)):
+            if proc is None:
+                continue
+            try:
+                codes[name] = proc.stop(sig, self.stop_timeout_s)
+            finally:
+                proc.close()
+        if self._namespace is not None:
+            self._namespace.delete()
+            self._namespace = None
+        return codes
+
+    def __enter__(self) -> Stack:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+
+def wait_for(predicate, timeout_s: float, interval_s: float = 0.02) -> bool:
+    """Poll `predicate()` until it is true or `timeout_s` of wall time passed; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return bool(predicate())
+        time.sleep(interval_s)

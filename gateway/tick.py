@@ -1,0 +1,556 @@
+"""The gateway's control tick (DESIGN.md "The control tick") and its thread-safe model access.
+
+One loop thread owns the CAN receive side: it records every frame, decodes it, folds status
+frames into the current tick's snapshot and, on SYNC(k) (lockstep) or on its own timer
+(`clock="realtime"`, for hardware with no SYNC), runs the tick: wait (bounded) for the IMU
+packets SYNC announces, build `Sensors`, call `model.tick`, send ESTOP first if latched, then
+DRIVE_CMD x6, STEER_CMD x4 with TICK=k, then GATEWAY_HEARTBEAT(TICK=k). Doing the tick on the
+receive thread keeps the order CAN gives us (everything before SYNC belongs to tick k) with no
+hand-off between threads.
+
+zenoh handlers call `submit`, `panic`, `reset`, `status` from their own threads; one lock
+guards the model. `panic` puts ESTOP on the bus from the handler itself, before latching the
+model, so the stop does not wait for the next tick.
+
+If no SYNC (lockstep) or no status frame (realtime) arrives for `silence_s` of wall time, the
+gateway stops all motion (drives disabled at rate 0, steers held disabled) and faults the
+active command with "testbed silent".
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+
+from firmware_model.commands import CommandRejected, parse_command
+from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
+from firmware_model.interface import (
+    DriveStatus,
+    Event,
+    ImuSample,
+    Obstacle,
+    Sensors,
+    Setpoints,
+    SteerStatus,
+    UmbilicalStatus,
+    VoFix,
+)
+from logs.recorder import Recorder
+from wire.codec import DRIVE_CMD, STEER_CMD, AngleUnwrapper, Codec, Decoded, EncodeError
+
+TESTBED_SILENT = "testbed silent"
+DEFAULT_SILENCE_S = 1.0
+"""Wall-clock bound on testbed silence before the gateway stops all motion."""
+DEFAULT_IMU_WAIT_S = 0.05
+"""Wall-clock bound on waiting for the IMU packet(s) a SYNC announces."""
+
+ESTOP_SOURCE_PANIC = 1
+"""ESTOP.SOURCE when a panic request put it on the bus from the zenoh handler."""
+ESTOP_SOURCE_LATCHED = 2
+"""ESTOP.SOURCE when the tick repeats it while the model's latch is set."""
+ESTOP_SOURCE_SHUTDOWN = 3
+
+HEARTBEAT_IDLE, HEARTBEAT_DRIVING, HEARTBEAT_FAULTED, HEARTBEAT_ESTOP = 0, 1, 2, 3
+TICK_MODULO = 1 << 24
+"""SYNC.TICK and the *_CMD.TICK signals carry the low 24 bits of the tick number."""
+
+_DRIVE_STATUS_NAMES = {f"DRIVE_STATUS_{w}": i for i, w in enumerate(WHEELS)}
+_STEER_STATUS_NAMES = {f"STEER_STATUS_{c}": i for i, c in enumerate(STEERED)}
+_DRIVE_RATE_LIMIT = 3.2767
+"""DRIVE_CMD.RATE_CMD wire range (rad/s): values beyond are clamped and counted."""
+_STEER_ANGLE_LIMIT = 1.5708
+
+
+class Model(Protocol):
+    """The part of firmware_model.MobilityModel the gateway uses (DESIGN.md "The model")."""
+
+    def submit(self, command: Any) -> Any: ...
+    def tick(self, sensors: Sensors) -> tuple[Setpoints, list[Event]]: ...
+    def panic(self, source: str) -> list[Event]: ...
+    def reset(self) -> list[Event]: ...
+    def telemetry(self) -> dict: ...
+
+
+class Publisher(Protocol):
+    """Where events and telemetry go (gateway.ground.GroundServer on zenoh)."""
+
+    def publish_event(self, event: dict[str, Any]) -> None: ...
+    def publish_telemetry(self, telemetry: dict[str, Any]) -> None: ...
+
+
+@dataclass
+class GatewayConfig:
+    """Tick behaviour; every time here is wall-clock seconds except `tick_s` (testbed s)."""
+
+    clock: str = "lockstep"
+    """'lockstep': tick on SYNC; 'realtime': tick every tick_s of wall time (hardware, no SYNC)."""
+    tick_s: float = CONTROL_TICK_S
+    silence_s: float = DEFAULT_SILENCE_S
+    imu_wait_s: float = DEFAULT_IMU_WAIT_S
+    record_decoded: bool = True
+    """Also write /can/decoded (JSON per frame); raw /can/rx and /can/tx are always written."""
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be 'lockstep' or 'realtime', got {self.clock!r}")
+        for name in ("tick_s", "silence_s", "imu_wait_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 s, got {getattr(self, name)}")
+
+
+@dataclass
+class GatewayStats:
+    """Counters of the tick loop (exposed in vstb/status under "gateway")."""
+
+    frames_rx: int = 0
+    frames_tx: int = 0
+    ticks: int = 0
+    syncs: int = 0
+    imu_samples: int = 0
+    vo_fixes: int = 0
+    imu_late: int = 0
+    """Ticks whose announced IMU packet(s) did not arrive within imu_wait_s."""
+    silences: int = 0
+    estops_sent: int = 0
+    send_errors: int = 0
+    clamped: int = 0
+    """Setpoints outside the DBC range, clamped (a model bug if ever non-zero)."""
+    tick_errors: int = 0
+    tick_latency_s: collections.deque = field(default_factory=lambda: collections.deque(maxlen=4096))
+    """Wall time from SYNC receipt to GATEWAY_HEARTBEAT sent, the last 4096 ticks (s)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.__dict__.items() if k != "tick_latency_s"}
+        lat = sorted(self.tick_latency_s)
+        if lat:
+            out["tick_latency_p50_ms"] = round(lat[len(lat) // 2] * 1e3, 3)
+            out["tick_latency_p99_ms"] = round(lat[min(len(lat) - 1, int(len(lat) * 0.99))] * 1e3, 3)
+        return out
+
+
+def _event_dict(event: Event) -> dict[str, Any]:
+    return {"kind": event.kind, "time_s": event.time_s, "command_id": event.command_id,
+            "command": event.command, "reason": event.reason, "detail": dict(event.detail)}
+
+
+class _TickInputs:
+    """What arrived since the previous tick: the latest status per node, hazards, umbilical."""
+
+    def __init__(self) -> None:
+        self.drive: list[DriveStatus | None] = [None] * len(WHEELS)
+        self.steer: list[SteerStatus | None] = [None] * len(STEERED)
+        self.umbilical: UmbilicalStatus | None = None
+        self.hazards: list[Obstacle] = []
+        self.status_frames = 0
+
+
+class Gateway:
+    """The control tick between a CAN bus, an IMU receiver, the mobility model and the ground.
+
+    `start()` runs the loop thread; `stop()` ends it, sends stop setpoints and returns.
+    The recorder and publisher are optional so the tick can run bare in a benchmark.
+    """
+
+    def __init__(self, bus: can.BusABC, imu: Any, model: Model, *, recorder: Recorder | None = None,
+                 publisher: Publisher | None = None, config: GatewayConfig | None = None,
+                 codec: Codec | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        self.bus = bus
+        self.imu = imu
+        self.model = model
+        self.recorder = recorder
+        self.publisher = publisher
+        self.config = config or GatewayConfig()
+        self.codec = codec or Codec()
+        self.stats = GatewayStats()
+        self._clock = clock
+        self._model_lock = threading.RLock()
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._unwrap = AngleUnwrapper()
+        self._inputs = _TickInputs()
+        self._imu_pending: list[ImuSample] = []
+        self._vo_pending: list[VoFix] = []
+        self._imu_shortfall = 0
+        self._tick = -1
+        self._tick_high = 0
+        self._time_s = 0.0
+        self._estop_counter = 0
+        self._heartbeat_counter = 0
+        self._last_sync_wall: float | None = None
+        self._last_status_wall: float | None = None
+        self._silent = False
+        self._last_telemetry: dict[str, Any] = {}
+        self._start_wall = clock()
+        self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
+
+    # ---- lifecycle ------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the loop thread (idempotent)."""
+        if self._thread is None:
+            self._start_wall = self._clock()
+            self._thread = threading.Thread(target=self._run, name="gateway-tick", daemon=True)
+            self._thread.start()
+
+    def stop(self, send_stop: bool = True) -> None:
+        """End the loop; with `send_stop`, command every drive to 0 and disabled on the way out."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if send_stop:
+            self._send_setpoints(Setpoints(), self._tick)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # ---- ground-side entry points (zenoh threads) ----------------------------------------------------
+
+    def submit(self, client: str, command: Any, args: Any) -> dict[str, Any]:
+        """Validate and hand a command to the model; the reply is immediate (never waits for a tick)."""
+        if args is None:
+            args = {}
+        try:
+            parsed = parse_command(command, args)
+        except CommandRejected as exc:
+            reply = {"status": "rejected", "reason": exc.reason}
+        else:
+            with self._model_lock:
+                ack = self.model.submit(parsed)
+            if ack.accepted:
+                reply = {"status": "accepted", "command_id": ack.command_id}
+            else:
+                reply = {"status": "rejected", "reason": ack.reason}
+        self.record_command_request(client, command, args, reply)
+        return reply
+
+    def panic(self, client: str, source: str) -> dict[str, Any]:
+        """ESTOP on the bus now, from this thread; then latch the model and tell everyone."""
+        self._send_estop(ESTOP_SOURCE_PANIC)
+        with self._model_lock:
+            events = self.model.panic(source or client)
+        self._emit(events)
+        return {"status": "latched", "time_s": self._time_s}
+
+    def reset(self, client: str) -> dict[str, Any]:
+        """Clear the model's latch and faults, and ESTOP_RESET every controller."""
+        with self._model_lock:
+            events = self.model.reset()
+        self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_SOURCE_PANIC,
+                                                  "COUNTER": self._next_estop_counter()})])
+        self._emit(events)
+        return {"status": "reset"}
+
+    def status(self) -> dict[str, Any]:
+        """The latest telemetry (or the model's, before the first tick) plus gateway counters."""
+        with self._model_lock:
+            telemetry = dict(self._last_telemetry) if self._last_telemetry else self._telemetry()
+        telemetry["gateway"] = self.stats.as_dict()
+        if self.recorder is not None:
+            telemetry["gateway"]["recorder_dropped"] = self.recorder.stats.dropped
+        return telemetry
+
+    def record_command_request(self, client: str | None, command: Any, args: Any,
+                               reply: dict[str, Any]) -> None:
+        if self.recorder is not None:
+            self.recorder.record("/commands", {"kind": "request", "time_s": self._time_s, "client": client,
+                                               "command": command, "args": args, "reply": reply,
+                                               "command_id": reply.get("command_id"),
+                                               "reason": reply.get("reason", "")})
+
+    def record_external(self, topic: str, obj: dict[str, Any]) -> None:
+        """Log a verdict ('/verdicts') or emulator truth ('truth'); truth never reaches the model."""
+        if self.recorder is None:
+            return
+        if topic == "truth":
+            self.recorder.record("/truth", obj)
+            # a malformed truth sample keeps only the raw /truth record above
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                self.recorder.record_pose(
+                    "truth", float(obj["x"]), float(obj["y"]), float(obj["heading"]),
+                    time_s=obj.get("time_s"), z_m=float(obj.get("z", 0.0)),
+                    roll_rad=float(obj.get("roll", 0.0)), pitch_rad=float(obj.get("pitch", 0.0)))
+        else:
+            self.recorder.record(topic, obj)
+
+    # ---- the loop -------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        realtime = self.config.clock == "realtime"
+        next_tick = self._clock() + self.config.tick_s
+        while not self._stop.is_set():
+            timeout = max(0.0, next_tick - self._clock()) if realtime else 0.05
+            try:
+                msg = self.bus.recv(timeout=min(timeout, 0.05))
+            except (can.CanError, OSError):
+                self.stats.send_errors += 1
+                msg = None
+            if msg is not None:
+                self._on_frame(msg)
+            now = self._clock()
+            if realtime and now >= next_tick:
+                next_tick += self.config.tick_s
+                if next_tick < now:  # fell behind (machine paused): do not burst
+                    next_tick = now + self.config.tick_s
+                self._realtime_tick(now)
+            self._watch_silence(now)
+
+    def _on_frame(self, msg: can.Message) -> None:
+        t_ns = time.time_ns()
+        self.stats.frames_rx += 1
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.record_can("rx", msg.arbitration_id, bytes(msg.data), log_time_ns=t_ns,
+                                flags=(1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0)
+                                | (4 if msg.is_error_frame else 0))
+        decoded = self.codec.decode(msg)
+        if decoded is None:
+            return
+        if recorder is not None and self.config.record_decoded:
+            recorder.record("/can/decoded", {"dir": "rx", "name": decoded.name, "id": decoded.frame_id,
+                                             "signals": decoded.signals}, log_time_ns=t_ns)
+        self._fold(decoded)
+        if decoded.frame_id == self._id["SYNC"]:
+            self.stats.syncs += 1
+            self._last_sync_wall = self._clock()
+            if self.config.clock == "lockstep":
+                self._lockstep_tick(decoded)
+
+    def _fold(self, d: Decoded) -> None:
+        """Fold one status frame into the current tick's inputs."""
+        s = d.signals
+        inputs = self._inputs
+        index = _DRIVE_STATUS_NAMES.get(d.name)
+        if index is not None:
+            wheel = WHEELS[index]
+            inputs.drive[index] = DriveStatus(angle_rad=self._unwrap.unwrap(wheel, float(s["ANGLE"])),
+                                              rate_rad_s=float(s["RATE"]), current_a=float(s["CURRENT"]),
+                                              fault_bits=int(s["FAULT"]))
+            inputs.status_frames += 1
+            self._last_status_wall = self._clock()
+            return
+        index = _STEER_STATUS_NAMES.get(d.name)
+        if index is not None:
+            inputs.steer[index] = SteerStatus(angle_rad=float(s["ANGLE"]), current_a=float(s["CURRENT"]),
+                                              fault_bits=int(s["FAULT"]), rate_rad_s=float(s["RATE"]))
+            inputs.status_frames += 1
+            self._last_status_wall = self._clock()
+            return
+        if d.name == "UMBILICAL_STATUS":
+            inputs.umbilical = UmbilicalStatus(paid_out_m=float(s["PAID_OUT"]), length_m=float(s["LENGTH"]),
+                                               tension_n=float(s["TENSION"]), taut=bool(s["TAUT"]))
+        elif d.name == "HAZARD" and int(s["COUNT"]) > 0:
+            inputs.hazards.append(Obstacle(x_m=float(s["X"]), y_m=float(s["Y"]), radius_m=float(s["RADIUS"])))
+
+    # ---- IMU ----------------------------------------------------------------------------------
+
+    def _poll_imu(self) -> None:
+        if self.imu is None:
+            return
+        for item in self.imu.poll():
+            if isinstance(item, ImuSample):
+                self._imu_pending.append(item)
+                self.stats.imu_samples += 1
+                if self.recorder is not None:
+                    self.recorder.record("/imu", item)
+            elif isinstance(item, VoFix):
+                self._vo_pending.append(item)
+                self.stats.vo_fixes += 1
+                if self.recorder is not None:
+                    self.recorder.record("/vo", item)
+
+    def _imu_behind(self, announced: int) -> int:
+        """How many announced IMU packets have not arrived yet (0 when caught up or ahead)."""
+        received = (self.stats.imu_samples + self._imu_shortfall) % 256
+        behind = (announced - received) % 256
+        if behind >= 128:  # ahead: late packets arrived after an earlier timeout
+            ahead = 256 - behind
+            self._imu_shortfall -= min(self._imu_shortfall, ahead)
+            return 0
+        return behind
+
+    def _wait_imu(self, announced: int) -> None:
+        """Wait (bounded by imu_wait_s) until the IMU packets SYNC announces are in."""
+        self._poll_imu()
+        if self.imu is None:
+            return
+        deadline = self._clock() + self.config.imu_wait_s
+        while (behind := self._imu_behind(announced)) > 0:
+            if self._clock() >= deadline:
+                self.stats.imu_late += 1
+                self._imu_shortfall += behind
+                return
+            time.sleep(0.0005)
+            self._poll_imu()
+
+    # ---- ticks --------------------------------------------------------------------------------
+
+    def _lockstep_tick(self, sync: Decoded) -> None:
+        received_wall = self._clock()
+        low = int(sync.signals["TICK"])
+        if self._tick >= 0 and low < (self._tick % TICK_MODULO) - TICK_MODULO // 2:
+            self._tick_high += TICK_MODULO
+        tick = self._tick_high + low
+        self._wait_imu(int(sync.signals["IMU_COUNT"]))
+        self._run_tick(tick, float(sync.signals["SIM_TIME_MS"]) / 1000.0, received_wall)
+
+    def _realtime_tick(self, now: float) -> None:
+        self._poll_imu()
+        self._run_tick(self._tick + 1, now - self._start_wall, now)
+
+    def _run_tick(self, tick: int, time_s: float, started_wall: float) -> None:
+        inputs, self._inputs = self._inputs, _TickInputs()
+        sensors = Sensors(time_s=time_s, tick=tick, drive=tuple(inputs.drive), steer=tuple(inputs.steer),
+                          imu=tuple(self._imu_pending), umbilical=inputs.umbilical,
+                          hazards=tuple(inputs.hazards), vo_fixes=tuple(self._vo_pending))
+        self._imu_pending, self._vo_pending = [], []
+        self._tick, self._time_s = tick, time_s
+        self._silent = False
+        try:
+            with self._model_lock:
+                setpoints, events = self.model.tick(sensors)
+                telemetry = self._telemetry()
+        except Exception as exc:  # a model bug must not take the bus down: stop and say why
+            self.stats.tick_errors += 1
+            setpoints, events = Setpoints(), [Event("faulted", time_s, reason=f"model tick failed: {exc!r}")]
+            telemetry = dict(self._last_telemetry)
+        self._send_setpoints(setpoints, tick, heartbeat_state=self._heartbeat_state(telemetry, setpoints))
+        self.stats.ticks += 1
+        self.stats.tick_latency_s.append(self._clock() - started_wall)
+        self._emit(events)
+        telemetry.setdefault("time_s", time_s)
+        telemetry.setdefault("tick", tick)
+        self._last_telemetry = telemetry
+        if self.publisher is not None:
+            self.publisher.publish_telemetry(telemetry)
+        if self.recorder is not None:
+            self.recorder.record("/telemetry", telemetry)
+            pose = telemetry.get("pose") or {}
+            if all(isinstance(pose.get(k), int | float) for k in ("x", "y", "heading")):
+                self.recorder.record_pose("estimate", pose["x"], pose["y"], pose["heading"], time_s=time_s)
+
+    def _telemetry(self) -> dict[str, Any]:
+        return dict(self.model.telemetry())
+
+    @staticmethod
+    def _heartbeat_state(telemetry: dict[str, Any], setpoints: Setpoints) -> int:
+        if setpoints.estop or telemetry.get("estop"):
+            return HEARTBEAT_ESTOP
+        if telemetry.get("faults"):
+            return HEARTBEAT_FAULTED
+        if telemetry.get("active"):
+            return HEARTBEAT_DRIVING
+        return HEARTBEAT_IDLE
+
+    def _watch_silence(self, now: float) -> None:
+        last = self._last_sync_wall if self.config.clock == "lockstep" else self._last_status_wall
+        if last is None or self._silent or now - last < self.config.silence_s:
+            return
+        self._silent = True
+        self.stats.silences += 1
+        self._send_setpoints(Setpoints(), self._tick)
+        with self._model_lock:
+            telemetry = self._telemetry()
+            abort = getattr(self.model, "abort", None)
+            events = abort(TESTBED_SILENT) if callable(abort) else []
+        if not events:
+            active = telemetry.get("active")
+            command_id = active.get("command_id") if isinstance(active, dict) else None
+            command = active.get("command") if isinstance(active, dict) else None
+            events = [Event("faulted", self._time_s, command_id=command_id, command=command,
+                            reason=TESTBED_SILENT,
+                            detail={"silent_for_s": round(now - last, 3), "clock": self.config.clock})]
+        self._emit(events)
+
+    # ---- events -------------------------------------------------------------------------------
+
+    def _emit(self, events: list[Event]) -> None:
+        for event in events:
+            obj = _event_dict(event)
+            if self.publisher is not None:
+                self.publisher.publish_event(obj)
+            if self.recorder is not None:
+                self.recorder.record_event(obj)
+                if event.command_id is not None:
+                    self.recorder.record("/commands", {"kind": event.kind, "time_s": event.time_s,
+                                                       "command_id": event.command_id,
+                                                       "command": event.command, "reason": event.reason,
+                                                       "client": None, "args": None, "reply": None})
+
+    # ---- sending ------------------------------------------------------------------------------
+
+    def _next_estop_counter(self) -> int:
+        self._estop_counter = (self._estop_counter + 1) % 256
+        return self._estop_counter
+
+    def _encode(self, name: str, signals: dict[str, float | int]) -> can.Message:
+        return self.codec.encode(name, signals)
+
+    def _clamp(self, value: float, limit: float) -> float:
+        if not math.isfinite(value):
+            self.stats.clamped += 1
+            return 0.0
+        if abs(value) > limit:
+            self.stats.clamped += 1
+            return math.copysign(limit, value)
+        return value
+
+    def _send_estop(self, source: int) -> None:
+        self._send([self._encode("ESTOP", {"SOURCE": source, "COUNTER": self._next_estop_counter()})])
+        self.stats.estops_sent += 1
+
+    def _send_setpoints(self, sp: Setpoints, tick: int, heartbeat_state: int = HEARTBEAT_IDLE) -> None:
+        """ESTOP (if latched), DRIVE_CMD x6, STEER_CMD x4, GATEWAY_HEARTBEAT, in that order."""
+        tick24 = max(0, tick) % TICK_MODULO
+        frames: list[can.Message] = []
+        try:
+            if sp.estop:
+                frames.append(self._encode("ESTOP", {"SOURCE": ESTOP_SOURCE_LATCHED,
+                                                     "COUNTER": self._next_estop_counter()}))
+                self.stats.estops_sent += 1
+            for i, wheel in enumerate(WHEELS):
+                frames.append(self._encode(DRIVE_CMD[wheel], {
+                    "RATE_CMD": self._clamp(float(sp.drive_rate_rad_s[i]), _DRIVE_RATE_LIMIT),
+                    "ENABLE": int(bool(sp.drive_enable[i])), "TICK": tick24}))
+            for i, corner in enumerate(STEERED):
+                frames.append(self._encode(STEER_CMD[corner], {
+                    "ANGLE_CMD": self._clamp(float(sp.steer_angle_rad[i]), _STEER_ANGLE_LIMIT),
+                    "ENABLE": int(bool(sp.steer_enable[i])), "TICK": tick24}))
+            self._heartbeat_counter = (self._heartbeat_counter + 1) % 256
+            frames.append(self._encode("GATEWAY_HEARTBEAT", {"TICK": tick24, "STATE": heartbeat_state,
+                                                             "COUNTER": self._heartbeat_counter}))
+        except (EncodeError, IndexError, TypeError, ValueError):
+            self.stats.tick_errors += 1
+            return
+        self._send(frames)
+
+    def _send(self, frames: list[can.Message]) -> None:
+        """Send frames in order under the send lock, recording each on /can/tx."""
+        recorder = self.recorder
+        with self._send_lock:
+            for frame in frames:
+                try:
+                    self.bus.send(frame)
+                except (can.CanError, OSError):
+                    self.stats.send_errors += 1
+                    continue
+                self.stats.frames_tx += 1
+                if recorder is not None:
+                    t_ns = time.time_ns()
+                    recorder.record_can("tx", frame.arbitration_id, bytes(frame.data), log_time_ns=t_ns)
+                    if self.config.record_decoded:
+                        decoded = self.codec.decode(frame)
+                        if decoded is not None:
+                            recorder.record("/can/decoded", {"dir": "tx", "name": decoded.name,
+                                                             "id": decoded.frame_id,
+                                                             "signals": decoded.signals}, log_time_ns=t_ns)
