@@ -1,0 +1,355 @@
+"""The physics plant: a pybullet rocker-bogie rover on a seeded terrain (DIRECT mode only).
+
+The rover is vstb_sim/rover.urdf (generated from geometry.py). The two rockers are coupled by a gear
+constraint of ratio -1 through the chassis (the differential), so the body pitches at the mean of the
+rockers. Drive joints are velocity-controlled at the rate the shared drive actuator allows, with a
+torque limit; steer joints are position-controlled along the shared steer actuator's slew. Sand is a
+per-wheel change: the wheel's friction drops and a compaction resistance acts against its motion.
+The taut umbilical pulls the chassis toward the anchor with a stiff spring.
+
+pybullet's world here is z up with y to the left; the site frame is z down with y to the right.
+`_to_site` turns one into the other (a half turn about x), at the boundary and nowhere else.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pybullet
+from pybullet_utils import bullet_client
+
+from firmware_model import geometry
+from vstb_sim.actuators import ActuatorBank, ActuatorLimits
+from vstb_sim.plant import (
+    GRAVITY_M_S2,
+    PlantState,
+    longitudinal_slip,
+    site_to_body,
+    specific_force_body,
+)
+from vstb_sim.terrain import Terrain, make_terrain
+from vstb_sim.umbilical import Umbilical
+from vstb_sim.urdf import URDF_PATH, JointNames
+
+DEFAULT_PHYSICS_STEP_S = 1.0 / 120.0
+"""Chosen by measurement (docs/vstb_sim.md): 1/120 s keeps the 1 m and turn-in-place checks inside
+their tolerances at half the cost of 1/240 s."""
+DRIVE_TORQUE_LIMIT_NM = 300.0
+STEER_TORQUE_LIMIT_NM = 400.0
+STALL_TORQUE_NM = 2000.0
+"""Holding torque of a mechanically locked actuator (fault injection)."""
+WHEEL_FRICTION = 1.0
+RATE_TRIM_GAIN_PER_S = 3.0
+RATE_TRIM_LIMIT_RAD_S = 0.01
+"""Integral trim of the drive rate loop and its bound (chosen by measurement, docs/vstb_sim.md)."""
+HEIGHTFIELD_CELL_M = 0.25
+
+
+def _to_site(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """pybullet world (x, y left, z up) to site (x, y right, z down); also body URDF to RNAV."""
+    return (v[0], -v[1], -v[2])
+
+
+class PhysicsPlant:
+    """The pybullet rover. Use one instance per run; `close()` disconnects its physics server."""
+
+    def __init__(
+        self,
+        terrain: Terrain | None = None,
+        *,
+        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        umbilical: Umbilical | None = None,
+        limits: ActuatorLimits | None = None,
+        physics_step_s: float = DEFAULT_PHYSICS_STEP_S,
+        solver_iterations: int = 30,
+        extra_rocks: tuple[tuple[float, float, float, float], ...] = (),
+        obstacles: tuple[tuple[float, float, float], ...] = (),
+        settle_s: float = 1.0,
+    ) -> None:
+        if not (0.0 < physics_step_s <= 0.02):
+            raise ValueError(f"physics_step_s must be in (0, 0.02] s, got {physics_step_s!r}")
+        self.terrain = terrain or make_terrain("flat")
+        self.umbilical = umbilical or Umbilical()
+        self.actuators = ActuatorBank(limits or ActuatorLimits())
+        self.physics_step_s = physics_step_s
+        self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        c = self._client
+        c.resetSimulation()
+        c.setGravity(0, 0, -GRAVITY_M_S2)
+        c.setTimeStep(physics_step_s)
+        c.setPhysicsEngineParameter(numSolverIterations=solver_iterations, deterministicOverlappingPairs=1)
+        self._ground_ids: list[int] = []
+        self._build_ground(extra_rocks, obstacles)
+        self._rover = self._load_rover(start)
+        self._t = 0.0
+        self._last_velocity_site = (0.0, 0.0, 0.0)
+        self._tension = 0.0
+        self._in_sand = [False] * 6
+        zero6, zero4 = (0.0,) * 6, (0.0,) * 4
+        steps = int(round(settle_s / physics_step_s))
+        for _ in range(steps):  # let the suspension settle on the ground before t = 0
+            self._substep(zero6, zero4)
+        self._wheel_angle_zero = [s[0] for s in c.getJointStates(self._rover, self._drive_idx)]
+        self._t = 0.0
+        self._state = self._read_state(0.0, (0.0, 0.0, 0.0), self._last_velocity_site)
+
+    # -- construction --------------------------------------------------------------------------------
+    def _build_ground(self, extra_rocks, obstacles) -> None:
+        c, t = self._client, self.terrain
+        if t.undulations:
+            n = int(t.extent_m / HEIGHTFIELD_CELL_M) + 1
+            half = 0.5 * (n - 1) * HEIGHTFIELD_CELL_M
+            heights = []
+            for j in range(n):  # rows along pybullet y, columns along x
+                y_pb = -half + j * HEIGHTFIELD_CELL_M
+                for i in range(n):
+                    x_pb = -half + i * HEIGHTFIELD_CELL_M
+                    heights.append(t.ground_elevation_m(x_pb, -y_pb))
+            shape = c.createCollisionShape(
+                pybullet.GEOM_HEIGHTFIELD,
+                meshScale=[HEIGHTFIELD_CELL_M, HEIGHTFIELD_CELL_M, 1.0],
+                heightfieldData=heights,
+                numHeightfieldRows=n,
+                numHeightfieldColumns=n,
+            )
+            # Bullet centres a heightfield between its lowest and highest point
+            z_mid = 0.5 * (min(heights) + max(heights))
+            ground = c.createMultiBody(0, shape, basePosition=[0, 0, z_mid])
+        else:
+            normal = [-math.sin(t.slope_rad), 0.0, math.cos(t.slope_rad)]
+            shape = c.createCollisionShape(pybullet.GEOM_PLANE, planeNormal=normal)
+            ground = c.createMultiBody(0, shape)
+        c.changeDynamics(ground, -1, lateralFriction=t.ground_friction)
+        self._ground_ids.append(ground)
+        rocks = [(r.x_m, r.y_m, r.radius_m, r.protrusion_m) for r in t.rocks] + list(extra_rocks)
+        for x, y, radius, protrusion in rocks:
+            sphere = c.createCollisionShape(pybullet.GEOM_SPHERE, radius=radius)
+            z = t.ground_elevation_m(x, y) + protrusion - radius
+            body = c.createMultiBody(0, sphere, basePosition=[x, -y, z])
+            c.changeDynamics(body, -1, lateralFriction=t.ground_friction)
+            self._ground_ids.append(body)
+        for x, y, radius in obstacles:
+            cyl = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius, height=1.0)
+            body = c.createMultiBody(0, cyl, basePosition=[x, -y, t.ground_elevation_m(x, y) + 0.5])
+            self._ground_ids.append(body)
+
+    def _load_rover(self, start: tuple[float, float, float]) -> int:
+        c, t = self._client, self.terrain
+        x, y, heading = start
+        ground_z = max(
+            t.elevation_m(x + dx * math.cos(heading) - dy * math.sin(heading),
+                          y + dx * math.sin(heading) + dy * math.cos(heading))
+            for dx, dy in geometry.WHEEL_POSITION_M.values()
+        )
+        # nose up along the slope, as the rover would stand on it (pybullet pitch about +y is nose down)
+        slope_pitch = math.atan(math.tan(t.slope_rad) * math.cos(heading))
+        slope_roll = math.atan(math.tan(t.slope_rad) * math.sin(heading))
+        orientation = c.getQuaternionFromEuler([slope_roll, -slope_pitch, -heading])
+        rover = c.loadURDF(
+            str(URDF_PATH),
+            basePosition=[x, -y, ground_z + 0.03],
+            baseOrientation=orientation,
+            flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+        )
+        names = JointNames()
+        index = {c.getJointInfo(rover, i)[1].decode(): i for i in range(c.getNumJoints(rover))}
+        self._drive_idx = [index[n] for n in names.drive]
+        self._steer_idx = [index[n] for n in names.steer]
+        passive = [index[n] for n in names.rocker + names.bogie]
+        c.setJointMotorControlArray(rover, passive, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(passive))
+        gear = c.createConstraint(
+            rover, index["rocker_L"], rover, index["rocker_R"],
+            jointType=pybullet.JOINT_GEAR, jointAxis=[0, 1, 0],
+            parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
+        )
+        # pybullet's gear ratio sign convention: a positive ratio turns the joints in opposite senses
+        c.changeConstraint(gear, gearRatio=1.0, maxForce=1e6, erp=0.2)
+        for link in range(-1, c.getNumJoints(rover)):
+            c.changeDynamics(rover, link, linearDamping=0.0, angularDamping=0.0)
+        for i in self._drive_idx:
+            c.changeDynamics(rover, i, lateralFriction=WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0)
+        self._com_offset = c.getDynamicsInfo(rover, -1)[3]
+        self._rate_integral = [0.0] * 6
+        return rover
+
+    # -- Plant protocol ------------------------------------------------------------------------------
+    def state(self) -> PlantState:
+        return self._state
+
+    def set_drive_stalled(self, wheel: str, stalled: bool) -> None:
+        self.actuators.set_drive_stalled(wheel, stalled)
+
+    def set_steer_stalled(self, corner: str, stalled: bool) -> None:
+        self.actuators.set_steer_stalled(corner, stalled)
+
+    def move_anchor(self, x_m: float, y_m: float) -> None:
+        self.umbilical.move_anchor(x_m, y_m)
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.disconnect()
+            self._client = None  # type: ignore[assignment]
+
+    def step(
+        self, dt_s: float, wheel_rate_cmd_rad_s: tuple[float, ...], steer_angle_cmd_rad: tuple[float, ...]
+    ) -> PlantState:
+        n = int(round(dt_s / self.physics_step_s))
+        if n < 1 or abs(n * self.physics_step_s - dt_s) > 1e-9:
+            raise ValueError(f"dt_s={dt_s!r} is not a whole number of physics steps of {self.physics_step_s!r} s")
+        self._update_sand()
+        rate_sum = [0.0, 0.0, 0.0]
+        v0 = self._last_velocity_site
+        for _ in range(n):
+            self._substep(wheel_rate_cmd_rad_s, steer_angle_cmd_rad)
+            w = self._body_rate()
+            rate_sum = [a + b for a, b in zip(rate_sum, w, strict=True)]
+        self._t += dt_s
+        mean_rate = (rate_sum[0] / n, rate_sum[1] / n, rate_sum[2] / n)
+        self._state = self._read_state(dt_s, mean_rate, v0)
+        return self._state
+
+    # -- internals -----------------------------------------------------------------------------------
+    def _substep(self, wheel_rate_cmd: tuple[float, ...], steer_cmd: tuple[float, ...]) -> None:
+        c, dt = self._client, self.physics_step_s
+        rates, angles = self.actuators.update(dt, wheel_rate_cmd, steer_cmd)
+        drive_forces = [STALL_TORQUE_NM if d.stalled else DRIVE_TORQUE_LIMIT_NM for d in self.actuators.drives]
+        # PI rate loop: pybullet's velocity motor is a soft constraint that lags a few percent under
+        # load, so a bounded integral term trims it, as the real controller's I-term does. The bound
+        # (RATE_TRIM_LIMIT_RAD_S) keeps six rigidly coupled wheels from fighting each other.
+        actual = [js[1] for js in c.getJointStates(self._rover, self._drive_idx)]
+        targets = []
+        for i, rate in enumerate(rates):
+            lim = RATE_TRIM_LIMIT_RAD_S / RATE_TRIM_GAIN_PER_S
+            self._rate_integral[i] = min(lim, max(-lim, self._rate_integral[i] + (rate - actual[i]) * dt))
+            if self.actuators.drives[i].stalled:
+                self._rate_integral[i] = 0.0
+            targets.append(rate + RATE_TRIM_GAIN_PER_S * self._rate_integral[i])
+        c.setJointMotorControlArray(
+            self._rover, self._drive_idx, pybullet.VELOCITY_CONTROL, targetVelocities=targets, forces=drive_forces
+        )
+        steer_forces = [STALL_TORQUE_NM if s.stalled else STEER_TORQUE_LIMIT_NM for s in self.actuators.steers]
+        c.setJointMotorControlArray(
+            self._rover, self._steer_idx, pybullet.POSITION_CONTROL,
+            targetPositions=angles, forces=steer_forces, positionGains=[0.3] * 4,
+        )
+        pos, vel = self._base_pose_velocity()
+        fx, fy, tension = self.umbilical.spring_force_n(pos[0], pos[1], vel[0], vel[1])
+        self._tension = tension
+        if tension > 0.0:
+            com, _ = c.getBasePositionAndOrientation(self._rover)
+            c.applyExternalForce(self._rover, -1, [fx, -fy, 0.0], com, pybullet.WORLD_FRAME)
+        if any(self._in_sand):
+            load = geometry.ROVER_MASS_KG * GRAVITY_M_S2 / 6.0
+            states = c.getLinkStates(self._rover, self._drive_idx, computeLinkVelocity=1)
+            for i, in_sand in enumerate(self._in_sand):
+                if not in_sand:
+                    continue
+                lin = states[i][6]
+                speed = math.hypot(lin[0], lin[1])
+                if speed < 1e-5:
+                    continue
+                f = self.terrain.sand_rolling_resistance * load * min(1.0, speed / 0.005)
+                c.applyExternalForce(
+                    self._rover, self._drive_idx[i], [-f * lin[0] / speed, -f * lin[1] / speed, 0.0],
+                    states[i][0], pybullet.WORLD_FRAME,
+                )
+        c.stepSimulation()
+
+    def _update_sand(self) -> None:
+        """Once a tick: which wheels are in sand; those get the sand friction."""
+        c = self._client
+        states = c.getLinkStates(self._rover, self._drive_idx)
+        for i, s in enumerate(states):
+            in_sand = self.terrain.in_sand(s[0][0], -s[0][1])
+            if in_sand != self._in_sand[i]:
+                friction = WHEEL_FRICTION * (self.terrain.sand_friction / self.terrain.ground_friction if in_sand else 1.0)
+                c.changeDynamics(self._rover, self._drive_idx[i], lateralFriction=friction)
+                self._in_sand[i] = in_sand
+
+    def _base_pose_velocity(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """RNAV origin position and velocity in the site frame."""
+        c = self._client
+        com, orn = c.getBasePositionAndOrientation(self._rover)
+        lin, ang = c.getBaseVelocity(self._rover)
+        m = c.getMatrixFromQuaternion(orn)
+        off = self._com_offset
+        r_off = (m[0] * off[0] + m[1] * off[1] + m[2] * off[2],
+                 m[3] * off[0] + m[4] * off[1] + m[5] * off[2],
+                 m[6] * off[0] + m[7] * off[1] + m[8] * off[2])
+        origin = (com[0] - r_off[0], com[1] - r_off[1], com[2] - r_off[2])
+        # velocity of the origin point: v_com + w x (origin - com)
+        d = (-r_off[0], -r_off[1], -r_off[2])
+        v = (lin[0] + ang[1] * d[2] - ang[2] * d[1],
+             lin[1] + ang[2] * d[0] - ang[0] * d[2],
+             lin[2] + ang[0] * d[1] - ang[1] * d[0])
+        return _to_site(origin), _to_site(v)
+
+    def _attitude(self) -> tuple[float, float, float]:
+        """(heading, pitch, roll) of RNAV in the site frame, ZYX Euler."""
+        _, orn = self._client.getBasePositionAndOrientation(self._rover)
+        m = self._client.getMatrixFromQuaternion(orn)
+        # R_site_rnav = C R_pb C with C = diag(1, -1, -1)
+        r = [[m[0], -m[1], -m[2]], [-m[3], m[4], m[5]], [-m[6], m[7], m[8]]]
+        heading = math.atan2(r[1][0], r[0][0])
+        pitch = -math.asin(max(-1.0, min(1.0, r[2][0])))
+        roll = math.atan2(r[2][1], r[2][2])
+        return heading, pitch, roll
+
+    def _body_rate(self) -> tuple[float, float, float]:
+        _, ang = self._client.getBaseVelocity(self._rover)
+        heading, pitch, roll = self._attitude()
+        return site_to_body(_to_site(ang), heading, pitch, roll)
+
+    def _read_state(self, dt_s: float, mean_rate: tuple[float, float, float], v0) -> PlantState:
+        c = self._client
+        pos, vel = self._base_pose_velocity()
+        heading, pitch, roll = self._attitude()
+        accel_site = tuple((a - b) / dt_s for a, b in zip(vel, v0, strict=True)) if dt_s > 0 else (0.0, 0.0, 0.0)
+        self._last_velocity_site = vel
+        joints = c.getJointStates(self._rover, self._drive_idx)
+        steer_joints = c.getJointStates(self._rover, self._steer_idx)
+        links = c.getLinkStates(self._rover, self._drive_idx, computeLinkVelocity=1)
+        r = geometry.WHEEL_RADIUS_M
+        slips, contacts = [], []
+        for i, (js, ls) in enumerate(zip(joints, links, strict=True)):
+            m = c.getMatrixFromQuaternion(ls[5])
+            axle = (m[1], m[4], m[7])  # wheel link y axis in the world (does not turn with the wheel)
+            fwd = (axle[1], -axle[0])  # axle x up: the rolling direction, horizontal
+            norm = math.hypot(fwd[0], fwd[1]) or 1.0
+            ground = (ls[6][0] * fwd[0] + ls[6][1] * fwd[1]) / norm
+            slips.append(longitudinal_slip(r * js[1], ground, eps_m_s=2e-4))
+            contacts.append(bool(c.getContactPoints(bodyA=self._rover, linkIndexA=self._drive_idx[i])))
+        return PlantState(
+            time_s=self._t,
+            x_m=pos[0],
+            y_m=pos[1],
+            z_m=pos[2],
+            heading_rad=heading,
+            roll_rad=roll,
+            pitch_rad=pitch,
+            velocity_site_m_s=vel,
+            body_rate_rad_s=self._body_rate(),
+            mean_body_rate_rad_s=mean_rate,
+            specific_force_m_s2=specific_force_body(accel_site, heading, pitch, roll),  # type: ignore[arg-type]
+            wheel_angle_rad=tuple(js[0] - z for js, z in zip(joints, self._wheel_angle_zero_or(joints), strict=True)),
+            wheel_rate_rad_s=tuple(js[1] for js in joints),
+            wheel_torque_nm=tuple(js[3] for js in joints),
+            steer_angle_rad=tuple(s[0] for s in steer_joints),
+            steer_rate_rad_s=tuple(s[1] for s in steer_joints),
+            wheel_slip=tuple(slips),
+            wheel_contact=tuple(contacts),
+            umbilical=self.umbilical.status(pos[0], pos[1], self._tension),
+        )
+
+    def _wheel_angle_zero_or(self, joints) -> list[float]:
+        return getattr(self, "_wheel_angle_zero", [js[0] for js in joints])
+
+    def bare_step_rate_hz(self, steps: int = 2000) -> float:
+        """Physics steps per wall second of this model with no I/O and no Python per-step work."""
+        import time
+
+        c = self._client
+        start = time.perf_counter()
+        for _ in range(steps):
+            c.stepSimulation()
+        return steps / (time.perf_counter() - start)
