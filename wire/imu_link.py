@@ -14,6 +14,7 @@ CRC, so those are counted in `ignored_types` and scanning moves on by one byte.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import socket
 from dataclasses import asdict, dataclass
@@ -31,6 +32,7 @@ MAVLINK2_MIN_FRAME = MAVLINK2_HEADER_LEN + MAVLINK2_CRC_LEN
 HIGHRES_IMU_FIELDS_UPDATED = 0x3F
 """xacc, yacc, zacc, xgyro, ygyro, zgyro."""
 MAX_DATAGRAM = 65535
+RECEIVE_BUFFER_BYTES = 1024 * 1024
 SYSTEM_ID = 1
 COMPONENT_ID = mavlink2.MAV_COMP_ID_IMU
 
@@ -154,6 +156,8 @@ class ImuReceiver:
                 exc.errno, f"cannot bind the IMU link to {LOOPBACK}:{port}: {exc.strerror}"
             ) from None
         self._socket.setblocking(False)
+        with contextlib.suppress(OSError):  # room for a burst while the gateway is busy
+            self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self._mav = mavlink2.MAVLink(None)
         self._attitude_by_ms: dict[int, tuple[float, float]] = {}
         self._latest_attitude: tuple[float, float] = (0.0, 0.0)

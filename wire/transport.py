@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ipaddress
 import os
+import socket
 import time
 from dataclasses import dataclass
 
@@ -178,6 +179,23 @@ def open_bus(spec: str, netns: str | None = None) -> can.BusABC:
     return _open_udp_multicast(parsed, concrete)
 
 
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+"""Socket receive buffer for a udp_multicast bus: rides out scheduling gaps of a loaded machine."""
+
+
+def _enlarge_receive_buffer(sock: socket.socket) -> None:
+    """Ask for RECEIVE_BUFFER_BYTES (SO_RCVBUFFORCE as root, else SO_RCVBUF capped by rmem_max)."""
+    force = getattr(socket, "SO_RCVBUFFORCE", None)
+    if force is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, force, RECEIVE_BUFFER_BYTES)
+            return
+        except OSError:
+            pass
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+
+
 class PrivateUdpMulticastBus(UdpMulticastBus):
     """python-can udp_multicast that behaves like one SocketCAN socket on a shared wire.
 
@@ -190,6 +208,7 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=False)
         self._tag = f"vstb-{os.getpid()}-{id(self):x}"
         self.channel_info = f"udp_multicast:{channel}"
+        _enlarge_receive_buffer(self._multicast._socket)
         self.malformed = 0
         """Datagrams dropped because they did not unpack as a CAN frame."""
         self.own_echoes = 0
