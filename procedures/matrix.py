@@ -1,0 +1,469 @@
+"""The V&V test matrix as data: load a TOML matrix, check it, and hand out typed scenarios and tests.
+
+Schema (docs/procedures.md has the full description and an example):
+
+    [matrix]     name, description, terrain (emulator terrain), cable_length_m (optional)
+    [defaults]   tolerances used unless a test overrides them (see TOLERANCE_KEYS)
+    [goals]      named goal locations, [x, y] m in the rover frame at the start of a test
+    [[scenario]] id, table, number, title, verification, command, own_stack, tests: [[scenario.test]]
+      [[scenario.test]] name, goal, args, setup, during, teardown, expect, tolerances, timeout_sim_s
+
+A bad matrix is rejected with `MatrixError`, whose message names the scenario, the test and the
+field, so a custom matrix can be fixed from the message alone.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+DEFAULT_MATRIX = Path(__file__).with_name("matrices") / "default.toml"
+
+COMMANDS: tuple[str, ...] = (
+    "ARC",
+    "ARC_UNTIL",
+    "TURN",
+    "TURN_TO",
+    "GO_TO",
+    "ARC_TO",
+    "ARC_UNTIL_TO",
+    "NAV_GOAL",
+    "GUARDED",
+    "VO",
+)
+"""Command names of DESIGN.md "Commands"; arguments are not checked here (invalid ones are test cases)."""
+
+TOLERANCE_KEYS: dict[str, float] = {
+    "position_tol_m": 0.10,
+    "pointing_tol_rad": math.radians(3.0),
+    "distance_tol_m": 0.10,
+    "motion_tol_m": 0.02,
+}
+"""Tolerances and their built-in values: position on goal/waydisc/goal line/standoff, pointing at the
+goal, path length against the commanded length, and the translation that still counts as not moving."""
+
+OUTCOMES = ("completed", "faulted", "rejected", "refused")
+"""`refused`: rejected at once, or accepted and then faulted before any motion (GUARDED, umbilical)."""
+
+EXPECT_KEYS: dict[str, type | tuple[type, ...]] = {
+    "outcome": str,
+    "reason_contains": (str, list),
+    "end_reason": str,
+    "moved": bool,
+    "turned_in_place": bool,
+    "points": str,
+    "at_goal": bool,
+    "on_waydisc": bool,
+    "outside_waydisc": bool,
+    "on_goal_line": bool,
+    "not_past_goal_line": bool,
+    "short_by_standoff": bool,
+    "less_distance": bool,
+    "full_distance": bool,
+    "stops_within_s": (int, float),
+    "no_motion_s": (int, float),
+    "rejected_while_latched": bool,
+    "vo_fixes": bool,
+    "estimate_matches_truth_m": (int, float),
+}
+"""Every predicate a test may expect; `procedures.expectations` evaluates them."""
+
+ACTIONS: dict[str, tuple[set[str], set[str]]] = {
+    "command": ({"command"}, {"args", "outcome"}),
+    "add_obstacle": ({"at", "radius_m"}, set()),
+    "inject_fault": ({"fault"}, {"node", "duration_s", "params"}),
+    "walk_umbilical": (set(), {"slack_m", "to", "behind_m", "away_m"}),
+    "press_panic": (set(), set()),
+    "reset": (set(), set()),
+    "wait": ({"duration_s"}, set()),
+}
+"""Actions of `setup`, `during` and `teardown`: required and optional fields. `during` entries add `at_s`
+(sim seconds after the command was accepted). Points (`at`, `to`) are in the rover frame at the start."""
+
+MATRIX_KEYS = {"name", "description", "terrain", "cable_length_m"}
+SCENARIO_KEYS = {"id", "table", "number", "title", "verification", "command", "own_stack", "test"}
+TEST_KEYS = {
+    "name",
+    "goal",
+    "args",
+    "setup",
+    "during",
+    "teardown",
+    "expect",
+    "tolerances",
+    "timeout_sim_s",
+    "command",
+}
+
+
+class MatrixError(ValueError):
+    """A matrix that cannot be run; the message names the file, scenario, test and field."""
+
+
+@dataclass(frozen=True)
+class Action:
+    """One conductor or test-buddy step around a test's command."""
+
+    action: str
+    params: dict[str, Any]
+    at_s: float | None = None
+
+
+@dataclass(frozen=True)
+class TestCase:
+    """One test: a goal, a command with its arguments, steps around it, and the expected behaviour."""
+
+    __test__ = False  # not a pytest class
+
+    scenario_id: str
+    table: int
+    scenario: int
+    name: str
+    command: str
+    args: dict[str, Any]
+    goal_name: str | None
+    goal_rover_m: tuple[float, float] | None
+    """Goal in the rover frame at the start of the test (x forward, y right), m; None for no NAV_GOAL."""
+    setup: tuple[Action, ...]
+    during: tuple[Action, ...]
+    teardown: tuple[Action, ...]
+    expect: dict[str, Any]
+    tolerances: dict[str, float]
+    timeout_sim_s: float | None
+
+    @property
+    def test_id(self) -> str:
+        return f"{self.scenario_id}/{self.name}"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One row of Table 3 or 4 (or of the section 6 procedures): its tests share a command and a purpose."""
+
+    id: str
+    table: int
+    number: int
+    title: str
+    verification: str
+    command: str
+    own_stack: bool
+    tests: tuple[TestCase, ...]
+
+
+@dataclass(frozen=True)
+class Matrix:
+    """A loaded, checked matrix."""
+
+    path: Path
+    name: str
+    description: str
+    terrain: str
+    cable_length_m: float | None
+    goals: dict[str, tuple[float, float]]
+    scenarios: tuple[Scenario, ...]
+    defaults: dict[str, float] = field(default_factory=dict)
+
+    def select(self, only: list[str] | None) -> Matrix:
+        """The matrix restricted to scenarios whose id (e.g. `T3.4`) or `id/test name` is in `only`."""
+        if not only:
+            return self
+        wanted = set(only)
+        known = {s.id for s in self.scenarios} | {t.test_id for s in self.scenarios for t in s.tests}
+        unknown = sorted(wanted - known)
+        if unknown:
+            raise MatrixError(
+                f"{self.path}: --only {', '.join(unknown)}: no such scenario or test; "
+                f"scenarios are {', '.join(s.id for s in self.scenarios)}"
+            )
+        picked = []
+        for scenario in self.scenarios:
+            if scenario.id in wanted:
+                picked.append(scenario)
+                continue
+            tests = tuple(t for t in scenario.tests if t.test_id in wanted)
+            if tests:
+                picked.append(Scenario(**{**scenario.__dict__, "tests": tests}))
+        return Matrix(
+            self.path,
+            self.name,
+            self.description,
+            self.terrain,
+            self.cable_length_m,
+            self.goals,
+            tuple(picked),
+            self.defaults,
+        )
+
+    @property
+    def tests(self) -> list[TestCase]:
+        return [t for s in self.scenarios for t in s.tests]
+
+
+def _where(path: Path, scenario: str | None = None, test: str | None = None) -> str:
+    where = str(path)
+    if scenario is not None:
+        where += f": scenario {scenario}"
+    if test is not None:
+        where += f", test {test!r}"
+    return where
+
+
+def _point(value: Any, where: str, name: str) -> tuple[float, float]:
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    ):
+        raise MatrixError(f"{where}: field {name}: expected [x, y] in metres, got {value!r}")
+    return (float(value[0]), float(value[1]))
+
+
+def _unknown(table: dict[str, Any], allowed: set[str], where: str, what: str) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        raise MatrixError(
+            f"{where}: unknown {what} field {', '.join(extra)}; allowed: {', '.join(sorted(allowed))}"
+        )
+
+
+def _actions(raw: Any, where: str, name: str, timed: bool) -> tuple[Action, ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, list):
+        raise MatrixError(f"{where}: field {name}: expected a list of actions, got {raw!r}")
+    out = []
+    for i, entry in enumerate(raw):
+        here = f"{where}: field {name}[{i}]"
+        if not isinstance(entry, dict) or not isinstance(entry.get("action"), str):
+            raise MatrixError(f"{here}: expected a table with an 'action' string, got {entry!r}")
+        kind = entry["action"]
+        if kind not in ACTIONS:
+            raise MatrixError(f"{here}: unknown action {kind!r}; known: {', '.join(ACTIONS)}")
+        required, optional = ACTIONS[kind]
+        params = {k: v for k, v in entry.items() if k not in ("action", "at_s")}
+        missing = sorted(required - set(params))
+        if missing:
+            raise MatrixError(f"{here}: action {kind} needs field {', '.join(missing)}")
+        _unknown(params, required | optional, here, f"action {kind}")
+        if kind == "command" and params["command"] not in COMMANDS:
+            raise MatrixError(f"{here}: unknown command {params['command']!r}; known: {', '.join(COMMANDS)}")
+        for point in ("at", "to"):
+            if point in params:
+                params[point] = _point(params[point], here, point)
+        at_s = entry.get("at_s")
+        if timed:
+            if not isinstance(at_s, int | float) or isinstance(at_s, bool) or at_s < 0:
+                raise MatrixError(
+                    f"{here}: field at_s: expected sim seconds >= 0 after acceptance, got {at_s!r}"
+                )
+            at_s = float(at_s)
+        elif at_s is not None:
+            raise MatrixError(f"{here}: field at_s: only 'during' actions are timed")
+        out.append(Action(kind, params, at_s))
+    return tuple(out)
+
+
+def _expect(raw: Any, where: str) -> dict[str, Any]:
+    if not isinstance(raw, dict) or not raw:
+        raise MatrixError(f"{where}: field expect: expected a table of predicates, got {raw!r}")
+    _unknown(raw, set(EXPECT_KEYS), where, "expect")
+    for key, value in raw.items():
+        kind = EXPECT_KEYS[key]
+        if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+            raise MatrixError(f"{where}: field expect.{key}: expected {_type_name(kind)}, got {value!r}")
+    if "outcome" not in raw:
+        raise MatrixError(f"{where}: field expect.outcome: required (one of {', '.join(OUTCOMES)})")
+    if raw["outcome"] not in OUTCOMES:
+        raise MatrixError(
+            f"{where}: field expect.outcome: {raw['outcome']!r} is not one of {', '.join(OUTCOMES)}"
+        )
+    if "points" in raw and raw["points"] not in ("front", "rear"):
+        raise MatrixError(f"{where}: field expect.points: {raw['points']!r} is not 'front' or 'rear'")
+    reasons = raw.get("reason_contains")
+    if isinstance(reasons, list) and not all(isinstance(r, str) for r in reasons):
+        raise MatrixError(f"{where}: field expect.reason_contains: expected strings, got {reasons!r}")
+    for key in ("stops_within_s", "no_motion_s", "estimate_matches_truth_m"):
+        if key in raw and raw[key] <= 0:
+            raise MatrixError(f"{where}: field expect.{key}: must be > 0, got {raw[key]!r}")
+    return dict(raw)
+
+
+def _type_name(kind: type | tuple[type, ...]) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    names = {
+        "str": "a string",
+        "bool": "true or false",
+        "int": "a number",
+        "float": "a number",
+        "list": "a list",
+    }
+    return " or ".join(dict.fromkeys(names[k.__name__] for k in kinds))
+
+
+def _tolerances(raw: Any, where: str, base: dict[str, float]) -> dict[str, float]:
+    if raw is None:
+        return dict(base)
+    if not isinstance(raw, dict):
+        raise MatrixError(f"{where}: field tolerances: expected a table, got {raw!r}")
+    _unknown(raw, set(TOLERANCE_KEYS), where, "tolerances")
+    out = dict(base)
+    for key, value in raw.items():
+        if not isinstance(value, int | float) or isinstance(value, bool) or not value > 0:
+            raise MatrixError(f"{where}: field tolerances.{key}: expected a number > 0, got {value!r}")
+        out[key] = float(value)
+    return out
+
+
+def _test(
+    raw: Any,
+    scenario: dict[str, Any],
+    sid: str,
+    goals: dict[str, tuple[float, float]],
+    defaults: dict[str, float],
+    path: Path,
+) -> TestCase:
+    if not isinstance(raw, dict):
+        raise MatrixError(f"{_where(path, sid)}: each [[scenario.test]] must be a table, got {raw!r}")
+    name = raw.get("name")
+    if not isinstance(name, str) or not name:
+        raise MatrixError(f"{_where(path, sid)}: a test has no field name (a non-empty string)")
+    where = _where(path, sid, name)
+    _unknown(raw, TEST_KEYS, where, "test")
+    command = raw.get("command", scenario["command"])
+    if command not in COMMANDS:
+        raise MatrixError(f"{where}: field command: {command!r} is not one of {', '.join(COMMANDS)}")
+    args = raw.get("args", {})
+    if not isinstance(args, dict):
+        raise MatrixError(f"{where}: field args: expected a table of command arguments, got {args!r}")
+    goal = raw.get("goal")
+    goal_name: str | None = None
+    goal_xy: tuple[float, float] | None = None
+    if isinstance(goal, str):
+        if goal not in goals:
+            raise MatrixError(f"{where}: field goal: {goal!r} is not in [goals] ({', '.join(goals)})")
+        goal_name, goal_xy = goal, goals[goal]
+    elif goal is not None:
+        goal_xy = _point(goal, where, "goal")
+    timeout = raw.get("timeout_sim_s")
+    if timeout is not None and (
+        not isinstance(timeout, int | float) or isinstance(timeout, bool) or timeout <= 0
+    ):
+        raise MatrixError(f"{where}: field timeout_sim_s: expected sim seconds > 0, got {timeout!r}")
+    expect = _expect(raw.get("expect"), where)
+    for key in (
+        "points",
+        "at_goal",
+        "on_waydisc",
+        "outside_waydisc",
+        "on_goal_line",
+        "not_past_goal_line",
+        "short_by_standoff",
+    ):
+        if key in expect and goal_xy is None:
+            raise MatrixError(f"{where}: field expect.{key}: needs a goal")
+    for key in ("less_distance", "full_distance"):
+        length = args.get("arc_length_m")
+        if key in expect and (not isinstance(length, int | float) or isinstance(length, bool)):
+            raise MatrixError(f"{where}: field expect.{key}: needs a numeric args.arc_length_m")
+    return TestCase(
+        scenario_id=sid,
+        table=int(scenario["table"]),
+        scenario=int(scenario["number"]),
+        name=name,
+        command=command,
+        args=dict(args),
+        goal_name=goal_name,
+        goal_rover_m=goal_xy,
+        setup=_actions(raw.get("setup"), where, "setup", timed=False),
+        during=_actions(raw.get("during"), where, "during", timed=True),
+        teardown=_actions(raw.get("teardown"), where, "teardown", timed=False),
+        expect=expect,
+        tolerances=_tolerances(raw.get("tolerances"), where, defaults),
+        timeout_sim_s=float(timeout) if timeout is not None else None,
+    )
+
+
+def parse_matrix(data: dict[str, Any], path: Path) -> Matrix:
+    """Check a matrix already read from TOML and build it; MatrixError names what is wrong."""
+    _unknown(data, {"matrix", "defaults", "goals", "scenario"}, str(path), "top-level")
+    header = data.get("matrix", {})
+    if not isinstance(header, dict):
+        raise MatrixError(f"{path}: [matrix] must be a table")
+    _unknown(header, MATRIX_KEYS, f"{path}: [matrix]", "matrix")
+    terrain = header.get("terrain", "flat")
+    if not isinstance(terrain, str) or not terrain:
+        raise MatrixError(f"{path}: [matrix] field terrain: expected a terrain name, got {terrain!r}")
+    cable = header.get("cable_length_m")
+    if cable is not None and (not isinstance(cable, int | float) or isinstance(cable, bool) or cable <= 0):
+        raise MatrixError(f"{path}: [matrix] field cable_length_m: expected metres > 0, got {cable!r}")
+    defaults = _tolerances(data.get("defaults"), f"{path}: [defaults]", TOLERANCE_KEYS)
+    goals_raw = data.get("goals", {})
+    if not isinstance(goals_raw, dict):
+        raise MatrixError(f"{path}: [goals] must be a table of name = [x, y]")
+    goals = {name: _point(value, f"{path}: [goals]", name) for name, value in goals_raw.items()}
+    scenarios_raw = data.get("scenario")
+    if not isinstance(scenarios_raw, list) or not scenarios_raw:
+        raise MatrixError(f"{path}: no [[scenario]] entries")
+    scenarios: list[Scenario] = []
+    seen_ids: set[str] = set()
+    for index, raw in enumerate(scenarios_raw):
+        sid = raw.get("id") if isinstance(raw, dict) else None
+        if not isinstance(sid, str) or not sid:
+            raise MatrixError(f"{path}: scenario #{index + 1} has no field id (a string such as 'T3.1')")
+        where = _where(path, sid)
+        if sid in seen_ids:
+            raise MatrixError(f"{where}: field id: duplicate scenario id")
+        seen_ids.add(sid)
+        _unknown(raw, SCENARIO_KEYS, where, "scenario")
+        for key, kind in (("table", int), ("number", int), ("title", str), ("command", str)):
+            if not isinstance(raw.get(key), kind) or isinstance(raw.get(key), bool):
+                raise MatrixError(f"{where}: field {key}: expected {_type_name(kind)}, got {raw.get(key)!r}")
+        if raw["command"] not in COMMANDS:
+            raise MatrixError(
+                f"{where}: field command: {raw['command']!r} is not one of {', '.join(COMMANDS)}"
+            )
+        tests_raw = raw.get("test")
+        if not isinstance(tests_raw, list) or not tests_raw:
+            raise MatrixError(f"{where}: field test: a scenario needs at least one [[scenario.test]]")
+        tests = tuple(_test(t, raw, sid, goals, defaults, path) for t in tests_raw)
+        names = [t.name for t in tests]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise MatrixError(f"{where}: duplicate test name {', '.join(duplicates)}")
+        scenarios.append(
+            Scenario(
+                id=sid,
+                table=raw["table"],
+                number=raw["number"],
+                title=raw["title"],
+                verification=str(raw.get("verification", "")),
+                command=raw["command"],
+                own_stack=bool(raw.get("own_stack", False)),
+                tests=tests,
+            )
+        )
+    return Matrix(
+        path=path,
+        name=str(header.get("name", path.stem)),
+        description=str(header.get("description", "")),
+        terrain=terrain,
+        cable_length_m=float(cable) if cable is not None else None,
+        goals=goals,
+        scenarios=tuple(scenarios),
+        defaults=defaults,
+    )
+
+
+def load_matrix(path: str | Path = DEFAULT_MATRIX) -> Matrix:
+    """Read and check a TOML matrix file; MatrixError names the file, scenario, test and field."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise MatrixError(f"{path}: no such matrix file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise MatrixError(f"{path}: not valid TOML: {exc}") from exc
+    return parse_matrix(data, path)

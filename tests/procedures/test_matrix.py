@@ -1,0 +1,212 @@
+"""The matrix loader's rejections, and the default matrix checked against the commands' definitions.
+
+The second part re-derives each ARC_TO / ARC_UNTIL_TO expectation of the default matrix from
+procedures.oracle (an independent brute-force reading of paper sections 4-5 and the issue 3
+policies), so a matrix entry that does not follow from the definitions fails here, before any run.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from firmware_model import kinematics
+from procedures import oracle
+from procedures.matrix import DEFAULT_MATRIX, MatrixError, TestCase, load_matrix, parse_matrix
+
+DEFAULT = load_matrix()
+RAW = tomllib.loads(DEFAULT_MATRIX.read_text())
+
+
+def test_default_matrix_covers_tables_3_and_4_and_section_6() -> None:
+    by_table: dict[int, list[int]] = {}
+    for scenario in DEFAULT.scenarios:
+        by_table.setdefault(scenario.table, []).append(scenario.number)
+    assert by_table[3] == list(range(1, 13)), f"Table 3 needs scenarios 1-12, matrix has {by_table[3]}"
+    assert by_table[4] == list(range(1, 14)), f"Table 4 needs scenarios 1-13, matrix has {by_table[4]}"
+    assert sorted(by_table[6]) == [1, 2], f"section 6 needs panic and umbilical, matrix has {by_table[6]}"
+    assert {s.command for s in DEFAULT.scenarios if s.table == 3} == {"ARC_TO"}
+    assert {s.command for s in DEFAULT.scenarios if s.table == 4} == {"ARC_UNTIL_TO"}
+    assert set(DEFAULT.goals) == {
+        "front",
+        "front_right",
+        "right",
+        "back_right",
+        "back",
+        "back_left",
+        "left",
+        "front_left",
+        "near_origin",
+    }
+
+
+def _broken(mutate) -> str:
+    data = copy.deepcopy(RAW)
+    mutate(data)
+    with pytest.raises(MatrixError) as failure:
+        parse_matrix(data, Path("custom.toml"))
+    return str(failure.value)
+
+
+def _test_of(data, sid: str, index: int = 0) -> dict:
+    return next(s for s in data["scenario"] if s["id"] == sid)["test"][index]
+
+
+@pytest.mark.parametrize(
+    ("mutate", "expected"),
+    [
+        (
+            lambda d: _test_of(d, "T3.3").update(goal="upstairs"),
+            "scenario T3.3, test 'front-right': field goal: 'upstairs' is not in [goals]",
+        ),
+        (
+            lambda d: _test_of(d, "T3.4")["expect"].update(outcome="succeeded"),
+            "scenario T3.4, test 'front': field expect.outcome: 'succeeded' is not one of",
+        ),
+        (
+            lambda d: _test_of(d, "T3.4")["expect"].update(points_at="front"),
+            "scenario T3.4, test 'front': unknown expect field points_at",
+        ),
+        (
+            lambda d: _test_of(d, "T3.4")["expect"].update(moved="yes"),
+            "scenario T3.4, test 'front': field expect.moved: expected true or false, got 'yes'",
+        ),
+        (
+            lambda d: _test_of(d, "T4.4")["expect"].update(points="side"),
+            "scenario T4.4, test 'front-right': field expect.points: 'side' is not 'front' or 'rear'",
+        ),
+        (
+            lambda d: _test_of(d, "T4.4").update(goal=[1.0]),
+            "scenario T4.4, test 'front-right': field goal: expected [x, y] in metres, got [1.0]",
+        ),
+        (
+            lambda d: _test_of(d, "T3.1")["during"][0].pop("at_s"),
+            "scenario T3.1, test 'drive stall mid-arc': field during[0]: field at_s: expected sim seconds",
+        ),
+        (
+            lambda d: _test_of(d, "T3.1")["during"][0].update(action="teleport"),
+            "scenario T3.1, test 'drive stall mid-arc': field during[0]: unknown action 'teleport'",
+        ),
+        (
+            lambda d: _test_of(d, "T3.12", 1)["setup"][1].pop("radius_m"),
+            "field setup[1]: action add_obstacle needs field radius_m",
+        ),
+        (
+            lambda d: _test_of(d, "T3.12", 1)["setup"][0].update(command="FLY"),
+            "field setup[0]: unknown command 'FLY'",
+        ),
+        (
+            lambda d: _test_of(d, "T3.3").update(tolerances={"position_tol_m": -1}),
+            "field tolerances.position_tol_m: expected a number > 0, got -1",
+        ),
+        (
+            lambda d: _test_of(d, "T3.3").pop("expect"),
+            "scenario T3.3, test 'front-right': field expect: expected a table of predicates",
+        ),
+        (
+            lambda d: next(s for s in d["scenario"] if s["id"] == "T4.2").update(id="T4.1"),
+            "scenario T4.1: field id: duplicate scenario id",
+        ),
+        (
+            lambda d: next(s for s in d["scenario"] if s["id"] == "T4.2").update(table="four"),
+            "scenario T4.2: field table: expected a number, got 'four'",
+        ),
+        (
+            lambda d: next(s for s in d["scenario"] if s["id"] == "T4.2").update(command="ARC_AWAY"),
+            "scenario T4.2: field command: 'ARC_AWAY' is not one of",
+        ),
+        (lambda d: d["matrix"].update(terrain=3), "[matrix] field terrain: expected a terrain name, got 3"),
+        (lambda d: d.update(extras={}), "unknown top-level field extras"),
+    ],
+)
+def test_loader_rejects_a_bad_matrix_naming_scenario_and_field(mutate, expected) -> None:
+    message = _broken(mutate)
+    assert message.startswith("custom.toml"), message
+    assert expected in message, f"expected the message to contain {expected!r}; seen {message!r}"
+
+
+def test_loader_names_the_file_for_bad_toml(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[matrix\nname = 1\n")
+    with pytest.raises(MatrixError, match=r"bad\.toml: not valid TOML"):
+        load_matrix(path)
+
+
+def test_select_by_scenario_and_by_test() -> None:
+    assert [s.id for s in DEFAULT.select(["T3.4", "T4.12"]).scenarios] == ["T3.4", "T4.12"]
+    one = DEFAULT.select(["T3.3/left"])
+    assert [t.test_id for t in one.tests] == ["T3.3/left"]
+    with pytest.raises(MatrixError, match="--only T9.9: no such scenario or test"):
+        DEFAULT.select(["T9.9"])
+
+
+# ---- the default matrix against the definitions ------------------------------------------------
+
+ARGUMENT_DEFAULTS = {"waydisc_m": 0.0, "goal_line": True, "standoff_m": 0.0, "deadband_rad": 0.0}
+
+
+def _motion_tests() -> list[TestCase]:
+    return [
+        t
+        for t in DEFAULT.tests
+        if t.command in ("ARC_TO", "ARC_UNTIL_TO") and t.expect["outcome"] == "completed" and not t.during
+    ]
+
+
+@pytest.mark.parametrize("test", _motion_tests(), ids=lambda t: t.test_id)
+def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
+    args = {**ARGUMENT_DEFAULTS, **test.args}
+    goal = test.goal_rover_m
+    assert goal is not None
+    length = float(args["arc_length_m"])
+    tol = test.tolerances["distance_tol_m"]
+    expect = test.expect
+    derived: dict[str, object] = {}
+    if test.command == "ARC_TO":
+        plan = oracle.arc_to(goal, length, float(args["waydisc_m"]))
+        driven = abs(plan.arc_length_m)
+        derived["moved"] = plan.moves
+        derived["turned_in_place"] = plan.turn_in_place
+        derived["points"] = ("rear" if length < 0 else "front") if plan.moves else None
+        derived["on_waydisc"] = plan.meets_waydisc and args["waydisc_m"] > 0
+        derived["at_goal"] = plan.meets_waydisc and args["waydisc_m"] == 0
+        derived["outside_waydisc"] = not plan.meets_waydisc
+        heading, arc = plan.delta_heading_rad, plan.arc_length_m
+    else:
+        stop = oracle.arc_until_to(
+            goal,
+            length,
+            float(args["delta_heading_rad"]),
+            float(args["waydisc_m"]),
+            bool(args["goal_line"]),
+            float(args["standoff_m"]),
+            float(args["deadband_rad"]),
+        )
+        driven = abs(stop.fraction * length)
+        derived["moved"] = stop.moves
+        derived["end_reason"] = stop.reason
+        derived["points"] = ("rear" if length < 0 else "front") if stop.reason == "pointing" else None
+        derived["on_waydisc"] = stop.reason == "waydisc" and args["waydisc_m"] >= args["standoff_m"]
+        derived["short_by_standoff"] = stop.reason == "waydisc" and args["standoff_m"] > args["waydisc_m"]
+        derived["on_goal_line"] = stop.reason == "goal_line"
+        heading, arc = stop.fraction * float(args["delta_heading_rad"]), stop.fraction * length
+    derived["less_distance"] = driven < abs(length) - tol
+    derived["full_distance"] = abs(driven - abs(length)) <= 1e-6
+    for key, value in expect.items():
+        if key in ("outcome", "reason_contains", "vo_fixes", "estimate_matches_truth_m"):
+            continue
+        assert key in derived, f"{test.test_id}: no definition-derived value for expect.{key}"
+        assert derived[key] == value, (
+            f"{test.test_id}: matrix expects {key}={value!r}, the definitions give {derived[key]!r} "
+            f"(goal {goal}, args {args})"
+        )
+    if arc != 0.0:
+        assert kinematics.curvature_feasible(heading / arc), (
+            f"{test.test_id}: the defined arc (d={arc:.3f} m, "
+            f"heading change {math.degrees(heading):.1f} deg) "
+            "cannot be steered, so the test would exercise a refusal instead"
+        )
