@@ -1,0 +1,639 @@
+"""`vstb console`: the test conductor's live console (Textual), on the gateway's zenoh interface.
+
+One screen for a shift, in the spirit of MAVProxy's console and F Prime's GDS: the onboard
+pose and goal with a top-down plot, the actuators, the active command and queue, modes,
+faults, the umbilical, wear counters and the event log, over a command line with completion
+and argument help. F1 is the panic stop from anywhere (a priority binding, no confirmation);
+reset asks first. A second tab runs the campaign with its progress.
+
+Threads: zenoh delivers telemetry and events on its own threads, every tick (hundreds a second
+in lockstep). Those callbacks only store into a `FeedBuffer` under a lock; a UI timer redraws
+from it at `REDRAW_S`, so the screen never falls behind the feed. Every blocking query
+(command, authority, panic, reset, the campaign) runs in a worker thread and hands its answer
+back with `call_from_thread`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+from rich.markup import escape
+from textual import on, work
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Grid, Horizontal, Vertical
+from textual.screen import ModalScreen
+from textual.suggester import Suggester
+from textual.widgets import (
+    Button,
+    Footer,
+    Input,
+    Label,
+    ProgressBar,
+    RichLog,
+    Static,
+    TabbedContent,
+    TabPane,
+)
+
+from procedures import console_panels as panels
+from procedures.console_commands import (
+    CommandHelp,
+    CommandLineError,
+    complete,
+    describe_line,
+    parse_command_line,
+)
+from procedures.console_plot import render_track
+
+REDRAW_S = 0.1
+"""Wall-clock interval of panel redraws (10 Hz): telemetry may come far faster in lockstep."""
+
+TRACK_STEP_M = 0.01
+"""A new track point is kept once the rover has moved this far from the last one (m)."""
+
+TRACK_POINTS = 20000
+"""Track points kept for the plot (the oldest drop off)."""
+
+STALE_TELEMETRY_S = 2.0
+"""Wall-clock silence after which the status bar says telemetry stopped."""
+
+PLOT_WIDTH = 44
+PLOT_HEIGHT = 13
+
+
+class GroundLink(Protocol):
+    """What the console needs of `procedures.client.GroundClient` (a fake stands in for it in tests)."""
+
+    client_id: str
+
+    def take_authority(self) -> Any: ...
+    def release_authority(self) -> Any: ...
+    def command(self, name: str, args: dict[str, Any] | None = None) -> Any: ...
+    def panic(self, source: str = "") -> dict[str, Any]: ...
+    def reset(self) -> dict[str, Any]: ...
+    def status(self) -> dict[str, Any]: ...
+    def on_telemetry(self, callback: Callable[[dict[str, Any]], None]) -> None: ...
+    def on_event(self, callback: Callable[[dict[str, Any]], None]) -> None: ...
+    def close(self) -> None: ...
+
+
+CampaignRunner = Callable[..., Any]
+"""`run_campaign(matrix_path, out_dir, plant, jobs, seed, progress=callback)` (procedures.campaign)."""
+
+
+class FeedBuffer:
+    """Telemetry and events as the zenoh threads deliver them, waiting for the next redraw.
+
+    Only the latest telemetry is kept (a redraw shows the present), but every event is kept
+    for the log and the track keeps a point every `TRACK_STEP_M`, so neither loses anything
+    between two redraws.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._telemetry: dict[str, Any] = {}
+        self._version = 0
+        self._events: deque[dict[str, Any]] = deque()
+        self._track: deque[tuple[float, float]] = deque(maxlen=TRACK_POINTS)
+        self._last_wall = 0.0
+        self.received = 0
+
+    def push_telemetry(self, telemetry: dict[str, Any]) -> None:
+        """Called on a zenoh thread for every tick."""
+        pose = panels.pose_of(telemetry)
+        with self._lock:
+            self._telemetry = telemetry
+            self._version += 1
+            self.received += 1
+            self._last_wall = time.monotonic()
+            if pose is not None:
+                if not self._track:
+                    self._track.append((pose[0], pose[1]))
+                else:
+                    last = self._track[-1]
+                    if (pose[0] - last[0]) ** 2 + (pose[1] - last[1]) ** 2 >= TRACK_STEP_M**2:
+                        self._track.append((pose[0], pose[1]))
+
+    def push_event(self, event: dict[str, Any]) -> None:
+        """Called on a zenoh thread for every event."""
+        with self._lock:
+            self._events.append(event)
+
+    def snapshot(self) -> tuple[int, dict[str, Any], list[tuple[float, float]], list[dict[str, Any]], float]:
+        """(version, latest telemetry, track, events since the last call, wall time of the last tick)."""
+        with self._lock:
+            events = list(self._events)
+            self._events.clear()
+            return self._version, self._telemetry, list(self._track), events, self._last_wall
+
+    def clear_track(self) -> None:
+        with self._lock:
+            self._track.clear()
+
+
+class CommandSuggester(Suggester):
+    """Inline completion of command names and argument names from the command specs."""
+
+    def __init__(self, commands: Mapping[str, CommandHelp]) -> None:
+        super().__init__(use_cache=False, case_sensitive=True)
+        self.commands = commands
+
+    async def get_suggestion(self, value: str) -> str | None:
+        return complete(value, self.commands)
+
+
+class CommandInput(Input):
+    """The command line: Tab (or Right at the end) takes the completion instead of moving focus."""
+
+    BINDINGS = [Binding("tab", "accept_completion", "Complete", show=False, priority=True)]
+
+    def action_accept_completion(self) -> None:
+        if self._suggestion and len(self._suggestion) > len(self.value):
+            self.value = self._suggestion
+            self.cursor_position = len(self.value)
+
+
+class ConfirmReset(ModalScreen[bool]):
+    """Asks before a reset: a reset clears the panic latch, and the rover may then be commanded again."""
+
+    BINDINGS = [Binding("y", "answer(True)", "Yes"), Binding("n,escape", "answer(False)", "No")]
+
+    def compose(self) -> ComposeResult:
+        with Vertical(id="confirm-box"):
+            yield Label("Reset the gateway? This clears the panic latch and the faults.", id="confirm-text")
+            with Horizontal(id="confirm-buttons"):
+                yield Button("Reset (y)", variant="error", id="confirm-yes")
+                yield Button("Cancel (n)", variant="primary", id="confirm-no")
+
+    def on_mount(self) -> None:
+        self.query_one("#confirm-no", Button).focus()
+
+    @on(Button.Pressed, "#confirm-yes")
+    def yes(self) -> None:
+        self.dismiss(True)
+
+    @on(Button.Pressed, "#confirm-no")
+    def no(self) -> None:
+        self.dismiss(False)
+
+    def action_answer(self, answer: bool) -> None:
+        self.dismiss(answer)
+
+
+class ConsoleApp(App[int]):
+    """The test conductor console on one gateway, through one GroundLink."""
+
+    CSS_PATH = "console.tcss"
+    TITLE = "VSTB console"
+    ENABLE_COMMAND_PALETTE = False
+
+    BINDINGS = [
+        Binding("f1", "panic", "PANIC", priority=True),
+        Binding("f2", "take_authority", "Take authority", priority=True),
+        Binding("f3", "release_authority", "Release", priority=True),
+        Binding("f5", "reset", "Reset...", priority=True),
+        Binding("f6", "show_tab('live')", "Live", priority=True),
+        Binding("f7", "show_tab('procedures')", "Procedures", priority=True),
+        Binding("ctrl+l", "clear_track", "Clear track", priority=True),
+        Binding("ctrl+q", "quit", "Quit", priority=True),
+    ]
+
+    def __init__(
+        self,
+        link: GroundLink,
+        commands: Mapping[str, CommandHelp],
+        endpoint: str = "",
+        campaign_runner: CampaignRunner | None = None,
+        campaign_out: Path | None = None,
+    ) -> None:
+        super().__init__()
+        self.link = link
+        self.commands = commands
+        self.endpoint = endpoint
+        self.campaign_runner = campaign_runner
+        self.campaign_out = campaign_out or Path("runs") / "console-campaign"
+        self.feed = FeedBuffer()
+        self.authority = "not held"
+        self.last_reply = ""
+        self.panic_note = ""
+        self._drawn_version = -1
+        self.telemetry: dict[str, Any] = {}
+        self.campaign_running = False
+        self.redraws = 0
+        """Panel redraws so far (one per new telemetry at most once per REDRAW_S, not one per tick)."""
+
+    # ---- layout ---------------------------------------------------------------------
+
+    def compose(self) -> ComposeResult:
+        yield Static("", id="statusbar")
+        with TabbedContent(initial="live", id="tabs"):
+            with TabPane("Live (F6)", id="live"), Grid(id="panels"):
+                yield Static("", id="pose", classes="panel")
+                yield Static("", id="plot", classes="panel")
+                yield Static("", id="actuators", classes="panel")
+                with Vertical(id="command-panel", classes="panel"):
+                    yield Static("", id="active")
+                    yield ProgressBar(total=100, show_eta=False, id="progress")
+                yield Static("", id="mode", classes="panel")
+                yield Static("", id="umbilical", classes="panel")
+                yield Static("", id="wear", classes="panel")
+                yield RichLog(id="events", classes="panel", markup=True, wrap=False, max_lines=2000)
+            with TabPane("Procedures (F7)", id="procedures"), Vertical(id="procedures-box"):
+                yield Label("Campaign: the V&V matrix on its own emulator + gateway (not this gateway)")
+                with Horizontal(id="campaign-form"):
+                    yield Input(placeholder="matrix file (empty: the default matrix)", id="campaign-matrix")
+                    yield Input(
+                        value="kinematic", placeholder="plant: physics | kinematic", id="campaign-plant"
+                    )
+                    yield Input(value="1", placeholder="jobs", id="campaign-jobs")
+                    yield Button("Run campaign", id="campaign-run", variant="warning")
+                yield ProgressBar(total=None, show_eta=True, id="campaign-progress")
+                yield Static("no campaign run yet", id="campaign-status")
+                yield RichLog(id="campaign-log", markup=True, wrap=True, max_lines=5000)
+        yield CommandInput(
+            placeholder="command, e.g. ARC_TO arc_length_m=3 waydisc_m=0.5   (Tab completes)",
+            suggester=CommandSuggester(self.commands),
+            id="cmdline",
+        )
+        yield Static(describe_line("", self.commands), id="cmdhelp")
+        yield Static("", id="reply")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        # Kept as attributes: `App.query_one` searches the top screen (the reset dialog while it is open).
+        self.home = self.screen
+        self.statusbar = self.query_one("#statusbar", Static)
+        self.cmdline = self.query_one("#cmdline", CommandInput)
+        self.reply_line = self.query_one("#reply", Static)
+        self.event_log = self.query_one("#events", RichLog)
+        self.panel = {
+            name: self.query_one(f"#{name}", Static)
+            for name in ("pose", "plot", "actuators", "active", "mode", "umbilical", "wear")
+        }
+        self.progress_bar = self.query_one("#progress", ProgressBar)
+        self.border_titles()
+        self.link.on_telemetry(self.feed.push_telemetry)
+        self.link.on_event(self.feed.push_event)
+        self.set_interval(REDRAW_S, self.redraw)
+        self.redraw()
+        self.fetch_status()
+        self.cmdline.focus()
+
+    def border_titles(self) -> None:
+        titles = {
+            "pose": "Onboard pose & goal (site frame)",
+            "plot": "Track, top-down (N up, E right)",
+            "actuators": "Actuators",
+            "command-panel": "Command & queue",
+            "mode": "Mode & faults",
+            "umbilical": "Umbilical",
+            "wear": "Wear counters",
+            "events": "Event log",
+        }
+        for widget_id, title in titles.items():
+            self.home.query_one(f"#{widget_id}").border_title = title
+
+    # ---- redraw (UI thread, on the timer) -------------------------------------------
+
+    def redraw(self) -> None:
+        """Draw the panels from the latest telemetry and append the events that came since."""
+        version, telemetry, track, events, last_wall = self.feed.snapshot()
+        if events:
+            for event in events:
+                self.event_log.write(panels.event_line(event))
+                if event.get("kind") == "panic":
+                    self.panic_note = ""
+        self.draw_statusbar(telemetry, last_wall)
+        if version == self._drawn_version:
+            return
+        self._drawn_version = version
+        self.redraws += 1
+        self.telemetry = telemetry
+        self.panel["pose"].update(panels.pose_panel(telemetry))
+        pose = panels.pose_of(telemetry)
+        lines, frame = render_track(
+            track,
+            pose,
+            panels.goal_of(telemetry),
+            panels.waydisc_of(telemetry),
+            PLOT_WIDTH,
+            PLOT_HEIGHT,
+            anchor=panels.point_of(panels.pick(telemetry.get("umbilical"), "anchor", "anchor_m")),
+        )
+        plot = self.panel["plot"]
+        plot.update(escape("\n".join(lines)))
+        plot.border_subtitle = f"1 row = {frame.m_per_row:.2f} m  X goal  o waydisc  . track"
+        self.panel["actuators"].update(panels.actuator_panel(telemetry))
+        self.panel["active"].update(panels.active_panel(telemetry))
+        progress = panels.progress_of(telemetry)
+        self.progress_bar.update(progress=0.0 if progress is None else 100.0 * progress)
+        self.panel["mode"].update(panels.mode_panel(telemetry))
+        umbilical = self.panel["umbilical"]
+        umbilical.update(panels.umbilical_panel(telemetry))
+        state, _fraction = panels.umbilical_state(telemetry)
+        umbilical.set_class(state == "warn", "warn")
+        umbilical.set_class(state == "critical", "critical")
+        self.panel["wear"].update(panels.wear_panel(telemetry))
+
+    def draw_statusbar(self, telemetry: Mapping[str, Any], last_wall: float) -> None:
+        bar = self.statusbar
+        latched = panels.estop_latched(telemetry)
+        parts = [
+            f"gateway {escape(self.endpoint)}",
+            f"client {escape(self.link.client_id)}",
+            f"authority {escape(self.authority)}",
+        ]
+        if self.feed.received == 0:
+            parts.append("[yellow]waiting for telemetry[/]")
+        elif time.monotonic() - last_wall > STALE_TELEMETRY_S:
+            parts.append(f"[b red]NO TELEMETRY for {time.monotonic() - last_wall:.0f} s[/]")
+        if latched:
+            parts.append("[b reverse red] PANIC LATCHED [/]")
+        elif self.panic_note:
+            parts.append(f"[b red]{escape(self.panic_note)}[/]")
+        bar.update("  |  ".join(parts))
+        bar.set_class(latched, "latched")
+
+    # ---- the command line -----------------------------------------------------------
+
+    @on(Input.Changed, "#cmdline")
+    def show_help(self, event: Input.Changed) -> None:
+        self.home.query_one("#cmdhelp", Static).update(describe_line(event.value, self.commands))
+
+    @on(Input.Submitted, "#cmdline")
+    def submit_command(self, event: Input.Submitted) -> None:
+        line = event.value.strip()
+        if not line:
+            return
+        try:
+            name, args = parse_command_line(line, self.commands)
+        except CommandLineError as exc:
+            self.show_reply(f"[b red]not sent[/] (console): {escape(str(exc))}")
+            return
+        event.input.value = ""
+        self.show_reply(f"sending {escape(line)} ...")
+        self.send_command(name, args, line)
+
+    @work(thread=True, group="queries")
+    def send_command(self, name: str, args: dict[str, Any], line: str) -> None:
+        try:
+            reply = self.link.command(name, args)
+        except Exception as exc:  # a dead gateway must show on screen, not kill the console
+            self.call_from_thread(
+                self.show_reply, f"[b red]no answer[/] to {escape(line)}: {escape(str(exc))}"
+            )
+            return
+        if reply.status == "accepted":
+            text = f"[b green]accepted[/] #{reply.command_id} {escape(line)}"
+        else:
+            text = f"[b red]{escape(reply.status or 'rejected')}[/] {escape(line)}: {escape(reply.reason)}"
+        self.call_from_thread(self.show_reply, text)
+
+    def show_reply(self, text: str) -> None:
+        self.last_reply = text
+        self.reply_line.update(text)
+        self.event_log.write(f"[dim]console[/]  {text}")
+
+    # ---- actions --------------------------------------------------------------------
+
+    def action_panic(self) -> None:
+        """F1: latch the panic stop. No confirmation, from any screen, whatever is focused."""
+        self.panic_note = "PANIC SENT"
+        self.draw_statusbar(self.telemetry, time.monotonic())
+        self.send_panic()
+
+    @work(thread=True, group="panic")
+    def send_panic(self) -> None:
+        try:
+            answer = self.link.panic(f"console:{self.link.client_id}")
+        except Exception as exc:
+            self.call_from_thread(
+                self.show_reply, f"[b reverse red] PANIC NOT ANSWERED [/] {escape(str(exc))}"
+            )
+            return
+        status = escape(str(answer.get("status", "?")))
+        time_s = panels.fmt(answer.get("time_s"))
+        self.call_from_thread(self.show_reply, f"[b reverse red] PANIC {status} [/] at t {time_s} s")
+
+    def action_take_authority(self) -> None:
+        self.authority_query("take")
+
+    def action_release_authority(self) -> None:
+        self.authority_query("release")
+
+    @work(thread=True, group="queries")
+    def authority_query(self, action: str) -> None:
+        try:
+            reply = self.link.take_authority() if action == "take" else self.link.release_authority()
+        except Exception as exc:
+            self.call_from_thread(
+                self.show_reply, f"[b red]authority {action}: no answer[/] {escape(str(exc))}"
+            )
+            return
+        self.call_from_thread(self.authority_answered, action, reply.status, reply.holder, reply.reason)
+
+    def authority_answered(self, action: str, status: str, holder: str | None, reason: str) -> None:
+        if status in ("granted", "ok"):
+            self.authority = "HELD"
+        elif status == "released":
+            self.authority = "not held"
+        elif holder:
+            self.authority = f"held by {holder}"
+        colour = "green" if status in ("granted", "released", "ok") else "red"
+        text = f"authority {action}: [b {colour}]{escape(status)}[/]"
+        if holder:
+            text += f" (holder {escape(holder)})"
+        if reason:
+            text += f" {escape(reason)}"
+        self.show_reply(text)
+        self.draw_statusbar(self.telemetry, time.monotonic())
+
+    def action_reset(self) -> None:
+        """F5: reset, after a confirmation (it re-arms a rover the buddies stopped)."""
+
+        def confirmed(answer: bool | None) -> None:
+            if answer:
+                self.send_reset()
+            else:
+                self.show_reply("reset cancelled")
+
+        if isinstance(self.screen, ConfirmReset):
+            return
+        self.push_screen(ConfirmReset(), confirmed)
+
+    @work(thread=True, group="queries")
+    def send_reset(self) -> None:
+        try:
+            answer = self.link.reset()
+        except Exception as exc:
+            self.call_from_thread(self.show_reply, f"[b red]reset: no answer[/] {escape(str(exc))}")
+            return
+        status = str(answer.get("status", "?"))
+        colour = "green" if status == "reset" else "red"
+        reason = answer.get("reason")
+        text = f"reset: [b {colour}]{escape(status)}[/]" + (f" {escape(str(reason))}" if reason else "")
+        self.call_from_thread(self.show_reply, text)
+
+    def action_show_tab(self, tab: str) -> None:
+        """F6/F7: switch tabs. Focus moves first, to the command line (outside the tabs), because a
+        TabbedContent switches back to whichever pane holds the focused widget."""
+        self.cmdline.focus()
+        self.home.query_one("#tabs", TabbedContent).active = tab
+
+    def action_clear_track(self) -> None:
+        self.feed.clear_track()
+        self._drawn_version = -1
+
+    @work(thread=True, group="queries")
+    def fetch_status(self) -> None:
+        """Fill the panels from `vstb/status` before the first tick arrives."""
+        try:
+            telemetry = self.link.status()
+        except Exception as exc:
+            self.call_from_thread(self.show_reply, f"[yellow]status: no answer yet[/] {escape(str(exc))}")
+            return
+        if telemetry and self.feed.received == 0:
+            self.feed.push_telemetry(telemetry)
+
+    # ---- the campaign ---------------------------------------------------------------
+
+    @on(Button.Pressed, "#campaign-run")
+    def start_campaign(self) -> None:
+        if self.campaign_running:
+            self.campaign_note("a campaign is already running")
+            return
+        if self.campaign_runner is None:
+            self.campaign_note("[red]no campaign runner available (procedures.campaign did not import)[/]")
+            return
+        matrix_text = self.home.query_one("#campaign-matrix", Input).value.strip()
+        plant = self.home.query_one("#campaign-plant", Input).value.strip() or "kinematic"
+        jobs_text = self.home.query_one("#campaign-jobs", Input).value.strip() or "1"
+        if plant not in ("physics", "kinematic"):
+            self.campaign_note(f"[red]plant must be physics or kinematic, not {escape(plant)}[/]")
+            return
+        try:
+            jobs = max(1, int(jobs_text))
+        except ValueError:
+            self.campaign_note(f"[red]jobs must be a whole number, not {escape(jobs_text)}[/]")
+            return
+        self.campaign_running = True
+        self.home.query_one("#campaign-progress", ProgressBar).update(total=None, progress=0)
+        self.campaign_note(f"campaign started: plant {plant}, jobs {jobs}, out {self.campaign_out}")
+        self.run_campaign(Path(matrix_text) if matrix_text else None, plant, jobs)
+
+    @work(thread=True, group="campaign")
+    def run_campaign(self, matrix: Path | None, plant: str, jobs: int) -> None:
+        assert self.campaign_runner is not None
+
+        def progress(*args: Any, **kwargs: Any) -> None:
+            self.call_from_thread(self.campaign_progress, args, kwargs)
+
+        try:
+            result = self.campaign_runner(matrix, self.campaign_out, plant, jobs, 0, progress=progress)
+        except Exception as exc:
+            self.call_from_thread(self.campaign_finished, None, f"{type(exc).__name__}: {exc}")
+            return
+        self.call_from_thread(self.campaign_finished, result, "")
+
+    def campaign_progress(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+        """Show one progress report: (done, total, test name or result), in whatever form it comes."""
+        done = kwargs.get("done", args[0] if len(args) > 0 else None)
+        total = kwargs.get("total", args[1] if len(args) > 1 else None)
+        what = kwargs.get("test", kwargs.get("result", args[2] if len(args) > 2 else None))
+        bar = self.home.query_one("#campaign-progress", ProgressBar)
+        if isinstance(done, int) and isinstance(total, int):
+            bar.update(total=total, progress=done)
+            self.home.query_one("#campaign-status", Static).update(f"campaign: {done} of {total} tests")
+        if what is not None:
+            self.campaign_note(escape(str(what)))
+
+    def campaign_finished(self, result: Any, error: str) -> None:
+        self.campaign_running = False
+        if error:
+            self.campaign_note(f"[b red]campaign failed[/]: {escape(error)}")
+            self.home.query_one("#campaign-status", Static).update("campaign failed")
+            return
+        summary = panels.pick(result, "summary") if isinstance(result, Mapping) else None
+        text = f"campaign done: {escape(str(summary if summary is not None else result))}"
+        self.home.query_one("#campaign-status", Static).update(text)
+        self.campaign_note(f"[b]{text}[/]  report in {escape(str(self.campaign_out))}")
+
+    def campaign_note(self, text: str) -> None:
+        self.home.query_one("#campaign-log", RichLog).write(text)
+
+
+# ---- the command-line entry point ----------------------------------------------------
+
+
+def default_client_id() -> str:
+    return f"console-{os.getpid()}"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `vstb console [--zenoh PORT] [--client ID]`."""
+    parser = subparsers.add_parser(
+        "console",
+        help="the test conductor's live console (F1 = panic stop)",
+        description="Live console on a running gateway: telemetry, events, commands, authority, "
+        "panic (F1), reset (F5, asks first), and the campaign.",
+    )
+    parser.add_argument(
+        "--zenoh",
+        type=int,
+        default=7447,
+        metavar="PORT",
+        help="the gateway's zenoh port on 127.0.0.1 (default 7447)",
+    )
+    parser.add_argument(
+        "--client", default=None, metavar="ID", help="client id for command authority (default console-PID)"
+    )
+    parser.add_argument(
+        "--campaign-out",
+        type=Path,
+        default=Path("runs") / "console-campaign",
+        metavar="DIR",
+        help="where a campaign started from the console writes its report",
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Connect to the gateway and run the console until the operator quits."""
+    from procedures.client import GroundClient
+    from procedures.console_commands import load_command_specs
+
+    client_id = args.client or default_client_id()
+    try:
+        link = GroundClient(args.zenoh, client_id)
+    except Exception as exc:
+        print(f"vstb console: cannot open a zenoh session to tcp/127.0.0.1:{args.zenoh}: {exc}")
+        return 1
+    try:
+        app = ConsoleApp(
+            link,
+            load_command_specs(),
+            endpoint=f"tcp/127.0.0.1:{args.zenoh}",
+            campaign_runner=load_campaign_runner(),
+            campaign_out=args.campaign_out,
+        )
+        app.run()
+    finally:
+        link.close()
+    return 0
+
+
+def load_campaign_runner() -> CampaignRunner | None:
+    """`procedures.campaign.run_campaign` if that module is present, else None (the tab says so)."""
+    try:
+        from procedures.campaign import run_campaign
+    except ImportError:
+        return None
+    return run_campaign
