@@ -52,7 +52,7 @@ def log_file_for(log: str) -> Path:
 
 def make_model() -> Any:
     """The mobility model with its default configuration."""
-    from firmware_model.model import MobilityModel, ModelConfig
+    from firmware_model.executive import MobilityModel, ModelConfig
 
     return MobilityModel(ModelConfig())
 

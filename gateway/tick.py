@@ -13,8 +13,8 @@ guards the model. `panic` puts ESTOP on the bus from the handler itself, before 
 model, so the stop does not wait for the next tick.
 
 If no SYNC (lockstep) or no status frame (realtime) arrives for `silence_s` of wall time, the
-gateway stops all motion (drives disabled at rate 0, steers held disabled) and faults the
-active command with "testbed silent".
+gateway puts ESTOP and zero setpoints on the bus and latches the model with source "testbed
+silent" (the active command faults, the queue is dropped; a reset is needed to go on).
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ ESTOP_SOURCE_PANIC = 1
 """ESTOP.SOURCE when a panic request put it on the bus from the zenoh handler."""
 ESTOP_SOURCE_LATCHED = 2
 """ESTOP.SOURCE when the tick repeats it while the model's latch is set."""
-ESTOP_SOURCE_SHUTDOWN = 3
+ESTOP_SOURCE_SILENCE = 3
+"""ESTOP.SOURCE when the gateway stops everything because the testbed went silent."""
 
 HEARTBEAT_IDLE, HEARTBEAT_DRIVING, HEARTBEAT_FAULTED, HEARTBEAT_ESTOP = 0, 1, 2, 3
 TICK_MODULO = 1 << 24
@@ -453,23 +454,20 @@ class Gateway:
         return HEARTBEAT_IDLE
 
     def _watch_silence(self, now: float) -> None:
+        """Stop everything once the testbed has been silent for silence_s (wall), once per silence."""
         last = self._last_sync_wall if self.config.clock == "lockstep" else self._last_status_wall
         if last is None or self._silent or now - last < self.config.silence_s:
             return
         self._silent = True
         self.stats.silences += 1
-        self._send_setpoints(Setpoints(), self._tick)
+        self._send_estop(ESTOP_SOURCE_SILENCE)
+        self._send_setpoints(Setpoints(estop=True), self._tick, heartbeat_state=HEARTBEAT_ESTOP)
         with self._model_lock:
-            telemetry = self._telemetry()
-            abort = getattr(self.model, "abort", None)
-            events = abort(TESTBED_SILENT) if callable(abort) else []
-        if not events:
-            active = telemetry.get("active")
-            command_id = active.get("command_id") if isinstance(active, dict) else None
-            command = active.get("command") if isinstance(active, dict) else None
-            events = [Event("faulted", self._time_s, command_id=command_id, command=command,
-                            reason=TESTBED_SILENT,
-                            detail={"silent_for_s": round(now - last, 3), "clock": self.config.clock})]
+            # The model faults the active command and drops the queue; the latch holds until a reset,
+            # so a testbed that comes back does not resume a command nobody is watching.
+            events = self.model.panic(TESTBED_SILENT)
+        for event in events:
+            event.detail.setdefault("silent_for_s", round(now - last, 3))
         self._emit(events)
 
     # ---- events -------------------------------------------------------------------------------

@@ -1,0 +1,134 @@
+"""The control tick against a scripted testbed on a virtual bus: order, sensors, panic, silence."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gateway.stack import wait_for
+from logs.review import read_log
+from wire.codec import DRIVE_ANGLE_SPAN_RAD, Codec
+
+codec = Codec()
+TICK_ORDER = [0x20, 0x21, 0x22, 0x23, 0x24, 0x25, 0x30, 0x31, 0x32, 0x33, 0x40]
+
+
+def _names(frames):
+    return [codec.name_of(f.arbitration_id) for f in frames]
+
+
+def _ticks(frames):
+    return {int(codec.decode(f).signals["TICK"]) for f in frames if f.arbitration_id != 0}
+
+
+def test_each_sync_is_answered_with_drive_steer_then_heartbeat_for_that_tick(make_rig):
+    rig = make_rig()
+    for k in range(5):
+        frames = rig.testbed.step()
+        assert [f.arbitration_id for f in frames] == TICK_ORDER
+        assert _ticks(frames) == {k}
+    assert rig.testbed.missed_heartbeats == 0
+    assert rig.gateway.stats.ticks == 5 and rig.gateway.stats.imu_late == 0
+
+
+def test_sensors_carry_this_ticks_frames_and_silent_nodes_as_none(make_rig):
+    rig = make_rig(silent=("DRIVE_LM", "STEER_RR"))
+    for _ in range(13):
+        rig.testbed.step()
+    first, last = rig.model.seen[0], rig.model.seen[-1]
+    assert first.tick == 0 and last.tick == 12 and last.time_s == pytest.approx(1.5)
+    assert first.drive[1] is None and first.steer[3] is None  # LM drive and RR steer are silent
+    assert all(first.drive[i] is not None for i in (0, 2, 3, 4, 5))
+    assert all(first.steer[i] is not None for i in (0, 1, 2))
+    assert first.drive[0].current_a == pytest.approx(1.0) and first.steer[0].current_a == pytest.approx(0.5)
+    assert len(last.imu) == 1 and last.imu[0].time_s == pytest.approx(1.5)
+    assert last.umbilical is not None and last.umbilical.paid_out_m == pytest.approx(2.0)
+    assert last.umbilical.length_m == pytest.approx(30.0) and last.hazards == ()
+
+
+def test_drive_angles_are_unwrapped_across_the_32_bit_wire_range(make_rig):
+    start = DRIVE_ANGLE_SPAN_RAD / 2 - 0.01  # the first forward move wraps the wire value
+    rig = make_rig(start_angle_rad=start)
+    rig.testbed.step()
+    accepted = rig.gateway.submit("tc", "ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
+    assert accepted["status"] == "accepted"
+    for _ in range(40):
+        rig.testbed.step()
+    assert rig.model.seen[0].drive[0].angle_rad == pytest.approx(start, abs=1e-5)
+    lf = [s.drive[0].angle_rad for s in rig.model.seen]
+    # continuous and increasing, not a jump of -42950 rad at the wrap
+    assert all(b >= a - 1e-9 for a, b in zip(lf, lf[1:], strict=False))
+    assert lf[-1] > DRIVE_ANGLE_SPAN_RAD / 2
+
+
+def test_invalid_command_is_rejected_with_the_reason_and_nothing_moves(make_rig):
+    rig = make_rig()
+    reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0e6, "delta_heading_rad": 0.0})
+    assert reply["status"] == "rejected" and "arc_length_m" in reply["reason"]
+    reply = rig.gateway.submit("tc", "FLY", {})
+    assert set(reply) == {"status", "reason"} and "unknown command 'FLY'" in reply["reason"]
+    for _ in range(4):
+        frames = rig.testbed.step()
+        for f in frames:
+            if 0x20 <= f.arbitration_id <= 0x25:
+                assert codec.decode(f).signals["ENABLE"] == 0
+    assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+
+
+def test_panic_puts_estop_on_the_bus_before_the_next_tick_and_latches(make_rig):
+    rig = make_rig()
+    rig.testbed.step()
+    rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    for _ in range(30):
+        rig.testbed.step()
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s), "should be driving before the panic"
+    reply = rig.gateway.panic("buddy", "panic button")
+    assert reply["status"] == "latched"
+    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=2.0)
+    assert got and got[-1].arbitration_id == 0x000  # no tick ran in between: the handler sent it
+    assert codec.decode(got[-1]).signals["SOURCE"] == 1
+    assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    frames = rig.testbed.step()
+    assert _names(frames)[0] == "ESTOP" and [f.arbitration_id for f in frames[1:]] == TICK_ORDER
+    assert all(codec.decode(f).signals["ENABLE"] == 0 for f in frames if 0x20 <= f.arbitration_id <= 0x33)
+    kinds = [e["kind"] for e in rig.published.events]
+    assert "panic" in kinds and "faulted" in kinds
+    assert rig.published.telemetry[-1]["estop"] is True
+    reset = rig.gateway.reset("tc")
+    assert reset == {"status": "reset"}
+    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x001, timeout_s=2.0)
+    assert got and got[-1].arbitration_id == 0x001 and rig.testbed.estop is False
+
+
+def test_a_silent_testbed_stops_all_motion_and_faults_the_active_command(make_rig):
+    rig = make_rig(silence_s=0.3)
+    rig.testbed.step()
+    reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    for _ in range(30):
+        rig.testbed.step()
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
+    # no more SYNC: within the wall-clock bound the gateway stops everything on its own
+    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x040, timeout_s=5.0)
+    assert got and got[0].arbitration_id == 0x000
+    assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    assert wait_for(lambda: any(e["kind"] == "faulted" for e in rig.published.events), 2.0)
+    faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
+    assert faulted[0]["command_id"] == reply["command_id"]
+    assert rig.gateway.stats.silences == 1
+
+
+def test_the_mcap_holds_every_frame_both_ways(make_rig):
+    rig = make_rig()
+    for _ in range(10):
+        rig.testbed.step()
+    rig.gateway.stop(send_stop=False)
+    rig.recorder.close()
+    data = read_log(rig.recorder.path)
+    sent_by_testbed = {0x010: 10, 0x100: 10, 0x113: 10, 0x120: 10, 0x130: 10}
+    for frame_id, n in sent_by_testbed.items():
+        assert data.frames_rx[frame_id] == n
+    assert data.frames_tx[0x040] == 10 and data.frames_tx[0x020] == 10
+    assert len(rig.testbed.received) == sum(data.frames_tx.values())
+    assert data.messages_by_topic["/telemetry"] == 10 and data.messages_by_topic["/imu"] == 10
+    assert math.isclose(data.estimate[-1].time_s, 9 * 0.125)
