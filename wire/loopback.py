@@ -158,6 +158,7 @@ class _Client:
         self.frames_from_node = 0
         self.frames_to_node = 0
         self.imu_ticks: set[int] = set()
+        self.imu_consumed = 0
         self.counters = dict.fromkeys(
             (
                 "sync_tick_gaps",
@@ -212,6 +213,11 @@ class _Client:
             self.latencies_s.append(now - sent_at)
         if self.last_sync_tick is not None and tick != self.last_sync_tick + 1:
             self.counters["sync_tick_gaps"] += 1
+        # The node stepped every tick up to this one, also those whose SYNC was lost.
+        first = 0 if self.last_sync_tick is None else self.last_sync_tick + 1
+        for index, wheel in enumerate(WHEELS):
+            for skipped in range(first, tick):
+                self.expected_angle[wheel] += commanded_rate(skipped, index) * CONTROL_TICK_S
         self.last_sync_tick = tick
         group, self.group = self.group, _TickGroup()
         if len(group.drive) != len(WHEELS) or len(group.steer) != len(STEERED):
@@ -235,23 +241,27 @@ class _Client:
 
     def _check_imu(self, tick: int, imu_count: int) -> None:
         """The IMU packet for `tick` was sent before SYNC(tick): wait for it, bounded, as the gateway
-        will. The receiver may be ahead of SYNC (later packets already queued), never behind."""
+        will. Then the packets of ticks up to `tick` are consumed, and their running count must equal
+        SYNC.IMU_COUNT (mod 256). The receiver may already hold later packets when this side lags."""
         deadline = time.perf_counter() + IMU_WAIT_S
-        while True:
+        while tick not in self.imu_ticks:
             for sample in self.imu.poll():
                 if isinstance(sample, ImuSample):
-                    self.imu_ticks.add(round(sample.time_s / CONTROL_TICK_S))
-                    if abs(sample.time_s - round(sample.time_s / CONTROL_TICK_S) * CONTROL_TICK_S) > 1e-6:
+                    sample_tick = round(sample.time_s / CONTROL_TICK_S)
+                    if abs(sample.time_s - sample_tick * CONTROL_TICK_S) > 1e-6:
                         self.counters["imu_time_mismatches"] += 1
-            arrived = (self.imu.count - imu_count) % 256 < 128
-            if arrived or time.perf_counter() >= deadline:
+                    self.imu_ticks.add(sample_tick)
+            remaining = deadline - time.perf_counter()
+            if tick in self.imu_ticks or remaining <= 0:
                 break
-            select.select([self.imu.fileno()], [], [], max(0.0, deadline - time.perf_counter()))
-        if not arrived:
-            self.counters["imu_count_mismatches"] += 1
+            select.select([self.imu.fileno()], [], [], remaining)
         if tick not in self.imu_ticks:
             self.counters["imu_time_mismatches"] += 1
-        self.imu_ticks.discard(tick)
+        consumed = [t for t in self.imu_ticks if t <= tick]
+        self.imu_ticks.difference_update(consumed)
+        self.imu_consumed += len(consumed)
+        if self.imu_consumed % 256 != imu_count:
+            self.counters["imu_count_mismatches"] += 1
 
     def run(self) -> float:
         """Send every tick on schedule while receiving; drain the replies; return elapsed s."""

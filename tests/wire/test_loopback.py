@@ -140,3 +140,31 @@ def test_client_checks_catch_wrong_values(free_port: Callable[[], int]) -> None:
         assert client.counters["status_count_mismatches"] == 0
         assert len(client.latencies_s) == 3
         assert node.stats.drive_cmd_rx == 3 * len(WHEELS) and node.stats.incomplete_ticks == 0
+
+
+def test_client_counts_a_lost_tick_once(free_port: Callable[[], int]) -> None:
+    """Tick 1's answers never arrive: one SYNC gap, and the angles of tick 2 still check out."""
+    codec = Codec()
+    port = free_port()
+    with ImuReceiver(port) as imu, ImuSender(port) as imu_tx:
+        capture = _CaptureBus()
+        client = _Client(capture, imu, codec, ticks=3, tick_rate_hz=100.0)
+        node = Standin(codec, initial_angle_rad=START_ANGLE_RAD)
+        for tick in range(3):
+            capture.sent.clear()
+            client.send_tick(tick)
+            for msg in capture.sent:
+                decoded = codec.decode(msg)
+                assert decoded is not None
+                node.on_frame(decoded.name, decoded.signals)
+            frames = [*node.answer(tick), node.sync_frame(tick, tick + 1)]
+            imu_tx.send_imu(imu_sample_for_tick(tick))
+            if tick == 1:
+                continue
+            for frame in frames:
+                client.on_frame(frame)
+        assert client.counters["sync_tick_gaps"] == 1
+        assert client.counters["angle_mismatches"] == 0
+        assert client.counters["rate_mismatches"] == 0
+        assert client.counters["imu_count_mismatches"] == 0
+        assert client.syncs == 2
