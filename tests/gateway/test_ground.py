@@ -1,0 +1,139 @@
+"""The zenoh interface per DESIGN.md over loopback: authority, commands, panic, events, log-only keys."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+
+import pytest
+
+from gateway.ground import Authority, GroundServer
+from gateway.stack import wait_for
+from logs.review import read_log
+from wire.zenoh_config import open_session
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Ground:
+    """A gateway rig with its GroundServer on a router session and one client session."""
+
+    def __init__(self, rig) -> None:
+        self.rig = rig
+        port = _free_tcp_port()
+        self.router = open_session(listen_port=port)
+        self.server = GroundServer(self.router, rig.gateway, Authority(timeout_s=30.0))
+        rig.gateway.publisher = self.server
+        self.client = open_session(connect_port=port)
+        self.events: list[dict] = []
+        self.telemetry: list[dict] = []
+        self._lock = threading.Lock()
+        self._subs = [
+            self.client.declare_subscriber("vstb/events", lambda s: self._keep(self.events, s)),
+            self.client.declare_subscriber("vstb/telemetry", lambda s: self._keep(self.telemetry, s)),
+        ]
+
+    def _keep(self, into: list, sample) -> None:
+        with self._lock:
+            into.append(json.loads(sample.payload.to_string()))
+
+    def ask(self, key: str, request: dict | str) -> dict:
+        payload = request if isinstance(request, str) else json.dumps(request)
+        for reply in self.client.get(key, payload=payload, timeout=5.0):
+            assert reply.ok is not None, reply.err.payload.to_string()
+            return json.loads(reply.ok.payload.to_string())
+        raise AssertionError(f"no reply on {key}")
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.client.close()
+        self.server.close()
+        self.router.close()
+
+
+@pytest.fixture
+def ground(make_rig):
+    g = Ground(make_rig())
+    yield g
+    g.close()
+
+
+def test_commands_need_authority_and_a_second_client_is_refused(ground):
+    arc = {"command": "ARC", "args": {"arc_length_m": 0.5, "delta_heading_rad": 0.0}}
+    assert ground.ask("vstb/cmd", {"client": "tc", **arc}) == {"status": "rejected",
+                                                                 "reason": "no command authority"}
+    assert ground.ask("vstb/authority", {"client": "tc", "action": "take"})["status"] == "granted"
+    refused = ground.ask("vstb/authority", {"client": "intruder", "action": "take"})
+    assert refused["status"] == "refused" and refused["holder"] == "tc"
+    assert ground.ask("vstb/cmd", {"client": "intruder", **arc})["reason"] == "no command authority"
+    accepted = ground.ask("vstb/cmd", {"client": "tc", **arc})
+    assert accepted["status"] == "accepted" and isinstance(accepted["command_id"], int)
+    bad = ground.ask("vstb/cmd", {"client": "tc", "command": "ARC", "args": {"arc_length_m": "far"}})
+    assert bad["status"] == "rejected" and "arc_length_m" in bad["reason"]
+    assert ground.ask("vstb/reset", {"client": "intruder"}) == {"status": "rejected",
+                                                               "reason": "no command authority"}
+
+
+def test_events_and_telemetry_are_published_as_they_happen(ground):
+    ground.ask("vstb/authority", {"client": "tc", "action": "take"})
+    reply = ground.ask("vstb/cmd", {"client": "tc", "command": "ARC",
+                                    "args": {"arc_length_m": 0.05, "delta_heading_rad": 0.0}})
+    for _ in range(60):
+        ground.rig.testbed.step()
+    assert wait_for(lambda: any(e["kind"] == "completed" for e in ground.events), 5.0)
+    mine = [e["kind"] for e in ground.events if e["command_id"] == reply["command_id"]]
+    assert mine[:2] == ["accepted", "started"] and mine[-1] == "completed"
+    assert wait_for(lambda: len(ground.telemetry) >= 60, 5.0)
+    last = ground.telemetry[-1]
+    assert last["tick"] == 59 and last["pose"]["x"] == pytest.approx(0.05, abs=0.01)
+    status = ground.ask("vstb/status", {})
+    assert status["tick"] == 59 and status["authority"] == "tc"
+    assert status["gateway"]["ticks"] == 60 and status["gateway"]["recorder_dropped"] == 0
+
+
+def test_panic_from_anyone_latches_and_reset_needs_authority(ground):
+    ground.rig.testbed.step()
+    answer = ground.ask("vstb/panic", {"client": "buddy", "source": "panic button"})
+    assert answer["status"] == "latched" and answer["time_s"] == pytest.approx(0.0)
+    got = ground.rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=2.0)
+    assert got and got[-1].arbitration_id == 0x000
+    ground.ask("vstb/authority", {"client": "tc", "action": "take"})
+    refused = ground.ask("vstb/cmd", {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
+    assert refused["status"] == "rejected" and "panic" in refused["reason"]
+    assert ground.ask("vstb/reset", {"client": "tc"}) == {"status": "reset"}
+    ok = ground.ask("vstb/cmd", {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
+    assert ok["status"] == "accepted"
+
+
+def test_malformed_requests_are_answered_with_the_reason(ground):
+    not_json = ground.ask("vstb/cmd", "{not json")
+    assert not_json["status"] == "rejected" and "not JSON" in not_json["reason"]
+    no_action = ground.ask("vstb/authority", {"client": "tc"})
+    assert no_action["status"] == "rejected" and "missing 'action'" in no_action["reason"]
+    no_client = ground.ask("vstb/authority", {"action": "take"})
+    assert "missing 'client'" in no_client["reason"]
+    assert ground.server.stats.bad_requests == 3
+    assert ground.rig.gateway.running
+
+
+def test_verdicts_and_truth_go_to_the_log_only(ground):
+    ground.client.put("vstb/verdict", json.dumps({"test": "T-ARC_TO-1", "passed": False, "reason": "missed"}))
+    ground.client.put("vstb/sim/truth", json.dumps({"time_s": 0.5, "tick": 4, "x": 1.0, "y": 2.0, "z": 0.0,
+                                                    "heading": 0.3, "roll": 0.0, "pitch": 0.0,
+                                                    "wheel_slip": [0.0] * 6}))
+    ground.client.put("vstb/verdict", "garbage")
+    assert wait_for(lambda: ground.server.stats.bad_samples == 1, 5.0)
+    assert wait_for(lambda: ground.rig.recorder.stats.written >= 4, 5.0)
+    ground.rig.gateway.stop(send_stop=False)
+    ground.rig.recorder.close()
+    data = read_log(ground.rig.recorder.path)
+    assert data.verdicts == [{"test": "T-ARC_TO-1", "passed": False, "reason": "missed"}]
+    assert len(data.truth) == 1 and data.truth[0].x_m == 1.0
+    assert data.truth[0].heading_rad == pytest.approx(0.3)
+    assert ground.rig.model.seen == []  # nothing of the truth reached the model (no tick ran at all)
