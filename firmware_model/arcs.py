@@ -7,7 +7,8 @@ which is exact and smooth as theta -> 0. The front points along u(phi) = (cos ph
 arc (d < 0) the rear, along -u(phi), is what must point at the goal. For a goal g and pose p(phi):
     G = cross(u, g - p) = y_g cos phi - x_g sin phi + k*d*cosc(phi)   (zero: goal on the heading line)
     H =   dot(u, g - p) = x_g cos phi + y_g sin phi - k*d*sinc(phi)   (> 0: ahead of the front, < 0: behind)
-Pointing means G = 0 with sign(H) = sign(d). The derivations are in docs/firmware_model.md.
+Pointing means G = 0 with sign(H) = sign(d); the closest approach is H = 0 (the goal abeam). The
+derivations are in docs/firmware_model.md.
 """
 
 from __future__ import annotations
@@ -18,8 +19,14 @@ from dataclasses import dataclass
 from firmware_model import geometry
 
 TWO_PI = 2.0 * math.pi
-STRAIGHT_EPS_RAD = 1e-9
-"""Below this |heading change| (rad) an arc is treated as a straight line in the closed forms."""
+SMALL_THETA_RAD = 1e-3
+"""Below this |heading change| (rad) ARC_UNTIL_TO brackets and bisects instead of using the closed forms."""
+ROOT_TOLERANCE = 1e-10
+"""Largest residual (relative to the problem's size in m) a closed-form root may keep after polishing."""
+POINTING_EPS_RAD = 1e-12
+"""A start pointing error below this (rad) counts as already pointing even with a zero deadband."""
+DISC_EPS = 1e-9
+"""A start this close (relative, m) to the waydisc counts as inside it: no motion."""
 
 
 class ArcArgumentError(ValueError):
@@ -219,8 +226,12 @@ def _fractions(phi0: float, theta: float) -> list[float]:
     return out
 
 
-def _polish(f, df, phi: float) -> float:
-    """A few guarded Newton steps on f(phi) = 0 to recover precision lost in arccos/arcsin near +-1."""
+def _polish(f, df, phi: float, tolerance: float) -> float | None:
+    """Guarded Newton steps on f(phi) = 0 to recover precision lost in arccos/arcsin near +-1.
+
+    Returns None when the residual stays above tolerance: a spurious root from rounding (e.g. an arc that
+    only grazes the waydisc), not a real crossing.
+    """
     best, f_best = phi, abs(f(phi))
     for _ in range(6):
         slope = df(best)
@@ -231,25 +242,71 @@ def _polish(f, df, phi: float) -> float:
         if not f_trial < f_best:
             break
         best, f_best = trial, f_trial
-    return best
+    return best if f_best <= tolerance else None
 
 
-def _straight_stops(xg: float, yg: float, d: float, w: float,
-                    n: tuple[float, float] | None) -> dict[str, float]:
-    """Stop fractions along a straight line of length d (theta ~ 0)."""
+def _bisect(f, a: float, b: float, fa: float) -> float:
+    """Root of f in [a, b] where f(a) = fa and f(b) have opposite signs (to machine precision)."""
+    for _ in range(200):
+        m = 0.5 * (a + b)
+        if m in (a, b):
+            break
+        fm = f(m)
+        if fm == 0.0:
+            return m
+        if (fm > 0.0) == (fa > 0.0):
+            a, fa = m, fm
+        else:
+            b = m
+    return 0.5 * (a + b)
+
+
+def _scanned_stops(xg: float, yg: float, d: float, theta: float, w: float,
+                   n: tuple[float, float] | None, pointing: bool, samples: int = 64) -> dict[str, float]:
+    """Stop fractions for a nearly straight arc (|theta| < SMALL_THETA_RAD) by bracketing and bisection.
+
+    The closed forms divide by theta (r = d/theta) and lose precision as theta -> 0; in the sinc/cosc form
+    every condition is a smooth, nearly polynomial function of k on [0, 1] with at most a few roots, so a
+    64-point scan brackets them all.
+    """
+    sign = 1.0 if d > 0 else -1.0
+    goal = (xg, yg)
+
+    def g_of(k: float) -> float:
+        return pointing_terms(goal, d, k * theta, k)[0]
+
+    def h_of(k: float) -> float:
+        return pointing_terms(goal, d, k * theta, k)[1]
+
+    def disc_of(k: float) -> float:
+        x, y, _ = arc_pose(d, theta, k)
+        return math.hypot(x - xg, y - yg) - w
+
+    def line_of(k: float) -> float:
+        assert n is not None
+        x, y, _ = arc_pose(d, theta, k)
+        return (x - xg) * n[0] + (y - yg) * n[1]
+
+    tests = {"waydisc": (disc_of, None), "closest_approach": (h_of, None)}
+    if pointing:
+        tests["pointing"] = (g_of, lambda k: sign * h_of(k) > 0.0)
+    if n is not None:
+        tests["goal_line"] = (line_of, None)
     out: dict[str, float] = {}
-    disc = w * w - yg * yg
-    if disc >= 0.0:
-        ks = [k for k in ((xg - math.sqrt(disc)) / d, (xg + math.sqrt(disc)) / d) if 0.0 < k <= 1.0]
-        if ks:
-            out["waydisc"] = min(ks)
-    k = xg / d
-    if 0.0 < k <= 1.0:
-        out["closest_approach"] = k
-    if n is not None and n[0] != 0.0:
-        k = (xg * n[0] + yg * n[1]) / (n[0] * d)
-        if 0.0 < k <= 1.0:
-            out["goal_line"] = k
+    for reason, (f, accept) in tests.items():
+        k0, f0 = 0.0, f(0.0)
+        for i in range(1, samples + 1):
+            k1 = i / samples
+            f1 = f(k1)
+            root = None
+            if f1 == 0.0:
+                root = k1
+            elif f0 != 0.0 and (f0 > 0.0) != (f1 > 0.0):
+                root = _bisect(f, k0, k1, f0)
+            if root is not None and root > 0.0 and (accept is None or accept(root)):
+                out[reason] = root
+                break
+            k0, f0 = k1, f1
     return out
 
 
@@ -259,6 +316,7 @@ def _arc_stops(xg: float, yg: float, d: float, theta: float, w: float, n: tuple[
     r = d / theta
     sign = 1.0 if d > 0 else -1.0
     out: dict[str, float] = {}
+    tol = ROOT_TOLERANCE * max(1.0, abs(d), math.hypot(xg, yg))
 
     def put(reason: str, ks: list[float]) -> None:
         if ks:
@@ -278,7 +336,9 @@ def _arc_stops(xg: float, yg: float, d: float, theta: float, w: float, n: tuple[
         ks = []
         for phi0 in (psi - base, psi + base):
             for k in _fractions(phi0, theta):
-                phi = _polish(g_f, g_d, k * theta)
+                phi = _polish(g_f, g_d, k * theta, tol)
+                if phi is None:
+                    continue
                 k = phi / theta
                 _, h = pointing_terms((xg, yg), d, phi, k)
                 if 0.0 < k <= 1.0 and sign * h > 0.0:
@@ -289,18 +349,18 @@ def _arc_stops(xg: float, yg: float, d: float, theta: float, w: float, n: tuple[
         c = (2.0 * r * (r - yg) + xg * xg + yg * yg - w * w) / (2.0 * r * a)
         if abs(c) <= 1.0:
             def w_f(p: float) -> float:
-                return (r * math.sin(p) - xg) ** 2 + (r * p * cosc(p) - yg) ** 2 - w * w
+                return math.hypot(r * math.sin(p) - xg, r * p * cosc(p) - yg) - w
 
             def w_d(p: float) -> float:
                 dx, dy = r * math.sin(p) - xg, r * p * cosc(p) - yg
-                return 2.0 * r * (dx * math.cos(p) + dy * math.sin(p))
+                return r * (dx * math.cos(p) + dy * math.sin(p)) / max(math.hypot(dx, dy), 1e-300)
 
             base = math.acos(c)
             ks = []
             for phi0 in (psi - base, psi + base):
                 for k in _fractions(phi0, theta):
-                    phi = _polish(w_f, w_d, k * theta)
-                    if 0.0 < phi / theta <= 1.0:
+                    phi = _polish(w_f, w_d, k * theta, tol)
+                    if phi is not None and 0.0 < phi / theta <= 1.0:
                         ks.append(phi / theta)
             put("waydisc", ks)
         # Eq. (9) corrected: the closest point lies on the ray from the centre (0, r) through the goal.
@@ -320,8 +380,8 @@ def _arc_stops(xg: float, yg: float, d: float, theta: float, w: float, n: tuple[
             ks = []
             for phi0 in (beta + math.asin(q), beta + math.pi - math.asin(q)):
                 for k in _fractions(phi0, theta):
-                    phi = _polish(l_f, l_d, k * theta)
-                    if 0.0 < phi / theta <= 1.0:
+                    phi = _polish(l_f, l_d, k * theta, tol)
+                    if phi is not None and 0.0 < phi / theta <= 1.0:
                         ks.append(phi / theta)
             put("goal_line", ks)
     return out
@@ -353,7 +413,7 @@ def arc_until_to(goal: tuple[float, float], arc_length: float, delta_heading: fl
     ox, oy = _check_goal(goal_line_origin)
     if d == 0.0:
         return ArcStop(0.0, "zero_distance")
-    if math.hypot(xg, yg) <= w:
+    if math.hypot(xg, yg) <= w + DISC_EPS * max(1.0, w):
         return ArcStop(0.0, "inside_waydisc")
     normal = None
     if goal_line:
@@ -365,12 +425,12 @@ def arc_until_to(goal: tuple[float, float], arc_length: float, delta_heading: fl
     sign = 1.0 if d > 0 else -1.0
     if pointing:
         facing = 0.0 if sign > 0 else math.pi
-        if abs(wrap_angle(math.atan2(yg, xg) - facing)) <= band:
+        if abs(wrap_angle(math.atan2(yg, xg) - facing)) <= max(band, POINTING_EPS_RAD):
             return ArcStop(0.0, "already_pointing")
-    if sign * xg <= 0.0:
-        return ArcStop(0.0, "moving_away")
-    if abs(theta) < STRAIGHT_EPS_RAD:
-        stops = _straight_stops(xg, yg, d, w, normal)
+    if sign * xg <= POINTING_EPS_RAD * math.hypot(xg, yg):
+        return ArcStop(0.0, "moving_away")  # includes a goal abeam (distance would not decrease)
+    if abs(theta) < SMALL_THETA_RAD:
+        stops = _scanned_stops(xg, yg, d, theta, w, normal, pointing)
     else:
         stops = _arc_stops(xg, yg, d, theta, w, normal, pointing)
     if not stops:
