@@ -30,6 +30,10 @@ COMMANDS_PER_TICK = len(WHEELS) + len(STEERED)
 MARS_GRAVITY_M_S2 = 3.71
 
 
+class _Terminated(Exception):
+    """Raised by the SIGTERM handler to leave a blocking receive at once."""
+
+
 @dataclass
 class StandinStats:
     """What the stand-in saw and sent; printed as JSON when it ends."""
@@ -160,17 +164,16 @@ def run(
     """Serve until tick `ticks - 1` is answered, the bus is idle for `idle_timeout_s`, or SIGTERM."""
     codec = Codec()
     node = Standin(codec, initial_angle_rad=initial_angle_rad)
-    stopping = {"flag": False}
 
     def on_term(_signum: int, _frame: object) -> None:
-        stopping["flag"] = True
+        raise _Terminated
 
     signal.signal(signal.SIGTERM, on_term)
     bus = open_bus(spec)
     imu = ImuSender(imu_port)
     try:
         print(READY_LINE, flush=True)
-        while not stopping["flag"]:
+        while True:
             msg = bus.recv(timeout=idle_timeout_s)
             if msg is None:
                 node.stats.end_reason = f"idle for {idle_timeout_s} s"
@@ -193,8 +196,8 @@ def run(
             if tick >= ticks - 1:
                 node.stats.end_reason = "last tick answered"
                 break
-        if stopping["flag"]:
-            node.stats.end_reason = "SIGTERM"
+    except _Terminated:
+        node.stats.end_reason = "SIGTERM"
     finally:
         node.stats.decode_drops = {k: v for k, v in codec.stats.as_dict().items() if k != "decoded"}
         node.stats.malformed = int(getattr(bus, "malformed", 0))

@@ -5,6 +5,7 @@ Asserts on decoded values, counts, tick continuity and zero loss at a sustained 
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from collections.abc import Callable
@@ -168,3 +169,29 @@ def test_client_counts_a_lost_tick_once(free_port: Callable[[], int]) -> None:
         assert client.counters["rate_mismatches"] == 0
         assert client.counters["imu_count_mismatches"] == 0
         assert client.syncs == 2
+
+
+def test_standin_process_ends_on_sigterm_with_its_counters(
+    private_netns: PrivateNamespace, free_port: Callable[[], int]
+) -> None:
+    spec = f"udp_multicast:239.74.163.2@{private_netns.name}"
+    cmd = [sys.executable, "-m", "wire.standin", "--can", spec, "--imu-port", str(free_port())]
+    process = subprocess.Popen(
+        [*cmd, "--ticks", "10", "--idle-timeout", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None
+        assert process.stdout.readline().strip() == "READY"
+        process.terminate()
+        out, err = process.communicate(timeout=20)
+        assert process.returncode == 0, err
+        counters = json.loads(out.strip().splitlines()[-1])
+        assert counters["end_reason"] == "SIGTERM"
+        assert counters["frames_rx"] == 0 and counters["ticks_answered"] == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

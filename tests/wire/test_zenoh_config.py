@@ -66,6 +66,7 @@ def test_config_builder_rejects(kwargs: dict, needle: str) -> None:
 
 def test_clients_exchange_through_listener_on_loopback_only(free_port: Callable[[], int]) -> None:
     port = free_port()
+    before = _own_socket_inodes()  # sockets other tests in this process may still hold
     gateway = open_session(listen_port=port)
     sim = open_session(connect_port=port)
     console = open_session(connect_port=port)
@@ -105,7 +106,7 @@ def test_clients_exchange_through_listener_on_loopback_only(free_port: Callable[
                 break
         assert replies == [{"status": "ok", "echo": "state"}]
 
-        inodes = _own_socket_inodes()
+        inodes = _own_socket_inodes() - before
         tcp = _own_inet_sockets("tcp", inodes)
         assert tcp, "the sessions should hold TCP sockets"
         assert all(local.startswith("0100007F:") for local, _state in tcp), tcp  # 127.0.0.1
