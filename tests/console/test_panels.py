@@ -13,8 +13,12 @@ def test_model_shaped_telemetry_is_read(tick: Any) -> None:
     # firmware_model.executive.telemetry(): goal as [x, y], active/queue with "id".
     telemetry = tick(
         goal=[2.0, -1.0],
-        active={"id": 7, "command": "ARC_UNTIL_TO", "args": {"arc_length_m": 2.0, "waydisc_m": 0.25},
-                "progress": 0.75},
+        active={
+            "id": 7,
+            "command": "ARC_UNTIL_TO",
+            "args": {"arc_length_m": 2.0, "waydisc_m": 0.25},
+            "progress": 0.75,
+        },
         queue=[{"id": 8, "command": "NAV_GOAL", "args": {"x_m": 1.0, "y_m": 2.0}}],
     )
     assert "goal x 2.000 m  y -1.000 m" in panels.pose_panel(telemetry)
@@ -34,11 +38,17 @@ def test_missing_fields_show_dashes_not_errors() -> None:
 
 
 def test_actuators_by_name_or_as_dicts() -> None:
-    text = panels.actuator_panel({
-        "drive": {"LF": 0.5, "LM": 0.25, "LR": 0.125, "RF": -0.5, "RM": -0.25, "RR": -0.125},
-        "steer": [{"angle_rad": math.radians(10)}, {"angle_rad": math.radians(-20)},
-                  {"angle_rad": math.radians(30)}, {"angle_rad": math.radians(-40)}],
-    })
+    text = panels.actuator_panel(
+        {
+            "drive": {"LF": 0.5, "LM": 0.25, "LR": 0.125, "RF": -0.5, "RM": -0.25, "RR": -0.125},
+            "steer": [
+                {"angle_rad": math.radians(10)},
+                {"angle_rad": math.radians(-20)},
+                {"angle_rad": math.radians(30)},
+                {"angle_rad": math.radians(-40)},
+            ],
+        }
+    )
     assert "LF  +0.5000   RF  -0.5000" in text
     assert "LR    -20.0   RR    -40.0" in text
 
@@ -56,13 +66,23 @@ def test_umbilical_states_by_fraction_and_taut_flag() -> None:
 def test_faults_and_events_read_as_text() -> None:
     assert panels.fault_names({"faults": ["stall LF", "umbilical taut"]}) == ["stall LF", "umbilical taut"]
     assert panels.fault_names({"faults": 0x04}) == ["fault bits 0x04"]
-    line = panels.event_line({"kind": "faulted", "time_s": 3.25, "command_id": 2, "command": "ARC",
-                              "reason": "panic stop", "detail": {}})
+    line = panels.event_line(
+        {
+            "kind": "faulted",
+            "time_s": 3.25,
+            "command_id": 2,
+            "command": "ARC",
+            "reason": "panic stop",
+            "detail": {},
+        }
+    )
     assert "3.25 s" in line and "faulted" in line and "#2 ARC" in line and "panic stop" in line
 
 
 def test_plot_puts_north_up_east_right_with_goal_waydisc_and_rover() -> None:
-    lines, frame = render_track([(0.0, 0.0), (0.5, 0.0), (1.0, 0.0)], (1.0, 0.0, 0.0), (3.0, 2.0), 0.5, 40, 15)
+    lines, frame = render_track(
+        [(0.0, 0.0), (0.5, 0.0), (1.0, 0.0)], (1.0, 0.0, 0.0), (3.0, 2.0), 0.5, 40, 15
+    )
     assert len(lines) == 15 and all(len(line) == 40 for line in lines)
     goal_row, goal_col = frame.cell(3.0, 2.0)
     rover_row, rover_col = frame.cell(1.0, 0.0)
