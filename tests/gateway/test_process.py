@@ -1,0 +1,110 @@
+"""The real `vstb gateway` process under Stack, over udp_multicast in a private namespace.
+
+A scripted testbed in this process plays the emulator, so these run before (and without) vstb_sim.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections import Counter
+
+import pytest
+
+from gateway.bench import ScriptedTestbed
+from gateway.stack import Stack, StackError
+from logs.review import review
+from wire.netns import PrivateNamespace, namespaces_supported
+from wire.transport import open_bus
+
+pytestmark = [pytest.mark.netns,
+              pytest.mark.skipif(not namespaces_supported()[0], reason=namespaces_supported()[1])]
+
+
+class Listener:
+    """Counts every frame on the bus per ID, from before the gateway starts until after it ends."""
+
+    def __init__(self, spec: str) -> None:
+        self.bus = open_bus(spec)
+        self.counts: Counter = Counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                self.counts[msg.arbitration_id] += 1
+
+    def close(self) -> Counter:
+        self._stop.set()
+        self._thread.join()
+        while (msg := self.bus.recv(timeout=0.3)) is not None:
+            self.counts[msg.arbitration_id] += 1
+        self.bus.shutdown()
+        return self.counts
+
+
+def test_the_mcap_holds_every_frame_the_bus_carried_and_sigint_closes_it(tmp_path):
+    with PrivateNamespace() as ns:
+        spec = f"udp_multicast:239.74.163.2@{ns.name}"
+        listener = Listener(spec)
+        try:
+            with Stack(netns=ns.name, start_sim=False, run_dir=tmp_path) as stack:
+                assert stack.can_spec == spec
+                bus = open_bus(spec)
+                testbed = ScriptedTestbed(bus, stack.imu_port)
+                try:
+                    for _ in range(25):
+                        testbed.step()
+                finally:
+                    testbed.close()
+                    bus.shutdown()
+                assert testbed.missed_heartbeats == 0
+                codes = stack.stop()
+                assert codes["gateway"] == 0
+                log_path = stack.log_path
+        finally:
+            counts = listener.close()
+    report = review(log_path)
+    assert report["truncated"] is False
+    on_bus = {f"0x{i:03X}": n for i, n in sorted(counts.items())}
+    assert report["frames_by_id"] == on_bus
+    assert on_bus["0x010"] == 25 and on_bus["0x040"] == 26  # 25 ticks + the stop on the way out
+    stderr = (tmp_path / "gateway.stderr.log").read_text()
+    assert "0 dropped" in stderr
+
+
+def test_a_gateway_killed_with_sigkill_leaves_a_log_review_can_read(tmp_path):
+    with Stack(start_sim=False, run_dir=tmp_path) as stack:
+        bus = open_bus(stack.can_spec)
+        testbed = ScriptedTestbed(bus, stack.imu_port)
+        try:
+            for _ in range(40):
+                testbed.step()
+            time.sleep(0.6)  # more than two flush intervals: these ticks are on disk
+            assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
+            for _ in range(3):  # the testbed goes on: no answer now
+                testbed.step()
+        finally:
+            testbed.close()
+            bus.shutdown()
+        assert testbed.missed_heartbeats == 3
+        log_path = stack.log_path
+    report = review(log_path)
+    assert report["truncated"] is True
+    assert report["frames_by_id"]["0x010"] == 40  # every SYNC before the kill was recovered
+    assert report["recovered_messages"] > 40 * 12
+
+
+def test_a_process_that_fails_to_start_is_named_with_its_stderr_and_cleaned_up(tmp_path):
+    with pytest.raises(StackError) as err:
+        Stack(start_sim=False, run_dir=tmp_path, gateway_args=["--authority-timeout", "-1"]).start()
+    text = str(err.value)
+    assert "vstb gateway" in text and "exited with status 2" in text and "--authority-timeout" in text
+    namespaces = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert f"vstb-{os.getpid()}-" not in namespaces
