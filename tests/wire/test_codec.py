@@ -74,9 +74,9 @@ def test_drive_status_round_trip_within_one_count(
     msg = codec.encode("DRIVE_STATUS_RM", {"ANGLE": angle, "RATE": rate, "CURRENT": current, "FAULT": fault})
     decoded = codec.decode(msg)
     assert decoded is not None
-    assert decoded.signals["ANGLE"] == pytest.approx(angle, abs=1e-5)
-    assert decoded.signals["RATE"] == pytest.approx(rate, abs=1e-4)
-    assert decoded.signals["CURRENT"] == pytest.approx(current, abs=0.05)
+    assert decoded.signals["ANGLE"] == pytest.approx(angle, rel=0, abs=5.1e-6)  # nearest count
+    assert decoded.signals["RATE"] == pytest.approx(rate, rel=0, abs=5.1e-5)
+    assert decoded.signals["CURRENT"] == pytest.approx(current, rel=0, abs=0.0251)
     assert decoded.signals["FAULT"] == fault
 
 
@@ -132,7 +132,7 @@ def test_unparsable_dbc_names_the_path(tmp_path) -> None:
 def test_wrap_keeps_angle_encodable(codec: Codec) -> None:
     big = 30000.0
     wrapped = wrap_drive_angle(big)
-    assert wrapped == pytest.approx(big - DRIVE_ANGLE_SPAN_RAD, abs=1e-5)
+    assert wrapped == pytest.approx(big - DRIVE_ANGLE_SPAN_RAD, rel=0, abs=1e-5)
     msg = codec.encode("DRIVE_STATUS_LF", {"ANGLE": wrapped, "RATE": 0.0, "CURRENT": 0.0, "FAULT": 0})
     assert codec.decode(msg) is not None
 
@@ -152,13 +152,13 @@ def test_unwrapper_follows_a_wheel_past_the_wire_range(codec: Codec) -> None:
         true_angle += 150.0
     assert any(wire < 0 for wire in [wrap_drive_angle(t) for t, _ in results])
     for true_value, unwrapped in results:
-        assert unwrapped == pytest.approx(true_value, abs=2e-5)
+        assert unwrapped == pytest.approx(true_value, rel=0, abs=1e-5)
 
 
 def test_unwrapper_backwards_and_per_wheel() -> None:
     unwrapper = AngleUnwrapper()
-    assert unwrapper.unwrap("LF", -21474.0) == pytest.approx(-21474.0)
-    assert unwrapper.unwrap("LF", wrap_drive_angle(-21475.0)) == pytest.approx(-21475.0)
-    assert unwrapper.unwrap("RF", 5.0) == pytest.approx(5.0)
+    assert unwrapper.unwrap("LF", -21474.0) == pytest.approx(-21474.0, rel=0, abs=1e-5)
+    assert unwrapper.unwrap("LF", wrap_drive_angle(-21475.0)) == pytest.approx(-21475.0, rel=0, abs=1e-5)
+    assert unwrapper.unwrap("RF", 5.0) == pytest.approx(5.0, rel=0, abs=1e-5)
     unwrapper.reset("LF")
-    assert unwrapper.unwrap("LF", 1.0) == pytest.approx(1.0)
+    assert unwrapper.unwrap("LF", 1.0) == pytest.approx(1.0, rel=0, abs=1e-5)
