@@ -100,9 +100,13 @@ class ActuatorBank:
     ) -> tuple[list[float], list[float]]:
         """Advance every actuator; returns (wheel rates rad/s, steer angles rad)."""
         if len(wheel_rate_cmd_rad_s) != len(geometry.WHEELS):
-            raise ValueError(f"expected {len(geometry.WHEELS)} wheel rate commands, got {len(wheel_rate_cmd_rad_s)}")
+            raise ValueError(
+                f"expected {len(geometry.WHEELS)} wheel rate commands, got {len(wheel_rate_cmd_rad_s)}"
+            )
         if len(steer_angle_cmd_rad) != len(geometry.STEERED):
-            raise ValueError(f"expected {len(geometry.STEERED)} steer angle commands, got {len(steer_angle_cmd_rad)}")
+            raise ValueError(
+                f"expected {len(geometry.STEERED)} steer angle commands, got {len(steer_angle_cmd_rad)}"
+            )
         rates = [d.update(dt_s, c) for d, c in zip(self.drives, wheel_rate_cmd_rad_s, strict=True)]
         angles = [s.update(dt_s, c) for s, c in zip(self.steers, steer_angle_cmd_rad, strict=True)]
         return rates, angles

@@ -35,7 +35,9 @@ TRACTION_COEFFICIENT = 0.6
 """Traction the wheels can push with against a taut cable, fraction of the rover's weight."""
 
 
-def wheel_commands_for_arc(speed_m_s: float, curvature_1_m: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def wheel_commands_for_arc(
+    speed_m_s: float, curvature_1_m: float
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Wheel rates (rad/s, six) and corner steer angles (rad, four) that drive an arc about one centre.
 
     `speed_m_s` is the speed of the RNAV origin (negative backward); positive curvature turns right
@@ -202,7 +204,9 @@ class KinematicPlant:
             slips.append(longitudinal_slip(r * rates[i], ground))
             direction = math.copysign(1.0, rates[i]) if abs(rates[i]) > 1e-9 else 0.0
             wx, wy = self._wheel_site_xy(i)
-            crr = ROLLING_RESISTANCE + (self.terrain.sand_rolling_resistance if self.terrain.in_sand(wx, wy) else 0.0)
+            crr = ROLLING_RESISTANCE + (
+                self.terrain.sand_rolling_resistance if self.terrain.in_sand(wx, wy) else 0.0
+            )
             grade = math.sin(self._pitch) * direction  # climbing costs torque
             torque = direction * (crr + grade) * load_n * r
             if blocked:

@@ -129,16 +129,16 @@ class PhysicsPlant:
             c.changeDynamics(body, -1, lateralFriction=t.ground_friction)
             self._ground_ids.append(body)
         for x, y, radius in obstacles:
-            cyl = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius, height=1.0)
-            body = c.createMultiBody(0, cyl, basePosition=[x, -y, t.ground_elevation_m(x, y) + 0.5])
-            self._ground_ids.append(body)
+            self.add_obstacle(x, y, radius)
 
     def _load_rover(self, start: tuple[float, float, float]) -> int:
         c, t = self._client, self.terrain
         x, y, heading = start
         ground_z = max(
-            t.elevation_m(x + dx * math.cos(heading) - dy * math.sin(heading),
-                          y + dx * math.sin(heading) + dy * math.cos(heading))
+            t.elevation_m(
+                x + dx * math.cos(heading) - dy * math.sin(heading),
+                y + dx * math.sin(heading) + dy * math.cos(heading),
+            )
             for dx, dy in geometry.WHEEL_POSITION_M.values()
         )
         # nose up along the slope, as the rover would stand on it (pybullet pitch about +y is nose down)
@@ -158,16 +158,23 @@ class PhysicsPlant:
         passive = [index[n] for n in names.rocker + names.bogie]
         c.setJointMotorControlArray(rover, passive, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(passive))
         gear = c.createConstraint(
-            rover, index["rocker_L"], rover, index["rocker_R"],
-            jointType=pybullet.JOINT_GEAR, jointAxis=[0, 1, 0],
-            parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
+            rover,
+            index["rocker_L"],
+            rover,
+            index["rocker_R"],
+            jointType=pybullet.JOINT_GEAR,
+            jointAxis=[0, 1, 0],
+            parentFramePosition=[0, 0, 0],
+            childFramePosition=[0, 0, 0],
         )
         # pybullet's gear ratio sign convention: a positive ratio turns the joints in opposite senses
         c.changeConstraint(gear, gearRatio=1.0, maxForce=1e6, erp=0.2)
         for link in range(-1, c.getNumJoints(rover)):
             c.changeDynamics(rover, link, linearDamping=0.0, angularDamping=0.0)
         for i in self._drive_idx:
-            c.changeDynamics(rover, i, lateralFriction=WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0)
+            c.changeDynamics(
+                rover, i, lateralFriction=WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0
+            )
         self._com_offset = c.getDynamicsInfo(rover, -1)[3]
         self._rate_integral = [0.0] * 6
         return rover
@@ -185,6 +192,13 @@ class PhysicsPlant:
     def move_anchor(self, x_m: float, y_m: float) -> None:
         self.umbilical.move_anchor(x_m, y_m)
 
+    def add_obstacle(self, x_m: float, y_m: float, radius_m: float) -> None:
+        """A static 1 m tall cylinder at (x, y) in the site frame: the rover hits it if it drives on."""
+        c = self._client
+        cyl = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius_m, height=1.0)
+        z = self.terrain.ground_elevation_m(x_m, y_m) + 0.5
+        self._ground_ids.append(c.createMultiBody(0, cyl, basePosition=[x_m, -y_m, z]))
+
     def close(self) -> None:
         if self._client is not None:
             self._client.disconnect()
@@ -195,7 +209,9 @@ class PhysicsPlant:
     ) -> PlantState:
         n = int(round(dt_s / self.physics_step_s))
         if n < 1 or abs(n * self.physics_step_s - dt_s) > 1e-9:
-            raise ValueError(f"dt_s={dt_s!r} is not a whole number of physics steps of {self.physics_step_s!r} s")
+            raise ValueError(
+                f"dt_s={dt_s!r} is not a whole number of physics steps of {self.physics_step_s!r} s"
+            )
         self._update_sand()
         rate_sum = [0.0, 0.0, 0.0]
         v0 = self._last_velocity_site
@@ -212,7 +228,9 @@ class PhysicsPlant:
     def _substep(self, wheel_rate_cmd: tuple[float, ...], steer_cmd: tuple[float, ...]) -> None:
         c, dt = self._client, self.physics_step_s
         rates, angles = self.actuators.update(dt, wheel_rate_cmd, steer_cmd)
-        drive_forces = [STALL_TORQUE_NM if d.stalled else DRIVE_TORQUE_LIMIT_NM for d in self.actuators.drives]
+        drive_forces = [
+            STALL_TORQUE_NM if d.stalled else DRIVE_TORQUE_LIMIT_NM for d in self.actuators.drives
+        ]
         # PI rate loop: pybullet's velocity motor is a soft constraint that lags a few percent under
         # load, so a bounded integral term trims it, as the real controller's I-term does. The bound
         # (RATE_TRIM_LIMIT_RAD_S) keeps six rigidly coupled wheels from fighting each other.
@@ -225,12 +243,22 @@ class PhysicsPlant:
                 self._rate_integral[i] = 0.0
             targets.append(rate + RATE_TRIM_GAIN_PER_S * self._rate_integral[i])
         c.setJointMotorControlArray(
-            self._rover, self._drive_idx, pybullet.VELOCITY_CONTROL, targetVelocities=targets, forces=drive_forces
+            self._rover,
+            self._drive_idx,
+            pybullet.VELOCITY_CONTROL,
+            targetVelocities=targets,
+            forces=drive_forces,
         )
-        steer_forces = [STALL_TORQUE_NM if s.stalled else STEER_TORQUE_LIMIT_NM for s in self.actuators.steers]
+        steer_forces = [
+            STALL_TORQUE_NM if s.stalled else STEER_TORQUE_LIMIT_NM for s in self.actuators.steers
+        ]
         c.setJointMotorControlArray(
-            self._rover, self._steer_idx, pybullet.POSITION_CONTROL,
-            targetPositions=angles, forces=steer_forces, positionGains=[0.3] * 4,
+            self._rover,
+            self._steer_idx,
+            pybullet.POSITION_CONTROL,
+            targetPositions=angles,
+            forces=steer_forces,
+            positionGains=[0.3] * 4,
         )
         pos, vel = self._base_pose_velocity()
         fx, fy, tension = self.umbilical.spring_force_n(pos[0], pos[1], vel[0], vel[1])
@@ -250,8 +278,11 @@ class PhysicsPlant:
                     continue
                 f = self.terrain.sand_rolling_resistance * load * min(1.0, speed / 0.005)
                 c.applyExternalForce(
-                    self._rover, self._drive_idx[i], [-f * lin[0] / speed, -f * lin[1] / speed, 0.0],
-                    states[i][0], pybullet.WORLD_FRAME,
+                    self._rover,
+                    self._drive_idx[i],
+                    [-f * lin[0] / speed, -f * lin[1] / speed, 0.0],
+                    states[i][0],
+                    pybullet.WORLD_FRAME,
                 )
         c.stepSimulation()
 
@@ -262,7 +293,9 @@ class PhysicsPlant:
         for i, s in enumerate(states):
             in_sand = self.terrain.in_sand(s[0][0], -s[0][1])
             if in_sand != self._in_sand[i]:
-                friction = WHEEL_FRICTION * (self.terrain.sand_friction / self.terrain.ground_friction if in_sand else 1.0)
+                friction = WHEEL_FRICTION * (
+                    self.terrain.sand_friction / self.terrain.ground_friction if in_sand else 1.0
+                )
                 c.changeDynamics(self._rover, self._drive_idx[i], lateralFriction=friction)
                 self._in_sand[i] = in_sand
 
@@ -273,15 +306,19 @@ class PhysicsPlant:
         lin, ang = c.getBaseVelocity(self._rover)
         m = c.getMatrixFromQuaternion(orn)
         off = self._com_offset
-        r_off = (m[0] * off[0] + m[1] * off[1] + m[2] * off[2],
-                 m[3] * off[0] + m[4] * off[1] + m[5] * off[2],
-                 m[6] * off[0] + m[7] * off[1] + m[8] * off[2])
+        r_off = (
+            m[0] * off[0] + m[1] * off[1] + m[2] * off[2],
+            m[3] * off[0] + m[4] * off[1] + m[5] * off[2],
+            m[6] * off[0] + m[7] * off[1] + m[8] * off[2],
+        )
         origin = (com[0] - r_off[0], com[1] - r_off[1], com[2] - r_off[2])
         # velocity of the origin point: v_com + w x (origin - com)
         d = (-r_off[0], -r_off[1], -r_off[2])
-        v = (lin[0] + ang[1] * d[2] - ang[2] * d[1],
-             lin[1] + ang[2] * d[0] - ang[0] * d[2],
-             lin[2] + ang[0] * d[1] - ang[1] * d[0])
+        v = (
+            lin[0] + ang[1] * d[2] - ang[2] * d[1],
+            lin[1] + ang[2] * d[0] - ang[0] * d[2],
+            lin[2] + ang[0] * d[1] - ang[1] * d[0],
+        )
         return _to_site(origin), _to_site(v)
 
     def _attitude(self) -> tuple[float, float, float]:
@@ -304,7 +341,9 @@ class PhysicsPlant:
         c = self._client
         pos, vel = self._base_pose_velocity()
         heading, pitch, roll = self._attitude()
-        accel_site = tuple((a - b) / dt_s for a, b in zip(vel, v0, strict=True)) if dt_s > 0 else (0.0, 0.0, 0.0)
+        accel_site = (
+            tuple((a - b) / dt_s for a, b in zip(vel, v0, strict=True)) if dt_s > 0 else (0.0, 0.0, 0.0)
+        )
         self._last_velocity_site = vel
         joints = c.getJointStates(self._rover, self._drive_idx)
         steer_joints = c.getJointStates(self._rover, self._steer_idx)
@@ -331,7 +370,9 @@ class PhysicsPlant:
             body_rate_rad_s=self._body_rate(),
             mean_body_rate_rad_s=mean_rate,
             specific_force_m_s2=specific_force_body(accel_site, heading, pitch, roll),  # type: ignore[arg-type]
-            wheel_angle_rad=tuple(js[0] - z for js, z in zip(joints, self._wheel_angle_zero_or(joints), strict=True)),
+            wheel_angle_rad=tuple(
+                js[0] - z for js, z in zip(joints, self._wheel_angle_zero_or(joints), strict=True)
+            ),
             wheel_rate_rad_s=tuple(js[1] for js in joints),
             wheel_torque_nm=tuple(js[3] for js in joints),
             steer_angle_rad=tuple(s[0] for s in steer_joints),

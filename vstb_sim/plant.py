@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from firmware_model.interface import UmbilicalStatus
+from vstb_sim.umbilical import Umbilical
 
 GRAVITY_M_S2 = 9.80665
 """The VSTB drives on Earth."""
@@ -55,6 +56,8 @@ class PlantState:
 
 class Plant(Protocol):
     """A rover model stepped by the emulator. Both plants share the actuator module."""
+
+    umbilical: Umbilical
 
     def step(
         self, dt_s: float, wheel_rate_cmd_rad_s: tuple[float, ...], steer_angle_cmd_rad: tuple[float, ...]

@@ -115,7 +115,9 @@ def make_terrain(spec: str, seed: int = 0) -> Terrain:
     name, _, arg = spec.strip().partition(":")
     name = name.lower()
     if name not in TERRAIN_NAMES:
-        raise ValueError(f"unknown terrain {spec!r}: choose one of {', '.join(TERRAIN_NAMES)} (slope may be slope:DEG)")
+        raise ValueError(
+            f"unknown terrain {spec!r}: choose one of {', '.join(TERRAIN_NAMES)} (slope may be slope:DEG)"
+        )
     if arg and name != "slope":
         raise ValueError(f"terrain {name!r} takes no argument, got {spec!r}")
     rng = random.Random(f"vstb-terrain-{name}-{seed}")

@@ -34,7 +34,9 @@ class Umbilical:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.length_m) and 0.0 < self.length_m <= 65.0):
-            raise ValueError(f"umbilical length must be in (0, 65] m (the UMBILICAL_STATUS range), got {self.length_m!r}")
+            raise ValueError(
+                f"umbilical length must be in (0, 65] m (the UMBILICAL_STATUS range), got {self.length_m!r}"
+            )
         for name in ("anchor_x_m", "anchor_y_m"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"umbilical {name} must be finite, got {getattr(self, name)!r}")
@@ -66,7 +68,9 @@ class Umbilical:
             True,
         )
 
-    def spring_force_n(self, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> tuple[float, float, float]:
+    def spring_force_n(
+        self, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float
+    ) -> tuple[float, float, float]:
         """Physics: horizontal force on the rover (fx, fy in N, site frame) and its magnitude (N)."""
         dx, dy = x_m - self.anchor_x_m, y_m - self.anchor_y_m
         d = math.hypot(dx, dy)
@@ -75,7 +79,9 @@ class Umbilical:
             return 0.0, 0.0, 0.0
         ux, uy = dx / d, dy / d
         radial_speed = vx_m_s * ux + vy_m_s * uy
-        tension = self.pretension_n + self.stiffness_n_m * stretch + self.damping_n_s_m * max(0.0, radial_speed)
+        tension = (
+            self.pretension_n + self.stiffness_n_m * stretch + self.damping_n_s_m * max(0.0, radial_speed)
+        )
         return -tension * ux, -tension * uy, tension
 
     def status(self, x_m: float, y_m: float, tension_n: float) -> UmbilicalStatus:

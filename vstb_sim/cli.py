@@ -1,0 +1,219 @@
+"""`vstb sim`: run the VSTB emulator as a process (the gateway's counterpart on CAN and MAVLink).
+
+Prints one flushed line `vstb sim ready can=... imu=... zenoh=... clock=... plant=... pid=...` once
+the bus, the IMU link and zenoh are up, so launchers can wait for it. SIGINT/SIGTERM stop it cleanly
+at a tick boundary. A bad argument exits 2 with a message naming it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import signal
+import sys
+import threading
+
+from firmware_model import geometry
+from vstb_sim.umbilical import DEFAULT_CABLE_LENGTH_M
+
+READY_PREFIX = "vstb sim ready"
+PLANTS = ("physics", "kinematic")
+
+
+class SimArgError(ValueError):
+    """A command-line value that cannot be used; the message names the option."""
+
+
+def _floats(text: str, count: int, option: str, what: str) -> tuple[float, ...]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise SimArgError(f"{option} {text!r}: expected {what} (numbers separated by commas)") from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise SimArgError(f"{option} {text!r}: expected {what}")
+    return values
+
+
+def parse_imu_spec(spec: str) -> int:
+    """The UDP port of `udp:127.0.0.1:PORT` (the IMU link is loopback only)."""
+    prefix = "udp:127.0.0.1:"
+    if not spec.startswith(prefix):
+        raise SimArgError(f"--imu {spec!r}: expected udp:127.0.0.1:PORT (the IMU link is loopback only)")
+    try:
+        port = int(spec[len(prefix) :])
+    except ValueError:
+        raise SimArgError(f"--imu {spec!r}: PORT must be a number") from None
+    if not 1 <= port <= 65535:
+        raise SimArgError(f"--imu {spec!r}: PORT must be in 1..65535")
+    return port
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "sim",
+        help="run the VSTB emulator (rover plant + controller nodes on CAN, IMU on MAVLink)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--can", default="auto", metavar="SPEC", help="bus spec (DESIGN.md): auto, virtual:NAME, ..."
+    )
+    p.add_argument("--netns", default=None, help="namespace for --can auto (else $VSTB_NETNS)")
+    p.add_argument("--imu", required=True, metavar="udp:127.0.0.1:PORT", help="the gateway's IMU link")
+    p.add_argument(
+        "--zenoh", type=int, default=None, metavar="PORT", help="the gateway's zenoh port (truth, control)"
+    )
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--plant", choices=PLANTS, default="physics")
+    p.add_argument(
+        "--terrain", default="marsyard", metavar="NAME", help="flat, slope[:DEG], rocks, sand, marsyard"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--start", default="0,0,0", metavar="X,Y,HEADING", help="start pose, site frame (m, m, rad)"
+    )
+    p.add_argument("--cable-length", type=float, default=DEFAULT_CABLE_LENGTH_M, metavar="M")
+    p.add_argument("--anchor", default="0,0", metavar="X,Y", help="umbilical anchor, site frame (m)")
+    p.add_argument("--obstacle", action="append", default=[], metavar="X,Y,R", help="hazard (m), repeatable")
+    p.add_argument(
+        "--fault", action="append", default=[], metavar="KIND[:NODE]@T_S[+DUR_S]", help="repeatable"
+    )
+    p.add_argument("--vo-interval", type=float, default=5.0, metavar="S", help="VO fix interval, 0 = off")
+    p.add_argument("--imu-rate", type=float, default=geometry.IMU_RATE_HZ, metavar="HZ")
+    p.add_argument("--gyro-noise", type=float, default=2e-4, metavar="RAD_S", help="1-sigma per sample")
+    p.add_argument("--gyro-bias", default="0,0,0", metavar="X,Y,Z", help="rad/s in RNAV")
+    p.add_argument("--accel-noise", type=float, default=0.01, metavar="M_S2")
+    p.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S", help="wall wait for the tick")
+    p.add_argument(
+        "--physics-step", type=float, default=None, metavar="S", help="pybullet step (default 1/120)"
+    )
+    p.add_argument("--hazcam-range", type=float, default=4.0, metavar="M")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this much sim time")
+    p.set_defaults(func=run)
+
+
+def build(args: argparse.Namespace):
+    """Validate the arguments and build (plant, EmulatorConfig, FaultSchedule, obstacles, imu port)."""
+    from vstb_sim.emulator import EmulatorConfig
+    from vstb_sim.faults import FaultSchedule, parse_fault
+    from vstb_sim.sensors import ImuConfig, VoConfig
+    from vstb_sim.terrain import make_terrain
+    from vstb_sim.umbilical import Umbilical
+
+    imu_port = parse_imu_spec(args.imu)
+    if args.zenoh is not None and not 1 <= args.zenoh <= 65535:
+        raise SimArgError(f"--zenoh {args.zenoh}: must be a port in 1..65535")
+    start = _floats(args.start, 3, "--start", "X,Y,HEADING (m, m, rad)")
+    anchor = _floats(args.anchor, 2, "--anchor", "X,Y (m)")
+    gyro_bias = _floats(args.gyro_bias, 3, "--gyro-bias", "X,Y,Z (rad/s)")
+    obstacles = []
+    for text in args.obstacle:
+        x, y, r = _floats(text, 3, "--obstacle", "X,Y,R (m)")
+        if r <= 0:
+            raise SimArgError(f"--obstacle {text!r}: radius must be > 0 m")
+        obstacles.append((x, y, r))
+    if args.duration is not None and not args.duration > 0:
+        raise SimArgError(f"--duration {args.duration}: must be > 0 s")
+    for name in ("gyro_noise", "accel_noise"):
+        if not getattr(args, name) >= 0:
+            raise SimArgError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 0")
+    try:
+        faults = FaultSchedule([parse_fault(f) for f in args.fault])
+        terrain = make_terrain(args.terrain, seed=args.seed)
+        umbilical = Umbilical(anchor_x_m=anchor[0], anchor_y_m=anchor[1], length_m=args.cable_length)
+        config = EmulatorConfig(
+            clock=args.clock,
+            lockstep_timeout_s=args.lockstep_timeout,
+            seed=args.seed,
+            imu=ImuConfig(
+                rate_hz=args.imu_rate,
+                gyro_noise_rad_s=args.gyro_noise,
+                gyro_bias_rad_s=gyro_bias,  # type: ignore[arg-type]
+                accel_noise_m_s2=args.accel_noise,
+            ),
+            vo=VoConfig(interval_s=args.vo_interval),
+            hazcam_range_m=args.hazcam_range,
+        )
+    except ValueError as exc:
+        raise SimArgError(str(exc)) from None
+    if umbilical.distance_m(start[0], start[1]) > umbilical.length_m:
+        raise SimArgError(
+            f"--start {args.start} is beyond the cable ({args.cable_length} m) from --anchor {args.anchor}"
+        )
+    hazards = [(r.x_m, r.y_m, r.radius_m) for r in terrain.hazard_rocks()]
+    if args.plant == "physics":
+        from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S, PhysicsPlant
+
+        step = args.physics_step or DEFAULT_PHYSICS_STEP_S
+        try:
+            plant = PhysicsPlant(terrain, start=start, umbilical=umbilical, physics_step_s=step)  # type: ignore[arg-type]
+        except ValueError as exc:
+            raise SimArgError(f"--physics-step {args.physics_step}: {exc}") from None
+        if abs(round(config.tick_s / step) * step - config.tick_s) > 1e-9:
+            plant.close()
+            raise SimArgError(
+                f"--physics-step {step}: must divide the {config.tick_s} s tick into whole steps"
+            )
+    else:
+        from vstb_sim.kinematic import KinematicPlant
+
+        plant = KinematicPlant(terrain, start=start, umbilical=umbilical)  # type: ignore[arg-type]
+    return plant, config, faults, hazards + obstacles, imu_port
+
+
+def _crash(code: int) -> None:
+    os.write(2, b"vstb sim: injected crash: exiting now\n")
+    os._exit(code)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vstb_sim.emulator import Emulator
+    from wire.imu_link import ImuSender
+    from wire.transport import open_bus, resolve_spec
+
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with contextlib.ExitStack() as cleanup:
+            try:
+                plant, config, faults, obstacles, imu_port = build(args)
+                cleanup.callback(plant.close)
+                can_spec = resolve_spec(args.can, netns=args.netns)
+                bus = open_bus(can_spec)
+                cleanup.callback(bus.shutdown)
+                imu = ImuSender(imu_port)
+                cleanup.callback(imu.close)
+                emulator = Emulator(
+                    plant, bus, config=config, imu_link=imu, faults=faults, obstacles=obstacles, crash=_crash
+                )
+                if args.zenoh is not None:
+                    from vstb_sim.zenoh_io import SimZenoh
+
+                    ground = SimZenoh(emulator, args.zenoh)
+                    cleanup.callback(ground.close)
+            except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
+                print(f"vstb sim: error: {exc}", file=sys.stderr, flush=True)
+                return 2
+            print(
+                f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
+                f"clock={args.clock} plant={args.plant} terrain={args.terrain} seed={args.seed} "
+                f"pid={os.getpid()}",
+                flush=True,
+            )
+            max_ticks = None if args.duration is None else round(args.duration / config.tick_s)
+            emulator.run(stop, max_ticks=max_ticks)
+            s = emulator.stats
+            print(
+                f"vstb sim: stopped at tick {emulator.tick} (t={emulator.time_s:.3f} s): "
+                f"{s.frames_tx} frames sent, {s.frames_rx} received, {s.missed_ticks} ticks unanswered, "
+                f"decode {emulator.codec.stats.as_dict()}",
+                file=sys.stderr,
+                flush=True,
+            )
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0

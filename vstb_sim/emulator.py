@@ -1,0 +1,448 @@
+"""The emulator loop: the VSTB as the gateway sees it, one control tick at a time (DESIGN.md).
+
+Tick k, sim time t = k * tick_s:
+  1. IMU sample (if due and not dropped out) and VO fix (if due) on the MAVLink link;
+  2. DRIVE_STATUS x6, STEER_STATUS x4, UMBILICAL_STATUS, HAZARD, heartbeats (each 1 s) on CAN,
+     from silent nodes nothing;
+  3. SYNC(TICK=k, IMU_COUNT, SIM_TIME_MS) closes the burst;
+  4. lockstep: take frames until GATEWAY_HEARTBEAT(TICK=k) or the wall timeout (a miss is silence:
+     the controllers keep their setpoint until their deadman expires); realtime: take frames until
+     the tick's wall deadline;
+  5. the controllers decide their outputs and the plant steps by tick_s.
+Truth goes to `truth_sink` (zenoh `vstb/sim/truth`), never onto the bus or the IMU link.
+
+Requests from `control()` (the `vstb/sim/control` queryable, any thread) are validated at once and
+applied at the start of the next tick, so a lockstep run stays repeatable.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import can
+
+from firmware_model import geometry
+from vstb_sim.actuators import ActuatorLimits
+from vstb_sim.faults import FaultSchedule, make_fault
+from vstb_sim.nodes import (
+    NodeConfig,
+    hazard_frames,
+    hazards_in_range,
+    make_drive_nodes,
+    make_steer_nodes,
+)
+from vstb_sim.plant import Plant, PlantState
+from vstb_sim.sensors import ImuConfig, ImuModel, VoConfig, VoModel
+from wire.codec import (
+    DRIVE_CMD,
+    DRIVE_STATUS,
+    NODE_HEARTBEAT,
+    STEER_CMD,
+    STEER_STATUS,
+    Codec,
+    EncodeError,
+    wrap_drive_angle,
+)
+
+CRASH_EXIT_CODE = 70
+"""Exit status of an injected emulator crash (os._exit, no cleanup)."""
+HEARTBEAT_OPERATIONAL = 5
+CLOCKS = ("lockstep", "realtime")
+
+
+class ImuLink(Protocol):
+    """What the emulator needs of wire.imu_link.ImuSender."""
+
+    def send_imu(self, sample: Any, yaw_rad: float = 0.0) -> None: ...
+
+    def send_vo_fix(self, fix: Any) -> None: ...
+
+
+@dataclass
+class EmulatorConfig:
+    """Everything about a run that is not the plant (SI units)."""
+
+    clock: str = "lockstep"
+    tick_s: float = geometry.CONTROL_TICK_S
+    lockstep_timeout_s: float = 0.5
+    """Wall time to wait for the tick's GATEWAY_HEARTBEAT (s)."""
+    seed: int = 0
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    vo: VoConfig = field(default_factory=VoConfig)
+    nodes: NodeConfig = field(default_factory=NodeConfig)
+    limits: ActuatorLimits = field(default_factory=ActuatorLimits)
+    hazcam_range_m: float = 4.0
+    heartbeat_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        if not (self.lockstep_timeout_s > 0.0):
+            raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s!r}")
+        if not (self.hazcam_range_m > 0.0):
+            raise ValueError(f"hazcam range must be > 0 m, got {self.hazcam_range_m!r}")
+        self.imu.ticks_per_sample(self.tick_s)  # fail early on a rate the tick cannot carry
+
+
+@dataclass
+class EmulatorStats:
+    """Counters of the bus side of the emulator."""
+
+    ticks: int = 0
+    frames_tx: int = 0
+    frames_rx: int = 0
+    send_errors: int = 0
+    receive_errors: int = 0
+    commands_rx: int = 0
+    heartbeats_rx: int = 0
+    stale_heartbeats: int = 0
+    """GATEWAY_HEARTBEATs for a tick other than the current one (late answers)."""
+    missed_ticks: int = 0
+    """Lockstep ticks whose GATEWAY_HEARTBEAT did not come within the timeout."""
+    ignored_frames: int = 0
+    """Well-formed frames the emulator does not act on (other nodes' traffic)."""
+    imu_sent: int = 0
+    vo_sent: int = 0
+    control_requests: int = 0
+    control_rejected: int = 0
+
+
+class Emulator:
+    """The VSTB's controllers, sensors and clock around one plant, on one CAN bus."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        bus: can.BusABC,
+        *,
+        config: EmulatorConfig | None = None,
+        codec: Codec | None = None,
+        imu_link: ImuLink | None = None,
+        faults: FaultSchedule | None = None,
+        obstacles: list[tuple[float, float, float]] | None = None,
+        truth_sink: Callable[[dict], None] | None = None,
+        crash: Callable[[int], None] = os._exit,
+    ) -> None:
+        self.plant = plant
+        self.bus = bus
+        self.config = config or EmulatorConfig()
+        self.codec = codec or Codec()
+        self.imu_link = imu_link
+        self.faults = faults or FaultSchedule()
+        self.obstacles: list[tuple[float, float, float]] = list(obstacles or [])
+        self.truth_sink = truth_sink
+        self._crash = crash
+        self.stats = EmulatorStats()
+        self.tick = 0
+        self.drives = make_drive_nodes(self.config.nodes)
+        self.steers = make_steer_nodes(self.config.nodes, self.config.limits)
+        self._drive_by_msg = {DRIVE_CMD[n.wheel]: n for n in self.drives}
+        self._steer_by_msg = {STEER_CMD[n.corner]: n for n in self.steers}
+        self._imu = ImuModel(self.config.imu, self.config.seed, self.config.tick_s)
+        self._vo = VoModel(self.config.vo, self.config.seed)
+        self._heartbeat_counter = dict.fromkeys(NODE_HEARTBEAT, 0)
+        self._heartbeat_every = max(1, round(self.config.heartbeat_period_s / self.config.tick_s))
+        self._requests: queue.SimpleQueue[dict] = queue.SimpleQueue()
+        self._snapshot: dict = {}
+        self._snapshot_lock = threading.Lock()
+        self._wall_start: float | None = None
+        self.tx_log: list[can.Message] | None = None
+        """If set to a list, every frame sent is appended (tests compare runs frame for frame)."""
+
+    # -- time ---------------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.tick * self.config.tick_s
+
+    # -- one tick -----------------------------------------------------------------------------------
+    def begin_tick(self) -> None:
+        """Steps 1-3: apply queued requests and due faults, then the sensor burst closed by SYNC."""
+        t = self.time_s
+        self._apply_requests()
+        if self.faults.any_active("crash", t):
+            self._crash(CRASH_EXIT_CODE)
+        self._apply_stalls(t)
+        state = self.plant.state()
+        self._send_imu_and_vo(t, state)
+        silent = self.faults.nodes_with("can_silence", t)
+        no_heartbeat = self.faults.nodes_with("heartbeat_loss", t) | silent
+        dt = self.config.tick_s
+        for i, node in enumerate(self.drives):
+            signals = node.status(
+                t, dt, state.wheel_angle_rad[i], state.wheel_rate_rad_s[i], state.wheel_torque_nm[i]
+            )
+            if node.name not in silent:
+                signals["ANGLE"] = wrap_drive_angle(signals["ANGLE"])
+                signals["RATE"] = _clamp(signals["RATE"], 3.2767)
+                self._send(DRIVE_STATUS[node.wheel], signals)
+        for i, node in enumerate(self.steers):
+            signals = node.status(t, dt, state.steer_angle_rad[i], state.steer_rate_rad_s[i])
+            if node.name not in silent:
+                signals["ANGLE"] = _clamp(signals["ANGLE"], 3.2767)
+                signals["RATE"] = _clamp(signals["RATE"], 3.2767)
+                self._send(STEER_STATUS[node.corner], signals)
+        if "UMBILICAL" not in silent:
+            u = state.umbilical
+            self._send(
+                "UMBILICAL_STATUS",
+                {
+                    "PAID_OUT": min(65.535, max(0.0, u.paid_out_m)),
+                    "LENGTH": min(65.535, u.length_m),
+                    "TENSION": min(6553.5, max(0.0, u.tension_n)),
+                    "TAUT": int(u.taut),
+                },
+            )
+        if "HAZCAM" not in silent:
+            seen = hazards_in_range(
+                self.obstacles, state.x_m, state.y_m, state.heading_rad, self.config.hazcam_range_m
+            )
+            for signals in hazard_frames(seen):
+                self._send("HAZARD", signals)
+        if self.tick % self._heartbeat_every == 0:
+            for node, message in NODE_HEARTBEAT.items():
+                if node in no_heartbeat:
+                    continue
+                counter = self._heartbeat_counter[node]
+                self._heartbeat_counter[node] = (counter + 1) % 256
+                self._send(message, {"STATE": HEARTBEAT_OPERATIONAL, "COUNTER": counter})
+        self._send(
+            "SYNC",
+            {
+                "TICK": self.tick & 0xFFFFFF,
+                "IMU_COUNT": self.stats.imu_sent % 256,
+                "SIM_TIME_MS": round(t * 1000.0) & 0xFFFFFFFF,
+            },
+        )
+        self._publish_truth(state)
+
+    def finish_tick(self, wall_deadline: float | None = None) -> bool:
+        """Steps 4-5: take the gateway's frames, then step the plant. True if the tick was answered.
+
+        `wall_deadline` (time.monotonic) bounds the wait; by default it is the lockstep timeout from
+        now (lockstep) or the tick's slot on the wall clock (realtime).
+        """
+        if wall_deadline is None:
+            wall_deadline = self._default_deadline()
+        answered = self._receive_until(wall_deadline, stop_on_heartbeat=self.config.clock == "lockstep")
+        if not answered and self.config.clock == "lockstep":
+            self.stats.missed_ticks += 1
+        t = self.time_s
+        state = self.plant.state()
+        rates = tuple(n.output(t) for n in self.drives)
+        angles = tuple(n.output(t, state.steer_angle_rad[i]) for i, n in enumerate(self.steers))
+        new_state = self.plant.step(self.config.tick_s, rates, angles)
+        self._imu.accumulate(new_state)
+        self.tick += 1
+        self.stats.ticks += 1
+        return answered
+
+    def run(self, stop: threading.Event | None = None, max_ticks: int | None = None) -> int:
+        """Tick until `stop` is set or `max_ticks` ticks ran; returns the number of ticks run."""
+        ran = 0
+        self._wall_start = time.monotonic() - self.tick * self.config.tick_s
+        while (stop is None or not stop.is_set()) and (max_ticks is None or ran < max_ticks):
+            self.begin_tick()
+            self.finish_tick()
+            ran += 1
+        return ran
+
+    # -- the control queryable ------------------------------------------------------------------------
+    def control(self, request: dict) -> dict:
+        """Handle one `vstb/sim/control` request (any thread); the reply object of DESIGN.md."""
+        self.stats.control_requests += 1
+        try:
+            reply = self._control(request)
+        except (ValueError, TypeError, KeyError) as exc:
+            reply = {"status": "rejected", "reason": str(exc)}
+        if reply.get("status") != "ok":
+            self.stats.control_rejected += 1
+        return reply
+
+    def _control(self, request: dict) -> dict:
+        if not isinstance(request, dict):
+            raise ValueError(f"request must be a JSON object, got {type(request).__name__}")
+        action = request.get("action")
+        if action == "state":
+            with self._snapshot_lock:
+                return {"status": "ok", **self._snapshot}
+        if action == "move_anchor":
+            x, y = _number(request, "x"), _number(request, "y")
+            self._requests.put({"action": "move_anchor", "x": x, "y": y})
+            return {"status": "ok", "applies_at_tick": self.tick + 1, "anchor": [x, y]}
+        if action == "inject_fault":
+            at_s = request.get("at_s")
+            at_s = self.time_s if at_s is None else _number(request, "at_s")
+            duration = request.get("duration_s")
+            fault = make_fault(
+                str(request.get("kind", "")),
+                request.get("node"),
+                at_s,
+                None if duration is None else _number(request, "duration_s"),
+            )
+            self._requests.put({"action": "inject_fault", "fault": fault})
+            return {"status": "ok", "fault": fault.as_dict()}
+        if action == "add_obstacle":
+            x, y, r = _number(request, "x"), _number(request, "y"), _number(request, "radius")
+            if r <= 0.0:
+                raise ValueError(f"obstacle radius must be > 0 m, got {r!r}")
+            self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
+            return {"status": "ok", "obstacle": [x, y, r]}
+        raise ValueError(f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
+
+    def _apply_requests(self) -> None:
+        while True:
+            try:
+                req = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            if req["action"] == "move_anchor":
+                self.plant.move_anchor(req["x"], req["y"])
+            elif req["action"] == "inject_fault":
+                self.faults.add(req["fault"])
+            elif req["action"] == "add_obstacle":
+                self.add_obstacle(*req["obstacle"])
+
+    def add_obstacle(self, x_m: float, y_m: float, radius_m: float) -> None:
+        """An obstacle the hazcams see (and, on the physics plant, a body the rover can hit)."""
+        self.obstacles.append((x_m, y_m, radius_m))
+        adder = getattr(self.plant, "add_obstacle", None)
+        if adder is not None:
+            adder(x_m, y_m, radius_m)
+
+    # -- internals ------------------------------------------------------------------------------------
+    def _default_deadline(self) -> float:
+        now = time.monotonic()
+        if self.config.clock == "lockstep":
+            return now + self.config.lockstep_timeout_s
+        if self._wall_start is None:
+            self._wall_start = now - self.tick * self.config.tick_s
+        return self._wall_start + (self.tick + 1) * self.config.tick_s
+
+    def _receive_until(self, wall_deadline: float, stop_on_heartbeat: bool) -> bool:
+        answered = False
+        while True:
+            remaining = wall_deadline - time.monotonic()
+            if remaining <= 0.0:
+                return answered
+            try:
+                msg = self.bus.recv(timeout=remaining)
+            except can.CanError:  # a receive error is as good as silence for the rest of this tick
+                self.stats.receive_errors += 1
+                return answered
+            if msg is None:
+                return answered
+            if self._on_frame(msg):
+                answered = True
+                if stop_on_heartbeat:
+                    return True
+
+    def _on_frame(self, msg: can.Message) -> bool:
+        """Act on one received frame; True when it is this tick's GATEWAY_HEARTBEAT."""
+        self.stats.frames_rx += 1
+        decoded = self.codec.decode(msg)
+        if decoded is None:  # counted in codec.stats and dropped
+            return False
+        name, sig, t = decoded.name, decoded.signals, self.time_s
+        if name in self._drive_by_msg:
+            self._drive_by_msg[name].on_command(float(sig["RATE_CMD"]), bool(sig["ENABLE"]), t)
+            self.stats.commands_rx += 1
+        elif name in self._steer_by_msg:
+            self._steer_by_msg[name].on_command(float(sig["ANGLE_CMD"]), bool(sig["ENABLE"]), t)
+            self.stats.commands_rx += 1
+        elif name == "ESTOP":
+            for node in (*self.drives, *self.steers):
+                node.on_estop()
+        elif name == "ESTOP_RESET":
+            for node in (*self.drives, *self.steers):
+                node.on_estop_reset()
+        elif name == "GATEWAY_HEARTBEAT":
+            self.stats.heartbeats_rx += 1
+            if int(sig["TICK"]) == self.tick & 0xFFFFFF:
+                return True
+            self.stats.stale_heartbeats += 1
+        else:
+            self.stats.ignored_frames += 1
+        return False
+
+    def _apply_stalls(self, t: float) -> None:
+        stalled_drives = self.faults.nodes_with("drive_stall", t)
+        stalled_steers = self.faults.nodes_with("steer_stall", t)
+        for wheel in geometry.WHEELS:
+            self.plant.set_drive_stalled(wheel, f"DRIVE_{wheel}" in stalled_drives)
+        for corner in geometry.STEERED:
+            self.plant.set_steer_stalled(corner, f"STEER_{corner}" in stalled_steers)
+
+    def _send_imu_and_vo(self, t: float, state: PlantState) -> None:
+        if self._imu.due(self.tick):
+            if self.faults.any_active("imu_dropout", t):
+                self._imu.drop()
+            else:
+                sample = self._imu.sample(state)
+                if self.imu_link is not None:
+                    self.imu_link.send_imu(sample)
+                self.stats.imu_sent += 1
+        fix = self._vo.fix_if_due(state)
+        if fix is not None:
+            if self.imu_link is not None:
+                self.imu_link.send_vo_fix(fix)
+            self.stats.vo_sent += 1
+
+    def _send(self, name: str, signals: dict) -> None:
+        try:
+            msg = self.codec.encode(name, signals, timestamp=self.time_s)
+        except EncodeError as exc:  # a value the DBC cannot carry is a bug here: say which
+            raise RuntimeError(f"emulator cannot encode {name} at tick {self.tick}: {exc}") from exc
+        try:
+            self.bus.send(msg)
+            self.stats.frames_tx += 1
+        except can.CanError:
+            self.stats.send_errors += 1
+        if self.tx_log is not None:
+            self.tx_log.append(msg)
+
+    def _publish_truth(self, state: PlantState) -> None:
+        truth = {
+            "time_s": self.time_s,
+            "tick": self.tick,
+            "x": state.x_m,
+            "y": state.y_m,
+            "z": state.z_m,
+            "heading": state.heading_rad,
+            "roll": state.roll_rad,
+            "pitch": state.pitch_rad,
+            "wheel_slip": list(state.wheel_slip),
+        }
+        snapshot = {
+            "tick": self.tick,
+            "time_s": self.time_s,
+            "truth": truth,
+            "umbilical": asdict(state.umbilical),
+            "anchor": [self.plant.umbilical.anchor_x_m, self.plant.umbilical.anchor_y_m],
+            "cable_length_m": self.plant.umbilical.length_m,
+            "faults": [f.as_dict() for f in self.faults.active(self.time_s)],
+            "obstacles": [list(o) for o in self.obstacles],
+            "stats": asdict(self.stats),
+            "codec": self.codec.stats.as_dict(),
+        }
+        with self._snapshot_lock:
+            self._snapshot = snapshot
+        if self.truth_sink is not None:
+            self.truth_sink(truth)
+
+
+def _clamp(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def _number(request: dict, key: str) -> float:
+    value = request.get(key)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{request.get('action')}: {key!r} must be a finite number, got {value!r}")
+    return float(value)
