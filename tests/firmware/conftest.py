@@ -50,6 +50,9 @@ class KinematicPlant:
     vo_fixes: tuple[VoFix, ...] = ()
     steer_stuck: int | None = None
     last_yaw_rate: float = 0.0
+    drive_current_a: float = 1.0
+    drive_fault_bits: int = 0
+    steer_fault_bits: int = 0
 
     @property
     def time_s(self) -> float:
@@ -57,9 +60,11 @@ class KinematicPlant:
 
     def sensors(self) -> Sensors:
         drive = tuple(
-            None if i == self.silent_drive else DriveStatus(self.wheel_angle[i], self.wheel_rate[i], 1.0)
+            None if i == self.silent_drive
+            else DriveStatus(self.wheel_angle[i], self.wheel_rate[i], self.drive_current_a,
+                             self.drive_fault_bits)
             for i in range(6))
-        steer = tuple(SteerStatus(a, 0.5) for a in self.steer_angle)
+        steer = tuple(SteerStatus(a, 0.5, self.steer_fault_bits) for a in self.steer_angle)
         imu = () if self.imu_silent else (
             ImuSample(self.time_s, (0.0, 0.0, self.last_yaw_rate), (0.0, 0.0, 9.81), self.tilt_rad, 0.0),)
         fixes, self.vo_fixes = self.vo_fixes, ()
@@ -81,7 +86,8 @@ class KinematicPlant:
                 target = 0.0
             limit = self.wheel_accel_rad_s2 * dt
             self.wheel_rate[i] += max(-limit, min(limit, target - self.wheel_rate[i]))
-        travel = tuple(0.5 * (a + b) * dt * geometry.WHEEL_RADIUS_M for a, b in zip(old_rates, self.wheel_rate))
+        travel = tuple(0.5 * (a + b) * dt * geometry.WHEEL_RADIUS_M
+                       for a, b in zip(old_rates, self.wheel_rate, strict=True))
         for i in range(6):
             self.wheel_angle[i] += 0.5 * (old_rates[i] + self.wheel_rate[i]) * dt
         forward, dh = kinematics.body_motion_from_wheels(travel, tuple(self.steer_angle))

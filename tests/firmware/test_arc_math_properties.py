@@ -142,7 +142,8 @@ def test_arc_until_to_returns_the_first_stop(xg, yg, d, theta, w, goal_line):
 
 
 @SETTINGS
-@given(xg=coord, yg=coord, d=length, theta=st.floats(-4 * math.pi, 4 * math.pi).filter(lambda t: abs(t) > 1e-3))
+@given(xg=coord, yg=coord, d=length,
+       theta=st.floats(-4 * math.pi, 4 * math.pi).filter(lambda t: abs(t) > 1e-3))
 def test_closed_form_pointing_agrees_with_bisection(xg, yg, d, theta):
     """The closed form (eq. 6) finds the same first pointing fraction as a brute-force bracket + bisection."""
     assume(math.hypot(xg, yg) > 0.1 and math.copysign(1.0, d) * xg > 0.05)
@@ -171,7 +172,7 @@ def test_closed_form_pointing_agrees_with_bisection(xg, yg, d, theta):
         (lambda: arcs.arc_to((1.0, math.inf), 1.0, 0.0), "goal y must be a finite number"),
         (lambda: arcs.arc_to((1.0, 1.0), 1.0, -0.5), "waydisc=-0.5 m must not be negative"),
         (lambda: arcs.arc_to((1.0, 1.0), 51.0, 0.0), "arc_length=51 m beyond the command limit 50 m"),
-        (lambda: arcs.arc_until_to((1.0, 1.0), 1.0, 20.0, 0.0), "delta_heading=20 rad beyond the command limit"),
+        (lambda: arcs.arc_until_to((1.0, 1.0), 1.0, 20.0, 0.0), "delta_heading=20 rad beyond the command"),
         (lambda: arcs.arc_until_to((1.0, 1.0), 1.0, 0.1, 0.0, deadband=-0.1), "deadband=-0.1 rad outside"),
     ],
 )
