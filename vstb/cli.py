@@ -18,6 +18,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "logs.cli",
     "procedures.cli",
     "procedures.console",
+    "benchmarks.cli",
 )
 
 
