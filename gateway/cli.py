@@ -82,7 +82,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""The tick thread and the MCAP writer thread share the GIL; at Python's default 5 ms a busy writer
+makes every frame wait up to 5 ms for it, so a SYNC queued behind a saturated bus waits far longer."""
+
+
 def run(args: argparse.Namespace) -> int:
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     with contextlib.ExitStack() as cleanup:
