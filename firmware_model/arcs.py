@@ -397,8 +397,10 @@ def arc_until_to(goal: tuple[float, float], arc_length: float, delta_heading: fl
 
     goal (rover frame, m); arc_length (signed m); delta_heading (rad); waydisc (m); deadband (rad) applies to
     the no-motion check "already pointing". The goal line passes through the goal, normal to the direction
-    from goal_line_origin (rover frame; default the rover itself) to the goal. pointing=False gives the legacy
-    ARC_UNTIL (waydisc, goal line, closest approach only).
+    from goal_line_origin (rover frame; default the rover itself) to the goal. The closest approach always
+    applies (the rover never drives away from the goal). pointing=False gives the legacy ARC_UNTIL: waydisc
+    and goal line, and the closest approach only when there is no goal line (the line is its "would pass the
+    goal" test).
     """
     xg, yg = _check_goal(goal)
     d = _check_length(arc_length)
@@ -427,12 +429,15 @@ def arc_until_to(goal: tuple[float, float], arc_length: float, delta_heading: fl
         facing = 0.0 if sign > 0 else math.pi
         if abs(wrap_angle(math.atan2(yg, xg) - facing)) <= max(band, POINTING_EPS_RAD):
             return ArcStop(0.0, "already_pointing")
-    if sign * xg <= POINTING_EPS_RAD * math.hypot(xg, yg):
+    closest = pointing or normal is None  # legacy ARC_UNTIL with a goal line stops on the line instead
+    if closest and sign * xg <= POINTING_EPS_RAD * math.hypot(xg, yg):
         return ArcStop(0.0, "moving_away")  # includes a goal abeam (distance would not decrease)
     if abs(theta) < SMALL_THETA_RAD:
         stops = _scanned_stops(xg, yg, d, theta, w, normal, pointing)
     else:
         stops = _arc_stops(xg, yg, d, theta, w, normal, pointing)
+    if not closest:
+        stops.pop("closest_approach", None)
     if not stops:
         return ArcStop(1.0, "complete")
     best = min(stops.values())

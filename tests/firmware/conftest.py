@@ -123,5 +123,10 @@ def plant() -> KinematicPlant:
 
 
 @pytest.fixture
+def make_plant():
+    return KinematicPlant
+
+
+@pytest.fixture
 def run():
     return run_until_idle
