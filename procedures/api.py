@@ -17,6 +17,7 @@ was expected, what was seen, and where the log is, so it reads well in pytest an
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -34,6 +35,8 @@ STALL_WALL_S = 20.0
 WALL_PER_SIM = 20.0
 """Wall-clock safety net of a wait: this many wall seconds per sim second (plus STALL_WALL_S)."""
 POLL_WALL_S = 0.05
+ENDINGS = ("completed", "faulted", "rejected")
+"""Event kinds that end a command."""
 
 
 # ---- failures -------------------------------------------------------------------------
@@ -148,6 +151,10 @@ class Conductor:
         self.telemetry: dict[str, Any] | None = None
         self.truth: dict[str, Any] | None = None
         self.sim_time_s: float | None = None
+        self.truth_trace: list[tuple[float, float, float, float]] = []
+        """Every truth sample as (time_s, x, y, heading), for path lengths and wheel-track plots."""
+        self.wheel_trace: list[tuple[float, float]] = []
+        """Every telemetry sample's (time_s, wheel_deg): the six-wheel rotation counter from the encoders."""
         self._event_mark = 0
         self.stall_wall_s = STALL_WALL_S
         self.wall_per_sim = WALL_PER_SIM
@@ -191,12 +198,21 @@ class Conductor:
     def _on_telemetry(self, telemetry: dict[str, Any]) -> None:
         with self._cond:
             self.telemetry = telemetry
+            wear = telemetry.get("wear") or {}
+            if isinstance(telemetry.get("time_s"), (int, float)) and isinstance(
+                wear.get("wheel_deg"), (int, float)
+            ):
+                self.wheel_trace.append((float(telemetry["time_s"]), float(wear["wheel_deg"])))
             self._advance_time(telemetry)
             self._cond.notify_all()
 
     def _on_truth(self, truth: dict[str, Any]) -> None:
         with self._cond:
             self.truth = truth
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                self.truth_trace.append(
+                    (float(truth["time_s"]), float(truth["x"]), float(truth["y"]), float(truth["heading"]))
+                )
             self._advance_time(truth)
             self._cond.notify_all()
 
@@ -426,14 +442,13 @@ class Conductor:
         expect: str | None = "completed",
         reason_contains: str | None = None,
     ) -> dict[str, Any]:
-        """Wait for command `command_id` to end (completed or faulted); assert it ended as `expect`.
+        """Wait for command `command_id` to end; assert it ended as `expect`.
 
-        `expect=None` returns either ending without asserting. `reason_contains` checks the
-        ending's reason (termination reason or fault).
+        Endings are `completed` (with the termination reason), `faulted` (with the fault) and
+        `rejected` (accepted, then refused when it came to start). `expect=None` returns any
+        ending without asserting. `reason_contains` checks the ending's reason.
         """
-        event = self.await_event(
-            kind=("completed", "faulted"), command_id=command_id, timeout_sim_s=timeout_sim_s, start=0
-        )
+        event = self.await_event(kind=ENDINGS, command_id=command_id, timeout_sim_s=timeout_sim_s, start=0)
         step = f"await the end of command {command_id}"
         if expect is not None and event.get("kind") != expect:
             raise CommandOutcomeError(step, expect, _event_str(event), self.log_path)
@@ -558,22 +573,37 @@ class Conductor:
                 self.log_path,
             )
 
-    def await_stopped(self, timeout_sim_s: float = 10.0, rate_tol_rad_s: float = 1e-3) -> float:
-        """Wait until every drive wheel reports (about) zero rate; return the sim time it happened."""
+    def await_stopped(
+        self, timeout_sim_s: float = 10.0, rate_tol_rad_s: float = 1e-3, tick_tol_deg: float = 0.1
+    ) -> float:
+        """Wait until every drive wheel has stopped; return the sim time of the first stopped sample.
+
+        Stopped: every wheel rate in telemetry within `rate_tol_rad_s`, or, where telemetry has no
+        rates, the six-wheel encoder counter (`wear.wheel_deg`) moving less than `tick_tol_deg`
+        between two consecutive telemetry samples.
+        """
+        start = len(self.wheel_trace)
 
         def stopped() -> float | None:
             if self.telemetry is None:
                 return None
             rates = _drive_rates(self.telemetry)
-            if rates and all(abs(rate) <= rate_tol_rad_s for rate in rates):
-                return self.sim_time_s
+            if rates:
+                return self.sim_time_s if all(abs(rate) <= rate_tol_rad_s for rate in rates) else None
+            trace = self.wheel_trace[max(start - 1, 0) :]
+            for (_, before), (time_s, after) in zip(trace, trace[1:], strict=False):
+                if abs(after - before) <= tick_tol_deg:
+                    return time_s
             return None
 
         return self.wait_until(
             "await every wheel stopped",
             stopped,
             timeout_sim_s,
-            seen=lambda: f"drive rates {_drive_rates(self.telemetry or {})}; {self._describe_state()}",
+            seen=lambda: (
+                f"drive rates {_drive_rates(self.telemetry or {})}, "
+                f"last wheel_deg samples {self.wheel_trace[-3:]}; {self._describe_state()}"
+            ),
         )
 
     # ---- panic and reset -------------------------------------------------------------

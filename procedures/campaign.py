@@ -1,0 +1,619 @@
+"""The V&V campaign: run every test of a matrix against the emulator, end to end through the gateway.
+
+Tests run one after another on one stack, as in the Mars Yard: before each leg the test buddies walk
+the umbilical's anchor to the rover, and the conductor places the goal relative to the rover's
+reported pose. A scenario marked `own_stack` (faults, obstacles) runs each test on a fresh stack so
+what it breaks does not leak into the next test. With `jobs > 1` each worker has its own stacks and
+takes whole scenarios from a shared queue.
+
+    result = run_campaign("procedures/matrices/default.toml", "out/campaign", plant="kinematic", jobs=2)
+    result.summary  # {"total": 72, "passed": 72, "failed": 0}
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gateway.stack import Stack, StackError
+from procedures.api import (
+    ENDINGS,
+    Conductor,
+    MotionAssertionError,
+    Pose,
+    ProcedureFailure,
+    TestBuddies,
+    wrap_angle_rad,
+)
+from procedures.client import GroundClient, GroundClientError
+from procedures.expectations import Check, Observation, evaluate
+from procedures.matrix import DEFAULT_MATRIX, Action, Matrix, Scenario, TestCase, load_matrix
+
+TOP_SPEED_M_S = 0.042
+"""VSTB top speed (paper section 6), for sizing sim-time timeouts only."""
+TURN_IN_PLACE_RATE_RAD_S = TOP_SPEED_M_S / 1.6
+"""Yaw rate of a turn in place with the corner wheels (about 1.6 m from the centre) at top speed."""
+SETTLE_S = 1.0
+"""Sim time to watch after a command ends (or is rejected) before the final pose is taken."""
+LATCH_PROBE = ("ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
+"""The command a conductor tries while the panic latch is set (it must be rejected)."""
+
+
+@dataclass
+class TestResult:
+    """One test's verdict with everything the report shows."""
+
+    __test__ = False  # not a pytest class
+
+    test: TestCase
+    scenario_title: str
+    passed: bool
+    reason: str
+    checks: list[Check]
+    observation: Observation | None
+    goal_site: tuple[float, float] | None
+    log: str
+    sim_s: float
+    wall_s: float
+
+    @property
+    def truth_pose(self) -> dict[str, float] | None:
+        return self.observation.end_truth.as_dict() if self.observation else None
+
+    def as_dict(self) -> dict[str, Any]:
+        t = self.test
+        return {
+            "id": t.test_id,
+            "table": t.table,
+            "scenario": t.scenario,
+            "scenario_id": t.scenario_id,
+            "scenario_title": self.scenario_title,
+            "name": t.name,
+            "command": t.command,
+            "args": t.args,
+            "goal": {
+                "name": t.goal_name,
+                "rover": list(t.goal_rover_m) if t.goal_rover_m else None,
+                "site": list(self.goal_site) if self.goal_site else None,
+            },
+            "expected": t.expect,
+            "tolerances": t.tolerances,
+            "observed": self.observation.as_dict() if self.observation else None,
+            "checks": [c.as_dict() for c in self.checks],
+            "passed": self.passed,
+            "reason": self.reason,
+            "truth_pose": self.truth_pose,
+            "log": self.log,
+            "sim_s": self.sim_s,
+            "wall_s": self.wall_s,
+        }
+
+
+@dataclass
+class CampaignResult:
+    """Every test's result plus what it took (wall and sim time) and where the logs are."""
+
+    matrix: Matrix
+    plant: str
+    seed: int
+    jobs: int
+    out_dir: Path
+    results: list[TestResult] = field(default_factory=list)
+    logs: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    reports: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def summary(self) -> dict[str, int]:
+        passed = sum(r.passed for r in self.results)
+        return {"total": len(self.results), "passed": passed, "failed": len(self.results) - passed}
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.results) and all(r.passed for r in self.results)
+
+
+@dataclass(frozen=True)
+class ProgressUpdate:
+    """Sent to the progress callback when a test starts (`result` None) and when it ends."""
+
+    done: int
+    total: int
+    test_id: str
+    result: TestResult | None = None
+
+
+ProgressCallback = Callable[[ProgressUpdate], None]
+
+
+def timeout_sim_s(test: TestCase) -> float:
+    """The sim-time budget for a test's command to end: the matrix's, or 3x the drive plus margins."""
+    if test.timeout_sim_s is not None:
+        return test.timeout_sim_s
+    length = test.args.get("arc_length_m", 0.0)
+    length = abs(float(length)) if isinstance(length, int | float) and not isinstance(length, bool) else 0.0
+    turn_s = math.pi / TURN_IN_PLACE_RATE_RAD_S  # ARC_TO with zero distance turns up to half a turn
+    return 120.0 + 3.0 * length / TOP_SPEED_M_S + 1.5 * turn_s
+
+
+# ---- one stack: conductor, buddies ------------------------------------------------------------------
+
+
+class StackSession:
+    """A running stack with a conductor holding authority and the test buddies on their own client."""
+
+    def __init__(self, stack: Stack, client_id: str) -> None:
+        self.stack = stack
+        self.log_path = str(stack.log_path)
+        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path)
+        self.buddy_client = GroundClient(stack.zenoh_port, f"{client_id}-buddies")
+        self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
+        self.cable_length_m = self._cable_length()
+
+    def _cable_length(self) -> float:
+        state = self.buddy_client.sim_control("state")
+        umbilical = state.get("umbilical") or {}
+        length = umbilical.get("length_m")
+        if not isinstance(length, int | float):
+            raise ProcedureFailure(
+                "read the cable length",
+                "umbilical.length_m in the emulator state",
+                str(state)[:300],
+                self.log_path,
+            )
+        return float(length)
+
+    def alive(self) -> bool:
+        return all(self.stack.alive().values())
+
+    def close(self) -> float:
+        """Close the clients and stop the stack; the sim time it reached."""
+        sim_s = self.conductor.sim_time_s or 0.0
+        for closer in (self.conductor.close, self.buddy_client.close):
+            with contextlib.suppress(Exception):  # the stack may be dead already: stopping it matters
+                closer()
+        self.stack.stop()
+        return sim_s
+
+
+# ---- one test ---------------------------------------------------------------------------------------
+
+
+class TestRunner:
+    """Runs one TestCase on a StackSession and judges it against the matrix's predicates."""
+
+    __test__ = False
+
+    def __init__(self, session: StackSession) -> None:
+        self.session = session
+        self.tc = session.conductor
+        self.buddies = session.buddies
+
+    # -- actions --------------------------------------------------------------------------------------
+
+    def _perform(self, action: Action, start_truth: Pose, obs_notes: list[str]) -> None:
+        tc, p = self.tc, action.params
+        if action.action == "command":
+            reply = tc.send_and_assert(p["command"], p.get("args", {}), outcome=p.get("outcome", "accepted"))
+            if reply.accepted and reply.command_id is not None:
+                tc.await_completion(reply.command_id, timeout_sim_s=30.0, expect="completed")
+        elif action.action == "add_obstacle":
+            x, y = start_truth.to_site(p["at"])
+            answer = self.session.buddy_client.sim_control(
+                "add_obstacle", x=x, y=y, radius=float(p["radius_m"])
+            )
+            if answer.get("status") != "ok":
+                raise ProcedureFailure("add an obstacle", "ok", str(answer), tc.log_path)
+            tc.wait_sim_s(0.5)  # let the hazard reach the model
+        elif action.action == "inject_fault":
+            request: dict[str, Any] = {"kind": p["fault"]}
+            if p.get("node"):
+                request["node"] = p["node"]
+            if p.get("duration_s") is not None:
+                request["duration_s"] = float(p["duration_s"])
+            answer = self.session.buddy_client.sim_control("inject_fault", **request)
+            if answer.get("status") != "ok":
+                raise ProcedureFailure(f"inject fault {request}", "ok", str(answer), tc.log_path)
+            obs_notes.append(f"fault {p['fault']} injected at sim {tc.sim_time_s}")
+        elif action.action == "walk_umbilical":
+            self._walk_umbilical(p, start_truth)
+            obs_notes.append(f"anchor walked ({p or 'to the rover'}) at sim {tc.sim_time_s}")
+        elif action.action == "press_panic":
+            answer = self.buddies.press_panic()
+            obs_notes.append(f"panic pressed by a test buddy, latched at sim {answer.get('time_s')}")
+        elif action.action == "reset":
+            tc.reset()
+        elif action.action == "wait":
+            tc.wait_sim_s(float(p["duration_s"]))
+        else:  # the loader only lets known actions through
+            raise KeyError(action.action)
+
+    def _walk_umbilical(self, p: dict[str, Any], start_truth: Pose) -> None:
+        now = self.tc.truth_pose()
+        length = self.session.cable_length_m
+        if "slack_m" in p:
+            x, y = now.to_site((-(length - float(p["slack_m"])), 0.0))
+        elif "behind_m" in p:
+            x, y = now.to_site((-float(p["behind_m"]), 0.0))
+        elif "to" in p:
+            x, y = start_truth.to_site(p["to"])
+        elif "away_m" in p:
+            state = self.session.buddy_client.sim_control("state")
+            ax, ay = state.get("anchor") or (now.x, now.y)
+            dx, dy = ax - now.x, ay - now.y
+            norm = math.hypot(dx, dy)
+            ux, uy = (
+                (dx / norm, dy / norm) if norm > 1e-6 else (-math.cos(now.heading), -math.sin(now.heading))
+            )
+            x, y = ax + ux * float(p["away_m"]), ay + uy * float(p["away_m"])
+        else:
+            x, y = now.x, now.y
+        self.buddies.walk_umbilical_to(x, y)
+        self.tc.wait_sim_s(0.5)  # the anchor moves at the next tick; let the umbilical status follow
+
+    # -- between legs ---------------------------------------------------------------------------------
+
+    def prepare_leg(self) -> list[str]:
+        """Between legs: clear a latch or fault left behind, wait for idle, walk the anchor to the rover."""
+        notes = []
+        tc = self.tc
+        telemetry = tc.telemetry or {}
+        if telemetry.get("estop") or telemetry.get("faults"):
+            notes.append(
+                f"conductor reset before the leg (estop {telemetry.get('estop')}, "
+                f"faults {telemetry.get('faults')})"
+            )
+            tc.reset()
+        tc.await_idle(timeout_sim_s=60.0)
+        self._walk_umbilical({}, tc.truth_pose())
+        return notes
+
+    # -- the test -------------------------------------------------------------------------------------
+
+    def run(self, test: TestCase, scenario_title: str) -> TestResult:
+        tc = self.tc
+        wall_start = time.monotonic()
+        sim_start = tc.sim_time_s or 0.0
+        notes: list[str] = []
+        observation: Observation | None = None
+        goal_site: tuple[float, float] | None = None
+        reason = ""
+        checks: list[Check] = []
+        try:
+            notes += self.prepare_leg()
+            observation, goal_site = self._drive(test, notes)
+            checks = evaluate(test, observation)
+            failed = [c for c in checks if not c.passed]
+            reason = "; ".join(str(c) for c in failed)
+            if failed:
+                reason += f"; log: {self.session.log_path}"
+        except (ProcedureFailure, GroundClientError) as exc:
+            reason = f"procedure step failed: {exc}"
+        except Exception as exc:  # a bug or a dead stack must fail this test, not the campaign
+            reason = f"procedure step failed: {type(exc).__name__}: {exc}; log: {self.session.log_path}"
+        finally:
+            for action in test.teardown:
+                try:
+                    self._perform(action, tc.truth_pose(), notes)
+                except Exception as exc:  # noqa: BLE001 - teardown is best effort, recorded in the notes
+                    notes.append(f"teardown {action.action} failed: {exc}")
+        passed = bool(checks) and all(c.passed for c in checks) and not reason
+        result = TestResult(
+            test=test,
+            scenario_title=scenario_title,
+            passed=passed,
+            reason=reason,
+            checks=checks,
+            observation=observation,
+            goal_site=goal_site,
+            log=self.session.log_path,
+            sim_s=(tc.sim_time_s or 0.0) - sim_start,
+            wall_s=time.monotonic() - wall_start,
+        )
+        if observation is not None:
+            observation.notes.extend(notes)
+        try:
+            tc.publish_verdict(
+                {
+                    "test": test.test_id,
+                    "passed": passed,
+                    "reason": reason,
+                    "table": test.table,
+                    "scenario": test.scenario,
+                    "name": test.name,
+                    "truth_pose": result.truth_pose,
+                }
+            )
+        except Exception as exc:  # a verdict that cannot be published is still in report.json
+            notes.append(f"verdict not published: {exc}")
+        return result
+
+    def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, tuple[float, float] | None]:
+        tc = self.tc
+        start_truth, start_estimate = tc.truth_pose(), tc.estimate()
+        trace_start = len(tc.truth_trace)
+        goal_truth = goal_site = None
+        if test.goal_rover_m is not None:
+            goal_site = start_estimate.to_site(test.goal_rover_m)
+            goal_truth = start_truth.to_site(test.goal_rover_m)
+            reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal_site[0], "y_m": goal_site[1]})
+            assert reply.command_id is not None
+            tc.await_completion(reply.command_id, timeout_sim_s=30.0)
+        for action in test.setup:
+            self._perform(action, start_truth, notes)
+        mark = tc.mark()
+        reply = tc.send(test.command, test.args)
+        ending: dict[str, Any] | None = None
+        stop_latency = None
+        no_motion_error = None
+        latched_probe = None
+        if reply.accepted:
+            accepted_at = tc.sim_time_s or 0.0
+            budget = timeout_sim_s(test)
+
+            def ended() -> dict[str, Any] | None:
+                for event in tc.events[mark:]:
+                    if event.get("kind") in ENDINGS and event.get("command_id") == reply.command_id:
+                        return event
+                return None
+
+            for action in sorted(test.during, key=lambda a: a.at_s or 0.0):
+                due = accepted_at + (action.at_s or 0.0)
+                tc.wait_until(
+                    f"wait for sim {due:.1f} s to {action.action}",
+                    lambda due=due: ended() or (tc.sim_time_s is not None and tc.sim_time_s >= due),
+                    budget,
+                )
+                if ended():
+                    notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
+                    break
+                self._perform(action, start_truth, notes)
+            assert reply.command_id is not None
+            ending = tc.await_event(
+                kind=ENDINGS, command_id=reply.command_id, timeout_sim_s=budget, start=mark
+            )
+            if "stops_within_s" in test.expect:
+                stopped_at = tc.await_stopped(timeout_sim_s=30.0)
+                stop_latency = max(0.0, stopped_at - float(ending.get("time_s") or stopped_at))
+            if test.expect.get("rejected_while_latched") is not None:
+                probe = tc.send(*LATCH_PROBE)
+                latched_probe = f"{probe.status}: {probe.reason}" if not probe.accepted else "accepted"
+            if "no_motion_s" in test.expect:
+                try:
+                    tc.assert_no_motion(
+                        float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"]
+                    )
+                except MotionAssertionError as exc:
+                    no_motion_error = exc.seen
+            else:
+                tc.await_stopped(timeout_sim_s=30.0)
+                tc.wait_sim_s(SETTLE_S)
+        else:
+            if "no_motion_s" in test.expect:
+                try:
+                    tc.assert_no_motion(
+                        float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"]
+                    )
+                except MotionAssertionError as exc:
+                    no_motion_error = exc.seen
+            else:
+                tc.wait_sim_s(SETTLE_S)
+        trace = tc.truth_trace[trace_start:]
+        path_m, max_translation, max_turn = _track_metrics(start_truth, trace)
+        vo_fixes = sum(1 for e in tc.events[mark:] if e.get("kind") == "vo_fix")
+        observation = Observation(
+            reply_status=reply.status,
+            reply_reason=reply.reason,
+            ending=ending,
+            start_truth=start_truth,
+            end_truth=tc.truth_pose(),
+            start_estimate=start_estimate,
+            end_estimate=tc.estimate(),
+            goal_truth=goal_truth,
+            goal_estimate=goal_site,
+            path_m=path_m,
+            max_translation_m=max_translation,
+            max_turn_rad=max_turn,
+            stop_latency_s=stop_latency,
+            no_motion_error=no_motion_error,
+            rejected_while_latched=latched_probe,
+            vo_fixes=vo_fixes,
+        )
+        return observation, goal_site
+
+
+def _track_metrics(start: Pose, trace: list[tuple[float, float, float, float]]) -> tuple[float, float, float]:
+    """Path length, largest distance from the start and largest heading change along a truth track."""
+    path = 0.0
+    max_translation = 0.0
+    max_turn = 0.0
+    previous = (start.x, start.y)
+    for _, x, y, heading in trace:
+        path += math.hypot(x - previous[0], y - previous[1])
+        previous = (x, y)
+        max_translation = max(max_translation, math.hypot(x - start.x, y - start.y))
+        max_turn = max(max_turn, abs(wrap_angle_rad(heading - start.heading)))
+    return path, max_translation, max_turn
+
+
+# ---- the campaign -----------------------------------------------------------------------------------
+
+
+def _failed(test: TestCase, title: str, reason: str, log: str) -> TestResult:
+    return TestResult(
+        test=test,
+        scenario_title=title,
+        passed=False,
+        reason=reason,
+        checks=[],
+        observation=None,
+        goal_site=None,
+        log=log,
+        sim_s=0.0,
+        wall_s=0.0,
+    )
+
+
+class _Worker:
+    """One worker: its stacks, one after another, and the scenarios it takes from the queue."""
+
+    def __init__(self, index: int, campaign: _Campaign) -> None:
+        self.index = index
+        self.campaign = campaign
+        self.shared: StackSession | None = None
+        self.stacks_started = 0
+
+    def _open(self) -> StackSession:
+        c = self.campaign
+        self.stacks_started += 1
+        name = f"w{self.index}-s{self.stacks_started:02d}"
+        stack = Stack(
+            plant=c.plant,
+            terrain=c.matrix.terrain,
+            seed=c.seed,
+            run_dir=c.out_dir / "runs" / name,
+            log_dir=c.out_dir / "logs",
+        )
+        stack.start()
+        try:
+            session = StackSession(stack, client_id=f"conductor-{name}")
+        except BaseException:
+            stack.stop()
+            raise
+        c.add_log(session.log_path)
+        return session
+
+    def _close(self, session: StackSession | None) -> None:
+        if session is not None:
+            self.campaign.add_sim_s(session.close())
+
+    def run(self) -> None:
+        try:
+            while True:
+                try:
+                    scenario = self.campaign.scenarios.get_nowait()
+                except queue.Empty:
+                    return
+                self._run_scenario(scenario)
+        finally:
+            self._close(self.shared)
+            self.shared = None
+
+    def _run_scenario(self, scenario: Scenario) -> None:
+        for test in scenario.tests:
+            self.campaign.started(test)
+            session: StackSession | None = None
+            try:
+                if scenario.own_stack:
+                    session = self._open()
+                else:
+                    if self.shared is not None and not self.shared.alive():
+                        self._close(self.shared)
+                        self.shared = None
+                    if self.shared is None:
+                        self.shared = self._open()
+                    session = self.shared
+                result = TestRunner(session).run(test, scenario.title)
+            except (StackError, ProcedureFailure, GroundClientError, OSError) as exc:
+                log = session.log_path if session is not None else "no stack"
+                result = _failed(test, scenario.title, f"could not run the test: {exc}", log)
+                if session is not None and session is self.shared:
+                    self._close(self.shared)
+                    self.shared = None
+            finally:
+                if scenario.own_stack:
+                    self._close(session)
+            self.campaign.finished(result)
+
+
+class _Campaign:
+    """Shared state of the workers: the scenario queue, results, logs, progress (all under one lock)."""
+
+    def __init__(
+        self, matrix: Matrix, out_dir: Path, plant: str, seed: int, progress: ProgressCallback | None
+    ):
+        self.matrix, self.out_dir, self.plant, self.seed = matrix, out_dir, plant, seed
+        self.progress = progress
+        self.scenarios: queue.Queue[Scenario] = queue.Queue()
+        for scenario in matrix.scenarios:
+            self.scenarios.put(scenario)
+        self.total = len(matrix.tests)
+        self.results: list[TestResult] = []
+        self.logs: list[str] = []
+        self.sim_s = 0.0
+        self._lock = threading.Lock()
+
+    def add_log(self, path: str) -> None:
+        with self._lock:
+            self.logs.append(path)
+
+    def add_sim_s(self, sim_s: float) -> None:
+        with self._lock:
+            self.sim_s += sim_s
+
+    def started(self, test: TestCase) -> None:
+        with self._lock:
+            done = len(self.results)
+        if self.progress is not None:
+            self.progress(ProgressUpdate(done, self.total, test.test_id))
+
+    def finished(self, result: TestResult) -> None:
+        with self._lock:
+            self.results.append(result)
+            done = len(self.results)
+        if self.progress is not None:
+            self.progress(ProgressUpdate(done, self.total, result.test.test_id, result))
+
+
+def run_campaign(
+    matrix_path: str | Path | None = None,
+    out_dir: str | Path = "out/campaign",
+    plant: str = "physics",
+    jobs: int = 1,
+    seed: int = 0,
+    progress: ProgressCallback | None = None,
+    only: list[str] | None = None,
+) -> CampaignResult:
+    """Run a matrix (default: the paper's Tables 3 and 4 plus section 6) and write its reports.
+
+    Starts its own stacks (`jobs` workers, each with its own), writes `out_dir/report.json`,
+    `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
+    MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
+    """
+    from procedures.report import write_reports
+
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    campaign = _Campaign(matrix, out, plant, seed, progress)
+    wall_start = time.monotonic()
+    workers = [_Worker(i + 1, campaign) for i in range(min(jobs, len(matrix.scenarios)) or 1)]
+    threads = [threading.Thread(target=w.run, name=f"campaign-worker-{w.index}") for w in workers]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    order = {t.test_id: i for i, t in enumerate(matrix.tests)}
+    result = CampaignResult(
+        matrix=matrix,
+        plant=plant,
+        seed=seed,
+        jobs=jobs,
+        out_dir=out,
+        results=sorted(campaign.results, key=lambda r: order[r.test.test_id]),
+        logs=list(campaign.logs),
+        wall_s=time.monotonic() - wall_start,
+        sim_s=campaign.sim_s,
+    )
+    result.reports = write_reports(result)
+    return result

@@ -1,0 +1,283 @@
+"""The matrix's predicates, evaluated on what one test observed.
+
+Every check compares the emulator's ground truth (what the rover really did) with the goal placed
+the same way relative to the truth pose at the start of the test as NAV_GOAL was placed relative to
+the onboard estimate. The tolerances come from the matrix. Each predicate gives a `Check` that says
+what was expected and what was seen, so a failed test's reason reads on its own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from procedures.api import Pose, pointing_error_rad, wrap_angle_rad
+from procedures.matrix import TestCase
+
+
+@dataclass
+class Observation:
+    """What the conductor saw during one test (site frame, m, rad, sim s)."""
+
+    reply_status: str
+    """The gateway's immediate answer: accepted or rejected."""
+    reply_reason: str
+    ending: dict[str, Any] | None
+    """The event that ended the command (completed, faulted, rejected), None when rejected at once."""
+    start_truth: Pose
+    end_truth: Pose
+    start_estimate: Pose
+    end_estimate: Pose
+    goal_truth: tuple[float, float] | None
+    """The goal placed relative to the truth start pose, as NAV_GOAL was relative to the estimate."""
+    goal_estimate: tuple[float, float] | None
+    """The NAV_GOAL sent (site frame, from the onboard estimate)."""
+    path_m: float
+    """Length of the truth track during the test."""
+    max_translation_m: float
+    """Largest distance of the truth pose from its start during the test."""
+    max_turn_rad: float
+    stop_latency_s: float | None = None
+    """Sim time from the interruption (panic, fault) to every wheel stopped."""
+    no_motion_error: str | None = None
+    """Why the no-motion watch failed, None when it held (or was not asked for)."""
+    rejected_while_latched: str | None = None
+    """The reply to a command sent while the panic latch was set: 'rejected: reason' or 'accepted'."""
+    vo_fixes: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        goal_dist = (
+            math.hypot(self.end_truth.x - self.goal_truth[0], self.end_truth.y - self.goal_truth[1])
+            if self.goal_truth is not None
+            else None
+        )
+        return {
+            "reply": {"status": self.reply_status, "reason": self.reply_reason},
+            "ending": self.ending,
+            "start_truth": self.start_truth.as_dict(),
+            "truth_pose": self.end_truth.as_dict(),
+            "start_estimate": self.start_estimate.as_dict(),
+            "estimate_pose": self.end_estimate.as_dict(),
+            "goal_truth": list(self.goal_truth) if self.goal_truth else None,
+            "goal_site": list(self.goal_estimate) if self.goal_estimate else None,
+            "distance_to_goal_m": goal_dist,
+            "path_m": self.path_m,
+            "max_translation_m": self.max_translation_m,
+            "max_turn_rad": self.max_turn_rad,
+            "stop_latency_s": self.stop_latency_s,
+            "no_motion_error": self.no_motion_error,
+            "rejected_while_latched": self.rejected_while_latched,
+            "vo_fixes": self.vo_fixes,
+            "notes": self.notes,
+        }
+
+
+@dataclass(frozen=True)
+class Check:
+    """One predicate's verdict: its name, pass/fail, and what was expected against what was seen."""
+
+    predicate: str
+    passed: bool
+    expected: str
+    seen: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "predicate": self.predicate,
+            "passed": self.passed,
+            "expected": self.expected,
+            "seen": self.seen,
+        }
+
+    def __str__(self) -> str:
+        return f"{self.predicate}: expected {self.expected}; seen {self.seen}"
+
+
+def _deg(angle: float) -> str:
+    return f"{math.degrees(angle):+.2f} deg"
+
+
+def _reason_text(obs: Observation) -> str:
+    if obs.reply_status == "rejected":
+        return obs.reply_reason
+    return str((obs.ending or {}).get("reason") or "")
+
+
+def _ending_kind(obs: Observation) -> str:
+    if obs.reply_status == "rejected":
+        return "rejected"
+    return str((obs.ending or {}).get("kind") or "none")
+
+
+def evaluate(test: TestCase, obs: Observation) -> list[Check]:
+    """Every predicate of `test.expect` on `obs`, in the matrix's order."""
+    tol = test.tolerances
+    checks: list[Check] = []
+    args = test.args
+    waydisc = (
+        float(args.get("waydisc_m", 0.0)) if isinstance(args.get("waydisc_m", 0.0), int | float) else 0.0
+    )
+    standoff = (
+        float(args.get("standoff_m", 0.0)) if isinstance(args.get("standoff_m", 0.0), int | float) else 0.0
+    )
+    length = args.get("arc_length_m")
+    end = obs.end_truth
+    goal = obs.goal_truth
+    dist = math.hypot(end.x - goal[0], end.y - goal[1]) if goal is not None else math.nan
+    translation = math.hypot(end.x - obs.start_truth.x, end.y - obs.start_truth.y)
+    turn = wrap_angle_rad(end.heading - obs.start_truth.heading)
+    moved = obs.max_translation_m > tol["motion_tol_m"] or obs.max_turn_rad > tol["pointing_tol_rad"] / 3.0
+    motion_seen = (
+        f"moved up to {obs.max_translation_m:.3f} m and turned up to {math.degrees(obs.max_turn_rad):.2f} deg"
+    )
+
+    for key, want in test.expect.items():
+        if key == "outcome":
+            kind = _ending_kind(obs)
+            if want == "refused":
+                ok = kind in ("rejected", "faulted") and not moved
+                seen = f"{kind} ({_reason_text(obs)}), {motion_seen}"
+            else:
+                ok = kind == want
+                seen = f"{kind} ({_reason_text(obs)})"
+            checks.append(Check("outcome", ok, str(want), seen))
+        elif key == "reason_contains":
+            options = [want] if isinstance(want, str) else list(want)
+            text = _reason_text(obs)
+            ok = any(o.lower() in text.lower() for o in options)
+            checks.append(
+                Check(key, ok, f"a reason containing {' or '.join(map(repr, options))}", repr(text))
+            )
+        elif key == "end_reason":
+            text = str((obs.ending or {}).get("reason") or "") if _ending_kind(obs) == "completed" else ""
+            checks.append(
+                Check(
+                    key,
+                    want.lower() in text.lower(),
+                    f"completed with reason {want!r}",
+                    f"{_ending_kind(obs)} with reason {_reason_text(obs)!r}",
+                )
+            )
+        elif key == "moved":
+            checks.append(Check(key, moved == want, "motion" if want else "no motion", motion_seen))
+        elif key == "turned_in_place":
+            ok = (translation <= tol["position_tol_m"] and abs(turn) > tol["pointing_tol_rad"]) == want
+            checks.append(
+                Check(
+                    key,
+                    ok,
+                    f"a turn with the centre within {tol['position_tol_m']} m"
+                    if want
+                    else "no turn in place",
+                    f"turned {_deg(turn)}, centre moved {translation:.3f} m",
+                )
+            )
+        elif key == "points":
+            assert goal is not None
+            error = pointing_error_rad(end, goal, want)
+            checks.append(
+                Check(
+                    f"points_{want}",
+                    abs(error) <= tol["pointing_tol_rad"],
+                    f"the {want} pointing at the goal within {_deg(tol['pointing_tol_rad'])}",
+                    f"pointing error {_deg(error)} at {end}",
+                )
+            )
+        elif key == "at_goal":
+            ok = (dist <= tol["position_tol_m"]) == want
+            checks.append(
+                Check(
+                    key,
+                    ok,
+                    f"on the goal within {tol['position_tol_m']} m" if want else "off the goal",
+                    f"{dist:.3f} m from the goal",
+                )
+            )
+        elif key == "on_waydisc":
+            ok = (abs(dist - waydisc) <= tol["position_tol_m"]) == want
+            checks.append(
+                Check(
+                    key,
+                    ok,
+                    f"{waydisc:.2f} m from the goal within {tol['position_tol_m']} m",
+                    f"{dist:.3f} m from the goal",
+                )
+            )
+        elif key == "outside_waydisc":
+            ok = (dist > waydisc + tol["position_tol_m"]) == want
+            checks.append(
+                Check(key, ok, f"stopped outside the {waydisc:.2f} m waydisc", f"{dist:.3f} m from the goal")
+            )
+        elif key in ("on_goal_line", "not_past_goal_line"):
+            assert goal is not None
+            ux, uy = goal[0] - obs.start_truth.x, goal[1] - obs.start_truth.y
+            norm = math.hypot(ux, uy) or 1.0
+            past = ((end.x - goal[0]) * ux + (end.y - goal[1]) * uy) / norm
+            if key == "on_goal_line":
+                ok = (abs(past) <= tol["position_tol_m"]) == want
+                expected = f"on the goal line within {tol['position_tol_m']} m"
+            else:
+                ok = (past <= tol["position_tol_m"]) == want
+                expected = "not past the goal line"
+            checks.append(Check(key, ok, expected, f"{past:+.3f} m past the goal line"))
+        elif key == "short_by_standoff":
+            ok = (abs(dist - standoff) <= tol["position_tol_m"]) == want
+            checks.append(
+                Check(
+                    key,
+                    ok,
+                    f"stopped {standoff:.2f} m short of the goal within {tol['position_tol_m']} m",
+                    f"{dist:.3f} m from the goal",
+                )
+            )
+        elif key in ("less_distance", "full_distance"):
+            commanded = abs(float(length))  # the loader checked it is a number
+            if key == "less_distance":
+                ok = (obs.path_m < commanded - tol["distance_tol_m"]) == want
+                expected = f"less than the commanded {commanded:.2f} m by more than {tol['distance_tol_m']} m"
+            else:
+                ok = (abs(obs.path_m - commanded) <= tol["distance_tol_m"]) == want
+                expected = f"the commanded {commanded:.2f} m within {tol['distance_tol_m']} m"
+            checks.append(Check(key, ok, expected, f"drove {obs.path_m:.3f} m"))
+        elif key == "stops_within_s":
+            latency = obs.stop_latency_s
+            ok = latency is not None and latency <= float(want)
+            seen = "never stopped" if latency is None else f"stopped {latency:.3f} s after the interruption"
+            checks.append(Check(key, ok, f"every wheel stopped within {float(want):.2f} s", seen))
+        elif key == "no_motion_s":
+            checks.append(
+                Check(
+                    key,
+                    obs.no_motion_error is None,
+                    f"no motion for {float(want):.1f} s",
+                    obs.no_motion_error or "no motion",
+                )
+            )
+        elif key == "rejected_while_latched":
+            text = obs.rejected_while_latched or "not tried"
+            ok = text.startswith("rejected") == want
+            checks.append(Check(key, ok, "a command during the latch rejected", text))
+        elif key == "vo_fixes":
+            checks.append(
+                Check(
+                    key,
+                    (obs.vo_fixes > 0) == want,
+                    "VO fixes applied" if want else "no VO fixes",
+                    f"{obs.vo_fixes} vo_fix events",
+                )
+            )
+        elif key == "estimate_matches_truth_m":
+            error = math.hypot(obs.end_estimate.x - end.x, obs.end_estimate.y - end.y)
+            checks.append(
+                Check(
+                    key,
+                    error <= float(want),
+                    f"estimate within {float(want):.3f} m of truth",
+                    f"estimate {obs.end_estimate} vs truth {end}: {error:.3f} m",
+                )
+            )
+        else:  # the loader only lets known keys through
+            raise KeyError(f"no evaluator for expect.{key}")
+    return checks
