@@ -1,0 +1,220 @@
+"""End to end: `vstb sim --plant kinematic` and `vstb gateway` as processes over udp_multicast in a
+private namespace, driven over zenoh like a test conductor; a listener on the bus sees what the wire carried.
+
+Every wait here is bounded in wall time only to fail instead of hanging; nothing asserts a speed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+from collections import Counter
+
+import pytest
+
+from gateway.stack import Stack, wait_for
+from logs.review import review
+from wire.codec import Codec
+from wire.netns import PrivateNamespace, namespaces_supported
+from wire.transport import open_bus
+from wire.zenoh_config import open_session
+
+pytestmark = [pytest.mark.netns,
+              pytest.mark.skipif(not namespaces_supported()[0], reason=namespaces_supported()[1])]
+
+codec = Codec()
+DRIVE_STATUS_IDS = range(0x100, 0x106)
+WAIT_S = 120.0
+
+
+class BusWatch:
+    """Counts every frame per ID and keeps the latest decoded DRIVE_STATUS of each wheel."""
+
+    def __init__(self, spec: str) -> None:
+        self.bus = open_bus(spec)
+        self.counts: Counter = Counter()
+        self.drive: dict[int, dict] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _take(self, msg) -> None:
+        self.counts[msg.arbitration_id] += 1
+        if msg.arbitration_id in DRIVE_STATUS_IDS:
+            d = codec.decode(msg)
+            if d is not None:
+                self.drive[msg.arbitration_id] = d.signals
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                self._take(msg)
+
+    def all_wheels(self, predicate) -> bool:
+        return len(self.drive) == 6 and all(predicate(s) for s in self.drive.values())
+
+    def close(self) -> Counter:
+        """Stop and drain (idempotent): the counts include frames still in the socket."""
+        if self._stop.is_set():
+            return self.counts
+        self._stop.set()
+        self._thread.join()
+        while (msg := self.bus.recv(timeout=0.3)) is not None:
+            self._take(msg)
+        self.bus.shutdown()
+        return self.counts
+
+
+class Conductor:
+    """A zenoh client of the gateway: queries, and the latest telemetry, truth and events."""
+
+    def __init__(self, port: int, client: str = "tc") -> None:
+        self.client = client
+        self.session = open_session(connect_port=port)
+        self.events: list[dict] = []
+        self.truth: dict | None = None
+        self.telemetry: dict | None = None
+        self._subs = [
+            self.session.declare_subscriber("vstb/events", lambda s: self.events.append(self._json(s))),
+            self.session.declare_subscriber("vstb/sim/truth",
+                                            lambda s: setattr(self, "truth", self._json(s))),
+            self.session.declare_subscriber("vstb/telemetry",
+                                            lambda s: setattr(self, "telemetry", self._json(s))),
+        ]
+
+    @staticmethod
+    def _json(sample) -> dict:
+        return json.loads(sample.payload.to_string())
+
+    def ask(self, key: str, **request) -> dict:
+        request.setdefault("client", self.client)
+        for reply in self.session.get(key, payload=json.dumps(request), timeout=10.0):
+            assert reply.ok is not None, reply.err.payload.to_string()
+            return json.loads(reply.ok.payload.to_string())
+        raise AssertionError(f"no reply on {key}")
+
+    def command(self, name: str, **args) -> dict:
+        return self.ask("vstb/cmd", command=name, args=args)
+
+    def outcome(self, command_id: int) -> dict:
+        """Wait for the command's completed or faulted event."""
+        def done():
+            return next((e for e in self.events if e["command_id"] == command_id
+                         and e["kind"] in ("completed", "faulted")), None)
+        assert wait_for(lambda: done() is not None, WAIT_S), f"no outcome for command {command_id}"
+        return done()
+
+    def close(self) -> None:
+        if self.session.is_closed():
+            return
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    """A namespace, a bus watch started before either process, the stack, and a conductor with authority."""
+    with PrivateNamespace() as ns:
+        spec = f"udp_multicast:239.74.163.2@{ns.name}"
+        watch = BusWatch(spec)
+        try:
+            with Stack(netns=ns.name, plant="kinematic", seed=3, run_dir=tmp_path,
+                       sim_args=["--vo-interval", "0"]) as stack:
+                tc = Conductor(stack.zenoh_port)
+                try:
+                    assert tc.ask("vstb/authority", action="take")["status"] == "granted"
+                    yield stack, tc, watch
+                finally:
+                    tc.close()
+        finally:
+            watch.close()
+
+
+def test_arc_to_a_goal_ends_pointing_at_it(rig):
+    stack, tc, _watch = rig
+    goal = (4.0, 3.0)
+    assert tc.command("NAV_GOAL", x_m=goal[0], y_m=goal[1])["status"] == "accepted"
+    reply = tc.command("ARC_TO", arc_length_m=1.5, waydisc_m=0.5)
+    assert reply["status"] == "accepted", reply
+    done = tc.outcome(reply["command_id"])
+    assert done["kind"] == "completed", done
+    assert wait_for(lambda: tc.truth is not None and tc.truth["time_s"] >= done["time_s"], 10.0)
+    t = tc.truth
+    bearing = math.atan2(goal[1] - t["y"], goal[0] - t["x"])
+    error = math.remainder(bearing - t["heading"], 2 * math.pi)
+    assert abs(error) < math.radians(3.0), f"ends {math.degrees(error):.2f} deg off the goal; truth {t}"
+    assert math.hypot(t["x"], t["y"]) > 1.0  # it drove the arc rather than turning in place
+
+
+def test_an_invalid_command_is_rejected_with_the_reason_and_nothing_moves(rig):
+    stack, tc, watch = rig
+    reply = tc.command("ARC", arc_length_m=1.0e4, delta_heading_rad=0.0)  # beyond the arc length limit
+    assert reply["status"] == "rejected" and "arc_length_m" in reply["reason"], reply
+    start_tick = tc.telemetry["tick"] if tc.telemetry else 0
+    assert wait_for(lambda: tc.telemetry is not None and tc.telemetry["tick"] >= start_tick + 40, WAIT_S)
+    assert tc.truth is not None and math.hypot(tc.truth["x"], tc.truth["y"]) < 1e-6
+    assert watch.all_wheels(lambda s: s["RATE"] == 0.0)
+
+
+def test_a_second_client_without_authority_is_refused(rig):
+    stack, tc, _watch = rig
+    other = Conductor(stack.zenoh_port, client="intruder")
+    try:
+        assert other.ask("vstb/authority", action="take")["status"] == "refused"
+        assert other.command("TURN", delta_heading_rad=0.2) == {"status": "rejected",
+                                                                "reason": "no command authority"}
+        assert other.ask("vstb/panic", source="test buddy")["status"] == "latched"  # anyone may panic
+    finally:
+        other.close()
+
+
+def test_a_panic_mid_drive_zeroes_every_wheel_and_latches(rig):
+    stack, tc, watch = rig
+    reply = tc.command("ARC", arc_length_m=2.0, delta_heading_rad=0.0)
+    assert reply["status"] == "accepted"
+    assert wait_for(lambda: tc.truth is not None and tc.truth["x"] > 0.1, WAIT_S)
+    assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
+    assert tc.ask("vstb/panic", source="panic button")["status"] == "latched"
+    assert tc.outcome(reply["command_id"])["kind"] == "faulted"
+    assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & 0x04), WAIT_S)
+    x_stop = tc.truth["x"]
+    again = tc.command("ARC", arc_length_m=0.5, delta_heading_rad=0.0)
+    assert again["status"] == "rejected" and "panic" in again["reason"]
+    tick = tc.telemetry["tick"]
+    assert wait_for(lambda: tc.telemetry["tick"] >= tick + 16, WAIT_S)
+    assert tc.truth["x"] == pytest.approx(x_stop, abs=1e-3) and tc.telemetry["estop"] is True
+    assert watch.counts[0x000] >= 1
+
+
+def test_the_mcap_holds_every_frame_the_bus_carried(rig, tmp_path):
+    stack, tc, watch = rig
+    reply = tc.command("ARC", arc_length_m=0.2, delta_heading_rad=0.0)
+    assert tc.outcome(reply["command_id"])["kind"] == "completed"
+    tc.close()
+    codes = stack.stop()  # emulator first, then the gateway (SIGINT: the MCAP gets its summary)
+    assert codes["gateway"] == 0
+    counts = watch.close()
+    report = review(stack.log_path)
+    assert report["truncated"] is False
+    assert report["frames_by_id"] == {f"0x{i:03X}": n for i, n in sorted(counts.items())}
+    assert report["frames_by_id"]["0x010"] > 20
+    assert [c["status"] for c in report["commands"]] == ["completed"]
+    assert report["distance_m"] == pytest.approx(0.2, abs=0.01)
+
+
+def test_a_gateway_killed_with_sigkill_leaves_a_readable_log_and_the_motors_stop_on_their_deadman(rig):
+    stack, tc, watch = rig
+    reply = tc.command("ARC", arc_length_m=3.0, delta_heading_rad=0.0)
+    assert reply["status"] == "accepted"
+    assert wait_for(lambda: tc.truth is not None and tc.truth["x"] > 0.1, WAIT_S)
+    assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
+    assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
+    # nobody commands the wheels now: each drive controller stops itself on its deadman (FAULT 0x08)
+    assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & 0x08), WAIT_S)
+    report = review(stack.log_path)
+    assert report["truncated"] is True and report["recovered_messages"] > 100
+    assert report["commands"][0]["command"] == "ARC" and report["frames_by_id"]["0x010"] > 8
