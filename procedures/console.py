@@ -4,12 +4,12 @@ One screen for a shift, in the spirit of MAVProxy's console and F Prime's GDS: t
 pose and goal with a top-down plot, the actuators, the active command and queue, modes,
 faults, the umbilical, wear counters and the event log, over a command line with completion
 and argument help. F1 is the panic stop from anywhere (a priority binding, no confirmation);
-reset asks first. A second tab runs the campaign with its progress.
+reset asks first. A second tab runs a procedure on this gateway, or the campaign, with progress.
 
 Threads: zenoh delivers telemetry and events on its own threads, every tick (hundreds a second
 in lockstep). Those callbacks only store into a `FeedBuffer` under a lock; a UI timer redraws
 from it at `REDRAW_S`, so the screen never falls behind the feed. Every blocking query
-(command, authority, panic, reset, the campaign) runs in a worker thread and hands its answer
+(command, authority, panic, reset, procedures, the campaign) runs in a worker thread and hands its answer
 back with `call_from_thread`.
 """
 
@@ -51,6 +51,7 @@ from procedures.console_commands import (
     describe_line,
     parse_command_line,
 )
+from procedures.console_jobs import CampaignRunner, ConductorFactory, JobsPanel
 from procedures.console_plot import render_track
 
 REDRAW_S = 0.1
@@ -83,10 +84,6 @@ class GroundLink(Protocol):
     def on_telemetry(self, callback: Callable[[dict[str, Any]], None]) -> None: ...
     def on_event(self, callback: Callable[[dict[str, Any]], None]) -> None: ...
     def close(self) -> None: ...
-
-
-CampaignRunner = Callable[..., Any]
-"""`run_campaign(matrix_path, out_dir, plant, jobs, seed, progress=callback)` (procedures.campaign)."""
 
 
 class FeedBuffer:
@@ -213,6 +210,7 @@ class ConsoleApp(App[int]):
         endpoint: str = "",
         campaign_runner: CampaignRunner | None = None,
         campaign_out: Path | None = None,
+        conductor_factory: ConductorFactory | None = None,
     ) -> None:
         super().__init__()
         self.link = link
@@ -220,13 +218,13 @@ class ConsoleApp(App[int]):
         self.endpoint = endpoint
         self.campaign_runner = campaign_runner
         self.campaign_out = campaign_out or Path("runs") / "console-campaign"
+        self.conductor_factory = conductor_factory
         self.feed = FeedBuffer()
         self.authority = "not held"
         self.last_reply = ""
         self.panic_note = ""
         self._drawn_version = -1
         self.telemetry: dict[str, Any] = {}
-        self.campaign_running = False
         self.redraws = 0
         """Panel redraws so far (one per new telemetry at most once per REDRAW_S, not one per tick)."""
 
@@ -246,18 +244,8 @@ class ConsoleApp(App[int]):
                 yield Static("", id="umbilical", classes="panel")
                 yield Static("", id="wear", classes="panel")
                 yield RichLog(id="events", classes="panel", markup=True, wrap=False, max_lines=2000)
-            with TabPane("Procedures (F7)", id="procedures"), Vertical(id="procedures-box"):
-                yield Label("Campaign: the V&V matrix on its own emulator + gateway (not this gateway)")
-                with Horizontal(id="campaign-form"):
-                    yield Input(placeholder="matrix file (empty: the default matrix)", id="campaign-matrix")
-                    yield Input(
-                        value="kinematic", placeholder="plant: physics | kinematic", id="campaign-plant"
-                    )
-                    yield Input(value="1", placeholder="jobs", id="campaign-jobs")
-                    yield Button("Run campaign", id="campaign-run", variant="warning")
-                yield ProgressBar(total=None, show_eta=True, id="campaign-progress")
-                yield Static("no campaign run yet", id="campaign-status")
-                yield RichLog(id="campaign-log", markup=True, wrap=True, max_lines=5000)
+            with TabPane("Procedures (F7)", id="procedures"):
+                yield JobsPanel(self.campaign_runner, self.campaign_out, self.conductor_factory, id="jobs")
         yield CommandInput(
             placeholder="command, e.g. ARC_TO arc_length_m=3 waydisc_m=0.5   (Tab completes)",
             suggester=CommandSuggester(self.commands),
@@ -503,72 +491,6 @@ class ConsoleApp(App[int]):
         if telemetry and self.feed.received == 0:
             self.feed.push_telemetry(telemetry)
 
-    # ---- the campaign ---------------------------------------------------------------
-
-    @on(Button.Pressed, "#campaign-run")
-    def start_campaign(self) -> None:
-        if self.campaign_running:
-            self.campaign_note("a campaign is already running")
-            return
-        if self.campaign_runner is None:
-            self.campaign_note("[red]no campaign runner available (procedures.campaign did not import)[/]")
-            return
-        matrix_text = self.home.query_one("#campaign-matrix", Input).value.strip()
-        plant = self.home.query_one("#campaign-plant", Input).value.strip() or "kinematic"
-        jobs_text = self.home.query_one("#campaign-jobs", Input).value.strip() or "1"
-        if plant not in ("physics", "kinematic"):
-            self.campaign_note(f"[red]plant must be physics or kinematic, not {escape(plant)}[/]")
-            return
-        try:
-            jobs = max(1, int(jobs_text))
-        except ValueError:
-            self.campaign_note(f"[red]jobs must be a whole number, not {escape(jobs_text)}[/]")
-            return
-        self.campaign_running = True
-        self.home.query_one("#campaign-progress", ProgressBar).update(total=None, progress=0)
-        self.campaign_note(f"campaign started: plant {plant}, jobs {jobs}, out {self.campaign_out}")
-        self.run_campaign(Path(matrix_text) if matrix_text else None, plant, jobs)
-
-    @work(thread=True, group="campaign")
-    def run_campaign(self, matrix: Path | None, plant: str, jobs: int) -> None:
-        assert self.campaign_runner is not None
-
-        def progress(*args: Any, **kwargs: Any) -> None:
-            self.call_from_thread(self.campaign_progress, args, kwargs)
-
-        try:
-            result = self.campaign_runner(matrix, self.campaign_out, plant, jobs, 0, progress=progress)
-        except Exception as exc:
-            self.call_from_thread(self.campaign_finished, None, f"{type(exc).__name__}: {exc}")
-            return
-        self.call_from_thread(self.campaign_finished, result, "")
-
-    def campaign_progress(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
-        """Show one progress report: (done, total, test name or result), in whatever form it comes."""
-        done = kwargs.get("done", args[0] if len(args) > 0 else None)
-        total = kwargs.get("total", args[1] if len(args) > 1 else None)
-        what = kwargs.get("test", kwargs.get("result", args[2] if len(args) > 2 else None))
-        bar = self.home.query_one("#campaign-progress", ProgressBar)
-        if isinstance(done, int) and isinstance(total, int):
-            bar.update(total=total, progress=done)
-            self.home.query_one("#campaign-status", Static).update(f"campaign: {done} of {total} tests")
-        if what is not None:
-            self.campaign_note(escape(str(what)))
-
-    def campaign_finished(self, result: Any, error: str) -> None:
-        self.campaign_running = False
-        if error:
-            self.campaign_note(f"[b red]campaign failed[/]: {escape(error)}")
-            self.home.query_one("#campaign-status", Static).update("campaign failed")
-            return
-        summary = panels.pick(result, "summary") if isinstance(result, Mapping) else None
-        text = f"campaign done: {escape(str(summary if summary is not None else result))}"
-        self.home.query_one("#campaign-status", Static).update(text)
-        self.campaign_note(f"[b]{text}[/]  report in {escape(str(self.campaign_out))}")
-
-    def campaign_note(self, text: str) -> None:
-        self.home.query_one("#campaign-log", RichLog).write(text)
-
 
 # ---- the command-line entry point ----------------------------------------------------
 
@@ -623,11 +545,26 @@ def run(args: argparse.Namespace) -> int:
             endpoint=f"tcp/127.0.0.1:{args.zenoh}",
             campaign_runner=load_campaign_runner(),
             campaign_out=args.campaign_out,
+            conductor_factory=conductor_factory(args.zenoh, client_id),
         )
         app.run()
     finally:
         link.close()
     return 0
+
+
+def conductor_factory(zenoh_port: int, client_id: str) -> ConductorFactory | None:
+    """Conductors for procedures run from the console: their own session, the console's client id
+    (so they command with the console's authority, and do not take or release it themselves)."""
+    try:
+        from procedures.api import Conductor
+    except ImportError:
+        return None
+
+    def make() -> Any:
+        return Conductor.connect(zenoh_port, client_id=client_id, take_authority=False)
+
+    return make
 
 
 def load_campaign_runner() -> CampaignRunner | None:

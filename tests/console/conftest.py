@@ -83,6 +83,9 @@ class FakeLink:
     def on_event(self, callback: Callable[[dict[str, Any]], None]) -> None:
         self._event_cbs.append(callback)
 
+    def on_truth(self, callback: Callable[[dict[str, Any]], None]) -> None:
+        """The emulator's truth (procedures.api.Conductor subscribes to it); the fake has none."""
+
     def close(self) -> None:
         self.closed = True
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-from textual.widgets import Input
+from textual.widgets import Input, ProgressBar
 
+from procedures.api import Conductor
 from procedures.console import ConsoleApp
 from procedures.console_commands import load_command_specs
 
@@ -38,21 +40,29 @@ async def test_panels_show_one_tick_delivered_on_another_thread(link: Any, tick:
                 }
             ],
         )
-        await screen.until(pilot, lambda: "x 1.000 m" in screen.text(app), "the pose")
+        expected = [
+            "x 1.000 m  y 0.500 m",
+            "heading 17.2 deg",
+            "goal x 4.000 m  y 2.000 m",
+            "range 3.354 m  bearing +9.4 deg",
+            "waydisc 0.50 m",
+            "LF  +0.1000   RF  +0.1300",
+            "LF    +11.5   RF     +5.7",
+            "active  #3 ARC_TO arc_length_m=3",
+            "waydisc_m=0.5",
+            "40 %",
+            "queue   1 waiting",
+            "#4 ARC_UNTIL_TO",
+            "GUARDED ON   VO off",
+            "out 5.00 m of 20.00 m (25 %)",
+            "slack 15.00 m   tension 3.0 N",
+            "wheel 720.0 deg  (2.00 rev)",
+            "started",
+            "#3 ARC_TO",
+        ]
+        # One redraw updates every panel; the panels whose height changes show after the next layout.
+        await screen.until(pilot, lambda: all(e in screen.text(app) for e in expected), "every panel")
         text = screen.text(app)
-        assert "x 1.000 m  y 0.500 m" in text and "heading 17.2 deg" in text
-        assert "goal x 4.000 m  y 2.000 m" in text
-        assert "range 3.354 m  bearing +9.4 deg" in text
-        assert "waydisc 0.50 m" in text
-        assert "LF  +0.1000   RF  +0.1300" in text
-        assert "LF    +11.5   RF     +5.7" in text
-        assert "active  #3 ARC_TO arc_length_m=3" in text and "waydisc_m=0.5" in text
-        assert "40 %" in text
-        assert "queue   1 waiting" in text and "#4 ARC_UNTIL_TO" in text
-        assert "GUARDED ON   VO off" in text
-        assert "out 5.00 m of 20.00 m (25 %)" in text and "slack 15.00 m   tension 3.0 N" in text
-        assert "wheel 720.0 deg  (2.00 rev)" in text
-        assert "started" in text and "#3 ARC_TO" in text
         assert "X" in text  # the goal on the plot
         assert "waiting for telemetry" not in text
 
@@ -187,7 +197,7 @@ async def test_umbilical_warning_as_the_cable_runs_out(link: Any, tick: Any, scr
         assert app.query_one("#umbilical").has_class("critical")
 
 
-async def test_campaign_runs_in_the_background_with_its_progress(link: Any, tick: Any, screen: Any) -> None:
+async def test_campaign_runs_in_the_background_with_its_progress(link: Any, screen: Any) -> None:
     calls: list[tuple[Any, ...]] = []
 
     def runner(matrix: Any, out_dir: Any, plant: str, jobs: int, seed: int, progress: Any) -> dict[str, Any]:
@@ -200,8 +210,53 @@ async def test_campaign_runs_in_the_background_with_its_progress(link: Any, tick
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("f7")
         await pilot.click("#campaign-run")
-        await screen.until(pilot, lambda: "campaign done" in screen.text(app), "the campaign end")
-        assert "test 3 passed" in screen.text(app)
-        assert "'passed': 3" in screen.text(app)
+        await screen.until(pilot, lambda: "campaign passed" in screen.text(app), "the campaign end")
+        text = screen.text(app)
+        assert "test 3 passed" in text
+        assert "3 of 3 passed, 0 failed" in text
         assert calls and calls[0][2] == "kinematic" and calls[0][3] == 1
-        assert app.query_one("#campaign-progress").percentage == 1.0
+        assert app.query_one("#job-progress", ProgressBar).percentage == 1.0
+
+
+PROCEDURE = """
+def procedure(tc, report):
+    report("set the goal", 0.25)
+    tc.send_and_assert("NAV_GOAL", {"x_m": 2.0, "y_m": 1.0})
+    report("an arc beyond the limit is refused", 0.5)
+    tc.send_and_assert("ARC_TO", {"arc_length_m": 900.0}, outcome="rejected", reason_contains="limit")
+    report("{last}", 0.75)
+    tc.send_and_assert("ARC_TO", {"arc_length_m": 2.0})
+"""
+
+
+async def test_procedure_runs_on_the_watched_link_with_its_steps(
+    link: Any, screen: Any, tmp_path: Path
+) -> None:
+    path = tmp_path / "proc.py"
+    path.write_text(PROCEDURE.replace("{last}", "a good arc"))
+    bad = tmp_path / "bad.py"
+    bad.write_text(
+        PROCEDURE.replace("{last}", "a good arc is refused").replace(
+            '{"arc_length_m": 2.0}', '{"arc_length_m": 2.0}, "rejected"'
+        )
+    )
+    app = make_app(link, conductor_factory=lambda: Conductor(link))
+    link.take_authority()
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("f7")
+        app.query_one("#procedure-file", Input).value = str(path)
+        await pilot.click("#procedure-run")
+        await screen.until(pilot, lambda: "procedure passed" in screen.text(app), "the procedure end")
+        text = screen.text(app)
+        assert "set the goal" in text and "an arc beyond the limit is refused" in text
+        assert [name for name, _args in link.commands] == ["NAV_GOAL", "ARC_TO", "ARC_TO"]
+        assert app.query_one("#job-progress", ProgressBar).percentage == 1.0
+        await pilot.pause(0.3)  # a Button ignores a click during its press animation
+        app.query_one("#procedure-file", Input).value = str(bad)
+        await pilot.click("#procedure-run")
+        await screen.until(pilot, lambda: "procedure failed" in screen.text(app), "the failure")
+        assert "CommandOutcomeError" in screen.text(app)
+        await pilot.pause(0.3)
+        app.query_one("#procedure-file", Input).value = str(tmp_path / "missing.py")
+        await pilot.click("#procedure-run")
+        await screen.until(pilot, lambda: "missing.py: no" in screen.text(app), "the load error")
