@@ -40,9 +40,16 @@ STALL_TORQUE_NM = 2000.0
 """Holding torque of a mechanically locked actuator (fault injection)."""
 WHEEL_FRICTION = 1.0
 RATE_TRIM_GAIN_PER_S = 3.0
-RATE_TRIM_LIMIT_RAD_S = 0.01
-"""Integral trim of the drive rate loop and its bound (chosen by measurement, docs/vstb_sim.md)."""
+RATE_TRIM_MAX = 0.6
+"""Common-mode integral trim of the drive rate loop: gain (1/s) and bound (fraction of the rate)."""
+WHEEL_TRIM_LIMIT_RAD_S = 0.01
+"""Bound of the per-wheel integral trim (rad/s): above ~0.02 the wheels fight in a turn in place."""
+BRAKE_POSITION_GAIN = 0.2
 HEIGHTFIELD_CELL_M = 0.25
+
+
+def _cross(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 def _to_site(v: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -176,7 +183,9 @@ class PhysicsPlant:
                 rover, i, lateralFriction=WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0
             )
         self._com_offset = c.getDynamicsInfo(rover, -1)[3]
-        self._rate_integral = [0.0] * 6
+        self._rate_trim = 0.0
+        self._brake_angle: list[float | None] = [None] * 6
+        self._wheel_trim = [0.0] * 6
         return rover
 
     # -- Plant protocol ------------------------------------------------------------------------------
@@ -231,23 +240,47 @@ class PhysicsPlant:
         drive_forces = [
             STALL_TORQUE_NM if d.stalled else DRIVE_TORQUE_LIMIT_NM for d in self.actuators.drives
         ]
-        # PI rate loop: pybullet's velocity motor is a soft constraint that lags a few percent under
-        # load, so a bounded integral term trims it, as the real controller's I-term does. The bound
-        # (RATE_TRIM_LIMIT_RAD_S) keeps six rigidly coupled wheels from fighting each other.
-        actual = [js[1] for js in c.getJointStates(self._rover, self._drive_idx)]
-        targets = []
+        # pybullet's velocity motor acts like a stiff viscous coupling: under load the wheel lags its
+        # target (about 25 % on a 20 deg slope). A real rate loop has an integral term; here the
+        # integral acts on the common mode only (one scale factor for every turning wheel), which
+        # restores the commanded rates without making six rigidly coupled wheels fight each other.
+        # A wheel asked for zero (or jammed) is braked: held at its angle, as the motor brake does.
+        joints = c.getJointStates(self._rover, self._drive_idx)
+        turning = [i for i, r in enumerate(rates) if abs(r) > 1e-4 and not self.actuators.drives[i].stalled]
+        if turning:
+            wanted = sum(abs(rates[i]) for i in turning)
+            got = sum(joints[i][1] * math.copysign(1.0, rates[i]) for i in turning)
+            self._rate_trim += RATE_TRIM_GAIN_PER_S * (wanted - got) / wanted * dt
+            self._rate_trim = min(RATE_TRIM_MAX, max(-RATE_TRIM_MAX, self._rate_trim))
+        else:
+            self._rate_trim = 0.0
+        positions, velocities, gains = [], [], []
         for i, rate in enumerate(rates):
-            lim = RATE_TRIM_LIMIT_RAD_S / RATE_TRIM_GAIN_PER_S
-            self._rate_integral[i] = min(lim, max(-lim, self._rate_integral[i] + (rate - actual[i]) * dt))
-            if self.actuators.drives[i].stalled:
-                self._rate_integral[i] = 0.0
-            targets.append(rate + RATE_TRIM_GAIN_PER_S * self._rate_integral[i])
+            if i in turning:
+                # and a small per-wheel integral, bounded so the wheels cannot fight hard
+                error = rate * (1.0 + self._rate_trim) - joints[i][1]
+                bound = WHEEL_TRIM_LIMIT_RAD_S / RATE_TRIM_GAIN_PER_S
+                self._wheel_trim[i] = min(bound, max(-bound, self._wheel_trim[i] + error * dt))
+                self._brake_angle[i] = None
+                positions.append(joints[i][0])
+                velocities.append(rate * (1.0 + self._rate_trim) + RATE_TRIM_GAIN_PER_S * self._wheel_trim[i])
+                gains.append(0.0)
+            else:
+                self._wheel_trim[i] = 0.0
+                if self._brake_angle[i] is None:
+                    self._brake_angle[i] = joints[i][0]
+                positions.append(self._brake_angle[i])
+                velocities.append(0.0)
+                gains.append(BRAKE_POSITION_GAIN)
         c.setJointMotorControlArray(
             self._rover,
             self._drive_idx,
-            pybullet.VELOCITY_CONTROL,
-            targetVelocities=targets,
+            pybullet.POSITION_CONTROL,
+            targetPositions=positions,
+            targetVelocities=velocities,
             forces=drive_forces,
+            positionGains=gains,
+            velocityGains=[1.0] * 6,
         )
         steer_forces = [
             STALL_TORQUE_NM if s.stalled else STEER_TORQUE_LIMIT_NM for s in self.actuators.steers
@@ -276,7 +309,10 @@ class PhysicsPlant:
                 speed = math.hypot(lin[0], lin[1])
                 if speed < 1e-5:
                     continue
-                f = self.terrain.sand_rolling_resistance * load * min(1.0, speed / 0.005)
+                # compaction (load-proportional) plus soil flow (speed-proportional): with the low sand
+                # friction the wheels cannot carry both at full speed, so they slide: steady slip
+                t = self.terrain
+                f = t.sand_rolling_resistance * load * min(1.0, speed / 0.005) + t.sand_viscous_n_s_m * speed
                 c.applyExternalForce(
                     self._rover,
                     self._drive_idx[i],
@@ -349,13 +385,16 @@ class PhysicsPlant:
         steer_joints = c.getJointStates(self._rover, self._steer_idx)
         links = c.getLinkStates(self._rover, self._drive_idx, computeLinkVelocity=1)
         r = geometry.WHEEL_RADIUS_M
+        _, base_orn = c.getBasePositionAndOrientation(self._rover)
+        bm = c.getMatrixFromQuaternion(base_orn)
+        up = (bm[2], bm[5], bm[8])
         slips, contacts = [], []
         for i, (js, ls) in enumerate(zip(joints, links, strict=True)):
             m = c.getMatrixFromQuaternion(ls[5])
             axle = (m[1], m[4], m[7])  # wheel link y axis in the world (does not turn with the wheel)
-            fwd = (axle[1], -axle[0])  # axle x up: the rolling direction, horizontal
-            norm = math.hypot(fwd[0], fwd[1]) or 1.0
-            ground = (ls[6][0] * fwd[0] + ls[6][1] * fwd[1]) / norm
+            fwd = _cross(axle, up)  # rolling direction, in the chassis plane (so slopes count)
+            norm = math.sqrt(fwd[0] ** 2 + fwd[1] ** 2 + fwd[2] ** 2) or 1.0
+            ground = (ls[6][0] * fwd[0] + ls[6][1] * fwd[1] + ls[6][2] * fwd[2]) / norm
             slips.append(longitudinal_slip(r * js[1], ground, eps_m_s=2e-4))
             contacts.append(bool(c.getContactPoints(bodyA=self._rover, linkIndexA=self._drive_idx[i])))
         return PlantState(

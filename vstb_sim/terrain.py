@@ -66,6 +66,10 @@ class Terrain:
     sand_friction: float = 0.35
     sand_rolling_resistance: float = 0.12
     """Compaction resistance in sand as a fraction of the wheel load."""
+    sand_viscous_n_s_m: float = 10000.0
+    """Soil-flow resistance per wheel in sand (N per m/s of wheel ground speed), physics plant only:
+    with the sand friction it caps the ground speed, so wheels turning faster slip (about 20 % at
+    4.2 cm/s)."""
     extent_m: float = 60.0
     """Side of the square area the terrain covers, centred on the site origin (m)."""
     extra: dict = field(default_factory=dict)

@@ -24,9 +24,10 @@ class Umbilical:
     anchor_x_m: float = 0.0
     anchor_y_m: float = 0.0
     length_m: float = DEFAULT_CABLE_LENGTH_M
-    stiffness_n_m: float = 20000.0
-    """Spring rate of the taut cable in the physics plant (N/m): 1 cm of stretch is 200 N."""
-    damping_n_s_m: float = 4000.0
+    stiffness_n_m: float = 200000.0
+    """Spring rate of the taut cable in the physics plant (N/m): the full traction of the rover
+    (about 7 kN) stretches it 3.5 cm, so the rover cannot drag it."""
+    damping_n_s_m: float = 20000.0
     pretension_n: float = 20.0
     """Tension of a cable that has just come taut (its weight on the buddies' hands), N."""
     taut_band_m: float = 0.005
