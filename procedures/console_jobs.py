@@ -27,7 +27,8 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, Input, Label, ProgressBar, RichLog, Static
 
 CampaignRunner = Callable[..., Any]
-"""`run_campaign(matrix_path, out_dir, plant, jobs, seed, progress=callback)` (procedures.campaign)."""
+"""`procedures.campaign.run_campaign(matrix_path=, out_dir=, plant=, jobs=, seed=, progress=)`: calls
+`progress(ProgressUpdate(done, total, test_id, result))` and returns a CampaignResult with `.summary`."""
 
 ConductorFactory = Callable[[], Any]
 """Makes a `procedures.api.Conductor` on the watched gateway; the jobs panel closes it after the run."""
@@ -59,12 +60,26 @@ def load_procedure(path: Path) -> ProcedureFunction:
     return function
 
 
-def progress_fields(args: tuple[Any, ...], kwargs: Mapping[str, Any]) -> tuple[Any, Any, Any]:
-    """(done, total, what) from a campaign progress call, positional `(done, total, what)` or keywords."""
-    done = kwargs.get("done", args[0] if len(args) > 0 else None)
-    total = kwargs.get("total", args[1] if len(args) > 1 else None)
-    what = kwargs.get("test", kwargs.get("result", args[2] if len(args) > 2 else None))
-    return done, total, what
+def describe_update(update: Any) -> tuple[int | None, int | None, str]:
+    """(done, total, log line in markup) from a `procedures.campaign.ProgressUpdate`.
+
+    The campaign sends one when a test starts (`result` None) and one when it ends.
+    """
+    done = getattr(update, "done", None)
+    total = getattr(update, "total", None)
+    test_id = escape(str(getattr(update, "test_id", "?")))
+    result = getattr(update, "result", None)
+    if result is None:
+        return done, total, f"started {test_id}"
+    if getattr(result, "passed", False):
+        return done, total, f"[green]PASS[/] {test_id}"
+    return done, total, f"[red]FAIL[/] {test_id}: {escape(str(getattr(result, 'reason', '')))}"
+
+
+def summary_of(result: Any) -> Mapping[str, Any] | None:
+    """The `{"total", "passed", "failed"}` summary of a CampaignResult (or of a report dict)."""
+    summary = result.get("summary") if isinstance(result, Mapping) else getattr(result, "summary", None)
+    return summary if isinstance(summary, Mapping) else None
 
 
 class JobsPanel(Vertical):
@@ -206,33 +221,36 @@ class JobsPanel(Vertical):
     def run_campaign(self, matrix: Path | None, plant: str, jobs: int) -> None:
         assert self.campaign_runner is not None
 
-        def progress(*args: Any, **kwargs: Any) -> None:
-            self.app.call_from_thread(self.campaign_progress, args, kwargs)
+        def progress(update: Any) -> None:
+            self.app.call_from_thread(self.campaign_progress, update)
 
         try:
-            result = self.campaign_runner(matrix, self.campaign_out, plant, jobs, 0, progress=progress)
+            result = self.campaign_runner(
+                matrix_path=matrix,
+                out_dir=self.campaign_out,
+                plant=plant,
+                jobs=jobs,
+                seed=0,
+                progress=progress,
+            )
         except Exception as exc:
             failure = escape(f"{type(exc).__name__}: {exc}")
             self.app.call_from_thread(self.finished, "campaign", False, failure)
             return
         self.app.call_from_thread(self.campaign_done, result)
 
-    def campaign_progress(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
-        done, total, what = progress_fields(args, kwargs)
+    def campaign_progress(self, update: Any) -> None:
+        done, total, line = describe_update(update)
         if isinstance(done, int) and isinstance(total, int) and total > 0:
             self.set_progress(done, total)
-            self.set_status(f"campaign: {done} of {total} tests")
-        if what is not None:
-            self.note(escape(str(what)))
+            self.set_status(f"campaign: {done} of {total} tests done")
+        self.note(line)
 
     def campaign_done(self, result: Any) -> None:
-        summary = result.get("summary") if isinstance(result, Mapping) else None
-        if isinstance(result, int) and not isinstance(result, bool):
-            text, passed = f"exit status {result}", result == 0
-        elif isinstance(summary, Mapping):
-            failed = summary.get("failed")
-            text = f"{summary.get('passed')} of {summary.get('total')} passed, {failed} failed"
-            passed = failed == 0
-        else:
-            text, passed = str(result), True
-        self.finished("campaign", passed, escape(f"{text}; report in {self.campaign_out}"))
+        summary = summary_of(result)
+        if summary is None:
+            self.finished("campaign", False, escape(f"no summary in the result {result!r}"))
+            return
+        failed = summary.get("failed")
+        text = f"{summary.get('passed')} of {summary.get('total')} passed, {failed} failed"
+        self.finished("campaign", failed == 0, escape(f"{text}; report in {self.campaign_out}"))

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 from textual.widgets import Input, ProgressBar
 
 from procedures.api import Conductor
+from procedures.campaign import ProgressUpdate
 from procedures.console import ConsoleApp
 from procedures.console_commands import load_command_specs
 
@@ -198,23 +200,27 @@ async def test_umbilical_warning_as_the_cable_runs_out(link: Any, tick: Any, scr
 
 
 async def test_campaign_runs_in_the_background_with_its_progress(link: Any, screen: Any) -> None:
-    calls: list[tuple[Any, ...]] = []
+    calls: list[dict[str, Any]] = []
 
-    def runner(matrix: Any, out_dir: Any, plant: str, jobs: int, seed: int, progress: Any) -> dict[str, Any]:
-        calls.append((matrix, out_dir, plant, jobs, seed))
-        for done in range(1, 4):
-            progress(done, 3, f"test {done} passed")
-        return {"summary": {"total": 3, "passed": 3, "failed": 0}}
+    def runner(**kwargs: Any) -> SimpleNamespace:
+        calls.append(kwargs)
+        progress = kwargs["progress"]
+        progress(ProgressUpdate(0, 3, "T3-1-front"))
+        progress(ProgressUpdate(1, 3, "T3-1-front", SimpleNamespace(passed=True, reason="")))
+        progress(ProgressUpdate(2, 3, "T3-2-left", SimpleNamespace(passed=False, reason="moved 0.3 m")))
+        progress(ProgressUpdate(3, 3, "T4-3-back", SimpleNamespace(passed=True, reason="")))
+        return SimpleNamespace(summary={"total": 3, "passed": 2, "failed": 1})
 
     app = make_app(link, campaign_runner=runner)
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("f7")
         await pilot.click("#campaign-run")
-        await screen.until(pilot, lambda: "campaign passed" in screen.text(app), "the campaign end")
+        await screen.until(pilot, lambda: "campaign failed" in screen.text(app), "the campaign end")
         text = screen.text(app)
-        assert "test 3 passed" in text
-        assert "3 of 3 passed, 0 failed" in text
-        assert calls and calls[0][2] == "kinematic" and calls[0][3] == 1
+        assert "started T3-1-front" in text and "PASS T3-1-front" in text
+        assert "FAIL T3-2-left: moved 0.3 m" in text
+        assert "2 of 3 passed, 1 failed" in text
+        assert calls[0]["plant"] == "kinematic" and calls[0]["jobs"] == 1 and calls[0]["matrix_path"] is None
         assert app.query_one("#job-progress", ProgressBar).percentage == 1.0
 
 
