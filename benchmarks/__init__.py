@@ -1,1 +1,1 @@
-"""Benchmarks of the VSTB: every figure measured side by side with its limit in the same run (`vstb bench`)."""
+"""Benchmarks of the VSTB: each figure measured side by side with its limit in the same run (vstb bench)."""

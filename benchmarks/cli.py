@@ -1,7 +1,7 @@
 """`vstb bench`: measure the testbed and write the figures as JSON (machines) and Markdown (people).
 
-    vstb bench --json out/bench.json --markdown out/bench.md          # the full set (the whole campaign twice)
-    vstb bench --json out/bench.json --markdown out/bench.md --quick  # a small subset for a fast look
+    vstb bench --json out/bench.json --markdown out/bench.md          # everything (two whole campaigns)
+    vstb bench --json out/bench.json --markdown out/bench.md --quick  # a small subset, a fast look
 
 Each figure comes with its limit measured (or stated) in the same run; docs/benchmarks.md says what
 each one means.

@@ -348,7 +348,8 @@ def estop_to_zero(work_dir: Path, *, samples: int) -> dict[str, Any]:
                 if not reply.accepted:
                     raise BenchError(f"ARC for the ESTOP sample was rejected: {reply.reason}")
                 rates: dict[str, float] = {}
-                moving = _wait_frames(frames, lock, lambda f: _all_moving(f, drive_ids, codec, rates), 20.0)
+                moving = _wait_frames(frames, lock,
+                                      lambda f, r=rates: _all_moving(f, drive_ids, codec, r), 20.0)
                 if not moving:
                     raise BenchError(f"sample {i}: the wheels never all turned after ARC")
                 with lock:
