@@ -45,6 +45,8 @@ RATE_TRIM_MAX = 0.6
 WHEEL_TRIM_LIMIT_RAD_S = 0.01
 """Bound of the per-wheel integral trim (rad/s): above ~0.02 the wheels fight in a turn in place."""
 BRAKE_POSITION_GAIN = 0.2
+CABLE_WATCH_M = 0.5
+"""Within this distance of the cable length the spring is evaluated every physics step (m)."""
 HEIGHTFIELD_CELL_M = 0.25
 
 
@@ -92,6 +94,7 @@ class PhysicsPlant:
         self._last_velocity_site = (0.0, 0.0, 0.0)
         self._tension = 0.0
         self._in_sand = [False] * 6
+        self._cable_active = True
         zero6, zero4 = (0.0,) * 6, (0.0,) * 4
         steps = int(round(settle_s / physics_step_s))
         for _ in range(steps):  # let the suspension settle on the ground before t = 0
@@ -222,14 +225,23 @@ class PhysicsPlant:
                 f"dt_s={dt_s!r} is not a whole number of physics steps of {self.physics_step_s!r} s"
             )
         self._update_sand()
-        rate_sum = [0.0, 0.0, 0.0]
+        pos, _ = self._base_pose_velocity()
+        # the cable only needs the per-step spring when the rover is near the end of it
+        self._cable_active = (
+            self.umbilical.distance_m(pos[0], pos[1]) > self.umbilical.length_m - CABLE_WATCH_M
+        )
+        if not self._cable_active:
+            self._tension = 0.0
+        w_sum = [0.0, 0.0, 0.0]
         v0 = self._last_velocity_site
         for _ in range(n):
             self._substep(wheel_rate_cmd_rad_s, steer_angle_cmd_rad)
-            w = self._body_rate()
-            rate_sum = [a + b for a, b in zip(rate_sum, w, strict=True)]
+            _, ang = self._client.getBaseVelocity(self._rover)
+            w_sum = [w_sum[0] + ang[0], w_sum[1] + ang[1], w_sum[2] + ang[2]]
         self._t += dt_s
-        mean_rate = (rate_sum[0] / n, rate_sum[1] / n, rate_sum[2] / n)
+        # mean world rate, expressed in the body at the end of the step (attitude moves little in a tick)
+        heading, pitch, roll = self._attitude()
+        mean_rate = site_to_body(_to_site((w_sum[0] / n, w_sum[1] / n, w_sum[2] / n)), heading, pitch, roll)
         self._state = self._read_state(dt_s, mean_rate, v0)
         return self._state
 
@@ -293,9 +305,11 @@ class PhysicsPlant:
             forces=steer_forces,
             positionGains=[0.3] * 4,
         )
-        pos, vel = self._base_pose_velocity()
-        fx, fy, tension = self.umbilical.spring_force_n(pos[0], pos[1], vel[0], vel[1])
-        self._tension = tension
+        tension = 0.0
+        if self._cable_active:
+            pos, vel = self._base_pose_velocity()
+            fx, fy, tension = self.umbilical.spring_force_n(pos[0], pos[1], vel[0], vel[1])
+            self._tension = tension
         if tension > 0.0:
             com, _ = c.getBasePositionAndOrientation(self._rover)
             c.applyExternalForce(self._rover, -1, [fx, -fy, 0.0], com, pybullet.WORLD_FRAME)
