@@ -87,7 +87,10 @@ class _Process:
 
     def wait_ready(self, timeout_s: float) -> str:
         if not self._ready.wait(timeout_s) or self.ready_line is None:
-            code = self.proc.poll()
+            try:  # stdout closed: the process is ending, give it a moment to be reaped
+                code = self.proc.wait(timeout=5.0) if self._ready.is_set() else self.proc.poll()
+            except subprocess.TimeoutExpired:
+                code = None
             state = (f"exited with status {code}" if code is not None
                      else f"still running after {timeout_s:.0f} s")
             tail = self.stderr_tail()
