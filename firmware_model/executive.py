@@ -141,6 +141,8 @@ class _Active:
     steps: int = 0
     initial_distance_m: float = 0.0
     progress: float = 0.0
+    last_goal_y_m: float | None = None
+    """ARC_TO: the goal's lateral offset (rover frame, m) at the previous tick, to detect pointing."""
 
 
 _NO_MOTION_REASON = {
@@ -503,14 +505,32 @@ class MobilityModel:
         a.progress = travelled / abs(seg.length_m)
         if isinstance(c, ArcUntil | ArcUntilTo):
             return self._step_until(a, c, seg, travelled, remaining)
-        if (isinstance(c, ArcTo) and a.disc_m > 0.0 and a.goal_site is not None
-                and self._distance_to(a.goal_site) < a.disc_m - self.config.arrive_tolerance_m):
-            a.done_reason = "waydisc"
+        if isinstance(c, ArcTo) and a.goal_site is not None and self._arc_to_arrived(a, seg):
             return None
         if remaining <= self.config.arrive_tolerance_m:
             a.done_reason = a.planned_reason or "distance"
             return None
         return self._arc_wheels(seg, remaining)
+
+    def _arc_to_arrived(self, a: _Active, seg: _Segment) -> bool:
+        """ARC_TO checks each tick on the estimate: inside the waydisc, or front (rear) swept past the goal.
+
+        The pointing check applies to plans that end pointing (not to waydisc plans, which may end on the
+        goal). With no slip both happen at the planned end; with slip or a VO correction they end the arc
+        where the rover really points at the goal or meets the waydisc, rather than where the plan said.
+        """
+        assert a.goal_site is not None
+        gx, gy = self._goal_rover(a.goal_site)
+        if a.disc_m > 0.0 and math.hypot(gx, gy) < a.disc_m - self.config.arrive_tolerance_m:
+            a.done_reason = "waydisc"
+            return True
+        previous, a.last_goal_y_m = a.last_goal_y_m, gy
+        ahead = math.copysign(1.0, seg.length_m) * gx > 0.0
+        crossed = previous is not None and previous != 0.0 and (previous > 0.0) != (gy > 0.0)
+        if a.planned_reason == "pointing" and ahead and crossed:
+            a.done_reason = "pointing"
+            return True
+        return False
 
     def _step_until(self, a: _Active, c: ArcUntil | ArcUntilTo, seg: _Segment, travelled: float,
                     remaining: float) -> kinematics.WheelCommand | None:
