@@ -137,6 +137,14 @@ class GatewayStats:
         return out
 
 
+def _measured(status: DriveStatus | SteerStatus | None) -> dict[str, Any]:
+    """A status frame's readings for telemetry (rad, rad/s, A, FAULT bits); None values when silent."""
+    if status is None:
+        return {"angle_rad": None, "rate_rad_s": None, "current_a": None, "fault": None}
+    return {"angle_rad": status.angle_rad, "rate_rad_s": status.rate_rad_s, "current_a": status.current_a,
+            "fault": status.fault_bits}
+
+
 def _event_dict(event: Event) -> dict[str, Any]:
     return {"kind": event.kind, "time_s": event.time_s, "command_id": event.command_id,
             "command": event.command, "reason": event.reason, "detail": dict(event.detail)}
@@ -430,7 +438,8 @@ class Gateway:
         self.stats.tick_latency_s.append(self._clock() - started_wall)
         self._emit(events)
         telemetry.setdefault("time_s", time_s)
-        telemetry.setdefault("tick", tick)
+        telemetry["tick"] = tick
+        self._add_actuators(telemetry, sensors, setpoints)
         self._last_telemetry = telemetry
         if self.publisher is not None:
             self.publisher.publish_telemetry(telemetry)
@@ -439,6 +448,25 @@ class Gateway:
             pose = telemetry.get("pose") or {}
             if all(isinstance(pose.get(k), int | float) for k in ("x", "y", "heading")):
                 self.recorder.record_pose("estimate", pose["x"], pose["y"], pose["heading"], time_s=time_s)
+
+    @staticmethod
+    def _add_actuators(telemetry: dict[str, Any], sensors: Sensors, sp: Setpoints) -> None:
+        """Actuator states (this tick's status frames and the setpoints just sent) and the umbilical,
+        unless the model already reports them: lists in WHEELS / STEERED order, None fields when silent."""
+        if "drive" not in telemetry:
+            telemetry["drive"] = [
+                {"name": wheel, **_measured(d), "rate_cmd_rad_s": float(sp.drive_rate_rad_s[i]),
+                 "enable": bool(sp.drive_enable[i])}
+                for i, (wheel, d) in enumerate(zip(WHEELS, sensors.drive, strict=True))]
+        if "steer" not in telemetry:
+            telemetry["steer"] = [
+                {"name": corner, **_measured(d), "angle_cmd_rad": float(sp.steer_angle_rad[i]),
+                 "enable": bool(sp.steer_enable[i])}
+                for i, (corner, d) in enumerate(zip(STEERED, sensors.steer, strict=True))]
+        if "umbilical" not in telemetry:
+            u = sensors.umbilical
+            telemetry["umbilical"] = None if u is None else {
+                "paid_out_m": u.paid_out_m, "length_m": u.length_m, "tension_n": u.tension_n, "taut": u.taut}
 
     def _telemetry(self) -> dict[str, Any]:
         return dict(self.model.telemetry())

@@ -92,6 +92,13 @@ def test_events_and_telemetry_are_published_as_they_happen(ground):
     assert wait_for(lambda: len(ground.telemetry) >= 60, 5.0)
     last = ground.telemetry[-1]
     assert last["tick"] == 59 and last["pose"]["x"] == pytest.approx(0.05, abs=0.01)
+    assert [d["name"] for d in last["drive"]] == ["LF", "LM", "LR", "RF", "RM", "RR"]
+    assert [s["name"] for s in last["steer"]] == ["LF", "LR", "RF", "RR"]
+    assert last["drive"][0]["current_a"] == pytest.approx(1.0) and last["drive"][0]["enable"] is False
+    assert last["umbilical"] == {"paid_out_m": pytest.approx(2.0), "length_m": pytest.approx(30.0),
+                                 "tension_n": pytest.approx(4.0), "taut": False}
+    driving = next(t for t in ground.telemetry if t["active"])
+    assert all(d["enable"] and d["rate_cmd_rad_s"] > 0 for d in driving["drive"])
     status = ground.ask("vstb/status", {})
     assert status["tick"] == 59 and status["authority"] == "tc"
     assert status["gateway"]["ticks"] == 60 and status["gateway"]["recorder_dropped"] == 0

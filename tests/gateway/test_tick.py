@@ -132,3 +132,17 @@ def test_the_mcap_holds_every_frame_both_ways(make_rig):
     assert len(rig.testbed.received) == sum(data.frames_tx.values())
     assert data.messages_by_topic["/telemetry"] == 10 and data.messages_by_topic["/imu"] == 10
     assert math.isclose(data.estimate[-1].time_s, 9 * 0.125)
+
+
+def test_realtime_clock_ticks_on_its_own_timer_without_sync(make_rig):
+    rig = make_rig(clock="realtime", tick_s=0.05)
+    ticks = set()
+    for _ in range(6):  # the testbed sends its status frames but never a SYNC
+        rig.testbed.send_burst()
+        got = rig.testbed.collect(lambda m: m.arbitration_id == 0x040, timeout_s=2.0)
+        assert got and got[-1].arbitration_id == 0x040
+        ticks.add(int(codec.decode(got[-1]).signals["TICK"]))
+    assert len(ticks) >= 5 and rig.gateway.stats.syncs == 0
+    assert any(s.drive[0] is not None for s in rig.model.seen)
+    times = [s.time_s for s in rig.model.seen]
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
