@@ -1,0 +1,143 @@
+"""`vstb sim` as a process: argument errors, readiness line, SIGTERM, injected crash; zenoh control."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from vstb.cli import main
+from vstb_sim.emulator import CRASH_EXIT_CODE, Emulator
+from vstb_sim.kinematic import KinematicPlant
+from wire.ports import free_port
+
+
+def _sim_argv(*extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "vstb.cli",
+        "sim",
+        "--can",
+        "virtual:solo",
+        "--plant",
+        "kinematic",
+        "--imu",
+        f"udp:127.0.0.1:{free_port()}",
+        *extra,
+    ]
+
+
+@pytest.fixture
+def processes():
+    """Start processes; each is killed by its PID at the end, also when the test fails."""
+    started: list[subprocess.Popen] = []
+
+    def start(argv: list[str]) -> subprocess.Popen:
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--terrain", "moon"], "unknown terrain 'moon'"),
+        (["--terrain", "slope:35"], "slope angle must be in (0, 20]"),
+        (["--fault", "drive_stall:XX@3"], "not a wheel"),
+        (["--fault", "crash"], "needs a sim time"),
+        (["--start", "1,2"], "--start '1,2'"),
+        (["--imu", "udp:10.0.0.1:5000"], "loopback only"),
+        (["--imu-rate", "3"], "IMU rate 3 Hz"),
+        (["--cable-length", "0"], "umbilical length"),
+        (["--start", "40,0,0"], "beyond the cable"),
+    ],
+)
+def test_bad_arguments_exit_2_naming_the_problem(args, needle, capsys):
+    argv = ["sim", "--can", "virtual:x", "--plant", "kinematic", "--imu", "udp:127.0.0.1:45999", *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "vstb sim: error:" in err and needle in err
+
+
+def test_ready_line_then_clean_sigterm(processes):
+    proc = processes(_sim_argv("--clock", "realtime"))
+    ready = proc.stdout.readline()
+    assert ready.startswith("vstb sim ready can=virtual:solo ")
+    assert f"pid={proc.pid}" in ready
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=20) == 0
+    assert "vstb sim: stopped at tick" in proc.stderr.read()
+
+
+def test_injected_crash_exits_abruptly(processes):
+    proc = processes(_sim_argv("--clock", "realtime", "--fault", "crash@0.25"))
+    assert proc.stdout.readline().startswith("vstb sim ready")
+    assert proc.wait(timeout=20) == CRASH_EXIT_CODE
+    err = proc.stderr.read()
+    assert "injected crash" in err
+    assert "stopped at tick" not in err  # no orderly shutdown
+
+
+def test_duration_runs_that_much_sim_time(processes):
+    proc = processes(_sim_argv("--clock", "realtime", "--duration", "0.5"))
+    assert proc.wait(timeout=20) == 0
+    assert "stopped at tick 4 (t=0.500 s)" in proc.stderr.read()
+
+
+def test_zenoh_truth_and_control():
+    from vstb_sim.zenoh_io import KEY_CONTROL, KEY_TRUTH, SimZenoh
+    from wire.zenoh_config import open_session
+
+    port = free_port()
+    gateway_side = open_session(listen_port=port)
+    bus = can.Bus(interface="virtual", channel="vstb-sim-zenoh-test")
+    emu = Emulator(KinematicPlant(), bus)
+    sim = None
+    truths: list[dict] = []
+    try:
+        sim = SimZenoh(emu, port)
+        sub = gateway_side.declare_subscriber(
+            KEY_TRUTH, lambda s: truths.append(json.loads(s.payload.to_string()))
+        )
+
+        def ask(obj) -> dict:
+            replies = list(gateway_side.get(KEY_CONTROL, payload=json.dumps(obj), timeout=5.0))
+            return json.loads(replies[0].ok.payload.to_string())
+
+        assert ask({"action": "move_anchor", "x": 2.0, "y": -1.0})["status"] == "ok"
+        rejected = ask({"action": "move_anchor", "x": 2.0})
+        assert rejected["status"] == "rejected" and "'y'" in rejected["reason"]
+        replies = list(gateway_side.get(KEY_CONTROL, payload="not json", timeout=5.0))
+        assert "not JSON" in json.loads(replies[0].ok.payload.to_string())["reason"]
+        for _ in range(3):
+            emu.begin_tick()
+            emu.finish_tick(wall_deadline=0.0)
+        state = ask({"action": "state"})
+        assert state["tick"] == 2
+        assert state["anchor"] == [2.0, -1.0]
+        deadline = time.monotonic() + 5.0
+        while len(truths) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert [t["tick"] for t in truths] == [0, 1, 2]
+        assert truths[0]["x"] == 0.0
+        sub.undeclare()
+    finally:
+        if sim is not None:
+            sim.close()
+        gateway_side.close()
+        bus.shutdown()
