@@ -491,7 +491,7 @@ class MobilityModel:
         seg = a.segment
         assert seg is not None
         if self._guarded:
-            self._guard(seg)
+            self._guard(seg, a.planned_stop_m)
         if seg.turn:
             wheels, reached = self._turn_wheels(seg)
             a.progress = 1.0 - abs(seg.target_heading_rad - self._est.heading_rad) / max(
@@ -601,13 +601,16 @@ class MobilityModel:
             raise _Fault("hazard" if "GUARDED" in refusal else "umbilical_limit", {"why": refusal})
         return self._step_go_to(a, c)
 
-    def _guard(self, seg: _Segment) -> None:
-        """GUARDED mode: stop ("hazard") when a reported obstacle lies in the rest of the swept path."""
+    def _guard(self, seg: _Segment, stop_odometer_m: float | None = None) -> None:
+        """GUARDED mode: stop ("hazard") when a reported obstacle lies in the rest of the swept path
+        (up to the planned stop of an ARC_UNTIL(_TO), when given as an odometer reading in m)."""
         if seg.turn:
             path, turning = [(0.0, 0.0, 0.0)], True
         else:
-            left = abs(seg.length_m) - math.copysign(1.0, seg.length_m) * (
-                self._est.odometer_m - seg.start_odometer_m)
+            sign = math.copysign(1.0, seg.length_m)
+            left = abs(seg.length_m) - sign * (self._est.odometer_m - seg.start_odometer_m)
+            if stop_odometer_m is not None:
+                left = min(left, sign * (stop_odometer_m - self._est.odometer_m))
             length = math.copysign(max(left, 0.0), seg.length_m)
             path, turning = _arc_path(length, seg.curvature_per_m * length), False
         hit = _first_hazard(path, turning, self._hazards)

@@ -198,3 +198,15 @@ def test_an_idle_rover_does_not_fault_on_silence(plant):
         plant.step(sp)
         reasons += [e.reason for e in ev if e.kind == "faulted"]
     assert reasons == ["can_silence"]
+
+
+def test_guarded_ignores_obstacles_beyond_an_until_stop(plant, run):
+    """ARC_UNTIL_TO stops at the waydisc 1 m short of the goal; an obstacle past it is not in its path."""
+    model = MobilityModel()
+    plant.hazards = (Obstacle(7.5, 0.0, 0.3),)
+    submit(model, "GUARDED", enable=True)
+    submit(model, "NAV_GOAL", x_m=4.0, y_m=0.2)
+    assert submit(model, "ARC_UNTIL_TO", arc_length_m=10.0, delta_heading_rad=0.0, waydisc_m=1.0).accepted
+    events = run(model, plant)
+    assert [e.reason for e in events if e.kind in ("completed", "faulted")][-1] == "waydisc"
+    assert math.hypot(4.0 - plant.x, 0.2 - plant.y) == pytest.approx(1.0, abs=0.01)
