@@ -53,7 +53,8 @@ class ScriptedTestbed:
 
     def __init__(self, bus: can.BusABC, imu_port: int | None = None, *, tick_s: float = CONTROL_TICK_S,
                  silent: tuple[str, ...] = (), heartbeat_timeout_s: float = 2.0,
-                 start_angle_rad: float = 0.0, codec: Codec | None = None) -> None:
+                 start_angle_rad: float = 0.0, codec: Codec | None = None,
+                 lose_imu_at: tuple[int, ...] = ()) -> None:
         from wire.imu_link import ImuSender
 
         self.bus = bus
@@ -61,6 +62,8 @@ class ScriptedTestbed:
         self.imu = ImuSender(imu_port) if imu_port is not None else None
         self.tick_s = tick_s
         self.silent = set(silent)
+        self.lose_imu_at = set(lose_imu_at)
+        """Ticks whose IMU packet is counted in SYNC.IMU_COUNT but never sent (a datagram lost)."""
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.tick = 0
         self.imu_count = 0
@@ -85,8 +88,9 @@ class ScriptedTestbed:
         """Everything of tick k before SYNC: IMU packet, status frames, umbilical, hazards."""
         yaw_rate = self._yaw_rate()
         if self.imu is not None:
-            self.imu.send_imu(ImuSample(time_s=self.time_s, gyro_rad_s=(0.0, 0.0, yaw_rate),
-                                        accel_m_s2=(0.0, 0.0, -9.81)))
+            if self.tick not in self.lose_imu_at:
+                self.imu.send_imu(ImuSample(time_s=self.time_s, gyro_rad_s=(0.0, 0.0, yaw_rate),
+                                            accel_m_s2=(0.0, 0.0, -9.81)))
             self.imu_count += 1
         fault = 0x04 if self.estop else 0
         for i, wheel in enumerate(WHEELS):

@@ -64,7 +64,8 @@ def free_udp_port() -> int:
 def make_rig(tmp_path):
     made: list[tuple] = []
 
-    def make(silent: tuple[str, ...] = (), start_angle_rad: float = 0.0, **config) -> Rig:
+    def make(silent: tuple[str, ...] = (), start_angle_rad: float = 0.0, lose_imu_at: tuple[int, ...] = (),
+             **config) -> Rig:
         channel = f"gw-test-{next(_channels)}"
         gw_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
         tb_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -75,7 +76,8 @@ def make_rig(tmp_path):
         recorder = Recorder(tmp_path / f"{channel}.mcap")
         gateway = Gateway(gw_bus, imu, model, recorder=recorder, publisher=published,
                           config=GatewayConfig(**config))
-        testbed = ScriptedTestbed(tb_bus, port, silent=silent, start_angle_rad=start_angle_rad)
+        testbed = ScriptedTestbed(tb_bus, port, silent=silent, start_angle_rad=start_angle_rad,
+                                  lose_imu_at=lose_imu_at)
         made.append((gateway, testbed, recorder, imu, gw_bus, tb_bus))
         gateway.start()
         return Rig(gateway, testbed, model, published, recorder)

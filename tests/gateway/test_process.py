@@ -101,6 +101,23 @@ def test_a_gateway_killed_with_sigkill_leaves_a_log_review_can_read(tmp_path):
     assert report["recovered_messages"] > 40 * 12
 
 
+def test_sigterm_stops_the_gateway_cleanly_with_a_complete_log(tmp_path):
+    with Stack(start_sim=False, run_dir=tmp_path) as stack:
+        bus = open_bus(stack.can_spec)
+        testbed = ScriptedTestbed(bus, stack.imu_port)
+        try:
+            for _ in range(5):
+                testbed.step()
+        finally:
+            testbed.close()
+            bus.shutdown()
+        assert stack.kill_gateway(signal.SIGTERM) == 0
+        log_path = stack.log_path
+    report = review(log_path)
+    assert report["truncated"] is False and report["summary_message_count"] == report["recovered_messages"]
+    assert report["frames_by_id"]["0x010"] == 5
+
+
 def test_a_process_that_fails_to_start_is_named_with_its_stderr_and_cleaned_up(tmp_path):
     with pytest.raises(StackError) as err:
         Stack(start_sim=False, run_dir=tmp_path, gateway_args=["--authority-timeout", "-1"]).start()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import can
 import pytest
 
 from gateway.stack import wait_for
@@ -146,3 +147,29 @@ def test_realtime_clock_ticks_on_its_own_timer_without_sync(make_rig):
     assert any(s.drive[0] is not None for s in rig.model.seen)
     times = [s.time_s for s in rig.model.seen]
     assert all(b > a for a, b in zip(times, times[1:], strict=False))
+
+
+def test_a_lost_imu_packet_costs_one_bounded_wait_not_one_per_tick(make_rig):
+    rig = make_rig(lose_imu_at=(3,), imu_wait_s=0.05)
+    for _ in range(12):
+        rig.testbed.step()
+    assert rig.gateway.stats.imu_late == 1
+    assert [len(s.imu) for s in rig.model.seen] == [1, 1, 1, 0] + [1] * 8
+    assert rig.testbed.missed_heartbeats == 0
+
+
+def test_malformed_and_unknown_frames_are_counted_recorded_and_dropped(make_rig):
+    rig = make_rig()
+    rig.testbed.step()
+    rig.testbed.bus.send(can.Message(arbitration_id=0x100, data=b"\x01\x02", is_extended_id=False))  # short
+    rig.testbed.bus.send(can.Message(arbitration_id=0x5AA, data=bytes(8), is_extended_id=False))  # not in DBC
+    rig.testbed.bus.send(can.Message(arbitration_id=0x1ABCDEF, data=bytes(4), is_extended_id=True))
+    for _ in range(3):
+        frames = rig.testbed.step()
+        assert [f.arbitration_id for f in frames] == TICK_ORDER
+    assert rig.gateway.codec.stats.bad_length == 1 and rig.gateway.codec.stats.unknown_id == 2
+    assert rig.model.seen[1].drive[0] is not None  # the good DRIVE_STATUS_LF of that tick still counts
+    rig.gateway.stop(send_stop=False)
+    rig.recorder.close()
+    data = read_log(rig.recorder.path)
+    assert data.frames_rx[0x5AA] == 1 and data.frames_rx[0x1ABCDEF] == 1 and data.frames_rx[0x100] == 5
