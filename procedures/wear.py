@@ -1,0 +1,370 @@
+"""The wear study of the paper's section 3 (Tables 1 and 2, Figures 5 and 6), run on the emulator.
+
+Two canonical cases, each method on a fresh stack so its MCAP holds that method alone:
+
+(a) precision approach: a GO_TO ended with the rover 20 cm to the side of the line to the target,
+    3 m short of it. Traditional: TURN_TO the goal (deadband 2 deg, so it turns in place), then
+    straight ARC_UNTILs to the goal line. Arcs: ARC_UNTIL_TO along a gentle arc until pointing at the
+    goal, then ARC_TO onto it.
+(b) dogleg around an obstacle: from the origin heading north to (8, 8) heading east. Single turn:
+    8 m, TURN 90 deg, 8 m. Double turn: 6 m, TURN 45, 2.83 m, TURN 45, 6 m. Arcs: 3 m, ARC_TO the
+    goal at (8, 5) (a quarter circle of radius 5 m), 3 m.
+
+Wheel and steer rotation come from the encoder frames in each MCAP through `logs.review` (the
+same numbers `vstb review` prints), never from the commands. The paper's RSVP figures are shown
+beside ours; the paths are ours, so absolute degrees differ and the percentages are what compare.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gateway.stack import Stack
+from logs.review import read_log, summarize, wheel_tracks
+from procedures.api import Conductor
+
+STEER_LIMIT_NOTE = "steer = sum over the 4 corner actuators, wheel = sum over the 6 wheels (degrees)"
+
+
+@dataclass(frozen=True)
+class Step:
+    """One command of a method, with the sim-time budget for it to end."""
+
+    command: str
+    args: dict[str, Any]
+    timeout_sim_s: float = 600.0
+
+
+@dataclass(frozen=True)
+class Method:
+    """One way of doing a case: a goal (rover frame at the start, m) and the command sequence."""
+
+    case: str
+    method: str
+    label: str
+    goal_rover_m: tuple[float, float] | None
+    steps: tuple[Step, ...]
+
+
+APPROACH_GOAL_M = (3.0, 0.2)
+"""Target 3 m ahead and 20 cm to the right of where the GO_TO left the rover."""
+DOGLEG_ARC_GOAL_M = (8.0, 5.0)
+"""Where the dogleg's quarter circle ends: 8 m north and 5 m east of the start, heading east."""
+
+METHODS: tuple[Method, ...] = (
+    Method(
+        "precision_approach",
+        "traditional",
+        "(a) Traditional: TURN_TO, then ARC_UNTILs",
+        APPROACH_GOAL_M,
+        (
+            Step("TURN_TO", {"deadband_rad": math.radians(2.0)}),
+            Step(
+                "ARC_UNTIL",
+                {"arc_length_m": 2.0, "delta_heading_rad": 0.0, "waydisc_m": 0.0, "goal_line": True},
+            ),
+            Step(
+                "ARC_UNTIL",
+                {"arc_length_m": 2.0, "delta_heading_rad": 0.0, "waydisc_m": 0.0, "goal_line": True},
+            ),
+        ),
+    ),
+    Method(
+        "precision_approach",
+        "arcs",
+        "(b) New: ARC_UNTIL_TO, then ARC_TO",
+        APPROACH_GOAL_M,
+        (
+            Step(
+                "ARC_UNTIL_TO",
+                {"arc_length_m": 2.0, "delta_heading_rad": 0.15, "deadband_rad": math.radians(0.5)},
+            ),
+            Step("ARC_TO", {"arc_length_m": 4.0, "waydisc_m": 0.0}),
+        ),
+    ),
+    Method(
+        "dogleg",
+        "single_turn",
+        "(a) Single 90 deg turn",
+        None,
+        (
+            Step("ARC", {"arc_length_m": 8.0, "delta_heading_rad": 0.0}),
+            Step("TURN", {"delta_heading_rad": math.pi / 2}),
+            Step("ARC", {"arc_length_m": 8.0, "delta_heading_rad": 0.0}),
+        ),
+    ),
+    Method(
+        "dogleg",
+        "double_turn",
+        "(b) Two 45 deg turns",
+        None,
+        (
+            Step("ARC", {"arc_length_m": 6.0, "delta_heading_rad": 0.0}),
+            Step("TURN", {"delta_heading_rad": math.pi / 4}),
+            Step("ARC", {"arc_length_m": 2.0 * math.sqrt(2.0), "delta_heading_rad": 0.0}),
+            Step("TURN", {"delta_heading_rad": math.pi / 4}),
+            Step("ARC", {"arc_length_m": 6.0, "delta_heading_rad": 0.0}),
+        ),
+    ),
+    Method(
+        "dogleg",
+        "arcs",
+        "(c) Arcing: 3 m, ARC_TO, 3 m",
+        DOGLEG_ARC_GOAL_M,
+        (
+            Step("ARC", {"arc_length_m": 3.0, "delta_heading_rad": 0.0}),
+            Step("ARC_TO", {"arc_length_m": 9.0, "waydisc_m": 0.0}),
+            Step("ARC", {"arc_length_m": 3.0, "delta_heading_rad": 0.0}),
+        ),
+    ),
+)
+
+PAPER: dict[tuple[str, str], tuple[float, float]] = {
+    ("precision_approach", "traditional"): (5077.2, 373.8),
+    ("precision_approach", "arcs"): (4833.3, 33.1),
+    ("dogleg", "single_turn"): (30566.3, 373.8),
+    ("dogleg", "double_turn"): (26608.1, 474.6),
+    ("dogleg", "arcs"): (24582.7, 111.5),
+}
+"""(wheel deg, steer deg) of the paper's Tables 1 and 2 (RSVP simulation)."""
+
+COMPARISONS: tuple[tuple[str, str, str], ...] = (
+    ("precision_approach", "traditional", "arcs"),
+    ("dogleg", "single_turn", "arcs"),
+    ("dogleg", "double_turn", "arcs"),
+)
+"""(case, from, to) pairs whose % difference the paper reports."""
+
+
+@dataclass
+class MethodResult:
+    """One method's measured wheel and steer rotation and where its log and plot are."""
+
+    method: Method
+    wheel_deg: float
+    steer_deg: float
+    distance_m: float
+    sim_s: float
+    wall_s: float
+    log: str
+    endings: list[dict[str, Any]]
+    tracks: list[tuple[float, float, float]] = field(default_factory=list)
+    """Truth poses (x, y, heading) from the log, for the wheel-track plots."""
+
+    def as_dict(self) -> dict[str, Any]:
+        paper_wheel, paper_steer = PAPER[(self.method.case, self.method.method)]
+        return {
+            "case": self.method.case,
+            "method": self.method.method,
+            "label": self.method.label,
+            "wheel_deg": round(self.wheel_deg, 1),
+            "steer_deg": round(self.steer_deg, 1),
+            "distance_m": round(self.distance_m, 3),
+            "paper_wheel_deg": paper_wheel,
+            "paper_steer_deg": paper_steer,
+            "sim_s": round(self.sim_s, 1),
+            "wall_s": round(self.wall_s, 1),
+            "log": self.log,
+            "commands": [{"command": s.command, "args": s.args} for s in self.method.steps],
+            "endings": self.endings,
+        }
+
+
+def percent(before: float, after: float) -> float:
+    """Percent change from `before` to `after` (negative: less)."""
+    return 100.0 * (after - before) / before if before else math.nan
+
+
+class WearStudyError(RuntimeError):
+    """A method could not be run to its end; the message names the method, the step and the log."""
+
+
+def run_method(method: Method, out_dir: Path, plant: str, seed: int, terrain: str) -> MethodResult:
+    """Run one method on a fresh stack and measure it from its MCAP."""
+    wall_start = time.monotonic()
+    name = f"{method.case}-{method.method}"
+    stack = Stack(
+        plant=plant,
+        terrain=terrain,
+        seed=seed,
+        run_dir=out_dir / "runs" / name,
+        log_dir=out_dir / "logs" / name,
+    )
+    endings: list[dict[str, Any]] = []
+    with stack:
+        log_path = str(stack.log_path)
+        with Conductor.connect(stack.zenoh_port, client_id=f"wear-{name}", log_path=log_path) as tc:
+            if method.goal_rover_m is not None:
+                gx, gy = tc.estimate().to_site(method.goal_rover_m)
+                reply = tc.send_and_assert("NAV_GOAL", {"x_m": gx, "y_m": gy})
+                assert reply.command_id is not None
+                tc.await_completion(reply.command_id, timeout_sim_s=30.0)
+            for step in method.steps:
+                reply = tc.send_and_assert(step.command, step.args)
+                assert reply.command_id is not None
+                event = tc.await_completion(reply.command_id, timeout_sim_s=step.timeout_sim_s, expect=None)
+                endings.append(
+                    {"command": step.command, "kind": event.get("kind"), "reason": event.get("reason")}
+                )
+                if event.get("kind") != "completed":
+                    raise WearStudyError(
+                        f"wear study {name}: step {step.command} {step.args}: expected completed; "
+                        f"seen {event.get('kind')} ({event.get('reason')}); log: {log_path}"
+                    )
+            tc.await_stopped(timeout_sim_s=30.0)
+            sim_s = tc.sim_time_s or 0.0
+    data = read_log(log_path)  # after the stack stopped: the MCAP is closed with its summary
+    review = summarize(data)
+    return MethodResult(
+        method=method,
+        wheel_deg=float(review["wheel_deg"]),
+        steer_deg=float(review["steer_deg"]),
+        distance_m=float(review.get("distance_m") or 0.0),
+        sim_s=sim_s,
+        wall_s=time.monotonic() - wall_start,
+        log=log_path,
+        endings=endings,
+        tracks=[(p.x_m, p.y_m, p.heading_rad) for p in (data.truth or data.estimate)],
+    )
+
+
+@dataclass
+class WearStudyResult:
+    """All methods' results, the comparisons and the files written."""
+
+    plant: str
+    results: list[MethodResult]
+    files: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    def get(self, case: str, method: str) -> MethodResult:
+        return next(r for r in self.results if r.method.case == case and r.method.method == method)
+
+    def comparisons(self) -> list[dict[str, Any]]:
+        rows = []
+        for case, before, after in COMPARISONS:
+            a, b = self.get(case, before), self.get(case, after)
+            pa, pb = PAPER[(case, before)], PAPER[(case, after)]
+            rows.append(
+                {
+                    "case": case,
+                    "from": before,
+                    "to": after,
+                    "wheel_pct": round(percent(a.wheel_deg, b.wheel_deg), 1),
+                    "steer_pct": round(percent(a.steer_deg, b.steer_deg), 1),
+                    "paper_wheel_pct": round(percent(pa[0], pb[0]), 1),
+                    "paper_steer_pct": round(percent(pa[1], pb[1]), 1),
+                }
+            )
+        return rows
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "plant": self.plant,
+            "note": STEER_LIMIT_NOTE,
+            "wall_s": round(self.wall_s, 1),
+            "cases": [r.as_dict() for r in self.results],
+            "comparisons": self.comparisons(),
+        }
+
+
+def wear_table(study: WearStudyResult) -> str:
+    """Tables 1 and 2 laid out as in the paper, ours beside the paper's (Markdown)."""
+    lines: list[str] = []
+    titles = {"precision_approach": "Table 1: precision approach", "dogleg": "Table 2: dogleg"}
+    for case in ("precision_approach", "dogleg"):
+        lines += [
+            f"### {titles[case]} ({study.plant} plant)",
+            "",
+            "| method | wheel [deg] | steer [deg] | paper wheel [deg] | paper steer [deg] |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for r in study.results:
+            if r.method.case == case:
+                pw, ps = PAPER[(case, r.method.method)]
+                lines.append(
+                    f"| {r.method.label} | {r.wheel_deg:.1f} | {r.steer_deg:.1f} | {pw:.1f} | {ps:.1f} |"
+                )
+        for row in study.comparisons():
+            if row["case"] == case:
+                lines.append(
+                    f"| % difference {row['from']} -> {row['to']} | {row['wheel_pct']:+.1f}% | "
+                    f"{row['steer_pct']:+.1f}% | {row['paper_wheel_pct']:+.1f}% | "
+                    f"{row['paper_steer_pct']:+.1f}% |"
+                )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot_tracks(study: WearStudyResult, out_dir: Path) -> list[Path]:
+    """One PNG per case, a panel per method, wheel tracks seen from above as in Figures 5 and 6."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from logs.review import PoseSample
+
+    written = []
+    for case, title in (
+        ("precision_approach", "Figure 5: precision approach"),
+        ("dogleg", "Figure 6: dogleg"),
+    ):
+        results = [r for r in study.results if r.method.case == case]
+        fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 5.5), squeeze=False)
+        for ax, r in zip(axes[0], results, strict=True):
+            poses = [PoseSample(0.0, x, y, h) for x, y, h in r.tracks]
+            for wheel, pts in wheel_tracks(poses).items():
+                steered = wheel[1] in "FR"
+                ax.plot(
+                    [p[1] for p in pts],
+                    [p[0] for p in pts],
+                    lw=1.0,
+                    color="tab:orange" if steered else "tab:blue",
+                )
+            ax.plot([p.y_m for p in poses], [p.x_m for p in poses], "k--", lw=0.7)
+            ax.set_title(
+                f"{r.method.label}\nwheel {r.wheel_deg:.0f} deg, steer {r.steer_deg:.1f} deg", fontsize=9
+            )
+            ax.set_xlabel("y east (m)")
+            ax.set_ylabel("x north (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(True, lw=0.3)
+        fig.suptitle(f"{title}: wheel tracks (orange: steered corners, blue: middle wheels)")
+        fig.tight_layout()
+        path = out_dir / f"tracks_{case}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def run_wear_study(
+    out_dir: str | Path = "out/wear",
+    plant: str = "physics",
+    seed: int = 0,
+    terrain: str = "flat",
+    progress: Callable[[str], None] | None = None,
+) -> WearStudyResult:
+    """Run every method, write wear.json, wear.md and the track PNGs into out_dir; return the result."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    wall_start = time.monotonic()
+    results = []
+    for method in METHODS:
+        if progress is not None:
+            progress(f"wear study: {method.case} / {method.method}")
+        results.append(run_method(method, out, plant, seed, terrain))
+    study = WearStudyResult(plant=plant, results=results, wall_s=time.monotonic() - wall_start)
+    (out / "wear.json").write_text(json.dumps(study.as_dict(), indent=1) + "\n")
+    (out / "wear.md").write_text(f"# Wear study\n\n{STEER_LIMIT_NOTE}.\n\n{wear_table(study)}")
+    study.files = {"json": str(out / "wear.json"), "markdown": str(out / "wear.md")}
+    for path in plot_tracks(study, out):
+        study.files[path.stem] = str(path)
+    return study
