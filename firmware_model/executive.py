@@ -310,7 +310,7 @@ class MobilityModel:
         if self._umbilical is not None and path:
             slack = self._umbilical.length_m - self._umbilical.paid_out_m - self.config.umbilical_margin_m
             reach = max(math.hypot(x, y) for x, y, _ in path)
-            if reach > slack + 1e-9:
+            if reach > 0.0 and reach > slack + 1e-9:  # a turn in place never pays out more cable
                 return (f"{name}: path reaches {reach:.2f} m from the start but the umbilical has only "
                         f"{max(slack, 0.0):.2f} m of slack")
         return ""
@@ -725,7 +725,8 @@ class MobilityModel:
             raise _Fault("tilt", {"roll_rad": self._est.roll_rad, "pitch_rad": self._est.pitch_rad,
                                   "limit_rad": cfg.tilt_limit_rad})
         u = self._umbilical
-        if u is not None and (u.taut or u.paid_out_m >= u.length_m - cfg.umbilical_margin_m):
+        turning = self._active is not None and self._active.segment is not None and self._active.segment.turn
+        if u is not None and not turning and (u.taut or u.paid_out_m >= u.length_m - cfg.umbilical_margin_m):
             raise _Fault("umbilical_limit", {"paid_out_m": u.paid_out_m, "length_m": u.length_m,
                                              "taut": u.taut})
 

@@ -214,7 +214,7 @@ def test_guarded_checks_turns_and_arc_to_paths(plant):
     assert submit(model, "ARC_TO", arc_length_m=-8.0, waydisc_m=1.0).accepted  # straight back, clear
 
 
-def test_umbilical_slack_limits_the_path(make_plant):
+def test_umbilical_slack_limits_the_path(make_plant, run):
     model = MobilityModel()
     plant = make_plant(umbilical=UmbilicalStatus(paid_out_m=8.0, length_m=10.0, tension_n=5.0))
     model.tick(plant.sensors())
@@ -222,6 +222,12 @@ def test_umbilical_slack_limits_the_path(make_plant):
     assert not ack.accepted
     assert ack.reason == "ARC: path reaches 3.00 m from the start but the umbilical has only 2.00 m of slack"
     assert submit(model, "ARC", arc_length_m=1.5, delta_heading_rad=0.0).accepted
+    at_limit = MobilityModel()
+    plant.umbilical = UmbilicalStatus(paid_out_m=10.0, length_m=10.0, tension_n=50.0)
+    at_limit.tick(plant.sensors())
+    assert "0.00 m of slack" in submit(at_limit, "ARC", arc_length_m=0.2, delta_heading_rad=0.0).reason
+    assert submit(at_limit, "TURN", delta_heading_rad=0.5).accepted  # turning in place pays out nothing
+    assert outcomes(run(at_limit, plant))[-1] == ("completed", "TURN", "heading_reached")
 
 
 def test_a_queued_command_failing_at_start_drops_the_rest(plant, run):
