@@ -196,7 +196,7 @@ class Gateway:
         self._heartbeat_counter = 0
         self._last_sync_wall: float | None = None
         self._last_status_wall: float | None = None
-        self._silent = False
+        self._silenced_after: float | None = None
         self._last_telemetry: dict[str, Any] = {}
         self._start_wall = clock()
         self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
@@ -424,7 +424,6 @@ class Gateway:
                           hazards=tuple(inputs.hazards), vo_fixes=tuple(self._vo_pending))
         self._imu_pending, self._vo_pending = [], []
         self._tick, self._time_s = tick, time_s
-        self._silent = False
         try:
             with self._model_lock:
                 setpoints, events = self.model.tick(sensors)
@@ -484,9 +483,9 @@ class Gateway:
     def _watch_silence(self, now: float) -> None:
         """Stop everything once the testbed has been silent for silence_s (wall), once per silence."""
         last = self._last_sync_wall if self.config.clock == "lockstep" else self._last_status_wall
-        if last is None or self._silent or now - last < self.config.silence_s:
+        if last is None or last == self._silenced_after or now - last < self.config.silence_s:
             return
-        self._silent = True
+        self._silenced_after = last  # once per silence: the next one needs the testbed to speak first
         self.stats.silences += 1
         self._send_estop(ESTOP_SOURCE_SILENCE)
         self._send_setpoints(Setpoints(estop=True), self._tick, heartbeat_state=HEARTBEAT_ESTOP)

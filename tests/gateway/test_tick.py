@@ -173,3 +173,18 @@ def test_malformed_and_unknown_frames_are_counted_recorded_and_dropped(make_rig)
     rig.recorder.close()
     data = read_log(rig.recorder.path)
     assert data.frames_rx[0x5AA] == 1 and data.frames_rx[0x1ABCDEF] == 1 and data.frames_rx[0x100] == 5
+
+
+def test_realtime_silence_fires_once_while_the_timer_keeps_ticking(make_rig):
+    rig = make_rig(clock="realtime", tick_s=0.05, silence_s=0.3)
+    for _ in range(3):
+        rig.testbed.send_burst()
+        rig.testbed.collect(lambda m: m.arbitration_id == 0x040, timeout_s=2.0)
+    # the status frames stop; the gateway's own timer goes on ticking
+    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)
+    assert got and got[-1].arbitration_id == 0x000
+    ticks_at_silence = rig.gateway.stats.ticks
+    rig.testbed.collect(timeout_s=0.5)
+    assert rig.gateway.stats.ticks > ticks_at_silence
+    assert rig.gateway.stats.silences == 1
+    assert sum(e["kind"] == "panic" for e in rig.published.events) == 1
