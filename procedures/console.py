@@ -226,6 +226,7 @@ class ConsoleApp(App[int]):
         self._drawn_version = -1
         self.telemetry: dict[str, Any] = {}
         self.redraws = 0
+        self._waydisc: tuple[tuple[float, float] | None, float] | None = None
         """Panel redraws so far (one per new telemetry at most once per REDRAW_S, not one per tick)."""
 
     # ---- layout ---------------------------------------------------------------------
@@ -311,7 +312,7 @@ class ConsoleApp(App[int]):
             track,
             pose,
             panels.goal_of(telemetry),
-            panels.waydisc_of(telemetry),
+            self.remembered_waydisc(telemetry),
             PLOT_WIDTH,
             PLOT_HEIGHT,
             anchor=panels.point_of(panels.pick(telemetry.get("umbilical"), "anchor", "anchor_m")),
@@ -330,6 +331,17 @@ class ConsoleApp(App[int]):
         umbilical.set_class(state == "warn", "warn")
         umbilical.set_class(state == "critical", "critical")
         self.panel["wear"].update(panels.wear_panel(telemetry))
+
+    def remembered_waydisc(self, telemetry: Mapping[str, Any]) -> float | None:
+        """The waydisc (m) to draw: the active command's, or the last one used with the same goal."""
+        goal = panels.goal_of(telemetry)
+        waydisc = panels.waydisc_of(telemetry)
+        if waydisc is not None:
+            self._waydisc = (goal, waydisc)
+            return waydisc
+        if self._waydisc is not None and self._waydisc[0] == goal and goal is not None:
+            return self._waydisc[1]
+        return None
 
     def draw_statusbar(self, telemetry: Mapping[str, Any], last_wall: float) -> None:
         bar = self.statusbar
@@ -367,7 +379,7 @@ class ConsoleApp(App[int]):
             self.show_reply(f"[b red]not sent[/] (console): {escape(str(exc))}")
             return
         event.input.value = ""
-        self.show_reply(f"sending {escape(line)} ...")
+        self.show_reply(f"sending {escape(line)} ...", log=False)
         self.send_command(name, args, line)
 
     @work(thread=True, group="queries")
@@ -385,10 +397,12 @@ class ConsoleApp(App[int]):
             text = f"[b red]{escape(reply.status or 'rejected')}[/] {escape(line)}: {escape(reply.reason)}"
         self.call_from_thread(self.show_reply, text)
 
-    def show_reply(self, text: str) -> None:
+    def show_reply(self, text: str, log: bool = True) -> None:
+        """The answer line under the command line; `log` also writes it to the event log."""
         self.last_reply = text
         self.reply_line.update(text)
-        self.event_log.write(f"[dim]console[/]  {text}")
+        if log:
+            self.event_log.write(f"[dim]console[/]  {text}")
 
     # ---- actions --------------------------------------------------------------------
 

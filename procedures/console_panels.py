@@ -166,12 +166,17 @@ def command_label(item: Any) -> str:
 
 
 def format_arg(value: Any) -> str:
+    """A command argument or event detail value, short: `3`, `0.7129`, `1,2`, `true`, `{x=1 y=2}`."""
+    if isinstance(value, bool):
+        return str(value).lower()
     number = as_float(value)
     if number is not None:
-        return f"{number:g}"
+        return f"{number:.4g}"
+    if isinstance(value, Mapping):
+        return "{" + " ".join(f"{key}={format_arg(item)}" for key, item in value.items()) + "}"
     if isinstance(value, Sequence) and not isinstance(value, str):
         return ",".join(format_arg(v) for v in value)
-    return str(value).lower() if isinstance(value, bool) else str(value)
+    return str(value)
 
 
 def progress_of(telemetry: Mapping[str, Any]) -> float | None:

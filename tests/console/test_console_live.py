@@ -1,0 +1,219 @@
+"""The console headless against a live gateway and emulator (kinematic plant, lockstep) from `Stack`.
+
+Everything is read off the screen the operator would see. Waits are bounded only so a broken run
+fails instead of hanging (`LIVE_STEPS` UI pauses); nothing asserts a speed.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import AsyncIterator, Sequence
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+from textual.pilot import Pilot
+from textual.widgets import Input
+
+from gateway.stack import Stack
+from procedures.client import GroundClient
+from procedures.console import ConsoleApp
+from procedures.console_commands import load_command_specs
+from wire.netns import namespaces_supported
+
+pytestmark = [
+    pytest.mark.netns,
+    pytest.mark.skipif(not namespaces_supported()[0], reason=namespaces_supported()[1]),
+]
+
+SIZE = (140, 44)
+LIVE_STEPS = 2400
+"""UI pauses of 0.05 s a live wait may take before it fails (a safety net, not a speed requirement)."""
+
+POSE_RE = re.compile(r"x (-?\d+\.\d+) m  y (-?\d+\.\d+) m")
+TICK_RE = re.compile(r"tick (\d+)")
+
+
+@asynccontextmanager
+async def live_console(
+    tmp_path: Path, sim_args: Sequence[str] = ()
+) -> AsyncIterator[tuple[ConsoleApp, Pilot]]:
+    """A Stack (gateway + kinematic emulator), a GroundClient on it, and the console running headless."""
+    with Stack(plant="kinematic", run_dir=tmp_path, sim_args=sim_args) as stack:
+        link = GroundClient(stack.zenoh_port, "console-live")
+        try:
+            app = ConsoleApp(link, load_command_specs(), endpoint=f"tcp/127.0.0.1:{stack.zenoh_port}")
+            async with app.run_test(size=SIZE) as pilot:
+                yield app, pilot
+        finally:
+            link.close()
+
+
+def shown_pose(text: str) -> tuple[float, float]:
+    """The onboard (x, y) in metres as the pose panel shows it."""
+    match = POSE_RE.search(text)
+    assert match is not None, f"no pose on the screen:\n{text}"
+    return float(match.group(1)), float(match.group(2))
+
+
+def accepted_id(text: str, line: str) -> int | None:
+    """The command id the answer line gave `line`, if it was accepted."""
+    match = re.search(r"accepted #(\d+) " + re.escape(line), text)
+    return int(match.group(1)) if match else None
+
+
+def shown_tick(text: str) -> int:
+    match = TICK_RE.search(text)
+    assert match is not None, f"no tick on the screen:\n{text}"
+    return int(match.group(1))
+
+
+async def type_line(pilot: Pilot, line: str) -> None:
+    """Type a command key by key, as the operator does, and press Enter."""
+    await pilot.press(*line)
+    await pilot.press("enter")
+
+
+async def submit(pilot: Pilot, line: str) -> None:
+    """Put a whole line in the command line and press Enter."""
+    pilot.app.query_one("#cmdline", Input).value = line
+    await pilot.press("enter")
+
+
+async def take_authority(pilot: Pilot, screen: Any) -> None:
+    await screen.until(pilot, lambda: "tick " in screen.text(pilot.app), "telemetry", steps=LIVE_STEPS)
+    await pilot.press("f2")
+    await screen.until(
+        pilot, lambda: "authority HELD" in screen.text(pilot.app), "authority", steps=LIVE_STEPS
+    )
+
+
+async def test_a_typed_command_moves_the_rover(tmp_path: Path, screen: Any) -> None:
+    async with live_console(tmp_path) as (app, pilot):
+        await take_authority(pilot, screen)
+        assert shown_pose(screen.text(app)) == (0.0, 0.0)
+        await submit(pilot, "NAV_GOAL x_m=1.0 y_m=0.3")
+        await screen.until(
+            pilot, lambda: "accepted #" in screen.text(app), "NAV_GOAL accepted", steps=LIVE_STEPS
+        )
+        await type_line(pilot, "ARC_TO arc_length_m=1.5")
+        await screen.until(
+            pilot,
+            lambda: accepted_id(screen.text(app), "ARC_TO arc_length_m=1.5") is not None,
+            "ARC_TO accepted",
+            steps=LIVE_STEPS,
+        )
+        command_id = accepted_id(screen.text(app), "ARC_TO arc_length_m=1.5")
+        await screen.until(
+            pilot,
+            lambda: re.search(rf"completed\s+#{command_id} ARC_TO", screen.text(app)) is not None,
+            "ARC_TO completed in the event log",
+            steps=LIVE_STEPS,
+        )
+        await screen.until(pilot, lambda: "active  idle" in screen.text(app), "idle", steps=LIVE_STEPS)
+        text = screen.text(app)
+        x, y = shown_pose(text)
+        assert abs(x - 1.0) < 0.1 and abs(y - 0.3) < 0.1, f"rover at ({x}, {y}), goal (1.0, 0.3)"
+        range_m = re.search(r"range (\d+\.\d+) m", text)
+        assert range_m is not None and float(range_m.group(1)) < 0.1
+
+
+async def test_an_invalid_command_shows_the_gateway_reason_and_nothing_moves(
+    tmp_path: Path, screen: Any
+) -> None:
+    async with live_console(tmp_path) as (app, pilot):
+        await take_authority(pilot, screen)
+        await submit(pilot, "ARC_TO arc_length_m=1")
+        await screen.until(
+            pilot,
+            lambda: "no navigation goal (send NAV_GOAL first)" in screen.text(app),
+            "the no-goal rejection",
+            steps=LIVE_STEPS,
+        )
+        assert "rejected ARC_TO arc_length_m=1: " in screen.text(app)
+        await submit(pilot, "ARC arc_length_m=900 delta_heading_rad=0")
+        await screen.until(
+            pilot, lambda: "beyond the limit" in screen.text(app), "the limit rejection", steps=LIVE_STEPS
+        )
+        start_tick = shown_tick(screen.text(app))
+        await screen.until(
+            pilot, lambda: shown_tick(screen.text(app)) > start_tick + 40, "40 more ticks", steps=LIVE_STEPS
+        )
+        assert shown_pose(screen.text(app)) == (0.0, 0.0)
+        assert "active  idle" in screen.text(app)
+
+
+async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
+    tmp_path: Path, screen: Any
+) -> None:
+    async with live_console(tmp_path) as (app, pilot):
+        await take_authority(pilot, screen)
+        await submit(pilot, "ARC arc_length_m=5 delta_heading_rad=0")
+        await screen.until(
+            pilot,
+            lambda: accepted_id(screen.text(app), "ARC arc_length_m=5") is not None,
+            "the drive accepted",
+            steps=LIVE_STEPS,
+        )
+        command_id = accepted_id(screen.text(app), "ARC arc_length_m=5")
+        await screen.until(
+            pilot, lambda: shown_pose(screen.text(app))[0] > 0.1, "the rover moving", steps=LIVE_STEPS
+        )
+        await pilot.press("f1")
+        await screen.until(
+            pilot,
+            lambda: "PANIC STOP LATCHED" in screen.text(app),
+            "the latch in the mode panel",
+            steps=LIVE_STEPS,
+        )
+        assert "PANIC LATCHED" in screen.text(app).splitlines()[0]
+        await screen.until(
+            pilot,
+            lambda: re.search(rf"faulted\s+#{command_id} ARC.*panic", screen.text(app)) is not None,
+            "the drive faulted by the panic stop",
+            steps=LIVE_STEPS,
+        )
+        text = screen.text(app)
+        x_latched, tick_latched = shown_pose(text)[0], shown_tick(text)
+        assert x_latched < 4.9
+        await screen.until(
+            pilot, lambda: shown_tick(screen.text(app)) > tick_latched + 40, "40 more ticks", steps=LIVE_STEPS
+        )
+        assert abs(shown_pose(screen.text(app))[0] - x_latched) < 0.01, (
+            "the rover kept moving after the latch"
+        )
+        await submit(pilot, "ARC arc_length_m=1 delta_heading_rad=0")
+        await screen.until(
+            pilot,
+            lambda: "panic stop latched: reset first" in screen.text(app),
+            "the refusal while latched",
+            steps=LIVE_STEPS,
+        )
+
+
+async def test_the_umbilical_warning_appears_as_the_rover_nears_the_limit(
+    tmp_path: Path, screen: Any
+) -> None:
+    async with live_console(tmp_path, sim_args=["--cable-length", "2.0"]) as (app, pilot):
+        await take_authority(pilot, screen)
+        if "umbilical" not in app.telemetry:
+            pytest.xfail("the gateway's vstb/telemetry has no 'umbilical' object (DESIGN.md lists it)")
+        await screen.until(pilot, lambda: "cable ok" in screen.text(app), "the cable ok", steps=LIVE_STEPS)
+        await submit(pilot, "ARC arc_length_m=1.9 delta_heading_rad=0")
+        await screen.until(
+            pilot,
+            lambda: accepted_id(screen.text(app), "ARC arc_length_m=1.9") is not None,
+            "the drive accepted",
+            steps=LIVE_STEPS,
+        )
+        await screen.until(
+            pilot,
+            lambda: "UMBILICAL NEAR LIMIT" in screen.text(app),
+            "the umbilical warning",
+            steps=LIVE_STEPS,
+        )
+        assert app.query_one("#umbilical").has_class("warn") or app.query_one("#umbilical").has_class(
+            "critical"
+        )
+        assert shown_pose(screen.text(app))[0] >= 0.85 * 2.0 - 0.05
