@@ -305,3 +305,36 @@ def test_active_command_progress_in_telemetry(plant):
 def test_submit_refuses_what_is_not_a_command():
     ack = MobilityModel().submit({"command": "ARC"})
     assert not ack.accepted and "not a command" in ack.reason
+
+
+def test_turn_of_more_than_a_revolution(plant, run):
+    model = MobilityModel()
+    submit(model, "TURN", delta_heading_rad=-7.0)
+    run(model, plant)
+    assert plant.heading == pytest.approx(-7.0, abs=math.radians(0.2))
+
+
+def test_arc_to_stops_where_the_estimate_points_after_a_vo_fix(plant):
+    """A VO fix mid-arc that puts the goal across the heading line ends ARC_TO early with 'pointing'."""
+    model = MobilityModel()
+    submit(model, "VO", enable=True)
+    submit(model, "NAV_GOAL", x_m=4.0, y_m=2.0)
+    submit(model, "ARC_TO", arc_length_m=3.0)
+    events = []
+    for _ in range(200):  # steering, then about 0.5 m of the 3 m arc
+        sp, ev = model.tick(plant.sensors())
+        events += ev
+        plant.step(sp)
+    pose = model.telemetry()["pose"]
+    gx, gy = 4.0 - pose["x"], 2.0 - pose["y"]
+    lateral = -math.sin(pose["heading"]) * gx + math.cos(pose["heading"]) * gy
+    assert lateral > 0.1  # the goal is still to the right
+    shift = lateral + 0.05  # move the estimate right so the goal is now 5 cm left of the heading line
+    plant.vo_fixes = (VoFix(plant.time_s, pose["x"] - math.sin(pose["heading"]) * shift,
+                            pose["y"] + math.cos(pose["heading"]) * shift, pose["heading"]),)
+    for _ in range(5):
+        sp, ev = model.tick(plant.sensors())
+        events += ev
+        plant.step(sp)
+    assert outcomes(events)[-1] == ("completed", "ARC_TO", "pointing")
+    assert model.telemetry()["odometer_m"] < 1.0
