@@ -5,7 +5,8 @@ Three layers of the same physics model, so the overhead of each is a ratio, not 
 - plant: PhysicsPlant.step (actuators, rate loop, umbilical, sand, truth read-out), no bus;
 - emulator: the full lockstep tick on a virtual bus, answered by the in-process Commander
   (status frames, SYNC, commands, heartbeat, IMU model), for the physics and the kinematic plant.
-Real-time factor (RTF) is sim seconds per wall second. `python -m vstb_sim.bench [SIM_S]` prints JSON.
+Real-time factor (RTF) is sim seconds per wall second. `python -m vstb_sim.bench [SIM_S]` prints JSON;
+`python -m vstb_sim.bench --steps` prints the physics sanity figures at 1/240, 1/120 and 1/80 s steps.
 """
 
 from __future__ import annotations
@@ -89,6 +90,47 @@ def plant_rtf(sim_s: float = 20.0, terrain: str = "marsyard", seed: int = 0) -> 
     }
 
 
+def physics_step_accuracy(step_s: float) -> dict[str, Any]:
+    """The physics sanity figures at one pybullet step (how the default step was chosen)."""
+    import math
+
+    from vstb_sim.kinematic import wheel_commands_for_turn
+
+    tick = geometry.CONTROL_TICK_S
+
+    def drive(plant, seconds: float, rates, steer) -> None:
+        for _ in range(round(seconds / tick)):
+            plant.step(tick, rates, steer)
+
+    out: dict[str, Any] = {"physics_step_s": step_s}
+    plant = PhysicsPlant(physics_step_s=step_s)
+    drive(plant, 24.0, *wheel_commands_for_arc(geometry.TOP_SPEED_M_S, 0.0))
+    s = plant.state()
+    out["straight_x_minus_odometry_m"] = round(s.x_m - s.wheel_angle_rad[1] * geometry.WHEEL_RADIUS_M, 4)
+    plant.close()
+    rates, steer = wheel_commands_for_arc(geometry.TOP_SPEED_M_S, 0.25)
+    plant, kin = PhysicsPlant(physics_step_s=step_s), KinematicPlant()
+    for p in (plant, kin):
+        drive(p, 3.0, (0.0,) * 6, steer)
+        drive(p, 30.0, rates, steer)
+    a, b = plant.state(), kin.state()
+    out["arc_vs_kinematic_m"] = round(math.hypot(a.x_m - b.x_m, a.y_m - b.y_m), 4)
+    out["arc_vs_kinematic_deg"] = round(math.degrees(a.heading_rad - b.heading_rad), 2)
+    plant.close()
+    plant = PhysicsPlant(physics_step_s=step_s)
+    drive(plant, 5.0, (0.0,) * 6, tuple(geometry.TURN_IN_PLACE_STEER_RAD[c] for c in geometry.STEERED))
+    drive(plant, 20.0, *wheel_commands_for_turn(0.03))
+    s = plant.state()
+    out["turn_in_place_drift_m"] = round(math.hypot(s.x_m, s.y_m), 4)
+    plant.close()
+    plant = PhysicsPlant(make_terrain("marsyard"), physics_step_s=step_s)
+    start = time.perf_counter()
+    drive(plant, 20.0, *wheel_commands_for_arc(geometry.TOP_SPEED_M_S, 0.2))
+    out["plant_rtf"] = round(20.0 / (time.perf_counter() - start), 2)
+    plant.close()
+    return out
+
+
 def bench_all(sim_s: float = 20.0, terrain: str = "marsyard") -> dict[str, Any]:
     """Every figure of the module docstring, and the ratios between them."""
     layers = plant_rtf(sim_s, terrain)
@@ -106,5 +148,8 @@ def bench_all(sim_s: float = 20.0, terrain: str = "marsyard") -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
-    print(json.dumps(bench_all(seconds), indent=2))
+    if sys.argv[1:2] == ["--steps"]:
+        print(json.dumps([physics_step_accuracy(s) for s in (1 / 240, 1 / 120, 1 / 80)], indent=2))
+    else:
+        seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
+        print(json.dumps(bench_all(seconds), indent=2))

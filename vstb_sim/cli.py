@@ -91,6 +91,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--physics-step", type=float, default=None, metavar="S", help="pybullet step (default 1/120)"
     )
     p.add_argument("--hazcam-range", type=float, default=4.0, metavar="M")
+    p.add_argument(
+        "--slip", type=float, default=0.0, metavar="FRACTION", help="kinematic plant: slip everywhere"
+    )
+    p.add_argument(
+        "--sand-slip", type=float, default=0.0, metavar="FRACTION", help="kinematic plant: in sand"
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this much sim time")
     p.set_defaults(func=run)
 
@@ -144,6 +150,8 @@ def build(args: argparse.Namespace):
             f"--start {args.start} is beyond the cable ({args.cable_length} m) from --anchor {args.anchor}"
         )
     hazards = [(r.x_m, r.y_m, r.radius_m) for r in terrain.hazard_rocks()]
+    if args.plant == "physics" and (args.slip or args.sand_slip):
+        raise SimArgError("--slip/--sand-slip are for --plant kinematic; the physics plant slips by itself")
     if args.plant == "physics":
         from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S, PhysicsPlant
 
@@ -160,7 +168,16 @@ def build(args: argparse.Namespace):
     else:
         from vstb_sim.kinematic import KinematicPlant
 
-        plant = KinematicPlant(terrain, start=start, umbilical=umbilical)  # type: ignore[arg-type]
+        try:
+            plant = KinematicPlant(
+                terrain,
+                start=start,
+                umbilical=umbilical,
+                slip=args.slip,
+                sand_slip=args.sand_slip,  # type: ignore[arg-type]
+            )
+        except ValueError as exc:
+            raise SimArgError(str(exc)) from None
     return plant, config, faults, hazards + obstacles, imu_port
 
 

@@ -271,7 +271,19 @@ class Emulator:
         action = request.get("action")
         if action == "state":
             with self._snapshot_lock:
-                return {"status": "ok", **self._snapshot}
+                snap = dict(self._snapshot)
+            umbilical = snap.pop("umbilical", None)
+            return {
+                "status": "ok",
+                **snap,
+                "umbilical": asdict(umbilical) if umbilical is not None else None,
+                "anchor": [self.plant.umbilical.anchor_x_m, self.plant.umbilical.anchor_y_m],
+                "cable_length_m": self.plant.umbilical.length_m,
+                "faults": [f.as_dict() for f in self.faults.active(snap.get("time_s", 0.0))],
+                "obstacles": [list(o) for o in self.obstacles],
+                "stats": asdict(self.stats),
+                "codec": self.codec.stats.as_dict(),
+            }
         if action == "move_anchor":
             x, y = _number(request, "x"), _number(request, "y")
             self._requests.put({"action": "move_anchor", "x": x, "y": y})
@@ -419,20 +431,13 @@ class Emulator:
             "pitch": state.pitch_rad,
             "wheel_slip": list(state.wheel_slip),
         }
-        snapshot = {
-            "tick": self.tick,
-            "time_s": self.time_s,
-            "truth": truth,
-            "umbilical": asdict(state.umbilical),
-            "anchor": [self.plant.umbilical.anchor_x_m, self.plant.umbilical.anchor_y_m],
-            "cable_length_m": self.plant.umbilical.length_m,
-            "faults": [f.as_dict() for f in self.faults.active(self.time_s)],
-            "obstacles": [list(o) for o in self.obstacles],
-            "stats": asdict(self.stats),
-            "codec": self.codec.stats.as_dict(),
-        }
-        with self._snapshot_lock:
-            self._snapshot = snapshot
+        with self._snapshot_lock:  # cheap references; the reply object is built only when asked
+            self._snapshot = {
+                "tick": self.tick,
+                "time_s": self.time_s,
+                "truth": truth,
+                "umbilical": state.umbilical,
+            }
         if self.truth_sink is not None:
             self.truth_sink(truth)
 
