@@ -9,6 +9,7 @@ not from anything the gateway computed: the review checks the gateway, it does n
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -43,6 +44,8 @@ class PoseSample:
     x_m: float
     y_m: float
     heading_rad: float
+    log_ns: int = 0
+    """MCAP log time (ns); used for time_s when the message carried none (NaN until resolved)."""
 
 
 @dataclass
@@ -68,6 +71,9 @@ class LogData:
     steer_rad: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEERED, 0.0))
     steer_series: dict[str, list[tuple[float, float]]] = field(
         default_factory=lambda: {corner: [] for corner in STEERED})
+    """Per corner (testbed time s, angle rad); read as (log ns, angle), resolved by resolve_times."""
+    sync_log: list[tuple[int, float]] = field(default_factory=list)
+    """(log_time ns, SIM_TIME s) of every SYNC, in log order."""
     umbilical_max_m: float | None = None
     umbilical_tension_max_n: float | None = None
     node_faults: list[dict] = field(default_factory=list)
@@ -96,12 +102,6 @@ class _Reader:
         self.last_drive: dict[str, float] = {}
         self.last_steer: dict[str, float] = {}
         self.last_fault: dict[int, int] = {}
-
-    def _time_s(self, log_ns: int) -> float:
-        """Testbed time of a record: the last SYNC's sim time, else wall time since the first record."""
-        if self.data.sim_time_s is not None:
-            return self.data.sim_time_s
-        return (log_ns - (self.data.first_log_ns or log_ns)) * 1e-9
 
     def message(self, msg: Message) -> None:
         d = self.data
@@ -138,6 +138,7 @@ class _Reader:
         s = decoded.signals
         if decoded.name == "SYNC":
             d.sim_time_s = float(s["SIM_TIME_MS"]) / 1000.0
+            d.sync_log.append((msg.log_time, d.sim_time_s))
             if d.sim_time_first_s is None:
                 d.sim_time_first_s = d.sim_time_s
         elif rec.arbitration_id in _DRIVE_STATUS_ID:
@@ -153,7 +154,7 @@ class _Reader:
             if corner in self.last_steer:
                 d.steer_rad[corner] += abs(angle - self.last_steer[corner])
             self.last_steer[corner] = angle
-            d.steer_series[corner].append((self._time_s(msg.log_time), angle))
+            d.steer_series[corner].append((msg.log_time, angle))  # time resolved by resolve_times
             self._fault(rec.arbitration_id, decoded.name, int(s["FAULT"]), msg.log_time)
         elif decoded.name == "UMBILICAL_STATUS":
             paid = float(s["PAID_OUT"])
@@ -168,7 +169,7 @@ class _Reader:
         self.last_fault[frame_id] = bits
         if bits and bits != previous:
             labels = [label for bit, label in _FAULT_BITS.items() if bits & bit]
-            self.data.node_faults.append({"time_s": round(self._time_s(log_ns), 3), "node": name,
+            self.data.node_faults.append({"time_s": None, "log_ns": log_ns, "node": name,
                                           "bits": bits, "faults": labels})
 
     def _json(self, topic: str, obj: dict, log_ns: int) -> None:
@@ -176,9 +177,9 @@ class _Reader:
         if topic in ("/pose/estimate", "/pose/truth"):
             pose = obj["pose"]
             time_s = obj.get("time_s")
-            sample = PoseSample(float(time_s) if time_s is not None else self._time_s(log_ns),
+            sample = PoseSample(float(time_s) if time_s is not None else math.nan,
                                 float(pose["position"]["x"]), float(pose["position"]["y"]),
-                                schemas.yaw_of(pose["orientation"]))
+                                schemas.yaw_of(pose["orientation"]), log_ns)
             (d.estimate if topic == "/pose/estimate" else d.truth).append(sample)
         elif topic == "/telemetry":
             if d.telemetry_first_s is None and obj.get("time_s") is not None:
@@ -221,6 +222,33 @@ class _Reader:
             if obj.get("reason"):
                 entry["reason"] = obj["reason"]
             entry[f"{kind}_s"] = obj.get("time_s")
+
+
+def resolve_times(data: LogData) -> None:
+    """Turn the log times (ns) kept for frames into testbed time (s).
+
+    A status frame belongs to the tick whose SYNC follows it (SYNC closes the burst), so it gets that
+    SYNC's SIM_TIME; after the last SYNC, the last one's. With no SYNC at all (realtime hardware) it gets
+    wall time since the first record. Poses whose message had no `time_s` are resolved the same way.
+    """
+    syncs = data.sync_log
+    first_ns = data.first_log_ns or 0
+    keys = [ns for ns, _ in syncs]
+
+    def at(log_ns: int) -> float:
+        if not syncs:
+            return (log_ns - first_ns) * 1e-9
+        i = bisect.bisect_left(keys, log_ns)
+        return syncs[min(i, len(syncs) - 1)][1]
+
+    for corner, pts in data.steer_series.items():
+        data.steer_series[corner] = [(at(t), a) for t, a in pts]
+    for fault in data.node_faults:
+        fault["time_s"] = round(at(fault.pop("log_ns")), 3)
+    for series in (data.estimate, data.truth):
+        for p in series:
+            if math.isnan(p.time_s):
+                p.time_s = at(p.log_ns)
 
 
 def read_log(path: str | os.PathLike[str]) -> LogData:
@@ -268,6 +296,7 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
     if data.read_bytes == 0 and data.messages == 0 and data.file_bytes > 0 and not data.chunks:
         raise ReviewError(f"{p} has no readable MCAP records ({data.tail_error or 'empty'})")
     data.truncated = not footer_seen
+    resolve_times(data)
     return data
 
 

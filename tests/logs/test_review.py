@@ -88,7 +88,8 @@ def test_review_computes_rotation_from_encoder_frames_and_lists_outcomes(tmp_pat
     statuses = [(c["command"], c["status"], c["reason"]) for c in r["commands"]]
     assert statuses == [("ARC_TO", "completed", "arc length reached"),
                         ("ARC", "rejected", "no command authority")]
-    assert any(f["source"] == "STEER_STATUS_LF" and f["reason"] == "stall" for f in r["faults"])
+    stall = [f for f in r["faults"] if f["source"] == "STEER_STATUS_LF" and f["reason"] == "stall"]
+    assert len(stall) == 1 and stall[0]["time_s"] == pytest.approx(30 * 0.125)  # the tick its SYNC closes
     assert r["final"]["estimate_error_m"] == pytest.approx(0.01, abs=1e-6)
     assert r["final"]["goal"] == [5.0, 0.0]
     assert r["verdicts"] == [{"test": "T1", "passed": True, "reason": ""}]
