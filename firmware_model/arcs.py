@@ -92,10 +92,10 @@ def _finite(name: str, value: float) -> float:
     return float(value)
 
 
-def _check_goal(goal: tuple[float, float]) -> tuple[float, float]:
-    if len(goal) != 2:
-        raise ArcArgumentError(f"goal must be (x, y) in m, got {goal!r}")
-    return _finite("goal x", goal[0]), _finite("goal y", goal[1])
+def _check_goal(goal: tuple[float, float], name: str = "goal") -> tuple[float, float]:
+    if isinstance(goal, str | bytes) or not hasattr(goal, "__len__") or len(goal) != 2:
+        raise ArcArgumentError(f"{name} must be (x, y) in m, got {goal!r}")
+    return _finite(f"{name} x", goal[0]), _finite(f"{name} y", goal[1])
 
 
 def _check_length(arc_length: float) -> float:
@@ -412,7 +412,7 @@ def arc_until_to(goal: tuple[float, float], arc_length: float, delta_heading: fl
     band = _finite("deadband", deadband)
     if not 0.0 <= band <= geometry.MAX_DEADBAND_RAD:
         raise ArcArgumentError(f"deadband={band:g} rad outside [0, {geometry.MAX_DEADBAND_RAD:g}]")
-    ox, oy = _check_goal(goal_line_origin)
+    ox, oy = _check_goal(goal_line_origin, "goal_line_origin")
     if d == 0.0:
         return ArcStop(0.0, "zero_distance")
     if math.hypot(xg, yg) <= w + DISC_EPS * max(1.0, w):

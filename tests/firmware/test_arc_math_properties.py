@@ -174,11 +174,15 @@ def test_closed_form_pointing_agrees_with_bisection(xg, yg, d, theta):
         (lambda: arcs.arc_to((1.0, 1.0), 51.0, 0.0), "arc_length=51 m beyond the command limit 50 m"),
         (lambda: arcs.arc_until_to((1.0, 1.0), 1.0, 20.0, 0.0), "delta_heading=20 rad beyond the command"),
         (lambda: arcs.arc_until_to((1.0, 1.0), 1.0, 0.1, 0.0, deadband=-0.1), "deadband=-0.1 rad outside"),
+        (lambda: arcs.arc_to(5.0, 1.0, 0.0), "goal must be (x, y) in m, got 5.0"),
+        (lambda: arcs.arc_until_to((1.0, 1.0), 1.0, 0.1, 0.0, goal_line_origin=(0.0, math.nan)),
+         "goal_line_origin y must be a finite number"),
     ],
 )
 def test_invalid_arguments_raise_one_error_type_naming_the_argument(call, message):
-    with pytest.raises(arcs.ArcArgumentError, match=message.replace("(", r"\(").replace(".", r"\.")):
+    with pytest.raises(arcs.ArcArgumentError) as info:
         call()
+    assert message in str(info.value)
 
 
 def test_waydisc_closed_form_matches_paper_eq3_and_chord():
