@@ -1,0 +1,259 @@
+"""Fuzzing a live Stack (vstb gateway + vstb sim, kinematic plant) through every input it has:
+zenoh requests, CAN frames from a third node on the bus, and datagrams on the MAVLink IMU port.
+
+One Stack serves the whole module (realtime clock: it idles at 8 Hz while hypothesis thinks). The
+invariants: both processes keep running, every bad input is answered with a reason or counted, the
+rover moves only when an accepted command told it to, and the log of the run is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+from collections import Counter
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink2
+
+from firmware_model.commands import COMMAND_SPECS, CommandRejected, parse_command
+from logs.review import read_log
+from wire.codec import Codec
+
+CODEC = Codec()
+KNOWN_IDS = {CODEC.frame_id(n) for n in CODEC.message_names}
+
+
+def fuzz(max_examples: int) -> settings:
+    """Hypothesis settings for a live stack: no deadline (a query takes what it takes), modest counts."""
+    return settings(max_examples=max_examples, deadline=None,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+# What the module did, for the final log check.
+SENT: dict[str, Counter] = {"can_ids": Counter(), "replies": Counter()}
+ACCEPTED_IDS: set[int] = set()
+
+
+CONDUCTOR = "robustness-conductor"
+"""The client id the `live` fixture's conductor holds authority under (tests/robustness/conftest.py)."""
+LIVE_STACK = {"clock": "realtime", "seed": 5, "sim_args": ["--vo-interval", "0"]}
+"""The module's one Stack: realtime, so it idles at 8 Hz while hypothesis generates."""
+
+
+def _still(live, since: dict) -> float:
+    now = live.latest_truth()
+    return math.hypot(now["x"] - since["x"], now["y"] - since["y"]) + abs(now["heading"] - since["heading"])
+
+
+def _sim_state(live) -> dict:
+    reply = live.client.sim_control("state")
+    assert reply["status"] == "ok", reply
+    return reply
+
+
+# ---------------------------------------------------------------- zenoh: commands
+
+finite = st.one_of(st.floats(-1e6, 1e6), st.integers(-(2**53), 2**53),
+                   st.sampled_from([0, -0.0, 1e-300, 49.999, 50.0, 50.000001, -50.0, 4 * math.pi,
+                                    4 * math.pi + 1e-9, math.pi, 1000.0, 1000.1, 0.1, 0.0999]))
+numbers = st.one_of(finite, st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308]))
+junk = st.one_of(st.none(), st.booleans(), st.text(max_size=8), st.lists(numbers, max_size=3),
+                 st.dictionaries(st.text(max_size=3), numbers, max_size=2))
+values = st.one_of(numbers, numbers, junk)
+
+
+def _arg_names(name: object) -> list[str]:
+    spec = COMMAND_SPECS.get(name) if isinstance(name, str) else None
+    return [a.name for a in spec.args] if spec else []
+
+
+command_names = st.one_of(st.sampled_from(sorted(COMMAND_SPECS)), st.sampled_from(sorted(COMMAND_SPECS)),
+                          st.text(max_size=12), st.sampled_from(["arc", "ARC ", "", "ARC_TO\x00"]),
+                          st.integers(), st.none())
+
+
+@st.composite
+def commands(draw) -> tuple[object, object]:
+    name = draw(command_names)
+    keys = _arg_names(name) + ["goal", "bogus", "", "ARC_LENGTH_M"]
+    args = draw(st.one_of(
+        st.dictionaries(st.sampled_from(keys), values, max_size=7),
+        st.dictionaries(st.sampled_from(keys), values, max_size=7),
+        st.lists(values, max_size=3), values))
+    return name, args
+
+
+def test_a_second_client_can_neither_take_authority_nor_command_but_can_panic(live) -> None:
+    since = live.event_count()
+    for who in ("intruder", "buddy", CONDUCTOR.upper(), CONDUCTOR + " "):
+        taken = live.query("vstb/authority", json.dumps({"client": who, "action": "take"}))
+        assert taken == {"status": "refused", "holder": CONDUCTOR,
+                         "reason": f"authority is held by {CONDUCTOR}"}
+        reply = live.query("vstb/cmd", json.dumps({"client": who, "command": "ARC",
+                                                   "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0}}))
+        assert reply == {"status": "rejected", "reason": "no command authority"}
+        SENT["replies"]["rejected"] += 1
+        reset = live.query("vstb/reset", json.dumps({"client": who}))
+        assert reset == {"status": "rejected", "reason": "no command authority"}
+    live.drive(arc_length_m=3.0)
+    panic = live.query("vstb/panic", json.dumps({"client": "buddy", "source": "panic button"}))
+    assert panic is not None and panic["status"] == "latched"
+    faulted = live.wait_event(since, ("faulted",))
+    assert faulted["reason"] == "panic stop"
+    stop = live.wait(lambda: live.stopped_at(faulted["time_s"]))
+    assert stop is not None and stop - faulted["time_s"] <= 1.0, f"still moving after the panic (stop {stop})"
+    live.reset()
+
+
+@fuzz(80)
+@given(command=commands())
+def test_fuzzed_commands_are_answered_with_the_models_own_verdict(live, command) -> None:
+    name, args = command
+    payload = json.dumps({"client": CONDUCTOR, "command": name, "args": args})
+    seen = json.loads(payload)  # what the gateway parses (tuples become lists, NaN stays NaN)
+    reply = live.query("vstb/cmd", payload)
+    assert reply is not None, f"no reply to {payload[:200]}"
+    SENT["replies"][reply.get("status")] += 1
+    try:
+        parse_command(seen["command"], {} if seen["args"] is None else seen["args"])
+    except CommandRejected as exc:
+        assert reply == {"status": "rejected", "reason": exc.reason}
+        return
+    if reply["status"] == "rejected":  # valid, but the model refused it in its state: say why
+        assert isinstance(reply["reason"], str) and reply["reason"], reply
+        return
+    assert reply["status"] == "accepted" and isinstance(reply["command_id"], int), reply
+    ACCEPTED_IDS.add(reply["command_id"])
+    live.client.panic("fuzz: stop what was just accepted")
+    live.reset()
+
+
+def test_only_accepted_commands_ever_started_a_motion(live) -> None:
+    with live.lock:
+        started = [e for e in live.events if e.get("kind") == "started"]
+    fuzz_started = {e["command_id"] for e in started} - {min(e["command_id"] for e in started)} \
+        if started else set()
+    assert fuzz_started <= ACCEPTED_IDS, f"started without acceptance: {fuzz_started - ACCEPTED_IDS}"
+
+
+@pytest.mark.parametrize("payload, needle", [
+    (b"not json at all", "not JSON"),
+    (b"[1, 2, 3]", "JSON object"),
+    (b"\xff\xfe\xfd", "UTF8"),
+    (b"[" * 100_000 + b"]" * 100_000, "JSON"),
+    (b'{"client": "robustness-conductor", "command": "NAV_GOAL", "args": {"x_m": 1' + b"0" * 400 +
+     b', "y_m": 0}}', "x_m"),
+])
+def test_malformed_command_payloads_are_answered_with_a_reason(live, payload: bytes, needle: str) -> None:
+    reply = live.query("vstb/cmd", payload)
+    assert reply is not None, f"no reply at all to a malformed request {payload[:60]!r}"
+    assert reply["status"] == "rejected" and needle in reply["reason"], reply
+    assert all(live.stack.alive().values())
+
+
+@pytest.mark.parametrize("payload", [
+    b'{"action": "move_anchor", "x": 1' + b"0" * 400 + b', "y": 0}',
+    b"\xff\xfe",
+    b"[" * 100_000 + b"]" * 100_000,
+])
+def test_malformed_sim_control_requests_are_answered_with_a_reason(live, payload: bytes) -> None:
+    reply = live.query("vstb/sim/control", payload)
+    assert reply is not None, f"no reply at all to a malformed request {payload[:60]!r}"
+    assert reply["status"] == "rejected" and reply["reason"], reply
+    assert all(live.stack.alive().values())
+
+
+# ---------------------------------------------------------------- CAN frames from a third node
+
+unknown_std = st.integers(0, 0x7FF).filter(lambda i: i not in KNOWN_IDS)
+wrong_length = st.sampled_from(sorted(KNOWN_IDS)).flatmap(
+    lambda i: st.tuples(st.just(i), st.binary(max_size=8).filter(
+        lambda b, i=i: len(b) != CODEC.database.get_message_by_frame_id(i).length)))
+frames = st.one_of(
+    st.tuples(unknown_std, st.binary(max_size=8), st.just(False)),
+    st.tuples(st.integers(0x800, 0x1FFFFFFF), st.binary(max_size=8), st.just(True)),
+    wrong_length.map(lambda t: (t[0], t[1], False)),
+)
+
+
+@fuzz(15)
+@given(batch=st.lists(frames, min_size=1, max_size=60))
+def test_random_frames_are_counted_and_dropped_by_both_sides_and_nothing_moves(live, batch) -> None:
+    before_truth = live.latest_truth()
+    before = _sim_state(live)["codec"]
+    status0 = live.client.status()["gateway"]["frames_rx"]
+    for arbitration_id, data, extended in batch:
+        live.tap.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=extended))
+        if not extended and arbitration_id not in KNOWN_IDS:
+            SENT["can_ids"][arbitration_id] += 1
+
+    def dropped() -> int:
+        after = _sim_state(live)["codec"]
+        return sum(after[k] - before[k] for k in ("unknown_id", "bad_length", "bad_data"))
+
+    assert live.wait(lambda: dropped() >= len(batch), 10.0), f"emulator dropped {dropped()} of {len(batch)}"
+    assert dropped() == len(batch)
+    assert live.wait(lambda: live.client.status()["gateway"]["frames_rx"] >= status0 + len(batch), 10.0)
+    assert all(live.stack.alive().values())
+    assert _still(live, before_truth) < 1e-6
+
+
+# ---------------------------------------------------------------- MAVLink datagrams
+
+_MAV = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+wild = st.one_of(st.floats(width=32), st.sampled_from([math.nan, math.inf, -math.inf, 1e30, -1e30]))
+
+
+@st.composite
+def datagrams(draw) -> bytes:
+    kind = draw(st.sampled_from(["bytes", "imu", "attitude", "vo", "spliced"]))
+    if kind == "bytes":
+        return draw(st.binary(min_size=1, max_size=300))
+    if kind == "imu":
+        g = [draw(wild) for _ in range(6)]
+        return _MAV.highres_imu_encode(draw(st.integers(0, 2**63)), g[0], g[1], g[2], g[3], g[4], g[5],
+                                       0, 0, 0, 0, 0, 0, 0, 0x3F).pack(_MAV)
+    if kind == "attitude":
+        return _MAV.attitude_encode(draw(st.integers(0, 2**32 - 1)), draw(wild), draw(wild), draw(wild),
+                                    0, 0, 0).pack(_MAV)
+    if kind == "vo":
+        return _MAV.vision_position_estimate_encode(draw(st.integers(0, 2**63)), draw(wild), draw(wild), 0,
+                                                    0, 0, draw(wild)).pack(_MAV)
+    good = _MAV.highres_imu_encode(1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F).pack(_MAV)
+    cut = draw(st.integers(1, len(good) - 1))
+    return draw(st.binary(max_size=20)) + good[:cut] + good + good[cut:]
+
+
+@fuzz(15)
+@given(batch=st.lists(datagrams(), min_size=1, max_size=30))
+def test_wild_mavlink_datagrams_leave_the_estimate_finite_and_the_rover_still(live, batch) -> None:
+    before_truth = live.latest_truth()
+    tick0 = live.client.status()["tick"]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for datagram in batch:
+            s.sendto(datagram, ("127.0.0.1", live.stack.imu_port))
+    assert live.wait(lambda: live.client.status()["tick"] >= tick0 + 4, 10.0), "the gateway stopped ticking"
+    status = live.client.status()
+    assert all(math.isfinite(status["pose"][k]) for k in ("x", "y", "heading")), status["pose"]
+    assert all(live.stack.alive().values())
+    assert _still(live, before_truth) < 1e-6
+
+
+# ---------------------------------------------------------------- the log of it all
+
+
+def test_the_fuzzed_run_stops_cleanly_with_a_complete_log(live) -> None:
+    dropped = live.client.status()["gateway"]["recorder_dropped"]
+    live.close()
+    codes = live.stack.stop()
+    assert codes == {"sim": 0, "gateway": 0}, codes
+    assert dropped == 0
+    data = read_log(live.stack.log_path)
+    assert not data.truncated and data.summary_message_count == data.messages
+    for arbitration_id, n in SENT["can_ids"].items():
+        assert data.frames_rx[arbitration_id] == n, f"0x{arbitration_id:03X}: {n} sent"
+    assert len(data.rejected) >= SENT["replies"]["rejected"]
+    assert len(data.commands) >= len(ACCEPTED_IDS) + 1
