@@ -10,6 +10,7 @@ Single-threaded use with an in-process Emulator on a virtual bus:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import can
@@ -43,6 +44,7 @@ class Commander:
         self.unwrap = AngleUnwrapper()
         self._estop = False
         self._reset = False
+        self._hazards_started = False
         self.silent = False
         """When True, answer() sends nothing (the gateway went quiet)."""
 
@@ -73,29 +75,49 @@ class Commander:
     def poll(self) -> list[Decoded]:
         """Drain the bus (non-blocking); returns what was decoded."""
         out: list[Decoded] = []
-        hazards_started = False
         while True:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
                 return out
-            d = self.codec.decode(msg)
-            if d is None:
-                continue
-            out.append(d)
-            self.received.names.append(d.name)
-            if d.name == "SYNC":
-                self.received.sync_ticks.append(int(d.signals["TICK"]))
-            elif d.name == "HAZARD":
-                if not hazards_started:
-                    self.received.hazards = []
-                    hazards_started = True
-                self.received.hazards.append(dict(d.signals))
-            if d.name.startswith("DRIVE_STATUS_"):
-                signals = dict(d.signals)
-                signals["ANGLE"] = self.unwrap.unwrap(d.name, float(signals["ANGLE"]))
-                self.received.last[d.name] = signals
-            else:
-                self.received.last[d.name] = dict(d.signals)
+            d = self._take(msg)
+            if d is not None:
+                out.append(d)
+
+    def wait_sync(self, timeout_s: float) -> int | None:
+        """Block until a SYNC arrives (taking every frame before it); its tick, or None on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0.0:
+            msg = self.bus.recv(timeout=remaining)
+            if msg is None:
+                return None
+            d = self._take(msg)
+            if d is not None and d.name == "SYNC":
+                return int(d.signals["TICK"])
+        return None
+
+    def _take(self, msg: can.Message) -> Decoded | None:
+        """Decode one frame into `received`; None if it does not decode."""
+        d = self.codec.decode(msg)
+        if d is not None:
+            self._record(d)
+        return d
+
+    def _record(self, d: Decoded) -> None:
+        self.received.names.append(d.name)
+        if d.name == "SYNC":
+            self.received.sync_ticks.append(int(d.signals["TICK"]))
+            self._hazards_started = False
+        elif d.name == "HAZARD":
+            if not self._hazards_started:
+                self.received.hazards = []
+                self._hazards_started = True
+            self.received.hazards.append(dict(d.signals))
+        if d.name.startswith("DRIVE_STATUS_"):
+            signals = dict(d.signals)
+            signals["ANGLE"] = self.unwrap.unwrap(d.name, float(signals["ANGLE"]))
+            self.received.last[d.name] = signals
+        else:
+            self.received.last[d.name] = dict(d.signals)
 
     def answer(self, tick: int | None = None) -> None:
         """Send this tick's frames; `tick` defaults to the last SYNC heard."""

@@ -141,3 +141,56 @@ def test_zenoh_truth_and_control():
             sim.close()
         gateway_side.close()
         bus.shutdown()
+
+
+@pytest.mark.netns
+def test_sim_process_answers_on_udp_multicast_in_a_private_namespace(private_netns, processes):
+    """The real transport: `vstb sim` in lockstep, this test as the gateway (commands, IMU link)."""
+    from vstb_sim.commander import Commander
+    from wire.imu_link import ImuReceiver
+    from wire.transport import DEFAULT_GROUP, open_bus
+
+    spec = f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}"
+    imu_port = free_port()
+    imu = ImuReceiver(imu_port)
+    bus = open_bus(spec)
+    try:
+        proc = processes(
+            [
+                sys.executable,
+                "-m",
+                "vstb.cli",
+                "sim",
+                "--can",
+                spec,
+                "--plant",
+                "kinematic",
+                "--imu",
+                f"udp:127.0.0.1:{imu_port}",
+                "--terrain",
+                "flat",
+            ]
+        )
+        assert proc.stdout.readline().startswith("vstb sim ready")
+        cmd = Commander(bus)
+        cmd.drive_arc(0.042, 0.0)
+        ticks = []
+        while len(ticks) < 40:
+            tick = cmd.wait_sync(timeout_s=10.0)
+            assert tick is not None, "no SYNC from the emulator"
+            ticks.append(tick)
+            cmd.answer(tick)
+        assert ticks == list(range(ticks[0], ticks[0] + 40))  # lockstep: no tick skipped
+        lf = cmd.status("DRIVE_STATUS_LF")
+        assert lf["RATE"] == pytest.approx(0.168, abs=1e-3)
+        assert lf["ANGLE"] > 0.168 * 0.125 * 30
+        deadline = time.monotonic() + 5.0
+        samples = []
+        while len(samples) < 40 and time.monotonic() < deadline:
+            samples += imu.poll()
+            time.sleep(0.01)
+        assert cmd.status("SYNC")["IMU_COUNT"] == ticks[-1] + 1
+        assert len(samples) >= 40
+    finally:
+        bus.shutdown()
+        imu.close()
