@@ -14,6 +14,7 @@ derivations are in docs/firmware_model.md.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_model import geometry
@@ -140,20 +141,6 @@ def _arc_to_pointing(xg: float, yg: float, d: float) -> float | None:
     def ok(t: float) -> bool:
         return sign * (xg * math.cos(t) + yg * math.sin(t) - d * sinc(t)) > 0.0
 
-    def bisect(a: float, b: float, ga: float) -> float:
-        for _ in range(200):
-            m = 0.5 * (a + b)
-            if m in (a, b):
-                break
-            gm = g_of(m)
-            if gm == 0.0:
-                return m
-            if (gm > 0.0) == (ga > 0.0):
-                a, ga = m, gm
-            else:
-                b = m
-        return 0.5 * (a + b)
-
     if g_of(0.0) == 0.0 and ok(0.0):
         return 0.0
     step = math.pi / 64.0
@@ -170,7 +157,7 @@ def _arc_to_pointing(xg: float, yg: float, d: float) -> float | None:
                 if ok(t1):
                     found.append(t1)
             elif g0 != 0.0 and (g0 > 0.0) != (g1 > 0.0):
-                root = bisect(t0, t1, g0)
+                root = _bisect(g_of, t0, t1, g0)
                 if ok(root):
                     found.append(root)
         if found:
@@ -226,7 +213,8 @@ def _fractions(phi0: float, theta: float) -> list[float]:
     return out
 
 
-def _polish(f, df, phi: float, tolerance: float) -> float | None:
+def _polish(f: Callable[[float], float], df: Callable[[float], float], phi: float,
+            tolerance: float) -> float | None:
     """Guarded Newton steps on f(phi) = 0 to recover precision lost in arccos/arcsin near +-1.
 
     Returns None when the residual stays above tolerance: a spurious root from rounding (e.g. an arc that
@@ -245,7 +233,7 @@ def _polish(f, df, phi: float, tolerance: float) -> float | None:
     return best if f_best <= tolerance else None
 
 
-def _bisect(f, a: float, b: float, fa: float) -> float:
+def _bisect(f: Callable[[float], float], a: float, b: float, fa: float) -> float:
     """Root of f in [a, b] where f(a) = fa and f(b) have opposite signs (to machine precision)."""
     for _ in range(200):
         m = 0.5 * (a + b)
@@ -287,7 +275,8 @@ def _scanned_stops(xg: float, yg: float, d: float, theta: float, w: float,
         x, y, _ = arc_pose(d, theta, k)
         return (x - xg) * n[0] + (y - yg) * n[1]
 
-    tests = {"waydisc": (disc_of, None), "closest_approach": (h_of, None)}
+    tests: dict[str, tuple[Callable[[float], float], Callable[[float], bool] | None]] = {
+        "waydisc": (disc_of, None), "closest_approach": (h_of, None)}
     if pointing:
         tests["pointing"] = (g_of, lambda k: sign * h_of(k) > 0.0)
     if n is not None:

@@ -30,7 +30,15 @@ from firmware_model.commands import (
     command_args,
 )
 from firmware_model.estimation import PoseEstimator
-from firmware_model.interface import Event, Obstacle, Sensors, Setpoints, UmbilicalStatus
+from firmware_model.interface import (
+    DriveStatus,
+    Event,
+    Obstacle,
+    Sensors,
+    Setpoints,
+    SteerStatus,
+    UmbilicalStatus,
+)
 
 FAULT_STALL_BIT = 0x01
 FAULT_OVERCURRENT_BIT = 0x02
@@ -801,7 +809,8 @@ def _first_hazard(path: list[tuple[float, float, float]], turning: bool,
     return None
 
 
-def _finite_or_none(status, fields: tuple[str, ...]):
+def _finite_or_none(status: DriveStatus | SteerStatus | None,
+                    fields: tuple[str, ...]) -> DriveStatus | SteerStatus | None:
     if status is None:
         return None
     return status if all(math.isfinite(getattr(status, f)) for f in fields) else None
