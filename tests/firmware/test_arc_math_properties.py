@@ -85,6 +85,25 @@ def test_arc_to_prefers_the_waydisc_when_reachable(xg, yg, d, w):
     assert plan.meets_waydisc == (abs(long_plan.arc_length) <= abs(d))
 
 
+@SETTINGS
+@given(xg=coord, yg=coord, d=length, w=disc)
+def test_arc_to_takes_the_smallest_heading_change(xg, yg, d, w):
+    """Policy: no arc of the commanded length with a smaller |theta| points (front/rear) at the goal."""
+    plan = arcs.arc_to((xg, yg), d, w)
+    assume(plan.reason == "pointing" and abs(plan.delta_heading) > 1e-6)
+    sign = math.copysign(1.0, d)
+    bound = abs(plan.delta_heading) * (1.0 - 1e-6)
+    for direction in (1.0, -1.0):
+        n = 2000
+        prev = arcs.pointing_terms((xg, yg), d, 0.0, 1.0)
+        for i in range(1, n + 1):
+            t = direction * bound * i / n
+            cur = arcs.pointing_terms((xg, yg), d, t, 1.0)
+            if (cur[0] > 0) != (prev[0] > 0) and sign * cur[1] > 0 and sign * prev[1] > 0:
+                pytest.fail(f"theta={t} also points at the goal, smaller than {plan.delta_heading}")
+            prev = cur
+
+
 def _conditions(goal, d, theta, w, k, normal):
     """(distance to goal, signed distance past the goal line or None, G, H) at fraction k."""
     x, y, h = arcs.arc_pose(d, theta, k)
