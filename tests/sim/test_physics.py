@@ -141,12 +141,15 @@ def test_umbilical_pulls_back_at_the_limit(plants):
     assert state.x_m < 0.35  # 0.58 m of wheel travel, held near the 0.3 m limit
 
 
-def test_physics_is_deterministic(plants):
-    rates, steer = wheel_commands_for_arc(geometry.TOP_SPEED_M_S, 0.3)
-    runs = []
+def test_physics_status_stream_is_deterministic(make_rig):
+    streams = []
     for _ in range(2):
-        plant = plants(PhysicsPlant, make_terrain("marsyard", seed=3))
-        _drive(plant, 4.0, rates, steer)
-        s = plant.state()
-        runs.append((s.x_m, s.y_m, s.z_m, s.heading_rad, s.wheel_angle_rad, s.steer_angle_rad))
-    assert runs[0] == runs[1]
+        rig = make_rig(plant=PhysicsPlant(make_terrain("marsyard", seed=3)))
+        rig.emu.tx_log = []
+        rig.cmd.drive_arc(geometry.TOP_SPEED_M_S, 0.3)
+        rig.run(32)
+        streams.append([(m.arbitration_id, bytes(m.data)) for m in rig.emu.tx_log])
+    assert len(streams[0]) > 32 * 13
+    assert streams[0] == streams[1]
+    angles = [f for f in streams[0] if f[0] == 0x100]  # DRIVE_STATUS_LF changes as the wheel turns
+    assert angles[-1] != angles[0]
