@@ -122,6 +122,7 @@ class GatewayStats:
     silences: int = 0
     estops_sent: int = 0
     send_errors: int = 0
+    recv_errors: int = 0
     clamped: int = 0
     """Setpoints outside the DBC range, clamped (a model bug if ever non-zero)."""
     tick_errors: int = 0
@@ -301,8 +302,8 @@ class Gateway:
             timeout = max(0.0, next_tick - self._clock()) if realtime else 0.05
             try:
                 msg = self.bus.recv(timeout=min(timeout, 0.05))
-            except (can.CanError, OSError):
-                self.stats.send_errors += 1
+            except (can.CanError, OSError):  # a bad datagram or a bus hiccup: count it, keep ticking
+                self.stats.recv_errors += 1
                 msg = None
             if msg is not None:
                 self._on_frame(msg)

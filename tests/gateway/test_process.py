@@ -88,6 +88,7 @@ def test_a_gateway_killed_with_sigkill_leaves_a_log_review_can_read(tmp_path):
                 testbed.step()
             time.sleep(0.6)  # more than two flush intervals: these ticks are on disk
             assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
+            testbed.heartbeat_timeout_s = 0.2
             for _ in range(3):  # the testbed goes on: no answer now
                 testbed.step()
         finally:
