@@ -37,7 +37,8 @@ def need_namespaces() -> None:
 
 
 class CanTap:
-    """A third bus on the Stack's transport: keeps every frame with its arrival time, and injects."""
+    """A third bus on the Stack's transport: keeps every frame with its arrival (wall, time.time()),
+    and injects frames of its own."""
 
     def __init__(self, spec: str) -> None:
         self.bus = open_bus(spec)
@@ -55,7 +56,7 @@ class CanTap:
                 continue
             if msg is not None:
                 with self._lock:
-                    self.frames.append((time.monotonic(), msg))
+                    self.frames.append((time.time(), msg))
 
     def snapshot(self) -> list[tuple[float, can.Message]]:
         with self._lock:
@@ -149,8 +150,8 @@ class Live:
                 return json.loads(reply.ok.payload.to_string())
         return None
 
-    def drive(self, arc_length_m: float = 5.0, delta_heading_rad: float = 0.0) -> tuple[int, float]:
-        """Start an ARC and wait until the rover moves; (event index before the command, sim time)."""
+    def drive(self, arc_length_m: float = 5.0, delta_heading_rad: float = 0.0) -> tuple[int, int]:
+        """Start an ARC and wait until the rover moves; (event index before the command, command id)."""
         since = self.event_count()
         reply = self.client.command("ARC", {"arc_length_m": arc_length_m,
                                             "delta_heading_rad": delta_heading_rad})
@@ -162,7 +163,8 @@ class Live:
             return math.hypot(t["x"] - start["x"], t["y"] - start["y"]) > 0.02
 
         assert self.wait(moved), f"the rover did not move after ARC; events: {self.events_since(since)}"
-        return since, self.sim_time_s()
+        assert reply.command_id is not None
+        return since, reply.command_id
 
     def reset(self) -> None:
         answer = self.client.reset()
@@ -222,3 +224,9 @@ def fresh_live(tmp_path: Path) -> Callable[..., Live]:
     yield make
     for gen in reversed(made):
         gen.close()
+
+
+@pytest.fixture
+def netns_ok() -> None:
+    """Skip unless this machine can make the private namespace the CAN transport needs."""
+    need_namespaces()

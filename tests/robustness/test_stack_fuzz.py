@@ -35,6 +35,8 @@ def fuzz(max_examples: int) -> settings:
 # What the module did, for the final log check.
 SENT: dict[str, Counter] = {"can_ids": Counter(), "replies": Counter()}
 ACCEPTED_IDS: set[int] = set()
+DRIVEN_IDS: set[int] = set()
+"""Commands the tests themselves sent to make the rover move (not fuzz)."""
 
 
 CONDUCTOR = "robustness-conductor"
@@ -98,7 +100,7 @@ def test_a_second_client_can_neither_take_authority_nor_command_but_can_panic(li
         SENT["replies"]["rejected"] += 1
         reset = live.query("vstb/reset", json.dumps({"client": who}))
         assert reset == {"status": "rejected", "reason": "no command authority"}
-    live.drive(arc_length_m=3.0)
+    DRIVEN_IDS.add(live.drive(arc_length_m=3.0)[1])
     panic = live.query("vstb/panic", json.dumps({"client": "buddy", "source": "panic button"}))
     assert panic is not None and panic["status"] == "latched"
     faulted = live.wait_event(since, ("faulted",))
@@ -134,8 +136,9 @@ def test_fuzzed_commands_are_answered_with_the_models_own_verdict(live, command)
 def test_only_accepted_commands_ever_started_a_motion(live) -> None:
     with live.lock:
         started = [e for e in live.events if e.get("kind") == "started"]
-    fuzz_started = {e["command_id"] for e in started} - {min(e["command_id"] for e in started)} \
-        if started else set()
+    started_ids = {e["command_id"] for e in started}
+    assert DRIVEN_IDS and DRIVEN_IDS.issubset(started_ids)
+    fuzz_started = started_ids - DRIVEN_IDS
     assert fuzz_started <= ACCEPTED_IDS, f"started without acceptance: {fuzz_started - ACCEPTED_IDS}"
 
 
