@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import signal
 import sys
@@ -50,11 +51,23 @@ def log_file_for(log: str) -> Path:
     return path / f"gateway-{stamp}-{os.getpid()}.mcap"
 
 
-def make_model() -> Any:
-    """The mobility model with its default configuration."""
+def parse_start(text: str) -> tuple[float, float, float]:
+    """`X,Y,HEADING` (site frame: m, m, rad) -> a tuple; GatewayArgError naming the option."""
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise GatewayArgError(f"--start {text!r}: expected X,Y,HEADING (m, m, rad)") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise GatewayArgError(f"--start {text!r}: expected three finite numbers X,Y,HEADING (m, m, rad)")
+    return values  # type: ignore[return-value]
+
+
+def make_model(start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Any:
+    """The mobility model, starting its estimate at `start_pose` (site frame, m, m, rad)."""
     from firmware_model.executive import MobilityModel, ModelConfig
 
-    return MobilityModel(ModelConfig())
+    return MobilityModel(ModelConfig(start_pose=start_pose))
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -77,6 +90,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="wall seconds of holder silence before command authority expires")
     parser.add_argument("--silence", type=float, default=DEFAULT_SILENCE_S, metavar="S",
                         help="wall seconds without SYNC/status before all motion is stopped")
+    parser.add_argument("--start", default="0,0,0", metavar="X,Y,HEADING",
+                        help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
     parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
     parser.set_defaults(func=run)
@@ -115,6 +130,7 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     if args.authority_timeout <= 0:
         raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
     imu_port = parse_imu_spec(args.imu)
+    start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait)
     can_spec = resolve_spec(args.can, netns=args.netns)
     log_path = log_file_for(args.log)
@@ -128,7 +144,7 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)
     cleanup.callback(session.close)
-    model = make_model()
+    model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
     ground = GroundServer(session, gateway, Authority(args.authority_timeout))
     cleanup.callback(ground.close)

@@ -124,8 +124,9 @@ class Stack:
     """Start `vstb gateway` and `vstb sim` as subprocesses; always stop both and delete the namespace.
 
     Options: `plant` (kinematic|physics), `terrain`, `seed`, `clock` (lockstep|realtime),
-    `sim_args` (extra emulator arguments: obstacles, faults, start pose, cable length, anchor),
-    `gateway_args` (extra gateway arguments, e.g. ["--silence", "2"]), `authority_timeout_s`,
+    `start_pose` (x, y, heading: given to the emulator and to the gateway's estimate), `obstacles`
+    ((x, y, r) each), `faults` (emulator --fault specs), `cable_length_m`, `anchor` ((x, y)),
+    `sim_args` / `gateway_args` (any other arguments, e.g. ["--silence", "2"]), `authority_timeout_s`,
     `log_dir` (where the MCAP goes; default run_dir), `run_dir` (default a new temp folder),
     `can` (a concrete bus spec to use instead of choosing), `netns` (an existing namespace to use:
     the caller owns it), `start_sim` (False starts the gateway only; call `start_sim()` later).
@@ -140,6 +141,11 @@ class Stack:
         clock: str = "lockstep",
         sim_args: Sequence[str] = (),
         gateway_args: Sequence[str] = (),
+        start_pose: tuple[float, float, float] | None = None,
+        obstacles: Sequence[tuple[float, float, float]] = (),
+        faults: Sequence[str] = (),
+        cable_length_m: float | None = None,
+        anchor: tuple[float, float] | None = None,
         authority_timeout_s: float | None = None,
         log_dir: str | os.PathLike[str] | None = None,
         run_dir: str | os.PathLike[str] | None = None,
@@ -156,6 +162,25 @@ class Stack:
         self.plant, self.terrain, self.seed, self.clock = plant, terrain, seed, clock
         self.sim_args = [str(a) for a in sim_args]
         self.gateway_args = [str(a) for a in gateway_args]
+        if start_pose is not None:
+            if len(start_pose) != 3:
+                raise StackError(f"start_pose must be (x_m, y_m, heading_rad), got {start_pose!r}")
+            pose = ",".join(repr(float(v)) for v in start_pose)
+            # one token (--start=...): a value starting with '-' would otherwise read as an option
+            self.sim_args.append(f"--start={pose}")
+            self.gateway_args.append(f"--start={pose}")  # the onboard estimate starts where the rover is
+        for obstacle in obstacles:
+            if len(obstacle) != 3:
+                raise StackError(f"an obstacle is (x_m, y_m, radius_m), got {obstacle!r}")
+            self.sim_args.append("--obstacle=" + ",".join(repr(float(v)) for v in obstacle))
+        for fault in faults:
+            self.sim_args.append(f"--fault={fault}")
+        if cable_length_m is not None:
+            self.sim_args.append(f"--cable-length={float(cable_length_m)!r}")
+        if anchor is not None:
+            if len(anchor) != 2:
+                raise StackError(f"anchor must be (x_m, y_m), got {anchor!r}")
+            self.sim_args.append("--anchor=" + ",".join(repr(float(v)) for v in anchor))
         self.authority_timeout_s = authority_timeout_s
         self.run_dir = Path(run_dir) if run_dir is not None else Path(tempfile.mkdtemp(prefix="vstb-run-"))
         self.log_dir = Path(log_dir) if log_dir is not None else self.run_dir

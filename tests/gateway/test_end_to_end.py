@@ -218,3 +218,21 @@ def test_a_gateway_killed_with_sigkill_leaves_a_readable_log_and_the_motors_stop
     report = review(stack.log_path)
     assert report["truncated"] is True and report["recovered_messages"] > 100
     assert report["commands"][0]["command"] == "ARC" and report["frames_by_id"]["0x010"] > 8
+
+
+def test_stack_options_reach_both_processes_and_the_estimate_starts_at_the_start_pose(tmp_path):
+    start = (-1.5, 2.0, -0.5)
+    with Stack(plant="kinematic", run_dir=tmp_path, start_pose=start, obstacles=[(6.0, 2.0, 0.3)],
+               cable_length_m=12.5, anchor=(-1.0, 2.0), sim_args=["--vo-interval", "0"]) as stack:
+        tc = Conductor(stack.zenoh_port)
+        try:
+            assert wait_for(lambda: tc.telemetry is not None and tc.truth is not None, WAIT_S)
+            pose = tc.telemetry["pose"]
+            assert (pose["x"], pose["y"], pose["heading"]) == pytest.approx(start, abs=1e-3)
+            assert (tc.truth["x"], tc.truth["y"], tc.truth["heading"]) == pytest.approx(start, abs=1e-3)
+            assert tc.telemetry["umbilical"]["length_m"] == pytest.approx(12.5, abs=1e-3)
+            assert tc.telemetry["umbilical"]["paid_out_m"] == pytest.approx(0.5, abs=1e-3)
+            state = tc.ask("vstb/sim/control", action="state")
+            assert state["obstacles"] == [[6.0, 2.0, 0.3]] and state["anchor"] == [-1.0, 2.0]
+        finally:
+            tc.close()
