@@ -47,11 +47,25 @@ WHEEL_TRIM_LIMIT_RAD_S = 0.01
 BRAKE_POSITION_GAIN = 0.2
 CABLE_WATCH_M = 0.5
 """Within this distance of the cable length the spring is evaluated every physics step (m)."""
-HEIGHTFIELD_CELL_M = 0.25
+HEIGHTFIELD_CELL_M = 0.5
 
 
 def _cross(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _mat_t_mul(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """a transposed times b (3x3)."""
+    return [[sum(a[k][i] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def _rotation_vector(r: list[list[float]]) -> tuple[float, float, float]:
+    """Axis times angle (rad) of rotation matrix r."""
+    cos_angle = max(-1.0, min(1.0, 0.5 * (r[0][0] + r[1][1] + r[2][2] - 1.0)))
+    angle = math.acos(cos_angle)
+    v = (r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1])
+    scale = 0.5 if angle < 1e-6 else angle / (2.0 * math.sin(angle))
+    return (v[0] * scale, v[1] * scale, v[2] * scale)
 
 
 def _to_site(v: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -189,6 +203,8 @@ class PhysicsPlant:
         self._rate_trim = 0.0
         self._brake_angle: list[float | None] = [None] * 6
         self._wheel_trim = [0.0] * 6
+        self._last_drive_targets: tuple | None = None
+        self._last_steer_targets: tuple | None = None
         return rover
 
     # -- Plant protocol ------------------------------------------------------------------------------
@@ -232,79 +248,91 @@ class PhysicsPlant:
         )
         if not self._cable_active:
             self._tension = 0.0
-        w_sum = [0.0, 0.0, 0.0]
+        self._update_rate_trims(dt_s)
+        r_before = self._rotation()
         v0 = self._last_velocity_site
         for _ in range(n):
             self._substep(wheel_rate_cmd_rad_s, steer_angle_cmd_rad)
-            _, ang = self._client.getBaseVelocity(self._rover)
-            w_sum = [w_sum[0] + ang[0], w_sum[1] + ang[1], w_sum[2] + ang[2]]
         self._t += dt_s
-        # mean world rate, expressed in the body at the end of the step (attitude moves little in a tick)
-        heading, pitch, roll = self._attitude()
-        mean_rate = site_to_body(_to_site((w_sum[0] / n, w_sum[1] / n, w_sum[2] / n)), heading, pitch, roll)
-        self._state = self._read_state(dt_s, mean_rate, v0)
+        # mean body rate over the tick from the rotation it made: what a delta-gyro integrates
+        mean_rate = _rotation_vector(_mat_t_mul(r_before, self._rotation()))
+        self._state = self._read_state(dt_s, tuple(w / dt_s for w in mean_rate), v0)
         return self._state
 
     # -- internals -----------------------------------------------------------------------------------
+    def _update_rate_trims(self, dt_s: float) -> None:
+        """Once a tick: the drive rate loop's integral terms.
+
+        pybullet's velocity motor acts like a stiff viscous coupling: under load the wheel lags its
+        target (about 25 % on a 20 deg slope). A real rate loop has an integral term; here it acts
+        on the common mode (one scale factor for every turning wheel), which restores the commanded
+        rates without making six rigidly coupled wheels fight, plus a small per-wheel part bounded
+        by WHEEL_TRIM_LIMIT_RAD_S (larger ones make the wheels fight in a turn in place).
+        """
+        joints = self._client.getJointStates(self._rover, self._drive_idx)
+        rates = [d.rate_rad_s for d in self.actuators.drives]
+        turning = [i for i, r in enumerate(rates) if abs(r) > 1e-4 and not self.actuators.drives[i].stalled]
+        if not turning:
+            self._rate_trim = 0.0
+            self._wheel_trim = [0.0] * 6
+            return
+        wanted = sum(abs(rates[i]) for i in turning)
+        got = sum(joints[i][1] * math.copysign(1.0, rates[i]) for i in turning)
+        self._rate_trim += RATE_TRIM_GAIN_PER_S * (wanted - got) / wanted * dt_s
+        self._rate_trim = min(RATE_TRIM_MAX, max(-RATE_TRIM_MAX, self._rate_trim))
+        bound = WHEEL_TRIM_LIMIT_RAD_S / RATE_TRIM_GAIN_PER_S
+        for i in range(6):
+            if i in turning:
+                error = rates[i] * (1.0 + self._rate_trim) - joints[i][1]
+                self._wheel_trim[i] = min(bound, max(-bound, self._wheel_trim[i] + error * dt_s))
+            else:
+                self._wheel_trim[i] = 0.0
+
     def _substep(self, wheel_rate_cmd: tuple[float, ...], steer_cmd: tuple[float, ...]) -> None:
         c, dt = self._client, self.physics_step_s
         rates, angles = self.actuators.update(dt, wheel_rate_cmd, steer_cmd)
-        drive_forces = [
-            STALL_TORQUE_NM if d.stalled else DRIVE_TORQUE_LIMIT_NM for d in self.actuators.drives
-        ]
-        # pybullet's velocity motor acts like a stiff viscous coupling: under load the wheel lags its
-        # target (about 25 % on a 20 deg slope). A real rate loop has an integral term; here the
-        # integral acts on the common mode only (one scale factor for every turning wheel), which
-        # restores the commanded rates without making six rigidly coupled wheels fight each other.
-        # A wheel asked for zero (or jammed) is braked: held at its angle, as the motor brake does.
-        joints = c.getJointStates(self._rover, self._drive_idx)
-        turning = [i for i, r in enumerate(rates) if abs(r) > 1e-4 and not self.actuators.drives[i].stalled]
-        if turning:
-            wanted = sum(abs(rates[i]) for i in turning)
-            got = sum(joints[i][1] * math.copysign(1.0, rates[i]) for i in turning)
-            self._rate_trim += RATE_TRIM_GAIN_PER_S * (wanted - got) / wanted * dt
-            self._rate_trim = min(RATE_TRIM_MAX, max(-RATE_TRIM_MAX, self._rate_trim))
-        else:
-            self._rate_trim = 0.0
-        positions, velocities, gains = [], [], []
+        positions, velocities, gains, forces = [], [], [], []
         for i, rate in enumerate(rates):
-            if i in turning:
-                # and a small per-wheel integral, bounded so the wheels cannot fight hard
-                error = rate * (1.0 + self._rate_trim) - joints[i][1]
-                bound = WHEEL_TRIM_LIMIT_RAD_S / RATE_TRIM_GAIN_PER_S
-                self._wheel_trim[i] = min(bound, max(-bound, self._wheel_trim[i] + error * dt))
+            stalled = self.actuators.drives[i].stalled
+            forces.append(STALL_TORQUE_NM if stalled else DRIVE_TORQUE_LIMIT_NM)
+            if abs(rate) > 1e-4 and not stalled:
                 self._brake_angle[i] = None
-                positions.append(joints[i][0])
+                positions.append(0.0)
                 velocities.append(rate * (1.0 + self._rate_trim) + RATE_TRIM_GAIN_PER_S * self._wheel_trim[i])
                 gains.append(0.0)
-            else:
-                self._wheel_trim[i] = 0.0
+            else:  # a wheel asked for zero (or jammed) is braked: held at its angle
                 if self._brake_angle[i] is None:
-                    self._brake_angle[i] = joints[i][0]
+                    self._brake_angle[i] = c.getJointState(self._rover, self._drive_idx[i])[0]
                 positions.append(self._brake_angle[i])
                 velocities.append(0.0)
                 gains.append(BRAKE_POSITION_GAIN)
-        c.setJointMotorControlArray(
-            self._rover,
-            self._drive_idx,
-            pybullet.POSITION_CONTROL,
-            targetPositions=positions,
-            targetVelocities=velocities,
-            forces=drive_forces,
-            positionGains=gains,
-            velocityGains=[1.0] * 6,
-        )
+        drive_targets = (positions, velocities, gains, forces)
+        if drive_targets != self._last_drive_targets:  # pybullet keeps motor targets between steps
+            c.setJointMotorControlArray(
+                self._rover,
+                self._drive_idx,
+                pybullet.POSITION_CONTROL,
+                targetPositions=positions,
+                targetVelocities=velocities,
+                forces=forces,
+                positionGains=gains,
+                velocityGains=[1.0] * 6,
+            )
+            self._last_drive_targets = drive_targets
         steer_forces = [
             STALL_TORQUE_NM if s.stalled else STEER_TORQUE_LIMIT_NM for s in self.actuators.steers
         ]
-        c.setJointMotorControlArray(
-            self._rover,
-            self._steer_idx,
-            pybullet.POSITION_CONTROL,
-            targetPositions=angles,
-            forces=steer_forces,
-            positionGains=[0.3] * 4,
-        )
+        steer_targets = (angles, steer_forces)
+        if steer_targets != self._last_steer_targets:
+            c.setJointMotorControlArray(
+                self._rover,
+                self._steer_idx,
+                pybullet.POSITION_CONTROL,
+                targetPositions=angles,
+                forces=steer_forces,
+                positionGains=[0.3] * 4,
+            )
+            self._last_steer_targets = steer_targets
         tension = 0.0
         if self._cable_active:
             pos, vel = self._base_pose_velocity()
@@ -335,6 +363,13 @@ class PhysicsPlant:
                     pybullet.WORLD_FRAME,
                 )
         c.stepSimulation()
+
+    def _rotation(self) -> list[list[float]]:
+        """R_site_rnav of the chassis now."""
+        _, orn = self._client.getBasePositionAndOrientation(self._rover)
+        m = self._client.getMatrixFromQuaternion(orn)
+        # R_site_rnav = C R_pb C with C = diag(1, -1, -1)
+        return [[m[0], -m[1], -m[2]], [-m[3], m[4], m[5]], [-m[6], m[7], m[8]]]
 
     def _update_sand(self) -> None:
         """Once a tick: which wheels are in sand; those get the sand friction."""
@@ -373,10 +408,7 @@ class PhysicsPlant:
 
     def _attitude(self) -> tuple[float, float, float]:
         """(heading, pitch, roll) of RNAV in the site frame, ZYX Euler."""
-        _, orn = self._client.getBasePositionAndOrientation(self._rover)
-        m = self._client.getMatrixFromQuaternion(orn)
-        # R_site_rnav = C R_pb C with C = diag(1, -1, -1)
-        r = [[m[0], -m[1], -m[2]], [-m[3], m[4], m[5]], [-m[6], m[7], m[8]]]
+        r = self._rotation()
         heading = math.atan2(r[1][0], r[0][0])
         pitch = -math.asin(max(-1.0, min(1.0, r[2][0])))
         roll = math.atan2(r[2][1], r[2][2])
