@@ -106,20 +106,23 @@ def run(args: argparse.Namespace) -> int:
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    with contextlib.ExitStack() as cleanup:
-        try:
-            gateway, ready = _start(args, cleanup)
-        except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
-            print(f"vstb gateway: error: {exc}", file=sys.stderr, flush=True)
-            return 2
-        print(ready, flush=True)
-        while not stop.wait(0.2):
-            if not gateway.running:
-                print("vstb gateway: error: the tick loop ended unexpectedly", file=sys.stderr, flush=True)
-                break
-    for sig, handler in previous.items():
-        signal.signal(sig, handler)
-    return 0
+    try:
+        with contextlib.ExitStack() as cleanup:
+            try:
+                gateway, ready = _start(args, cleanup)
+            except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
+                print(f"vstb gateway: error: {exc}", file=sys.stderr, flush=True)
+                return 2
+            print(ready, flush=True)
+            while not stop.wait(0.2):
+                if not gateway.running:
+                    print("vstb gateway: error: the tick loop ended unexpectedly", file=sys.stderr,
+                          flush=True)
+                    return 1
+        return 0
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:

@@ -126,3 +126,4 @@ def test_a_process_that_fails_to_start_is_named_with_its_stderr_and_cleaned_up(t
     assert "vstb gateway" in text and "exited with status 2" in text and "--authority-timeout" in text
     namespaces = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
     assert f"vstb-{os.getpid()}-" not in namespaces
+

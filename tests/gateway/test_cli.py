@@ -1,0 +1,22 @@
+"""`vstb gateway` startup errors: named, exit status 2, nothing left behind."""
+
+from __future__ import annotations
+
+from vstb.cli import main as vstb_main
+from wire.ports import free_port
+from wire.zenoh_config import open_session
+
+
+def test_a_second_gateway_on_a_taken_port_exits_2_naming_it(tmp_path, capsys):
+    port = free_port()
+    holder = open_session(listen_port=port)
+    try:
+        code = vstb_main(["gateway", "--can", "virtual:taken", "--imu", f"udp:127.0.0.1:{free_port()}",
+                          "--zenoh", str(port), "--log", str(tmp_path)])
+    finally:
+        holder.close()
+    assert code == 2
+    err = capsys.readouterr().err
+    assert f"127.0.0.1:{port}" in err and "choose another --zenoh port" in err
+    assert vstb_main(["gateway", "--imu", "tcp:1.2.3.4:5", "--zenoh", "1", "--log", str(tmp_path)]) == 2
+    assert "expected udp:127.0.0.1:PORT" in capsys.readouterr().err
