@@ -187,6 +187,20 @@ def _filler_names(codec: Codec) -> list[str]:
     return [name for name in codec.message_names if name.startswith("HEARTBEAT_")]
 
 
+def _gateway_counters(zenoh_port: int) -> dict[str, Any]:
+    """The gateway's own counters from vstb/status (its tick latency is SYNC read -> heartbeat sent)."""
+    from wire.zenoh_config import open_session
+
+    session = open_session(connect_port=zenoh_port)
+    try:
+        for reply in session.get("vstb/status", payload="{}", timeout=5.0):
+            if reply.ok is not None:
+                return dict(json.loads(reply.ok.payload.to_string()).get("gateway", {}))
+        return {}
+    finally:
+        session.close()
+
+
 def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
                         run_dir: str | None = None) -> dict[str, Any]:
     """Load the bus at `frames_per_s` (testbed ticks at 8 Hz wall + node heartbeats as filler)
@@ -237,6 +251,7 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         thread.join()
         elapsed = time.perf_counter() - t0
         time.sleep(0.5)  # let the gateway take the last frames off the socket
+        internal = _gateway_counters(stack.zenoh_port)
         latencies = testbed.tick_latencies_s()
         missed = testbed.missed_heartbeats
         testbed.close()
@@ -256,6 +271,9 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         "tick_latency_p50_ms": round(percentile(latencies, 50) * 1e3, 3),
         "tick_latency_p99_ms": round(percentile(latencies, 99) * 1e3, 3),
         "tick_latency_mean_ms": round(statistics.fmean(latencies) * 1e3, 3) if latencies else math.nan,
+        "gateway_tick_p50_ms": internal.get("tick_latency_p50_ms"),
+        "gateway_tick_p99_ms": internal.get("tick_latency_p99_ms"),
+        "recorder_dropped": internal.get("recorder_dropped"),
         "log": str(log_path),
         "log_truncated": data.truncated,
     }
@@ -315,3 +333,19 @@ def bench_panic_latency(samples: int = 100, run_dir: str | None = None) -> dict[
         "panic_reply_p50_ms": round(percentile(reply_latencies, 50) * 1e3, 3),
         "panic_reply_p99_ms": round(percentile(reply_latencies, 99) * 1e3, 3),
     }
+
+
+def main() -> int:
+    """`python -m gateway.bench [DURATION_S] [FRAMES_PER_S] [PANIC_SAMPLES]`: print both results as JSON."""
+    import sys
+
+    duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
+    frames_per_s = float(sys.argv[2]) if len(sys.argv) > 2 else 8000.0
+    samples = int(sys.argv[3]) if len(sys.argv) > 3 else 100
+    print(json.dumps({"saturated_bus": bench_saturated_bus(duration_s, frames_per_s),
+                      "panic": bench_panic_latency(samples)}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
