@@ -123,6 +123,8 @@ class GatewayStats:
     estops_sent: int = 0
     send_errors: int = 0
     recv_errors: int = 0
+    frame_errors: int = 0
+    """Frames whose handling raised (a decoded value of the wrong type, say): counted and dropped."""
     clamped: int = 0
     """Setpoints outside the DBC range, clamped (a model bug if ever non-zero)."""
     tick_errors: int = 0
@@ -306,7 +308,10 @@ class Gateway:
                 self.stats.recv_errors += 1
                 msg = None
             if msg is not None:
-                self._on_frame(msg)
+                try:
+                    self._on_frame(msg)
+                except Exception:  # one bad frame must not stop the tick loop: count and drop it
+                    self.stats.frame_errors += 1
             now = self._clock()
             if realtime and now >= next_tick:
                 next_tick += self.config.tick_s
