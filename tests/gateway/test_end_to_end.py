@@ -194,6 +194,9 @@ def test_the_mcap_holds_every_frame_the_bus_carried(rig, tmp_path):
     stack, tc, watch = rig
     reply = tc.command("ARC", arc_length_m=0.2, delta_heading_rad=0.0)
     assert tc.outcome(reply["command_id"])["kind"] == "completed"
+    tick = tc.telemetry["tick"]
+    assert wait_for(lambda: tc.telemetry["tick"] >= tick + 8, WAIT_S)  # wheels at rest, counters settled
+    wear = tc.telemetry["wear"]
     tc.close()
     codes = stack.stop()  # emulator first, then the gateway (SIGINT: the MCAP gets its summary)
     assert codes["gateway"] == 0
@@ -204,6 +207,10 @@ def test_the_mcap_holds_every_frame_the_bus_carried(rig, tmp_path):
     assert report["frames_by_id"]["0x010"] > 20
     assert [c["status"] for c in report["commands"]] == ["completed"]
     assert report["distance_m"] == pytest.approx(0.2, abs=0.01)
+    # the review's rotation from the logged encoder frames agrees with the model's own wear counters
+    assert report["wheel_deg"] == pytest.approx(wear["wheel_deg"], abs=0.5)
+    assert report["steer_deg"] == pytest.approx(wear["steer_deg"], abs=0.5)
+    assert report["wheel_deg"] == pytest.approx(6 * math.degrees(0.2 / 0.25), rel=0.05)
 
 
 def test_a_gateway_killed_with_sigkill_leaves_a_readable_log_and_the_motors_stop_on_their_deadman(rig):
