@@ -133,9 +133,11 @@ class Live:
         assert self.wait(lambda: self.sim_time_s() >= target), f"sim time stuck before {target:.2f} s"
         return self.sim_time_s()
 
-    def wait_event(self, since: int, kinds: tuple[str, ...]) -> dict:
+    def wait_event(self, since: int, kinds: tuple[str, ...], command_id: int | None = None) -> dict:
+        """The first event of one of `kinds` (of command `command_id`, if given) after index `since`."""
         def find() -> dict | None:
-            return next((e for e in self.events_since(since) if e.get("kind") in kinds), None)
+            return next((e for e in self.events_since(since) if e.get("kind") in kinds
+                         and (command_id is None or e.get("command_id") == command_id)), None)
 
         event = self.wait(find)
         assert event is not None, f"no {kinds} event; events since: {self.events_since(since)}"

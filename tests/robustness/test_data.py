@@ -1,0 +1,113 @@
+"""Data: a SIGKILLed gateway loses at most about a second of log, every clean run's MCAP is closed with
+its summary, and the same seed gives the same verdicts and the same decoded telemetry."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from logs.review import read_log
+from procedures.campaign import run_campaign
+
+SYNC_ID = 0x010
+MAX_LOSS_S = 1.0
+"""The log may miss at most this much (wall) before a kill -9: its chunks are flushed every 0.25 s."""
+DETERMINISM_TEST = "T3.4/front-right"
+"""One ARC_TO test of the default matrix (a goal to the front right, waydisc)."""
+QUIET = ["--vo-interval", "0", "--gyro-noise", "0", "--accel-noise", "0"]
+"""Emulator options with no gyro or accelerometer noise and no VO. The attitude noise (ImuConfig) has
+no option in `vstb sim`, so the telemetry's `tilt` still differs and is left out of that comparison."""
+
+
+def _summary_matches(path: str | Path) -> int:
+    """Check the MCAP has a summary whose statistics count every message in it; that count."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, f"{path}: no summary"
+        counted = sum(1 for _ in reader.iter_messages())
+    assert summary.statistics.message_count == counted > 0, (path, summary.statistics.message_count, counted)
+    return counted
+
+
+def _telemetry(path: str | Path) -> list[dict]:
+    with open(path, "rb") as f:
+        return [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/telemetry"])]
+
+
+def _from_start(telemetry: list[dict], command: str = "ARC_TO") -> list[dict]:
+    """Telemetry from the first tick with `command` active on, without the clock fields."""
+    first = next(i for i, t in enumerate(telemetry) if (t.get("active") or {}).get("command") == command)
+    return [{k: v for k, v in t.items() if k not in ("time_s", "tick")} for t in telemetry[first:]]
+
+
+def test_a_gateway_killed_mid_drive_loses_at_most_about_a_second_of_log(fresh_live) -> None:
+    live = fresh_live(seed=2)
+    live.drive(arc_length_m=4.0)
+    live.wait_sim(3.0)
+    time.sleep(2.0 * MAX_LOSS_S)  # more than the allowed loss of wall time on the bus and in the log
+    killed_at = time.time()
+    assert live.stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
+    syncs_on_bus = sum(1 for t, f in live.tap.snapshot()
+                       if f.arbitration_id == SYNC_ID and t < killed_at - MAX_LOSS_S)
+    data = read_log(live.stack.log_path)
+    assert data.truncated
+    assert data.last_log_ns is not None and data.last_log_ns / 1e9 >= killed_at - MAX_LOSS_S, \
+        f"the log ends {killed_at - data.last_log_ns / 1e9:.2f} s before the kill"
+    assert data.frames_rx[SYNC_ID] >= syncs_on_bus > 0, (data.frames_rx[SYNC_ID], syncs_on_bus)
+    review = subprocess.run([sys.executable, "-m", "vstb.cli", "review", "--json", str(live.stack.log_path)],
+                            capture_output=True, text=True, timeout=120)
+    assert review.returncode == 0, review.stderr
+    report = json.loads(review.stdout)
+    assert report["truncated"] is True and report["commands"][0]["command"] == "ARC"
+    assert report["frames_by_id"]["0x010"] == data.frames_rx[SYNC_ID]
+
+
+def test_the_same_seed_gives_the_same_verdicts_and_the_same_decoded_telemetry(tmp_path) -> None:
+    runs = [run_campaign(None, tmp_path / f"run-{i}", plant="kinematic", seed=7, only=[DETERMINISM_TEST])
+            for i in range(2)]
+    for run in runs:  # clean runs: each MCAP closed with its summary
+        assert [r.passed for r in run.results] == [True], run.results[0].reason
+        assert all(_summary_matches(log) for log in run.logs)
+    verdicts = [[(v["test"], v["passed"], v["reason"]) for v in read_log(r.logs[0]).verdicts] for r in runs]
+    assert verdicts[0] == verdicts[1] == [(DETERMINISM_TEST, True, "")]
+    a, b = (_from_start(_telemetry(r.logs[0])) for r in runs)
+    differing = [i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y]
+    assert len(a) == len(b) and not differing, (
+        f"{len(differing)} of {min(len(a), len(b))} telemetry messages differ between two runs of seed 7 "
+        f"(lengths {len(a)}, {len(b)}), the first {differing[0] if differing else '-'} ticks after the "
+        f"start: the command lands on a different lockstep tick in each run, so the seeded noise differs")
+
+
+@pytest.mark.parametrize("quiet", [QUIET])
+def test_without_sensor_noise_two_runs_agree_tick_for_tick_from_the_command(fresh_live, quiet) -> None:
+    """What does hold today: with nothing drawn from the seed, the drive itself is repeatable."""
+    outcomes, logs = [], []
+    for _ in range(2):
+        live = fresh_live(seed=7, sim_args=quiet)
+        since = live.event_count()
+        assert live.client.command("NAV_GOAL", {"x_m": 3.0, "y_m": 0.8}).accepted
+        reply = live.client.command("ARC_TO", {"arc_length_m": 4.0, "waydisc_m": 0.5})
+        assert reply.accepted, reply
+        done = live.wait_event(since, ("completed", "faulted"), command_id=reply.command_id)
+        assert done["kind"] == "completed", done
+        live.wait_sim(1.0)
+        outcomes.append({k: v for k, v in done.items() if k != "time_s"})
+        live.close()
+        assert live.stack.stop() == {"sim": 0, "gateway": 0}
+        _summary_matches(live.stack.log_path)
+        logs.append(live.stack.log_path)
+    assert outcomes[0] == outcomes[1]
+    a, b = ([{k: v for k, v in t.items() if k != "tilt"} for t in _from_start(_telemetry(p))] for p in logs)
+    n = min(len(a), len(b))
+    assert n > 100 and a[:n] == b[:n]
+    end = a[n - 1]["pose"]
+    assert math.hypot(end["x"], end["y"]) > 1.0  # it drove the arc
