@@ -8,10 +8,15 @@ rover moves only when an accepted command told it to, and the log of the run is 
 
 from __future__ import annotations
 
+import contextlib
+import ipaddress
 import json
 import math
+import os
 import socket
+import subprocess
 from collections import Counter
+from pathlib import Path
 
 import can
 import pytest
@@ -243,6 +248,69 @@ def test_wild_mavlink_datagrams_leave_the_estimate_finite_and_the_rover_still(li
     assert all(math.isfinite(status["pose"][k]) for k in ("x", "y", "heading")), status["pose"]
     assert all(live.stack.alive().values())
     assert _still(live, before_truth) < 1e-6
+
+
+# ---------------------------------------------------------------- nothing listens beyond loopback
+
+INET_TABLES = ("tcp", "tcp6", "udp", "udp6", "raw", "raw6")
+
+
+def _socket_inodes(pid: int) -> set[int]:
+    out = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        with contextlib.suppress(OSError):
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+            if link.startswith("socket:["):
+                out.add(int(link[len("socket:["):-1]))
+    return out
+
+
+def _address(hex_address: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    """/proc/net/* 'HEX:PORT' (each 32-bit word little-endian) to an address."""
+    raw = bytes.fromhex(hex_address.split(":")[0])
+    words = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+    address = ipaddress.ip_address(words)
+    if isinstance(address, ipaddress.IPv6Address) and address.ipv4_mapped is not None:
+        return address.ipv4_mapped
+    return address
+
+
+def _inet_sockets(text_by_table: dict[str, str]) -> dict[int, tuple[str, str, str]]:
+    """inode -> (table, local, remote) from /proc/net tables' text."""
+    out = {}
+    for table, text in text_by_table.items():
+        for line in text.splitlines()[1:]:
+            fields = line.split()
+            out[int(fields[9])] = (table, fields[1], fields[2])
+    return out
+
+
+def _ns_cat(netns: str, path: str) -> str:
+    return subprocess.run(["ip", "netns", "exec", netns, "cat", path], capture_output=True, text=True,
+                          check=True).stdout
+
+
+def test_nothing_the_gateway_or_the_emulator_opened_listens_beyond_loopback(live) -> None:
+    netns = live.stack.netns
+    in_ns = _inet_sockets({t: _ns_cat(netns, f"/proc/net/{t}") for t in INET_TABLES})
+    links = subprocess.run(["ip", "-n", netns, "-o", "link", "show"], capture_output=True, text=True,
+                           check=True).stdout
+    assert [line.split(":")[1].strip() for line in links.splitlines()] == ["lo"], links
+    other = {int(line.split()[6]) for line in Path("/proc/net/unix").read_text().splitlines()[1:]}
+    other |= {int(line.split()[-1]) for line in Path("/proc/net/netlink").read_text().splitlines()[1:]}
+    for name, pid in live.stack.pids.items():
+        host = _inet_sockets({t: Path(f"/proc/{pid}/net/{t}").read_text() for t in INET_TABLES})
+        inodes = _socket_inodes(pid)
+        assert inodes, f"{name} has no sockets at all?"
+        for inode in inodes:
+            if inode in in_ns:
+                continue  # the CAN socket: inside the private namespace, which has only lo
+            if inode in host:
+                table, local, remote = host[inode]
+                assert _address(local).is_loopback, f"{name} (pid {pid}) {table} socket bound to {local}"
+                assert _address(remote).is_loopback or int(remote.split(":")[1], 16) == 0, (name, remote)
+                continue
+            assert inode in other, f"{name} (pid {pid}) holds socket {inode} of no known family"
 
 
 # ---------------------------------------------------------------- the log of it all
