@@ -148,13 +148,22 @@ class CommandSuggester(Suggester):
 
 
 class CommandInput(Input):
-    """The command line: Tab (or Right at the end) takes the completion instead of moving focus."""
+    """The command line: Tab takes the completion instead of moving focus (Right at the end also does).
+
+    Tab computes the completion itself rather than taking the ghost text, which the suggester
+    delivers asynchronously: a fast typist's Tab must not race it.
+    """
 
     BINDINGS = [Binding("tab", "accept_completion", "Complete", show=False, priority=True)]
 
+    def __init__(self, commands: Mapping[str, CommandHelp], **kwargs: Any) -> None:
+        super().__init__(suggester=CommandSuggester(commands), **kwargs)
+        self.commands = commands
+
     def action_accept_completion(self) -> None:
-        if self._suggestion and len(self._suggestion) > len(self.value):
-            self.value = self._suggestion
+        completion = complete(self.value, self.commands)
+        if completion is not None and len(completion) > len(self.value):
+            self.value = completion
             self.cursor_position = len(self.value)
 
 
@@ -248,8 +257,8 @@ class ConsoleApp(App[int]):
             with TabPane("Procedures (F7)", id="procedures"):
                 yield JobsPanel(self.campaign_runner, self.campaign_out, self.conductor_factory, id="jobs")
         yield CommandInput(
+            self.commands,
             placeholder="command, e.g. ARC_TO arc_length_m=3 waydisc_m=0.5   (Tab completes)",
-            suggester=CommandSuggester(self.commands),
             id="cmdline",
         )
         yield Static(describe_line("", self.commands), id="cmdhelp")

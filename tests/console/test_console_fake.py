@@ -128,12 +128,9 @@ async def test_tab_completes_and_the_help_line_follows_the_typing(link: Any, tic
         await pilot.press("tab")
         assert app.query_one("#cmdline", Input).value == "ARC_UNTIL_TO "
         await pilot.press("tab")
-        await screen.until(
-            pilot,
-            lambda: app.query_one("#cmdline", Input).value == "ARC_UNTIL_TO arc_length_m=",
-            "the first argument completed",
-        )
-        await pilot.press(*"2 del")
+        assert app.query_one("#cmdline", Input).value == "ARC_UNTIL_TO arc_length_m="
+        await pilot.press(*"2 del", "tab")
+        assert app.query_one("#cmdline", Input).value == "ARC_UNTIL_TO arc_length_m=2 delta_heading_rad="
         await screen.until(
             pilot, lambda: "heading change over the arc" in screen.text(app), "the argument help"
         )

@@ -6,6 +6,7 @@ fails instead of hanging (`LIVE_STEPS` UI pauses); nothing asserts a speed.
 
 from __future__ import annotations
 
+import asyncio
 import re
 from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
@@ -17,6 +18,7 @@ from textual.pilot import Pilot
 from textual.widgets import Input
 
 from gateway.stack import Stack
+from procedures.api import Conductor
 from procedures.client import GroundClient
 from procedures.console import ConsoleApp
 from procedures.console_commands import load_command_specs
@@ -31,6 +33,11 @@ SIZE = (140, 44)
 LIVE_STEPS = 2400
 """UI pauses of 0.05 s a live wait may take before it fails (a safety net, not a speed requirement)."""
 
+PANIC_STOP_BOUND_S = 1.0
+"""Sim seconds from the panic to every wheel stopped: the bound of the matrix's panic scenario."""
+
+PANIC_RE = re.compile(r"PANIC latched\s+at t (\d+\.\d+) s")
+WHEEL_RATE_RE = re.compile(r"\b[LR][FMR]\s+([+-]\d+\.\d{4})\b")
 POSE_RE = re.compile(r"x (-?\d+\.\d+) m  y (-?\d+\.\d+) m")
 TICK_RE = re.compile(r"tick (\d+)")
 
@@ -38,14 +45,14 @@ TICK_RE = re.compile(r"tick (\d+)")
 @asynccontextmanager
 async def live_console(
     tmp_path: Path, sim_args: Sequence[str] = ()
-) -> AsyncIterator[tuple[ConsoleApp, Pilot]]:
+) -> AsyncIterator[tuple[ConsoleApp, Pilot, Stack]]:
     """A Stack (gateway + kinematic emulator), a GroundClient on it, and the console running headless."""
     with Stack(plant="kinematic", run_dir=tmp_path, sim_args=sim_args) as stack:
         link = GroundClient(stack.zenoh_port, "console-live")
         try:
             app = ConsoleApp(link, load_command_specs(), endpoint=f"tcp/127.0.0.1:{stack.zenoh_port}")
             async with app.run_test(size=SIZE) as pilot:
-                yield app, pilot
+                yield app, pilot, stack
         finally:
             link.close()
 
@@ -69,12 +76,6 @@ def shown_tick(text: str) -> int:
     return int(match.group(1))
 
 
-async def type_line(pilot: Pilot, line: str) -> None:
-    """Type a command key by key, as the operator does, and press Enter."""
-    await pilot.press(*line)
-    await pilot.press("enter")
-
-
 async def submit(pilot: Pilot, line: str) -> None:
     """Put a whole line in the command line and press Enter."""
     pilot.app.query_one("#cmdline", Input).value = line
@@ -90,14 +91,17 @@ async def take_authority(pilot: Pilot, screen: Any) -> None:
 
 
 async def test_a_typed_command_moves_the_rover(tmp_path: Path, screen: Any) -> None:
-    async with live_console(tmp_path) as (app, pilot):
+    async with live_console(tmp_path) as (app, pilot, _stack):
         await take_authority(pilot, screen)
         assert shown_pose(screen.text(app)) == (0.0, 0.0)
         await submit(pilot, "NAV_GOAL x_m=1.0 y_m=0.3")
         await screen.until(
             pilot, lambda: "accepted #" in screen.text(app), "NAV_GOAL accepted", steps=LIVE_STEPS
         )
-        await type_line(pilot, "ARC_TO arc_length_m=1.5")
+        # Typed key by key with the completion: "ARC_T" + Tab -> "ARC_TO ", Tab -> "ARC_TO arc_length_m=".
+        await pilot.press(*"ARC_T", "tab", "tab", *"1.5")
+        assert app.query_one("#cmdline", Input).value == "ARC_TO arc_length_m=1.5"
+        await pilot.press("enter")
         await screen.until(
             pilot,
             lambda: accepted_id(screen.text(app), "ARC_TO arc_length_m=1.5") is not None,
@@ -122,7 +126,7 @@ async def test_a_typed_command_moves_the_rover(tmp_path: Path, screen: Any) -> N
 async def test_an_invalid_command_shows_the_gateway_reason_and_nothing_moves(
     tmp_path: Path, screen: Any
 ) -> None:
-    async with live_console(tmp_path) as (app, pilot):
+    async with live_console(tmp_path) as (app, pilot, _stack):
         await take_authority(pilot, screen)
         await submit(pilot, "ARC_TO arc_length_m=1")
         await screen.until(
@@ -144,61 +148,92 @@ async def test_an_invalid_command_shows_the_gateway_reason_and_nothing_moves(
         assert "active  idle" in screen.text(app)
 
 
+def first_stop_after(wheel_trace: Sequence[tuple[float, float]], after_s: float) -> float | None:
+    """Sim time of the first telemetry sample at or after `after_s` from which the six-wheel
+    rotation counter (deg) no longer advances (< 0.1 deg to the next sample)."""
+    samples = [(t, deg) for t, deg in wheel_trace if t >= after_s]
+    for (time_s, before), (_next_s, after) in zip(samples, samples[1:], strict=False):
+        if abs(after - before) < 0.1:
+            return time_s
+    return None
+
+
 async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
     tmp_path: Path, screen: Any
 ) -> None:
-    async with live_console(tmp_path) as (app, pilot):
-        await take_authority(pilot, screen)
-        await submit(pilot, "ARC arc_length_m=5 delta_heading_rad=0")
-        await screen.until(
-            pilot,
-            lambda: accepted_id(screen.text(app), "ARC arc_length_m=5") is not None,
-            "the drive accepted",
-            steps=LIVE_STEPS,
+    async with live_console(tmp_path) as (app, pilot, stack):
+        observer = await asyncio.to_thread(
+            Conductor.connect, stack.zenoh_port, client_id="observer", take_authority=False
         )
-        command_id = accepted_id(screen.text(app), "ARC arc_length_m=5")
-        await screen.until(
-            pilot, lambda: shown_pose(screen.text(app))[0] > 0.1, "the rover moving", steps=LIVE_STEPS
-        )
-        await pilot.press("f1")
-        await screen.until(
-            pilot,
-            lambda: "PANIC STOP LATCHED" in screen.text(app),
-            "the latch in the mode panel",
-            steps=LIVE_STEPS,
-        )
-        assert "PANIC LATCHED" in screen.text(app).splitlines()[0]
-        await screen.until(
-            pilot,
-            lambda: re.search(rf"faulted\s+#{command_id} ARC.*panic", screen.text(app)) is not None,
-            "the drive faulted by the panic stop",
-            steps=LIVE_STEPS,
-        )
-        text = screen.text(app)
-        x_latched, tick_latched = shown_pose(text)[0], shown_tick(text)
-        assert x_latched < 4.9
-        await screen.until(
-            pilot, lambda: shown_tick(screen.text(app)) > tick_latched + 40, "40 more ticks", steps=LIVE_STEPS
-        )
-        assert abs(shown_pose(screen.text(app))[0] - x_latched) < 0.01, (
-            "the rover kept moving after the latch"
-        )
-        await submit(pilot, "ARC arc_length_m=1 delta_heading_rad=0")
-        await screen.until(
-            pilot,
-            lambda: "panic stop latched: reset first" in screen.text(app),
-            "the refusal while latched",
-            steps=LIVE_STEPS,
-        )
+        try:
+            await take_authority(pilot, screen)
+            await submit(pilot, "ARC arc_length_m=5 delta_heading_rad=0")
+            await screen.until(
+                pilot,
+                lambda: accepted_id(screen.text(app), "ARC arc_length_m=5") is not None,
+                "the drive accepted",
+                steps=LIVE_STEPS,
+            )
+            command_id = accepted_id(screen.text(app), "ARC arc_length_m=5")
+            await screen.until(
+                pilot, lambda: shown_pose(screen.text(app))[0] > 0.1, "the rover moving", steps=LIVE_STEPS
+            )
+            await pilot.press("f1")
+            await screen.until(
+                pilot,
+                lambda: PANIC_RE.search(screen.text(app)) is not None,
+                "the panic answer",
+                steps=LIVE_STEPS,
+            )
+            panic_s = float(PANIC_RE.search(screen.text(app)).group(1))
+            await screen.until(
+                pilot,
+                lambda: "PANIC STOP LATCHED" in screen.text(app),
+                "the latch in the mode panel",
+                steps=LIVE_STEPS,
+            )
+            assert "PANIC LATCHED" in screen.text(app).splitlines()[0]
+            await screen.until(
+                pilot,
+                lambda: re.search(rf"faulted\s+#{command_id} ARC.*panic", screen.text(app)) is not None,
+                "the drive faulted by the panic stop",
+                steps=LIVE_STEPS,
+            )
+            text = screen.text(app)
+            x_latched, tick_latched = shown_pose(text)[0], shown_tick(text)
+            assert x_latched < 4.9
+            await screen.until(
+                pilot,
+                lambda: shown_tick(screen.text(app)) > tick_latched + 40,
+                "40 more ticks",
+                steps=LIVE_STEPS,
+            )
+            text = screen.text(app)
+            assert abs(shown_pose(text)[0] - x_latched) < 0.01, "the rover kept moving after the latch"
+            rates = [float(r) for r in WHEEL_RATE_RE.findall(text)]
+            assert len(rates) == 6 and all(abs(r) < 1e-3 for r in rates), f"wheel rates on screen {rates}"
+            stopped_s = first_stop_after(observer.wheel_trace, panic_s)
+            print(f"console panic: latched at {panic_s} s, wheels stopped at {stopped_s} s (sim)")
+            assert stopped_s is not None and stopped_s - panic_s <= PANIC_STOP_BOUND_S, (
+                f"panic at {panic_s} s, wheels stopped at {stopped_s} s (sim)"
+            )
+            await submit(pilot, "ARC arc_length_m=1 delta_heading_rad=0")
+            await screen.until(
+                pilot,
+                lambda: "panic stop latched: reset first" in screen.text(app),
+                "the refusal while latched",
+                steps=LIVE_STEPS,
+            )
+        finally:
+            observer.close()
 
 
 async def test_the_umbilical_warning_appears_as_the_rover_nears_the_limit(
     tmp_path: Path, screen: Any
 ) -> None:
-    async with live_console(tmp_path, sim_args=["--cable-length", "2.0"]) as (app, pilot):
+    async with live_console(tmp_path, sim_args=["--cable-length", "2.0"]) as (app, pilot, _stack):
         await take_authority(pilot, screen)
-        if "umbilical" not in app.telemetry:
-            pytest.xfail("the gateway's vstb/telemetry has no 'umbilical' object (DESIGN.md lists it)")
+        assert "umbilical" in app.telemetry, "vstb/telemetry has no umbilical (DESIGN.md lists it)"
         await screen.until(pilot, lambda: "cable ok" in screen.text(app), "the cable ok", steps=LIVE_STEPS)
         await submit(pilot, "ARC arc_length_m=1.9 delta_heading_rad=0")
         await screen.until(
