@@ -187,6 +187,18 @@ def _filler_names(codec: Codec) -> list[str]:
     return [name for name in codec.message_names if name.startswith("HEARTBEAT_")]
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds used so far by process `pid` (from /proc; NaN where unreadable)."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 def _gateway_counters(zenoh_port: int) -> dict[str, Any]:
     """The gateway's own counters from vstb/status (its tick latency is SYNC read -> heartbeat sent)."""
     from wire.zenoh_config import open_session
@@ -240,6 +252,8 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
 
         testbed._send = counting_send  # type: ignore[method-assign]
         thread = threading.Thread(target=fill, name="bench-filler", daemon=True)
+        gateway_pid = stack.pids["gateway"]
+        cpu0 = _cpu_s(gateway_pid)
         t0 = time.perf_counter()
         thread.start()
         next_tick = t0
@@ -250,6 +264,7 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         stop.set()
         thread.join()
         elapsed = time.perf_counter() - t0
+        gateway_cpu = _cpu_s(gateway_pid) - cpu0
         time.sleep(0.5)  # let the gateway take the last frames off the socket
         internal = _gateway_counters(stack.zenoh_port)
         latencies = testbed.tick_latencies_s()
@@ -271,6 +286,7 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         "tick_latency_p50_ms": round(percentile(latencies, 50) * 1e3, 3),
         "tick_latency_p99_ms": round(percentile(latencies, 99) * 1e3, 3),
         "tick_latency_mean_ms": round(statistics.fmean(latencies) * 1e3, 3) if latencies else math.nan,
+        "gateway_cpu_fraction": round(gateway_cpu / elapsed, 3),
         "gateway_tick_p50_ms": internal.get("tick_latency_p50_ms"),
         "gateway_tick_p99_ms": internal.get("tick_latency_p99_ms"),
         "recorder_dropped": internal.get("recorder_dropped"),

@@ -97,9 +97,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-GIL_SWITCH_INTERVAL_S = 0.0005
+GIL_SWITCH_INTERVAL_S = 0.001
 """The tick thread and the MCAP writer thread share the GIL; at Python's default 5 ms a busy writer
-makes every frame wait up to 5 ms for it, so a SYNC queued behind a saturated bus waits far longer."""
+can hold a SYNC up 5 ms per hand-off. Much shorter (0.5 ms) cost throughput when the machine was
+overloaded (more hand-offs, each waiting for a CPU), so 1 ms."""
 
 
 def run(args: argparse.Namespace) -> int:
