@@ -99,7 +99,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 GIL_SWITCH_INTERVAL_S = 0.001
 """The tick thread and the MCAP writer thread share the GIL; at Python's default 5 ms a busy writer
-can hold a SYNC up 5 ms per hand-off. Much shorter (0.5 ms) cost throughput when the machine was
+can hold a SYNC up to 5 ms per hand-off. Much shorter (0.5 ms) cost throughput when the machine was
 overloaded (more hand-offs, each waiting for a CPU), so 1 ms."""
 
 
