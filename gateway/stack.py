@@ -57,7 +57,6 @@ class _Process:
                                      stdin=subprocess.DEVNULL, env=env, cwd=str(run_dir))
         self.ready_line: str | None = None
         self._ready = threading.Event()
-        self._lines: list[str] = []
         self._reader = threading.Thread(target=self._read, name=f"stack-{name}-stdout", daemon=True)
         self._reader.start()
 
@@ -72,7 +71,6 @@ class _Process:
                 line = raw.decode(errors="replace").rstrip("\n")
                 out.write(line + "\n")
                 out.flush()
-                self._lines.append(line)
                 if self.ready_line is None and line.startswith(f"vstb {self.name} ready"):
                     self.ready_line = line
                     self._ready.set()
@@ -95,7 +93,7 @@ class _Process:
                      else f"still running after {timeout_s:.0f} s")
             tail = self.stderr_tail()
             raise StackError(
-                f"vstb {self.name} (pid {self.pid}) did not print '{f'vstb {self.name} ready'}': {state}; "
+                f"vstb {self.name} (pid {self.pid}) did not print 'vstb {self.name} ready': {state}; "
                 f"command: {' '.join(self.argv)}\n--- stderr tail ({self.stderr_path}) ---\n{tail}"
             )
         return self.ready_line
