@@ -39,12 +39,21 @@ STEER_TORQUE_LIMIT_NM = 400.0
 STALL_TORQUE_NM = 2000.0
 """Holding torque of a mechanically locked actuator (fault injection)."""
 WHEEL_FRICTION = 1.0
+WHEEL_SPINNING_FRICTION = 0.05
+"""Torsional friction of the wheel contact (a real tyre's patch resists spinning about the normal).
+Without it Bullet lets a parked, steered rover creep about its wheels' contact points (5 cm in 8 s
+after a tight arc); with it the creep is a few mm, and the turn in place is unchanged."""
 RATE_TRIM_GAIN_PER_S = 3.0
 RATE_TRIM_MAX = 0.6
 """Common-mode integral trim of the drive rate loop: gain (1/s) and bound (fraction of the rate)."""
 WHEEL_TRIM_LIMIT_RAD_S = 0.01
 """Bound of the per-wheel integral trim (rad/s): above ~0.02 the wheels fight in a turn in place."""
 BRAKE_POSITION_GAIN = 0.2
+PARK_SPEED_M_S = 0.002
+PARK_FORCE_N = 1e6
+STEER_POSITION_GAIN = 0.3
+BRAKE_TORQUE_NM = 2000.0
+"""Holding torque of a braked wheel (N m): well above what the suspension's internal forces reach."""
 CABLE_WATCH_M = 0.5
 """Within this distance of the cable length the spring is evaluated every physics step (m)."""
 HEIGHTFIELD_CELL_M = 0.5
@@ -113,6 +122,7 @@ class PhysicsPlant:
         steps = int(round(settle_s / physics_step_s))
         for _ in range(steps):  # let the suspension settle on the ground before t = 0
             self._substep(zero6, zero4)
+        self._parking_allowed = True
         self._wheel_angle_zero = [s[0] for s in c.getJointStates(self._rover, self._drive_idx)]
         self._t = 0.0
         self._state = self._read_state(0.0, (0.0, 0.0, 0.0), self._last_velocity_site)
@@ -197,13 +207,19 @@ class PhysicsPlant:
             c.changeDynamics(rover, link, linearDamping=0.0, angularDamping=0.0)
         for i in self._drive_idx:
             c.changeDynamics(
-                rover, i, lateralFriction=WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0
+                rover,
+                i,
+                lateralFriction=WHEEL_FRICTION,
+                rollingFriction=0.0,
+                spinningFriction=WHEEL_SPINNING_FRICTION,
             )
         self._com_offset = c.getDynamicsInfo(rover, -1)[3]
         self._rate_trim = 0.0
         self._brake_angle: list[float | None] = [None] * 6
         self._wheel_trim = [0.0] * 6
         self._last_drive_targets: tuple | None = None
+        self._park_constraint: int | None = None
+        self._parking_allowed = False
         self._last_steer_targets: tuple | None = None
         return rover
 
@@ -292,20 +308,40 @@ class PhysicsPlant:
         c, dt = self._client, self.physics_step_s
         rates, angles = self.actuators.update(dt, wheel_rate_cmd, steer_cmd)
         positions, velocities, gains, forces = [], [], [], []
+        # Brakes go on when no wheel is driven any more, all at once, so the small differences of the
+        # six deceleration ramps are not locked into the suspension as stress (which makes a parked
+        # rover creep). A wheel at zero while others still turn is held by its rate loop at zero.
+        driven = [
+            abs(rate) > 1e-4 and not d.stalled for rate, d in zip(rates, self.actuators.drives, strict=True)
+        ]
+        park = not any(driven)
+        self._update_parking(park)
+        if park and any(b is None for b in self._brake_angle):
+            joints = c.getJointStates(self._rover, self._drive_idx)
+            self._brake_angle = [
+                js[0] if b is None else b for js, b in zip(joints, self._brake_angle, strict=True)
+            ]
         for i, rate in enumerate(rates):
             stalled = self.actuators.drives[i].stalled
-            forces.append(STALL_TORQUE_NM if stalled else DRIVE_TORQUE_LIMIT_NM)
-            if abs(rate) > 1e-4 and not stalled:
+            if driven[i]:
                 self._brake_angle[i] = None
                 positions.append(0.0)
                 velocities.append(rate * (1.0 + self._rate_trim) + RATE_TRIM_GAIN_PER_S * self._wheel_trim[i])
                 gains.append(0.0)
-            else:  # a wheel asked for zero (or jammed) is braked: held at its angle
+                forces.append(DRIVE_TORQUE_LIMIT_NM)
+            elif park or stalled:  # braked (a jammed wheel is locked): held at its angle
                 if self._brake_angle[i] is None:
                     self._brake_angle[i] = c.getJointState(self._rover, self._drive_idx[i])[0]
                 positions.append(self._brake_angle[i])
                 velocities.append(0.0)
                 gains.append(BRAKE_POSITION_GAIN)
+                forces.append(STALL_TORQUE_NM if stalled else BRAKE_TORQUE_NM)
+            else:
+                self._brake_angle[i] = None
+                positions.append(0.0)
+                velocities.append(0.0)
+                gains.append(0.0)
+                forces.append(DRIVE_TORQUE_LIMIT_NM)
         drive_targets = (positions, velocities, gains, forces)
         if drive_targets != self._last_drive_targets:  # pybullet keeps motor targets between steps
             c.setJointMotorControlArray(
@@ -330,7 +366,7 @@ class PhysicsPlant:
                 pybullet.POSITION_CONTROL,
                 targetPositions=angles,
                 forces=steer_forces,
-                positionGains=[0.3] * 4,
+                positionGains=[STEER_POSITION_GAIN] * 4,
             )
             self._last_steer_targets = steer_targets
         tension = 0.0
@@ -363,6 +399,40 @@ class PhysicsPlant:
                     pybullet.WORLD_FRAME,
                 )
         c.stepSimulation()
+
+    def _update_parking(self, park: bool) -> None:
+        """Parking brake: with every wheel braked and the rover at rest, hold the chassis where it is.
+
+        Braked wheels alone are not enough in Bullet: with the corners steered, the iterative solver
+        builds self-balancing stress in the six held wheels until they slide, and a parked rover
+        creeps (about 2 mm/s after a tight arc). A real braked rover does not, so while parked the
+        chassis is pinned by a fixed constraint; the wheels may still steer. Released as soon as a
+        wheel is driven.
+        """
+        c = self._client
+        if not park or not self._parking_allowed:
+            if self._park_constraint is not None:
+                c.removeConstraint(self._park_constraint)
+                self._park_constraint = None
+            return
+        if self._park_constraint is not None:
+            return
+        lin, _ = c.getBaseVelocity(self._rover)
+        if math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2) > PARK_SPEED_M_S:
+            return
+        com, orn = c.getBasePositionAndOrientation(self._rover)
+        self._park_constraint = c.createConstraint(
+            self._rover,
+            -1,
+            -1,
+            -1,
+            pybullet.JOINT_FIXED,
+            [0, 0, 0],
+            [0, 0, 0],
+            com,
+            childFrameOrientation=orn,
+        )
+        c.changeConstraint(self._park_constraint, maxForce=PARK_FORCE_N)
 
     def _rotation(self) -> list[list[float]]:
         """R_site_rnav of the chassis now."""

@@ -153,3 +153,22 @@ def test_physics_status_stream_is_deterministic(make_rig):
     assert streams[0] == streams[1]
     angles = [f for f in streams[0] if f[0] == 0x100]  # DRIVE_STATUS_LF changes as the wheel turns
     assert angles[-1] != angles[0]
+
+
+def test_parked_rover_stays_put_after_a_tight_arc_and_on_a_slope(plants):
+    rates, steer = wheel_commands_for_arc(geometry.TOP_SPEED_M_S, 0.6)
+    plant = plants()
+    _drive(plant, 8.0, rates, steer)
+    _drive(plant, 1.0, (0.0,) * 6, steer)  # decelerate and brake
+    before = plant.state()
+    _drive(plant, 20.0, (0.0,) * 6, steer)
+    after = plant.state()
+    assert math.hypot(after.x_m - before.x_m, after.y_m - before.y_m) < 0.002
+    assert abs(after.heading_rad - before.heading_rad) < 0.002
+    # the parking brake lets go when the wheels drive again
+    _drive(plant, 4.0, rates, steer)
+    assert math.hypot(plant.state().x_m - after.x_m, plant.state().y_m - after.y_m) > 0.05
+    slope = plants(PhysicsPlant, make_terrain("slope:20", seed=0))
+    start = slope.state()
+    _drive(slope, 10.0, (0.0,) * 6, (0.0,) * 4)
+    assert abs(slope.state().x_m - start.x_m) < 0.002
