@@ -59,6 +59,10 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"cannot record a {type(value).__name__} as JSON")
 
 
+_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default)
+"""One encoder for every record: json.dumps with options builds a new encoder per call."""
+
+
 class Recorder:
     """An MCAP writer for one run with a bounded queue and a writer thread.
 
@@ -167,8 +171,7 @@ class Recorder:
             payload = schemas.pack_can(arbitration_id, data, flags)
         else:
             _, channel, t, message = item
-            payload = json.dumps(message, separators=(",", ":"), default=_json_default,
-                                 allow_nan=True).encode()
+            payload = _ENCODER.encode(message).encode()
         self._writer.add_message(channel, t, payload, t)
 
     def _drain(self) -> int:
