@@ -53,6 +53,8 @@ class ImuSender:
     def __init__(self, port: int) -> None:
         self.address = (LOOPBACK, _check_port(port))
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # Bound before the first sendto, which would otherwise bind it to 0.0.0.0 (every interface).
+        self._socket.bind((LOOPBACK, 0))
         self._mav = mavlink2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.sent_imu = 0
         self.sent_vo = 0
