@@ -24,11 +24,10 @@ from vstb_sim.plant import (
     specific_force_body,
     wrap_angle,
 )
-from vstb_sim.terrain import Terrain, make_terrain
+from vstb_sim.terrain import Terrain, fit_stance, make_terrain
 from vstb_sim.umbilical import Umbilical
 
 _WHEEL_XY: tuple[tuple[float, float], ...] = tuple(geometry.WHEEL_POSITION_M[w] for w in geometry.WHEELS)
-_WHEEL_XY_NP = np.array(_WHEEL_XY)
 ROLLING_RESISTANCE = 0.05
 """Rolling resistance on firm ground as a fraction of the wheel load (for the current model)."""
 TRACTION_COEFFICIENT = 0.6
@@ -225,12 +224,8 @@ class KinematicPlant:
 
     def _attitude(self) -> tuple[float, float, float]:
         """(z, roll, pitch) from a plane fitted to the ground under the six wheels."""
-        heights = np.array([self.terrain.elevation_m(*self._wheel_site_xy(i)) for i in range(6)])
-        a = np.column_stack([np.ones(6), _WHEEL_XY_NP[:, 0], _WHEEL_XY_NP[:, 1]])
-        (h0, dh_dx, dh_dy), *_ = np.linalg.lstsq(a, heights, rcond=None)
-        pitch = math.atan(dh_dx)  # ground rising ahead: nose up
-        roll = math.atan(-dh_dy)  # ground rising to the right: left side down, roll negative
-        return -float(h0), roll, pitch
+        h0, roll, pitch = fit_stance(self.terrain, self._x, self._y, self._heading, _WHEEL_XY)
+        return -h0, roll, pitch
 
     def _make_state(
         self,

@@ -27,7 +27,7 @@ from vstb_sim.plant import (
     site_to_body,
     specific_force_body,
 )
-from vstb_sim.terrain import Terrain, make_terrain
+from vstb_sim.terrain import Terrain, fit_stance, make_terrain
 from vstb_sim.umbilical import Umbilical
 from vstb_sim.urdf import URDF_PATH, JointNames
 
@@ -49,6 +49,7 @@ RATE_TRIM_MAX = 0.6
 WHEEL_TRIM_LIMIT_RAD_S = 0.01
 """Bound of the per-wheel integral trim (rad/s): above ~0.02 the wheels fight in a turn in place."""
 BRAKE_POSITION_GAIN = 0.2
+SPAWN_CLEARANCE_M = 0.01
 PARK_SPEED_M_S = 0.002
 PARK_FORCE_N = 1e6
 STEER_POSITION_GAIN = 0.3
@@ -168,20 +169,15 @@ class PhysicsPlant:
     def _load_rover(self, start: tuple[float, float, float]) -> int:
         c, t = self._client, self.terrain
         x, y, heading = start
-        ground_z = max(
-            t.elevation_m(
-                x + dx * math.cos(heading) - dy * math.sin(heading),
-                y + dx * math.sin(heading) + dy * math.cos(heading),
-            )
-            for dx, dy in geometry.WHEEL_POSITION_M.values()
+        # stand it on the plane fitted under its wheels, just above, so it settles without sliding
+        h0, roll, pitch = fit_stance(
+            t, x, y, heading, tuple(geometry.WHEEL_POSITION_M[w] for w in geometry.WHEELS)
         )
-        # nose up along the slope, as the rover would stand on it (pybullet pitch about +y is nose down)
-        slope_pitch = math.atan(math.tan(t.slope_rad) * math.cos(heading))
-        slope_roll = math.atan(math.tan(t.slope_rad) * math.sin(heading))
-        orientation = c.getQuaternionFromEuler([slope_roll, -slope_pitch, -heading])
+        orientation = c.getQuaternionFromEuler([roll, -pitch, -heading])  # site ZYX -> pybullet (C R C)
+        ground_z = h0 + SPAWN_CLEARANCE_M
         rover = c.loadURDF(
             str(URDF_PATH),
-            basePosition=[x, -y, ground_z + 0.03],
+            basePosition=[x, -y, ground_z],
             baseOrientation=orientation,
             flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
         )

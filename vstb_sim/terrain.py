@@ -99,6 +99,45 @@ class Terrain:
         return tuple(r for r in self.rocks if r.protrusion_m >= HAZARD_PROTRUSION_M)
 
 
+def fit_stance(
+    terrain: Terrain, x_m: float, y_m: float, heading_rad: float, wheels: tuple[tuple[float, float], ...]
+) -> tuple[float, float, float]:
+    """(elevation of the RNAV origin (m up), roll, pitch (rad)) of a plane fitted under the wheels.
+
+    `wheels` are the wheel positions in RNAV (x forward, y right). Ground rising ahead is nose up
+    (pitch > 0); ground rising to the right puts the left side down (roll < 0).
+    """
+    ch, sh = math.cos(heading_rad), math.sin(heading_rad)
+    rows, heights = [], []
+    for wx, wy in wheels:
+        rows.append((1.0, wx, wy))
+        heights.append(terrain.elevation_m(x_m + wx * ch - wy * sh, y_m + wx * sh + wy * ch))
+    h0, dh_dx, dh_dy = _least_squares_plane(rows, heights)
+    return h0, math.atan(-dh_dy), math.atan(dh_dx)
+
+
+def _least_squares_plane(
+    rows: list[tuple[float, float, float]], values: list[float]
+) -> tuple[float, float, float]:
+    """Solve the 3-parameter least squares by its normal equations (Cramer's rule)."""
+    ata = [[sum(r[i] * r[j] for r in rows) for j in range(3)] for i in range(3)]
+    atb = [sum(r[i] * v for r, v in zip(rows, values, strict=True)) for i in range(3)]
+
+    def det(m: list[list[float]]) -> float:
+        return (
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        )
+
+    d = det(ata)
+    out = []
+    for k in range(3):
+        mk = [[atb[i] if j == k else ata[i][j] for j in range(3)] for i in range(3)]
+        out.append(det(mk) / d)
+    return out[0], out[1], out[2]
+
+
 def _random_rocks(
     rng: random.Random, count: int, radius_range_m: tuple[float, float], half_extent_m: float, clear_m: float
 ) -> list[Rock]:
