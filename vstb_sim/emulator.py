@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -99,6 +100,8 @@ class EmulatorStats:
     frames_tx: int = 0
     frames_rx: int = 0
     send_errors: int = 0
+    encode_errors: int = 0
+    """Frames not sent because a value did not fit the DBC (reported on stderr, first ten)."""
     receive_errors: int = 0
     commands_rx: int = 0
     heartbeats_rx: int = 0
@@ -179,7 +182,8 @@ class Emulator:
                 t, dt, state.wheel_angle_rad[i], state.wheel_rate_rad_s[i], state.wheel_torque_nm[i]
             )
             if node.name not in silent:
-                signals["ANGLE"] = wrap_drive_angle(signals["ANGLE"])
+                if math.isfinite(signals["ANGLE"]):  # NaN goes on to encode, which refuses and counts it
+                    signals["ANGLE"] = wrap_drive_angle(signals["ANGLE"])
                 signals["RATE"] = _clamp(signals["RATE"], 3.2767)
                 self._send(DRIVE_STATUS[node.wheel], signals)
         for i, node in enumerate(self.steers):
@@ -409,8 +413,11 @@ class Emulator:
     def _send(self, name: str, signals: dict) -> None:
         try:
             msg = self.codec.encode(name, signals, timestamp=self.time_s)
-        except EncodeError as exc:  # a value the DBC cannot carry is a bug here: say which
-            raise RuntimeError(f"emulator cannot encode {name} at tick {self.tick}: {exc}") from exc
+        except EncodeError as exc:  # e.g. NaN from a physics blow-up: say which, drop it, keep ticking
+            self.stats.encode_errors += 1
+            if self.stats.encode_errors <= 10:
+                print(f"vstb sim: tick {self.tick}: frame not sent: {exc}", file=sys.stderr, flush=True)
+            return
         try:
             self.bus.send(msg)
             self.stats.frames_tx += 1

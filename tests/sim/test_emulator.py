@@ -316,3 +316,23 @@ def test_turn_in_place_heading_from_imu(make_rig):
     assert math.hypot(state.x_m, state.y_m) < 0.005
     assert heading_imu == pytest.approx(state.heading_rad, abs=0.01)
     assert state.heading_rad > 0.15
+
+
+def test_a_value_the_dbc_cannot_carry_is_dropped_and_counted(make_rig, capsys, monkeypatch):
+    import dataclasses
+
+    rig = make_rig()
+    rig.run(1)
+    plant = rig.emu.plant
+    real_state = plant.state
+
+    def broken():  # a plant gone wrong: the LF encoder reads NaN
+        state = real_state()
+        return dataclasses.replace(state, wheel_angle_rad=(float("nan"), *state.wheel_angle_rad[1:]))
+
+    monkeypatch.setattr(plant, "state", broken)
+    rig.run(2)
+    assert rig.emu.stats.encode_errors == 2
+    assert "DRIVE_STATUS_LF" in capsys.readouterr().err
+    assert rig.cmd.received.names.count("DRIVE_STATUS_LF") == 1  # only the good one of tick 0
+    assert rig.cmd.received.names.count("SYNC") == 3  # the tick goes on
