@@ -27,7 +27,7 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, Input, Label, ProgressBar, RichLog, Static
 
 CampaignRunner = Callable[..., Any]
-"""`procedures.campaign.run_campaign(matrix_path=, out_dir=, plant=, jobs=, seed=, progress=)`: calls
+"""`procedures.campaign.run_campaign(matrix_path=, out_dir=, plant=, jobs=, seed=, progress=, only=)`: calls
 `progress(ProgressUpdate(done, total, test_id, result))` and returns a CampaignResult with `.summary`."""
 
 ConductorFactory = Callable[[], Any]
@@ -110,6 +110,10 @@ class JobsPanel(Vertical):
             yield Input(value="kinematic", placeholder="plant: physics | kinematic", id="campaign-plant")
             yield Input(value="1", placeholder="jobs", id="campaign-jobs")
             yield Button("Run campaign", id="campaign-run", variant="warning")
+        yield Input(
+            placeholder="only these scenario or test ids, comma-separated (e.g. T3.4, T4.2/negative waydisc)",
+            id="campaign-only",
+        )
         yield ProgressBar(total=None, show_eta=True, id="job-progress")
         yield Static("nothing run yet", id="job-status")
         yield RichLog(id="job-log", markup=True, wrap=True, max_lines=5000)
@@ -203,6 +207,8 @@ class JobsPanel(Vertical):
         matrix_text = self.query_one("#campaign-matrix", Input).value.strip()
         plant = self.query_one("#campaign-plant", Input).value.strip() or "kinematic"
         jobs_text = self.query_one("#campaign-jobs", Input).value.strip() or "1"
+        only_text = self.query_one("#campaign-only", Input).value
+        only = [item.strip() for item in only_text.split(",") if item.strip()] or None
         if plant not in ("physics", "kinematic"):
             self.note(f"[red]plant must be physics or kinematic, not {escape(plant)}[/]")
             return
@@ -214,11 +220,14 @@ class JobsPanel(Vertical):
         self.running = "campaign"
         self.set_progress(0, None)
         self.set_status("campaign starting")
-        self.note(f"campaign started: plant {plant}, jobs {jobs}, out {escape(str(self.campaign_out))}")
-        self.run_campaign(Path(matrix_text).expanduser() if matrix_text else None, plant, jobs)
+        scope = f", only {escape(', '.join(only))}" if only else ""
+        self.note(
+            f"campaign started: plant {plant}, jobs {jobs}{scope}, out {escape(str(self.campaign_out))}"
+        )
+        self.run_campaign(Path(matrix_text).expanduser() if matrix_text else None, plant, jobs, only)
 
     @work(thread=True, group="jobs")
-    def run_campaign(self, matrix: Path | None, plant: str, jobs: int) -> None:
+    def run_campaign(self, matrix: Path | None, plant: str, jobs: int, only: list[str] | None) -> None:
         assert self.campaign_runner is not None
 
         def progress(update: Any) -> None:
@@ -232,6 +241,7 @@ class JobsPanel(Vertical):
                 jobs=jobs,
                 seed=0,
                 progress=progress,
+                only=only,
             )
         except Exception as exc:
             failure = escape(f"{type(exc).__name__}: {exc}")

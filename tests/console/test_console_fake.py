@@ -211,6 +211,7 @@ async def test_campaign_runs_in_the_background_with_its_progress(link: Any, scre
     app = make_app(link, campaign_runner=runner)
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("f7")
+        app.query_one("#campaign-only", Input).value = "T3.1, T3.2/negative waydisc"
         await pilot.click("#campaign-run")
         await screen.until(pilot, lambda: "campaign failed" in screen.text(app), "the campaign end")
         text = screen.text(app)
@@ -218,6 +219,7 @@ async def test_campaign_runs_in_the_background_with_its_progress(link: Any, scre
         assert "FAIL T3-2-left: moved 0.3 m" in text
         assert "2 of 3 passed, 1 failed" in text
         assert calls[0]["plant"] == "kinematic" and calls[0]["jobs"] == 1 and calls[0]["matrix_path"] is None
+        assert calls[0]["only"] == ["T3.1", "T3.2/negative waydisc"]
         assert app.query_one("#job-progress", ProgressBar).percentage == 1.0
 
 

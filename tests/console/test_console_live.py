@@ -19,6 +19,7 @@ from textual.widgets import Input
 
 from gateway.stack import Stack
 from procedures.api import Conductor
+from procedures.campaign import run_campaign
 from procedures.client import GroundClient
 from procedures.console import ConsoleApp
 from procedures.console_commands import load_command_specs
@@ -252,3 +253,21 @@ async def test_the_umbilical_warning_appears_as_the_rover_nears_the_limit(
             "critical"
         )
         assert shown_pose(screen.text(app))[0] >= 0.85 * 2.0 - 0.05
+
+
+async def test_one_campaign_test_runs_from_the_console_with_its_report(
+    tmp_path: Path, screen: Any, link: Any
+) -> None:
+    out = tmp_path / "campaign"
+    app = ConsoleApp(link, load_command_specs(), campaign_runner=run_campaign, campaign_out=out)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("f7")
+        app.query_one("#campaign-only", Input).value = "T3.2/negative waydisc"
+        await pilot.click("#campaign-run")
+        await screen.until(
+            pilot, lambda: "campaign passed" in screen.text(app), "the campaign passing", steps=LIVE_STEPS
+        )
+        text = screen.text(app)
+        assert "started T3.2/negative waydisc" in text and "PASS T3.2/negative waydisc" in text
+        assert "1 of 1 passed, 0 failed" in text
+    assert (out / "report.json").is_file()
