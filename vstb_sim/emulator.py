@@ -263,8 +263,8 @@ class Emulator:
         self.stats.control_requests += 1
         try:
             reply = self._control(request)
-        except (ValueError, TypeError, KeyError) as exc:
-            reply = {"status": "rejected", "reason": str(exc)}
+        except (ValueError, TypeError, KeyError, ArithmeticError) as exc:
+            reply = {"status": "rejected", "reason": str(exc)[:300] or type(exc).__name__}
         if reply.get("status") != "ok":
             self.stats.control_rejected += 1
         return reply
@@ -455,6 +455,13 @@ def _clamp(value: float, limit: float) -> float:
 
 def _number(request: dict, key: str) -> float:
     value = request.get(key)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{request.get('action')}: {key!r} must be a finite number, got {value!r}")
+    try:
+        ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(float(value))
+    except OverflowError:  # an integer too large for a float
+        ok = False
+    if not ok:
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
+        raise ValueError(
+            f"{request.get('action')}: {key!r} must be a finite number of metres/seconds, got {shown}"
+        )
     return float(value)

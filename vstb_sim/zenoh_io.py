@@ -16,17 +16,26 @@ from wire.zenoh_config import open_session
 
 KEY_TRUTH = "vstb/sim/truth"
 KEY_CONTROL = "vstb/sim/control"
+MAX_REQUEST_BYTES = 65536
 
 
 def parse_request(payload: Any) -> dict:
     """The JSON object in a query payload; ValueError naming what is wrong."""
     if payload is None:
         raise ValueError('empty request: send a JSON object such as {"action": "state"}')
-    text = payload.to_string() if hasattr(payload, "to_string") else bytes(payload).decode()
+    raw = bytes(payload.to_bytes()) if hasattr(payload, "to_bytes") else bytes(payload)
+    if len(raw) > MAX_REQUEST_BYTES:
+        raise ValueError(f"request is {len(raw)} bytes; at most {MAX_REQUEST_BYTES} are accepted")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"request is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"request is not JSON ({exc.msg} at char {exc.pos}): {text[:80]!r}") from None
+    except RecursionError:
+        raise ValueError("request JSON nests too deeply") from None
     if not isinstance(obj, dict):
         raise ValueError(f"request must be a JSON object, got {type(obj).__name__}")
     return obj
@@ -52,11 +61,12 @@ class SimZenoh:
     def _on_query(self, query: Any) -> None:
         try:
             reply = self.emulator.control(parse_request(query.payload))
-        except ValueError as exc:
+        except Exception as exc:  # whatever the request was, it gets an answer naming the problem
             self.emulator.stats.control_requests += 1
             self.emulator.stats.control_rejected += 1
-            reply = {"status": "rejected", "reason": str(exc)}
-        query.reply(KEY_CONTROL, json.dumps(reply, default=str))
+            reply = {"status": "rejected", "reason": str(exc)[:300] or type(exc).__name__}
+        with contextlib.suppress(Exception):  # the querier may be gone
+            query.reply(KEY_CONTROL, json.dumps(reply, default=str))
 
     def close(self) -> None:
         self.emulator.truth_sink = None

@@ -194,3 +194,27 @@ def test_sim_process_answers_on_udp_multicast_in_a_private_namespace(private_net
     finally:
         bus.shutdown()
         imu.close()
+
+
+@pytest.mark.parametrize(
+    ("payload", "needle"),
+    [
+        (b'{"action": "move_anchor", "x": 1' + b"0" * 400 + b', "y": 0}', "'x' must be a finite number"),
+        (b"\xff\xfe", "not UTF-8"),
+        (b"[" * 100_000 + b"]" * 100_000, "at most 65536"),
+        (b"[" * 20_000 + b"]" * 20_000, "nests too deeply"),
+        (b"[1, 2]", "JSON object"),
+    ],
+)
+def test_malformed_control_requests_get_a_reason(payload, needle):
+    from vstb_sim.zenoh_io import parse_request
+
+    emu = Emulator(KinematicPlant(), can.Bus(interface="virtual", channel="vstb-sim-malformed"))
+    try:
+        reply = emu.control(parse_request(payload))
+    except ValueError as exc:  # what SimZenoh turns into {"status": "rejected", "reason"}
+        reply = {"status": "rejected", "reason": str(exc)}
+    finally:
+        emu.bus.shutdown()
+    assert reply["status"] == "rejected"
+    assert needle in reply["reason"]
