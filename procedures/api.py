@@ -288,7 +288,7 @@ class Conductor:
             parts.append(f"last event {_event_str(self.events[-1])}")
         return ", ".join(parts)
 
-    def wait_for_telemetry(self, timeout_sim_s: float = 5.0) -> dict[str, Any]:
+    def wait_for_telemetry(self, timeout_sim_s: float = 30.0) -> dict[str, Any]:
         """Wait until both the gateway's telemetry and the emulator's truth have been heard."""
         self.wait_until(
             "wait for telemetry and truth",

@@ -21,6 +21,7 @@ import json
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from typing import Any
 from gateway.stack import Stack
 from logs.review import read_log, summarize, wheel_tracks
 from procedures.api import Conductor
+from procedures.campaign import GATEWAY_ARGS
 
 STEER_LIMIT_NOTE = "steer = sum over the 4 corner actuators, wheel = sum over the 6 wheels (degrees)"
 
@@ -134,6 +136,13 @@ PAPER: dict[tuple[str, str], tuple[float, float]] = {
 }
 """(wheel deg, steer deg) of the paper's Tables 1 and 2 (RSVP simulation)."""
 
+PAPER_PCT: dict[tuple[str, str, str], tuple[float, float]] = {
+    ("precision_approach", "traditional", "arcs"): (-4.8, -91.2),
+    ("dogleg", "single_turn", "arcs"): (-19.6, -70.6),
+    ("dogleg", "double_turn", "arcs"): (-7.6, -85.2),
+}
+"""(wheel %, steer %) as printed in Tables 1 and 2 (they differ slightly from the tables' own degrees)."""
+
 COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("precision_approach", "traditional", "arcs"),
     ("dogleg", "single_turn", "arcs"),
@@ -195,6 +204,7 @@ def run_method(method: Method, out_dir: Path, plant: str, seed: int, terrain: st
         seed=seed,
         run_dir=out_dir / "runs" / name,
         log_dir=out_dir / "logs" / name,
+        gateway_args=GATEWAY_ARGS,
     )
     endings: list[dict[str, Any]] = []
     with stack:
@@ -250,7 +260,7 @@ class WearStudyResult:
         rows = []
         for case, before, after in COMPARISONS:
             a, b = self.get(case, before), self.get(case, after)
-            pa, pb = PAPER[(case, before)], PAPER[(case, after)]
+            paper_wheel_pct, paper_steer_pct = PAPER_PCT[(case, before, after)]
             rows.append(
                 {
                     "case": case,
@@ -258,8 +268,8 @@ class WearStudyResult:
                     "to": after,
                     "wheel_pct": round(percent(a.wheel_deg, b.wheel_deg), 1),
                     "steer_pct": round(percent(a.steer_deg, b.steer_deg), 1),
-                    "paper_wheel_pct": round(percent(pa[0], pb[0]), 1),
-                    "paper_steer_pct": round(percent(pa[1], pb[1]), 1),
+                    "paper_wheel_pct": paper_wheel_pct,
+                    "paper_steer_pct": paper_steer_pct,
                 }
             )
         return rows
@@ -351,16 +361,21 @@ def run_wear_study(
     seed: int = 0,
     terrain: str = "flat",
     progress: Callable[[str], None] | None = None,
+    jobs: int = 1,
 ) -> WearStudyResult:
-    """Run every method, write wear.json, wear.md and the track PNGs into out_dir; return the result."""
+    """Run every method (`jobs` at a time, each on its own stack), write wear.json, wear.md and the
+    track PNGs into out_dir; return the result."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     wall_start = time.monotonic()
-    results = []
-    for method in METHODS:
+
+    def one(method: Method) -> MethodResult:
         if progress is not None:
             progress(f"wear study: {method.case} / {method.method}")
-        results.append(run_method(method, out, plant, seed, terrain))
+        return run_method(method, out, plant, seed, terrain)
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        results = list(pool.map(one, METHODS))
     study = WearStudyResult(plant=plant, results=results, wall_s=time.monotonic() - wall_start)
     (out / "wear.json").write_text(json.dumps(study.as_dict(), indent=1) + "\n")
     (out / "wear.md").write_text(f"# Wear study\n\n{STEER_LIMIT_NOTE}.\n\n{wear_table(study)}")
