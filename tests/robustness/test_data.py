@@ -44,13 +44,17 @@ def _telemetry(path: str | Path) -> list[dict]:
 
 
 def _from_start(telemetry: list[dict], command: str = "ARC_TO") -> list[dict]:
-    """Telemetry from the first tick with `command` active on, without the clock fields."""
-    first = next(i for i, t in enumerate(telemetry) if (t.get("active") or {}).get("command") == command)
-    return [{k: v for k, v in t.items() if k not in ("time_s", "tick")} for t in telemetry[first:]]
+    """Telemetry of the ticks `command` is active (plus the one after it ended), without the clock fields."""
+    def active(t: dict) -> bool:
+        return (t.get("active") or {}).get("command") == command
+
+    first = next(i for i, t in enumerate(telemetry) if active(t))
+    last = next((i for i in range(first, len(telemetry)) if not active(telemetry[i])), len(telemetry) - 1)
+    return [{k: v for k, v in t.items() if k not in ("time_s", "tick")} for t in telemetry[first:last + 1]]
 
 
 def test_a_gateway_killed_mid_drive_loses_at_most_about_a_second_of_log(fresh_live) -> None:
-    live = fresh_live(seed=2)
+    live = fresh_live(seed=2, gateway_args=["--silence", "10"])
     live.drive(arc_length_m=4.0)
     live.wait_sim(3.0)
     time.sleep(2.0 * MAX_LOSS_S)  # more than the allowed loss of wall time on the bus and in the log
@@ -88,26 +92,33 @@ def test_the_same_seed_gives_the_same_verdicts_and_the_same_decoded_telemetry(tm
 
 
 @pytest.mark.parametrize("quiet", [QUIET])
-def test_without_sensor_noise_two_runs_agree_tick_for_tick_from_the_command(fresh_live, quiet) -> None:
-    """What does hold today: with nothing drawn from the seed, the drive itself is repeatable."""
-    outcomes, logs = [], []
+def test_without_sensor_noise_two_runs_agree_tick_for_tick_unless_an_imu_packet_came_late(fresh_live,
+                                                                                        quiet) -> None:
+    """What holds today: with nothing drawn from the seed, the drive repeats tick for tick from its
+    start, except when the gateway's bounded wait for a tick's IMU packet ran out (a loaded machine):
+    then that packet counts for the next tick and the estimate, hence the stop, moves a little."""
+    outcomes, logs, late = [], [], []
     for _ in range(2):
-        live = fresh_live(seed=7, sim_args=quiet)
+        live = fresh_live(seed=7, sim_args=quiet, gateway_args=["--silence", "10"])
         since = live.event_count()
         assert live.client.command("NAV_GOAL", {"x_m": 3.0, "y_m": 0.8}).accepted
         reply = live.client.command("ARC_TO", {"arc_length_m": 4.0, "waydisc_m": 0.5})
         assert reply.accepted, reply
         done = live.wait_event(since, ("completed", "faulted"), command_id=reply.command_id)
-        assert done["kind"] == "completed", done
+        assert done["kind"] == "completed", (done["reason"], done["detail"])
         live.wait_sim(1.0)
+        late.append(live.client.status()["gateway"]["imu_late"])
         outcomes.append({k: v for k, v in done.items() if k != "time_s"})
         live.close()
         assert live.stack.stop() == {"sim": 0, "gateway": 0}
         _summary_matches(live.stack.log_path)
         logs.append(live.stack.log_path)
-    assert outcomes[0] == outcomes[1]
     a, b = ([{k: v for k, v in t.items() if k != "tilt"} for t in _from_start(_telemetry(p))] for p in logs)
-    n = min(len(a), len(b))
-    assert n > 100 and a[:n] == b[:n]
-    end = a[n - 1]["pose"]
-    assert math.hypot(end["x"], end["y"]) > 1.0  # it drove the arc
+    assert len(a) > 100 and len(b) > 100
+    assert math.hypot(a[-1]["pose"]["x"], a[-1]["pose"]["y"]) > 1.0  # it drove the arc
+    if late == [0, 0]:
+        assert a == b and outcomes[0] == outcomes[1]
+    else:  # the one allowed difference: same outcome, the stop within a millimetre
+        assert outcomes[0]["reason"] == outcomes[1]["reason"] == "waydisc", (outcomes, late)
+        pa, pb = outcomes[0]["detail"]["pose"], outcomes[1]["detail"]["pose"]
+        assert math.hypot(pa["x"] - pb["x"], pa["y"] - pb["y"]) < 1e-3, (pa, pb, late)

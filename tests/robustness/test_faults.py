@@ -26,7 +26,9 @@ from vstb_sim.nodes import NodeConfig
 from wire.codec import Codec
 from wire.transport import open_bus
 
-LIVE_STACK = {"seed": 4, "sim_args": ["--vo-interval", "0"]}
+LIVE_STACK = {"seed": 4, "sim_args": ["--vo-interval", "0"], "gateway_args": ["--silence", "10"]}
+"""--silence 10: on a loaded shared machine the emulator can stall for seconds of wall time; the
+1 s default would then latch a 'testbed silent' stop in the middle of another fault's test."""
 CODEC = Codec()
 MODEL = ModelConfig()
 NODES = NodeConfig()
@@ -129,10 +131,14 @@ def test_the_emulator_killed_mid_drive_makes_the_gateway_stop_and_say_why(fresh_
     assert faulted["command_id"] == command_id, faulted
     panic = live.wait_event(since, ("panic",))  # the gateway latches the model itself, naming the cause
     assert panic["detail"]["source"] == "testbed silent", panic
-    after = [f for _, f in live.tap.snapshot()[killed_frames:]]
-    estops = [CODEC.decode(f) for f in after if f.arbitration_id == 0x000]
-    assert estops and estops[0].signals["SOURCE"] == 3, estops  # ESTOP.SOURCE 3: testbed silent
-    drive_cmds = [CODEC.decode(f) for f in after if 0x020 <= f.arbitration_id <= 0x025]
+
+    def after() -> list:
+        return [f for _, f in live.tap.snapshot()[killed_frames:]]
+
+    assert live.wait(lambda: any(f.arbitration_id == 0x000 for f in after()), 10.0), "no ESTOP on the bus"
+    estops = [CODEC.decode(f) for f in after() if f.arbitration_id == 0x000]
+    assert estops[0].signals["SOURCE"] == 3, estops  # ESTOP.SOURCE 3: testbed silent
+    drive_cmds = [CODEC.decode(f) for f in after() if 0x020 <= f.arbitration_id <= 0x025]
     assert drive_cmds and all(d.signals["RATE_CMD"] == 0.0 for d in drive_cmds)
     assert live.stack.alive() == {"gateway": True, "sim": False}
     status = live.client.status()
