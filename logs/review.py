@@ -408,7 +408,9 @@ def format_text(report: dict) -> str:
     lines.append(f"commands       {len(report['commands'])}")
     for c in report["commands"]:
         command_id = c.get("command_id", "-")
-        lines.append(f"  #{command_id!s:<4} {c['command']!s:<14} {c['status']:<10} {c['reason']}")
+        args = ", ".join(f"{k}={v}" for k, v in (c.get("args") or {}).items())
+        lines.append(f"  #{command_id!s:<4} {c['command']!s:<14} {c['status']:<10} {c['reason']}"
+                     + (f"   ({args})" if args else ""))
     lines.append(f"faults         {len(report['faults'])}")
     for f in report["faults"][:20]:
         lines.append(f"  t={f['time_s']}  {f['source']}: {f['reason']}")
