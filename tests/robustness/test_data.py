@@ -14,10 +14,17 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from firmware_model.geometry import CONTROL_TICK_S
 from logs.review import read_log
 from procedures.campaign import run_campaign
+from vstb_sim.actuators import ActuatorLimits
+from vstb_sim.nodes import NodeConfig
+from wire.codec import Codec
 
 SYNC_ID = 0x010
+CODEC = Codec()
+NODES = NodeConfig()
+LIMITS = ActuatorLimits()
 MAX_LOSS_S = 1.0
 """The log may miss at most this much (wall) before a kill -9: its chunks are flushed every 0.25 s."""
 DETERMINISM_TEST = "T3.4/front-right"
@@ -53,7 +60,30 @@ def _from_start(telemetry: list[dict], command: str = "ARC_TO") -> list[dict]:
     return [{k: v for k, v in t.items() if k not in ("time_s", "tick")} for t in telemetry[first:last + 1]]
 
 
-def test_a_gateway_killed_mid_drive_loses_at_most_about_a_second_of_log(fresh_live) -> None:
+def _deadman_stop_sim_s(frames: list, killed_at: float) -> float | None:
+    """Sim s from the last tick the gateway answered before `killed_at` to the first SYNC closing a
+    burst in which all six DRIVE_STATUS report rate 0 with the deadman bit (0x08); None if not yet."""
+    answered_ms = None
+    rates: dict[int, tuple[float, int]] = {}
+    last_sync_ms = None
+    for t, msg in frames:
+        i = msg.arbitration_id
+        if i == 0x040 and t < killed_at:
+            answered_ms = last_sync_ms
+        elif 0x100 <= i <= 0x105:
+            d = CODEC.decode(msg)
+            rates[i] = (d.signals["RATE"], d.signals["FAULT"])
+        elif i == SYNC_ID:
+            last_sync_ms = CODEC.decode(msg).signals["SIM_TIME_MS"]
+            if t > killed_at and answered_ms is not None and len(rates) == 6 and all(
+                    r == 0.0 and f & 0x08 for r, f in rates.values()):
+                return (last_sync_ms - answered_ms) / 1e3
+            rates = {}
+    return None
+
+
+def test_a_gateway_killed_mid_drive_loses_under_a_second_of_log_and_the_drives_stop_on_their_deadman(
+        fresh_live) -> None:
     live = fresh_live(seed=2, gateway_args=["--silence", "10"])
     live.drive(arc_length_m=4.0)
     live.wait_sim(3.0)
@@ -67,6 +97,10 @@ def test_a_gateway_killed_mid_drive_loses_at_most_about_a_second_of_log(fresh_li
     assert data.last_log_ns is not None and data.last_log_ns / 1e9 >= killed_at - MAX_LOSS_S, \
         f"the log ends {killed_at - data.last_log_ns / 1e9:.2f} s before the kill"
     assert data.frames_rx[SYNC_ID] >= syncs_on_bus > 0, (data.frames_rx[SYNC_ID], syncs_on_bus)
+    deadman_stop_s = live.wait(lambda: _deadman_stop_sim_s(live.tap.snapshot(), killed_at), 60.0)
+    assert deadman_stop_s is not None, "the drives never reported a deadman stop after the gateway died"
+    assert deadman_stop_s <= NODES.deadman_s + LIMITS.top_wheel_rate_rad_s / LIMITS.wheel_accel_rad_s2 \
+        + 2 * CONTROL_TICK_S, f"{deadman_stop_s:.3f} s (sim) from the last command to six stopped wheels"
     review = subprocess.run([sys.executable, "-m", "vstb.cli", "review", "--json", str(live.stack.log_path)],
                             capture_output=True, text=True, timeout=120)
     assert review.returncode == 0, review.stderr
