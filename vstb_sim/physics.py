@@ -118,6 +118,7 @@ class PhysicsPlant:
         self._last_velocity_site = (0.0, 0.0, 0.0)
         self._tension = 0.0
         self._in_sand = [False] * 6
+        self._wheel_angle_zero = [0.0] * 6
         self._cable_active = True
         zero6, zero4 = (0.0,) * 6, (0.0,) * 4
         steps = int(round(settle_s / physics_step_s))
@@ -521,9 +522,7 @@ class PhysicsPlant:
             body_rate_rad_s=self._body_rate(),
             mean_body_rate_rad_s=mean_rate,
             specific_force_m_s2=specific_force_body(accel_site, heading, pitch, roll),  # type: ignore[arg-type]
-            wheel_angle_rad=tuple(
-                js[0] - z for js, z in zip(joints, self._wheel_angle_zero_or(joints), strict=True)
-            ),
+            wheel_angle_rad=tuple(js[0] - z for js, z in zip(joints, self._wheel_angle_zero, strict=True)),
             wheel_rate_rad_s=tuple(js[1] for js in joints),
             wheel_torque_nm=tuple(js[3] for js in joints),
             steer_angle_rad=tuple(s[0] for s in steer_joints),
@@ -532,9 +531,6 @@ class PhysicsPlant:
             wheel_contact=tuple(contacts),
             umbilical=self.umbilical.status(pos[0], pos[1], self._tension),
         )
-
-    def _wheel_angle_zero_or(self, joints) -> list[float]:
-        return getattr(self, "_wheel_angle_zero", [js[0] for js in joints])
 
     def bare_step_rate_hz(self, steps: int = 2000) -> float:
         """Physics steps per wall second of this model with no I/O and no Python per-step work."""

@@ -8,7 +8,7 @@ positive nose up and roll positive right side down, as on MSL.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 from firmware_model.interface import UmbilicalStatus
@@ -51,7 +51,6 @@ class PlantState:
     """Longitudinal slip per wheel: (r*omega - v) / max(|r*omega|, |v|), 0 when both are ~0."""
     wheel_contact: tuple[bool, ...]
     umbilical: UmbilicalStatus
-    extra: dict = field(default_factory=dict)
 
 
 class Plant(Protocol):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 TERRAIN_NAMES: tuple[str, ...] = ("flat", "slope", "rocks", "sand", "marsyard")
 DEFAULT_TERRAIN = "marsyard"
@@ -72,7 +72,6 @@ class Terrain:
     4.2 cm/s)."""
     extent_m: float = 60.0
     """Side of the square area the terrain covers, centred on the site origin (m)."""
-    extra: dict = field(default_factory=dict)
 
     def ground_elevation_m(self, x_m: float, y_m: float) -> float:
         """Elevation of the bare ground (no rocks), m up."""

@@ -116,7 +116,14 @@ def test_zenoh_truth_and_control():
         )
 
         def ask(obj) -> dict:
-            replies = list(gateway_side.get(KEY_CONTROL, payload=json.dumps(obj), timeout=5.0))
+            # the queryable's declaration reaches the router a moment after the session opens
+            deadline = time.monotonic() + 10.0
+            while True:
+                replies = list(gateway_side.get(KEY_CONTROL, payload=json.dumps(obj), timeout=5.0))
+                if replies or time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+            assert replies, "the emulator's vstb/sim/control queryable never answered"
             return json.loads(replies[0].ok.payload.to_string())
 
         assert ask({"action": "move_anchor", "x": 2.0, "y": -1.0})["status"] == "ok"
@@ -131,10 +138,11 @@ def test_zenoh_truth_and_control():
         assert state["tick"] == 2
         assert state["anchor"] == [2.0, -1.0]
         deadline = time.monotonic() + 5.0
-        while len(truths) < 3 and time.monotonic() < deadline:
+        while (not truths or truths[-1]["tick"] < 2) and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert [t["tick"] for t in truths] == [0, 1, 2]
-        assert truths[0]["x"] == 0.0
+        ticks = [t["tick"] for t in truths]
+        assert len(ticks) >= 2 and ticks == list(range(ticks[0], 3))  # in order, one per tick
+        assert truths[-1]["x"] == 0.0 and truths[-1]["time_s"] == 0.25
         sub.undeclare()
     finally:
         if sim is not None:
