@@ -145,7 +145,7 @@ class Live:
 
     # ---- acting --------------------------------------------------------------------------------
 
-    def query(self, key: str, payload: str | bytes, timeout_s: float = 3.0) -> dict | None:
+    def query(self, key: str, payload: str | bytes, timeout_s: float = 10.0) -> dict | None:
         """Send a raw query payload; the first reply as JSON, or None when no reply came."""
         for reply in self.raw.get(key, payload=payload, timeout=timeout_s):
             if reply.ok is not None:

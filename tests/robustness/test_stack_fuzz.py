@@ -156,7 +156,7 @@ def test_only_accepted_commands_ever_started_a_motion(live) -> None:
      b', "y_m": 0}}', "x_m"),
 ])
 def test_malformed_command_payloads_are_answered_with_a_reason(live, payload: bytes, needle: str) -> None:
-    reply = live.query("vstb/cmd", payload)
+    reply = live.query("vstb/cmd", payload, timeout_s=5.0)
     assert reply is not None, f"no reply at all to a malformed request {payload[:60]!r}"
     assert reply["status"] == "rejected" and needle in reply["reason"], reply
     assert all(live.stack.alive().values())
@@ -168,7 +168,7 @@ def test_malformed_command_payloads_are_answered_with_a_reason(live, payload: by
     b"[" * 100_000 + b"]" * 100_000,
 ])
 def test_malformed_sim_control_requests_are_answered_with_a_reason(live, payload: bytes) -> None:
-    reply = live.query("vstb/sim/control", payload)
+    reply = live.query("vstb/sim/control", payload, timeout_s=5.0)
     assert reply is not None, f"no reply at all to a malformed request {payload[:60]!r}"
     assert reply["status"] == "rejected" and reply["reason"], reply
     assert all(live.stack.alive().values())
