@@ -35,6 +35,9 @@ STALL_WALL_S = 20.0
 WALL_PER_SIM = 20.0
 """Wall-clock safety net of a wait: this many wall seconds per sim second (plus STALL_WALL_S)."""
 POLL_WALL_S = 0.05
+STOPPED_RATE_RAD_S = 0.005
+"""A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
+encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
 ENDINGS = ("completed", "faulted", "rejected")
 """Event kinds that end a command."""
 
@@ -574,7 +577,10 @@ class Conductor:
             )
 
     def await_stopped(
-        self, timeout_sim_s: float = 10.0, rate_tol_rad_s: float = 1e-3, tick_tol_deg: float = 0.1
+        self,
+        timeout_sim_s: float = 10.0,
+        rate_tol_rad_s: float = STOPPED_RATE_RAD_S,
+        tick_tol_deg: float = 0.1,
     ) -> float:
         """Wait until every drive wheel has stopped; return the sim time of the first stopped sample.
 

@@ -53,6 +53,11 @@ class Observation:
             if self.goal_truth is not None
             else None
         )
+        goal_dist_estimate = (
+            math.dist((self.end_estimate.x, self.end_estimate.y), self.goal_estimate)
+            if self.goal_estimate is not None
+            else None
+        )
         return {
             "reply": {"status": self.reply_status, "reason": self.reply_reason},
             "ending": self.ending,
@@ -63,6 +68,12 @@ class Observation:
             "goal_truth": list(self.goal_truth) if self.goal_truth else None,
             "goal_site": list(self.goal_estimate) if self.goal_estimate else None,
             "distance_to_goal_m": goal_dist,
+            "distance_to_goal_estimate_m": goal_dist_estimate,
+            "pointing_error_estimate_rad": (
+                {e: pointing_error_rad(self.end_estimate, self.goal_estimate, e) for e in ("front", "rear")}
+                if self.goal_estimate is not None
+                else None
+            ),
             "path_m": self.path_m,
             "max_translation_m": self.max_translation_m,
             "max_turn_rad": self.max_turn_rad,
