@@ -356,7 +356,7 @@ def estop_to_zero(work_dir: Path, *, samples: int) -> dict[str, Any]:
                     mark = len(frames)
                 client.panic(f"bench sample {i}")
                 result = _wait_frames(frames, lock, lambda f, m=mark: _zero_after_estop(
-                    f[m:], drive_ids, sync_id, estop_id, codec), 20.0)
+                    f, m, drive_ids, sync_id, estop_id, codec), 20.0)
                 if not result:
                     raise BenchError(f"sample {i}: no ESTOP followed by all wheels at zero")
                 wall_ms.append(result[0] * 1e3)
@@ -371,7 +371,7 @@ def estop_to_zero(work_dir: Path, *, samples: int) -> dict[str, Any]:
             bus.shutdown()
     return {"estop_to_zero_p50_ms": round(percentile(wall_ms, 50), 3),
             "estop_to_zero_p99_ms": round(percentile(wall_ms, 99), 3),
-            "estop_to_zero_sim_max_s": round(max(sim_s), 3), "samples": len(wall_ms)}
+            "estop_to_zero_sim_max_s": round(max(sim_s), 3), "estop_samples": len(wall_ms)}
 
 
 def _wait_frames(frames: list, lock: threading.Lock, check: Callable[[list], Any], timeout_s: float) -> Any:
@@ -399,15 +399,17 @@ def _all_moving(frames: list, drive_ids: dict[int, str], codec: Any, rates: dict
     return len(rates) == len(drive_ids) and all(abs(r) > 0.1 * TOP_WHEEL_RATE_RAD_S for r in rates.values())
 
 
-def _zero_after_estop(frames: list, drive_ids: dict[int, str], sync_id: int, estop_id: int,
+def _zero_after_estop(frames: list, mark: int, drive_ids: dict[int, str], sync_id: int, estop_id: int,
                       codec: Any) -> tuple[float, float] | None:
-    """(wall s, sim s) from the first ESTOP frame to the SYNC closing the first burst with all rates zero."""
+    """(wall s, sim s) from the first ESTOP frame at or after index `mark` to the SYNC closing the first
+    burst with all six rates zero; the sim time counts from the SYNC before the ESTOP."""
     t_estop = None
     sim_at_estop_ms = None
     last_sync_ms = None
     rates: dict[str, float] = {}
-    for t, msg in frames:
-        if msg.arbitration_id == estop_id and t_estop is None:
+    start = max(0, mark - 200)  # a tick carries ~26 frames: this reaches back past the previous SYNC
+    for index, (t, msg) in enumerate(frames[start:], start):
+        if msg.arbitration_id == estop_id and t_estop is None and index >= mark:
             t_estop, sim_at_estop_ms = t, last_sync_ms
         elif msg.arbitration_id in drive_ids:
             d = codec.decode(msg)
@@ -487,6 +489,8 @@ def bench_campaign(work_dir: Path, *, quick: bool) -> dict[str, Any]:
 
     only = QUICK_CAMPAIGN if quick else None
     matrix = load_matrix(DEFAULT_MATRIX)
+    terrain = matrix.terrain or "marsyard"
+    bare_before = bare_physics_rtf(terrain)  # before and after: the reference sees the same machine load
     runs = {}
     for plant in ("physics", "kinematic"):
         result = run_campaign(DEFAULT_MATRIX, work_dir / f"campaign-{plant}", plant=plant, only=only)
@@ -494,7 +498,9 @@ def bench_campaign(work_dir: Path, *, quick: bool) -> dict[str, Any]:
             reasons = sorted({r.reason for r in result.results if not r.passed})[:3]
             raise BenchError(f"campaign on {plant}: no sim time ran; failures: {reasons}")
         runs[plant] = result
-    bare = bare_physics_rtf(matrix.terrain or "marsyard")
+    bare_after = bare_physics_rtf(terrain)
+    bare = {key: round((bare_before[key] + bare_after[key]) / 2, 2)
+            for key in ("bare_physics_rtf", "bare_step_hz")}
     phys, kin = runs["physics"], runs["kinematic"]
     stack_rtf = phys.sim_s / phys.wall_s
     return {
@@ -507,7 +513,8 @@ def bench_campaign(work_dir: Path, *, quick: bool) -> dict[str, Any]:
         "kinematic_rtf": round(kin.sim_s / kin.wall_s, 2),
         "stack_over_bare": round(stack_rtf / bare["bare_physics_rtf"], 4),
         "bare_step_hz": bare["bare_step_hz"],
-        "physics_step_s": bare["physics_step_s"],
+        "bare_physics_rtf_before_after": [bare_before["bare_physics_rtf"], bare_after["bare_physics_rtf"]],
+        "physics_step_s": bare_after["physics_step_s"],
         "tests": phys.summary["total"],
         "physics_passed": phys.summary["passed"],
         "kinematic_passed": kin.summary["passed"],
@@ -536,8 +543,8 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
         rows.append((f"campaign, kinematic plant ({c['kinematic_passed']} passed)",
                      f"{c['kinematic_wall_s']:.1f} s wall for {c['kinematic_sim_s']:.1f} s sim "
                      f"(RTF {c['kinematic_rtf']:.2f})",
-                     f"physics campaign {c['physics_wall_s']:.1f} s wall",
-                     ratio(c["kinematic_wall_s"], c["physics_wall_s"], "<= 1")))
+                     f"physics campaign RTF {c['stack_rtf']:.2f}",
+                     ratio(c["kinematic_rtf"], c["stack_rtf"], ">= 1")))
     g = results.get("gateway")
     if g:
         rows.append(("gateway bus load offered", f"{g['offered_fps']:.0f} frames/s",
@@ -607,10 +614,13 @@ def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.Pa
     json_file, md_file = Path(json_path), Path(markdown_path)
     json_file.parent.mkdir(parents=True, exist_ok=True)
     md_file.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="bench-", dir=json_file.parent))
+    # absolute: the Stack runs its processes in their run folder (a relative log path would land inside it)
+    work = Path(work_dir).resolve() if work_dir else Path(
+        tempfile.mkdtemp(prefix="bench-", dir=json_file.parent.resolve()))
     sections = [s for s in SECTIONS if not only or s in only]
     command = "vstb bench --json " + str(json_path) + " --markdown " + str(markdown_path)
     command += " --quick" if quick else ""
+    command += "".join(f" --only {name}" for name in only or [])
     results: dict[str, Any] = {"meta": {
         "date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpus": os.cpu_count(),
         "python": platform.python_version(), "quick": quick, "command": command, "work_dir": str(work),

@@ -156,3 +156,16 @@ def test_without_sensor_noise_two_runs_agree_tick_for_tick_unless_an_imu_packet_
         assert outcomes[0]["reason"] == outcomes[1]["reason"] == "waydisc", (outcomes, late)
         pa, pb = outcomes[0]["detail"]["pose"], outcomes[1]["detail"]["pose"]
         assert math.hypot(pa["x"] - pb["x"], pa["y"] - pb["y"]) < 1e-3, (pa, pb, late)
+
+
+def test_a_stack_given_a_relative_run_folder_puts_the_log_where_its_log_path_says(netns_ok, tmp_path,
+                                                                                  monkeypatch) -> None:
+    """The campaign and the benchmarks pass relative folders (out/...); the log must be found there."""
+    from gateway.stack import Stack
+
+    monkeypatch.chdir(tmp_path)
+    with Stack(start_sim=False, run_dir="relative-run") as stack:
+        log_path = Path(stack.log_path)
+    assert log_path.is_file(), f"{log_path} (relative to {tmp_path}) does not exist; " \
+        f"found {sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob('*.mcap'))}"
+    assert log_path.resolve().parent == (tmp_path / "relative-run").resolve()
