@@ -115,7 +115,7 @@ class _FeedOnly(ImuReceiver):
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.binary(min_size=0, max_size=600))
-def test_random_bytes_never_raise_and_every_byte_is_accounted_for(data: bytes) -> None:
+def test_random_bytes_never_raise_and_the_counters_agree_with_the_output(data: bytes) -> None:
     rx = _FeedOnly()
     out: list[ImuSample | VoFix] = []
     rx.feed(data, out)
