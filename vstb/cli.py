@@ -2,7 +2,9 @@
 
 Each module listed in SUBCOMMANDS has `register(subparsers)`, which adds its parser and
 sets `func(args) -> int`. Keeping the list here, in one place, means `vstb --help` shows
-exactly what exists.
+exactly what exists. A process started for one subcommand (the emulator, the gateway)
+imports only that subcommand's module, so it does not pay for the console's or the
+benchmarks' imports at start-up.
 """
 
 from __future__ import annotations
@@ -11,36 +13,38 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMANDS: tuple[str, ...] = (
-    "wire.cli",
-    "vstb_sim.cli",
-    "gateway.cli",
-    "logs.cli",
-    "procedures.cli",
-    "procedures.console",
-    "benchmarks.cli",
-)
+SUBCOMMANDS: dict[str, tuple[str, ...]] = {
+    "wire.cli": ("loopback", "vcan"),
+    "vstb_sim.cli": ("sim",),
+    "gateway.cli": ("gateway",),
+    "logs.cli": ("review",),
+    "procedures.cli": ("campaign", "wear-study", "demo"),
+    "procedures.console": ("console",),
+    "benchmarks.cli": ("bench",),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _modules_for(argv: list[str]) -> list[str]:
+    """The subcommand modules to import: the one that owns argv's command, else all (for help)."""
+    first = next((arg for arg in argv if not arg.startswith("-")), None)
+    owners = [module for module, names in SUBCOMMANDS.items() if first in names]
+    return owners or list(SUBCOMMANDS)
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vstb",
         description="VSTB hardware-in-the-loop gateway, emulator and test-conductor tools.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module_name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not (module_name + ".").startswith(exc.name + "."):
-                raise
-            continue
-        module.register(subparsers)
+    for module_name in _modules_for(argv or []):
+        importlib.import_module(module_name).register(subparsers)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
