@@ -238,6 +238,13 @@ class MobilityModel:
         self._last_rates = (0.0,) * len(geometry.WHEELS)
         return events
 
+    def abort(self, reason: str, detail: dict | None = None, estop: bool = False) -> list[Event]:
+        """A fault found outside the model (e.g. the gateway hears no testbed): latch `reason` as a fault,
+        fault the active command with it and drop the queue; with `estop`, also latch the panic stop."""
+        if estop:
+            self._estop = True
+        return self._latch_fault(str(reason), dict(detail or {}))
+
     def reset(self) -> list[Event]:
         """Clear the panic latch and every latched fault; the queue stays empty until new commands."""
         cleared = {"estop": self._estop, "faults": list(self._faults)}

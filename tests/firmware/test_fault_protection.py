@@ -210,3 +210,21 @@ def test_guarded_ignores_obstacles_beyond_an_until_stop(plant, run):
     events = run(model, plant)
     assert [e.reason for e in events if e.kind in ("completed", "faulted")][-1] == "waydisc"
     assert math.hypot(4.0 - plant.x, 0.2 - plant.y) == pytest.approx(1.0, abs=0.01)
+
+
+def test_abort_from_outside_faults_the_active_command_with_its_reason_and_can_latch_estop():
+    from firmware_model.commands import parse_command
+    from firmware_model.executive import MobilityModel
+
+    model = MobilityModel()
+    first = model.submit(parse_command("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0}))
+    queued = model.submit(parse_command("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0}))
+    assert first.accepted and queued.accepted
+    events = model.abort("testbed silent", {"silent_for_s": 1.2}, estop=True)
+    assert [e.kind for e in events] == ["faulted"]
+    assert events[0].reason == "testbed silent" and events[0].detail["silent_for_s"] == 1.2
+    assert events[0].detail["dropped"] == [first.command_id, queued.command_id]
+    telemetry = model.telemetry()
+    assert telemetry["estop"] is True and "testbed silent" in telemetry["faults"]
+    model.reset()
+    assert model.telemetry()["estop"] is False and model.telemetry()["faults"] == []

@@ -116,6 +116,8 @@ def test_a_silent_testbed_stops_all_motion_and_faults_the_active_command(make_ri
     assert wait_for(lambda: any(e["kind"] == "faulted" for e in rig.published.events), 2.0)
     faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
     assert faulted[0]["command_id"] == reply["command_id"]
+    assert faulted[0]["reason"] == "testbed silent"
+    assert rig.gateway.model.telemetry()["estop"] is True  # latched until the conductor resets
     assert rig.gateway.stats.silences == 1
 
 
@@ -187,4 +189,4 @@ def test_realtime_silence_fires_once_while_the_timer_keeps_ticking(make_rig):
     rig.testbed.collect(timeout_s=0.5)
     assert rig.gateway.stats.ticks > ticks_at_silence
     assert rig.gateway.stats.silences == 1
-    assert sum(e["kind"] == "panic" for e in rig.published.events) == 1
+    assert sum(e["kind"] == "faulted" and e["reason"] == "testbed silent" for e in rig.published.events) == 1
