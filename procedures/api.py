@@ -538,35 +538,54 @@ class Conductor:
         tol_rad: float = math.radians(0.5),
         tol_wheel_deg: float = 2.0,
     ) -> None:
-        """Watch for `duration_sim_s` of sim time and fail at once if the rover moves.
+        """Watch for `duration_sim_s` of sim time from now and fail at once if the rover moves.
 
-        Moving means the truth pose leaves `tol_m` / `tol_rad` of where it was at the start, or
-        the wheels (sum of six, from the encoders) turn more than `tol_wheel_deg`.
+        Moving means the truth pose leaves `tol_m` / `tol_rad` of where it was now, or the wheels
+        (sum of six, from the encoders) turn more than `tol_wheel_deg`. The window is measured on
+        each stream's own clock, so a truth stream that arrives a little behind the telemetry is
+        compared sample for sample, not against a stale pose.
         """
-        start_pose = self.truth_pose()
-        start_wheel_deg, _ = self._wear()
         with self._cond:
-            start_time = self.sim_time_s
+            start_time = self.sim_time_s if self.sim_time_s is not None else 0.0
+        end_time = start_time + duration_sim_s
+        truth_start = self.wait_until(
+            "await the truth at the start of the watch", lambda: self._truth_sample_at(start_time), 30.0
+        )
+        wheel_start = (
+            self.wait_until(
+                "await the wheel counter at the start of the watch",
+                lambda: self._wheel_sample_at(start_time),
+                30.0,
+            )
+            if self.wheel_trace
+            else None
+        )
+        _, x0, y0, h0 = truth_start
+        start_pose = Pose(x0, y0, h0)
         moved: list[str] = []
 
         def check() -> bool:
-            pose = pose_from_truth(self.truth) if self.truth is not None else start_pose
-            distance = math.hypot(pose.x - start_pose.x, pose.y - start_pose.y)
-            turn = abs(wrap_angle_rad(pose.heading - start_pose.heading))
-            wheel = abs(self._wear()[0] - start_wheel_deg)
-            if distance > tol_m or turn > tol_rad or wheel > tol_wheel_deg:
-                moved.append(
-                    f"moved {distance:.3f} m, turned {math.degrees(turn):.2f} deg, wheels {wheel:.1f} deg "
-                    f"by sim time {self.sim_time_s}: now at {pose}"
-                )
-                return True
-            return (
-                self.sim_time_s is not None
-                and start_time is not None
-                and (self.sim_time_s - start_time >= duration_sim_s)
-            )
+            for time_s, x, y, heading in self.truth_trace[-400:]:
+                if start_time <= time_s <= end_time:
+                    distance = math.hypot(x - x0, y - y0)
+                    turn = abs(wrap_angle_rad(heading - h0))
+                    if distance > tol_m or turn > tol_rad:
+                        moved.append(
+                            f"moved {distance:.3f} m and turned {math.degrees(turn):.2f} deg "
+                            f"by sim time {time_s}: at {Pose(x, y, heading)}"
+                        )
+                        return True
+            for time_s, wheel_deg in self.wheel_trace[-400:] if wheel_start is not None else ():
+                if start_time <= time_s <= end_time and abs(wheel_deg - wheel_start[1]) > tol_wheel_deg:
+                    moved.append(
+                        f"wheels turned {abs(wheel_deg - wheel_start[1]):.1f} deg by sim time {time_s}"
+                    )
+                    return True
+            truth_done = bool(self.truth_trace) and self.truth_trace[-1][0] >= end_time
+            wheels_done = wheel_start is None or self.wheel_trace[-1][0] >= end_time
+            return truth_done and wheels_done
 
-        self.wait_until(f"watch for no motion during {duration_sim_s:.1f} s", check, duration_sim_s + 5.0)
+        self.wait_until(f"watch for no motion during {duration_sim_s:.1f} s", check, duration_sim_s + 30.0)
         if moved:
             raise MotionAssertionError(
                 "assert no motion",
@@ -575,6 +594,29 @@ class Conductor:
                 moved[0],
                 self.log_path,
             )
+
+    def _truth_sample_at(self, time_s: float) -> tuple[float, float, float, float] | None:
+        """The first truth sample at or after `time_s` (sim), if it has arrived."""
+        return next((s for s in self.truth_trace[-400:] if s[0] >= time_s), None)
+
+    def _wheel_sample_at(self, time_s: float) -> tuple[float, float] | None:
+        """The first wheel-counter sample at or after `time_s` (sim), if it has arrived."""
+        later = [s for s in self.wheel_trace[-400:] if s[0] >= time_s]
+        return later[0] if later else None
+
+    def synced_poses(self) -> tuple[Pose, Pose]:
+        """(truth, estimate) at the same sim time, now: waits until both streams have reached the
+        latest sim time seen, so neither is a stale sample from before the rover stopped."""
+        with self._cond:
+            now = self.sim_time_s if self.sim_time_s is not None else 0.0
+
+        def both() -> tuple[Pose, Pose] | None:
+            sample = self._truth_sample_at(now)
+            if sample is None or self.telemetry is None or float(self.telemetry.get("time_s", -1.0)) < now:
+                return None
+            return Pose(sample[1], sample[2], sample[3]), pose_from_telemetry(self.telemetry)
+
+        return self.wait_until("await truth and telemetry at the same sim time", both, 30.0)
 
     def await_stopped(
         self,

@@ -342,7 +342,8 @@ class TestRunner:
 
     def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, tuple[float, float] | None]:
         tc = self.tc
-        start_truth, start_estimate = tc.truth_pose(), tc.estimate()
+        start_truth, start_estimate = tc.synced_poses()
+        start_odometer = _odometer(tc.telemetry)
         trace_start = len(tc.truth_trace)
         goal_truth = goal_site = None
         if test.goal_rover_m is not None:
@@ -410,6 +411,7 @@ class TestRunner:
                     no_motion_error = exc.seen
             else:
                 tc.wait_sim_s(SETTLE_S)
+        end_truth, end_estimate = tc.synced_poses()
         trace = tc.truth_trace[trace_start:]
         path_m, max_translation, max_turn = _track_metrics(start_truth, trace)
         vo_fixes = sum(1 for e in tc.events[mark:] if e.get("kind") == "vo_fix")
@@ -418,9 +420,9 @@ class TestRunner:
             reply_reason=reply.reason,
             ending=ending,
             start_truth=start_truth,
-            end_truth=tc.truth_pose(),
+            end_truth=end_truth,
             start_estimate=start_estimate,
-            end_estimate=tc.estimate(),
+            end_estimate=end_estimate,
             goal_truth=goal_truth,
             goal_estimate=goal_site,
             path_m=path_m,
@@ -430,8 +432,19 @@ class TestRunner:
             no_motion_error=no_motion_error,
             rejected_while_latched=latched_probe,
             vo_fixes=vo_fixes,
+            odometer_m=(
+                end_odometer - start_odometer
+                if (end_odometer := _odometer(tc.telemetry)) is not None and start_odometer is not None
+                else None
+            ),
         )
         return observation, goal_site
+
+
+def _odometer(telemetry: dict[str, Any] | None) -> float | None:
+    """The onboard odometer (m of wheel travel along the path) from telemetry, if it carries one."""
+    value = (telemetry or {}).get("odometer_m")
+    return float(value) if isinstance(value, int | float) else None
 
 
 def _track_metrics(start: Pose, trace: list[tuple[float, float, float, float]]) -> tuple[float, float, float]:

@@ -45,6 +45,8 @@ class Observation:
     rejected_while_latched: str | None = None
     """The reply to a command sent while the panic latch was set: 'rejected: reason' or 'accepted'."""
     vo_fixes: int = 0
+    odometer_m: float | None = None
+    """Distance driven by the onboard odometry (telemetry `odometer_m`), None where telemetry has none."""
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
@@ -75,6 +77,7 @@ class Observation:
                 else None
             ),
             "path_m": self.path_m,
+            "odometer_m": self.odometer_m,
             "max_translation_m": self.max_translation_m,
             "max_turn_rad": self.max_turn_rad,
             "stop_latency_s": self.stop_latency_s,
@@ -122,30 +125,144 @@ def _ending_kind(obs: Observation) -> str:
     return str((obs.ending or {}).get("kind") or "none")
 
 
+GEOMETRIC = (
+    "points",
+    "at_goal",
+    "on_waydisc",
+    "outside_waydisc",
+    "on_goal_line",
+    "not_past_goal_line",
+    "short_by_standoff",
+)
+"""Predicates on where the rover ended relative to the goal: judged on the onboard estimate (what the
+flight software knew, against the NAV_GOAL it was given) and on the truth (what the rover did)."""
+
+
+@dataclass(frozen=True)
+class _View:
+    """One frame of judgement: the estimate against NAV_GOAL, or the truth against the goal placed on it."""
+
+    label: str
+    start: Pose
+    end: Pose
+    goal: tuple[float, float]
+    position_tol_m: float
+    pointing_tol_rad: float
+
+
+def _views(test: TestCase, obs: Observation) -> list[_View]:
+    tol = test.tolerances
+    views = []
+    if obs.goal_estimate is not None:
+        views.append(
+            _View(
+                "",
+                obs.start_estimate,
+                obs.end_estimate,
+                obs.goal_estimate,
+                tol["position_tol_m"],
+                tol["pointing_tol_rad"],
+            )
+        )
+    if obs.goal_truth is not None:
+        # The estimate drifts from truth by wheel odometry error (slip, no VO): allow a fraction of the
+        # path on top, in position and as the angle that offset subtends from the goal.
+        drift = tol["odometry_tol_frac"] * obs.path_m
+        dist = math.dist((obs.end_truth.x, obs.end_truth.y), obs.goal_truth)
+        views.append(
+            _View(
+                " (truth)",
+                obs.start_truth,
+                obs.end_truth,
+                obs.goal_truth,
+                tol["position_tol_m"] + drift,
+                tol["pointing_tol_rad"] + math.atan2(drift, max(dist, 0.5)),
+            )
+        )
+    return views
+
+
+def _geometric(key: str, want: Any, view: _View, waydisc: float, standoff: float) -> Check:
+    end, goal, ptol = view.end, view.goal, view.position_tol_m
+    dist = math.dist((end.x, end.y), goal)
+    name = (f"points_{want}" if key == "points" else key) + view.label
+    if key == "points":
+        error = pointing_error_rad(end, goal, want)
+        return Check(
+            name,
+            abs(error) <= view.pointing_tol_rad,
+            f"the {want} pointing at the goal within {_deg(view.pointing_tol_rad)}",
+            f"pointing error {_deg(error)} at {end}",
+        )
+    if key == "at_goal":
+        return Check(
+            name,
+            (dist <= ptol) == want,
+            f"on the goal within {ptol:.3f} m" if want else "off the goal",
+            f"{dist:.3f} m from the goal",
+        )
+    if key == "on_waydisc":
+        return Check(
+            name,
+            (abs(dist - waydisc) <= ptol) == want,
+            f"{waydisc:.2f} m from the goal within {ptol:.3f} m",
+            f"{dist:.3f} m from the goal",
+        )
+    if key == "outside_waydisc":
+        return Check(
+            name,
+            (dist > waydisc + ptol) == want,
+            f"stopped outside the {waydisc:.2f} m waydisc",
+            f"{dist:.3f} m from the goal",
+        )
+    if key in ("on_goal_line", "not_past_goal_line"):
+        ux, uy = goal[0] - view.start.x, goal[1] - view.start.y
+        norm = math.hypot(ux, uy) or 1.0
+        past = ((end.x - goal[0]) * ux + (end.y - goal[1]) * uy) / norm
+        if key == "on_goal_line":
+            return Check(
+                name,
+                (abs(past) <= ptol) == want,
+                f"on the goal line within {ptol:.3f} m",
+                f"{past:+.3f} m past the goal line",
+            )
+        return Check(
+            name, (past <= ptol) == want, "not past the goal line", f"{past:+.3f} m past the goal line"
+        )
+    if key == "short_by_standoff":
+        return Check(
+            name,
+            (abs(dist - standoff) <= ptol) == want,
+            f"stopped {standoff:.2f} m short of the goal within {ptol:.3f} m",
+            f"{dist:.3f} m from the goal",
+        )
+    raise KeyError(key)
+
+
+def _number_arg(args: dict[str, Any], name: str) -> float:
+    value = args.get(name, 0.0)
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else 0.0
+
+
 def evaluate(test: TestCase, obs: Observation) -> list[Check]:
     """Every predicate of `test.expect` on `obs`, in the matrix's order."""
     tol = test.tolerances
     checks: list[Check] = []
-    args = test.args
-    waydisc = (
-        float(args.get("waydisc_m", 0.0)) if isinstance(args.get("waydisc_m", 0.0), int | float) else 0.0
-    )
-    standoff = (
-        float(args.get("standoff_m", 0.0)) if isinstance(args.get("standoff_m", 0.0), int | float) else 0.0
-    )
-    length = args.get("arc_length_m")
+    waydisc, standoff = _number_arg(test.args, "waydisc_m"), _number_arg(test.args, "standoff_m")
     end = obs.end_truth
-    goal = obs.goal_truth
-    dist = math.hypot(end.x - goal[0], end.y - goal[1]) if goal is not None else math.nan
     translation = math.hypot(end.x - obs.start_truth.x, end.y - obs.start_truth.y)
     turn = wrap_angle_rad(end.heading - obs.start_truth.heading)
     moved = obs.max_translation_m > tol["motion_tol_m"] or obs.max_turn_rad > tol["pointing_tol_rad"] / 3.0
     motion_seen = (
         f"moved up to {obs.max_translation_m:.3f} m and turned up to {math.degrees(obs.max_turn_rad):.2f} deg"
     )
+    driven_m = obs.odometer_m if obs.odometer_m is not None else obs.path_m
+    driven_seen = f"drove {driven_m:.3f} m by odometry ({obs.path_m:.3f} m of truth track)"
 
     for key, want in test.expect.items():
-        if key == "outcome":
+        if key in GEOMETRIC:
+            checks.extend(_geometric(key, want, view, waydisc, standoff) for view in _views(test, obs))
+        elif key == "outcome":
             kind = _ending_kind(obs)
             if want == "refused":
                 ok = kind in ("rejected", "faulted") and not moved
@@ -175,83 +292,19 @@ def evaluate(test: TestCase, obs: Observation) -> list[Check]:
             checks.append(Check(key, moved == want, "motion" if want else "no motion", motion_seen))
         elif key == "turned_in_place":
             ok = (translation <= tol["position_tol_m"] and abs(turn) > tol["pointing_tol_rad"]) == want
-            checks.append(
-                Check(
-                    key,
-                    ok,
-                    f"a turn with the centre within {tol['position_tol_m']} m"
-                    if want
-                    else "no turn in place",
-                    f"turned {_deg(turn)}, centre moved {translation:.3f} m",
-                )
+            expected = (
+                f"a turn with the centre within {tol['position_tol_m']} m" if want else "no turn in place"
             )
-        elif key == "points":
-            assert goal is not None
-            error = pointing_error_rad(end, goal, want)
-            checks.append(
-                Check(
-                    f"points_{want}",
-                    abs(error) <= tol["pointing_tol_rad"],
-                    f"the {want} pointing at the goal within {_deg(tol['pointing_tol_rad'])}",
-                    f"pointing error {_deg(error)} at {end}",
-                )
-            )
-        elif key == "at_goal":
-            ok = (dist <= tol["position_tol_m"]) == want
-            checks.append(
-                Check(
-                    key,
-                    ok,
-                    f"on the goal within {tol['position_tol_m']} m" if want else "off the goal",
-                    f"{dist:.3f} m from the goal",
-                )
-            )
-        elif key == "on_waydisc":
-            ok = (abs(dist - waydisc) <= tol["position_tol_m"]) == want
-            checks.append(
-                Check(
-                    key,
-                    ok,
-                    f"{waydisc:.2f} m from the goal within {tol['position_tol_m']} m",
-                    f"{dist:.3f} m from the goal",
-                )
-            )
-        elif key == "outside_waydisc":
-            ok = (dist > waydisc + tol["position_tol_m"]) == want
-            checks.append(
-                Check(key, ok, f"stopped outside the {waydisc:.2f} m waydisc", f"{dist:.3f} m from the goal")
-            )
-        elif key in ("on_goal_line", "not_past_goal_line"):
-            assert goal is not None
-            ux, uy = goal[0] - obs.start_truth.x, goal[1] - obs.start_truth.y
-            norm = math.hypot(ux, uy) or 1.0
-            past = ((end.x - goal[0]) * ux + (end.y - goal[1]) * uy) / norm
-            if key == "on_goal_line":
-                ok = (abs(past) <= tol["position_tol_m"]) == want
-                expected = f"on the goal line within {tol['position_tol_m']} m"
-            else:
-                ok = (past <= tol["position_tol_m"]) == want
-                expected = "not past the goal line"
-            checks.append(Check(key, ok, expected, f"{past:+.3f} m past the goal line"))
-        elif key == "short_by_standoff":
-            ok = (abs(dist - standoff) <= tol["position_tol_m"]) == want
-            checks.append(
-                Check(
-                    key,
-                    ok,
-                    f"stopped {standoff:.2f} m short of the goal within {tol['position_tol_m']} m",
-                    f"{dist:.3f} m from the goal",
-                )
-            )
+            checks.append(Check(key, ok, expected, f"turned {_deg(turn)}, centre moved {translation:.3f} m"))
         elif key in ("less_distance", "full_distance"):
-            commanded = abs(float(length))  # the loader checked it is a number
+            commanded = abs(float(test.args["arc_length_m"]))  # the loader checked it is a number
             if key == "less_distance":
-                ok = (obs.path_m < commanded - tol["distance_tol_m"]) == want
+                ok = (driven_m < commanded - tol["distance_tol_m"]) == want
                 expected = f"less than the commanded {commanded:.2f} m by more than {tol['distance_tol_m']} m"
             else:
-                ok = (abs(obs.path_m - commanded) <= tol["distance_tol_m"]) == want
+                ok = (abs(driven_m - commanded) <= tol["distance_tol_m"]) == want
                 expected = f"the commanded {commanded:.2f} m within {tol['distance_tol_m']} m"
-            checks.append(Check(key, ok, expected, f"drove {obs.path_m:.3f} m"))
+            checks.append(Check(key, ok, expected, driven_seen))
         elif key == "stops_within_s":
             latency = obs.stop_latency_s
             ok = latency is not None and latency <= float(want)
@@ -268,8 +321,9 @@ def evaluate(test: TestCase, obs: Observation) -> list[Check]:
             )
         elif key == "rejected_while_latched":
             text = obs.rejected_while_latched or "not tried"
-            ok = text.startswith("rejected") == want
-            checks.append(Check(key, ok, "a command during the latch rejected", text))
+            checks.append(
+                Check(key, text.startswith("rejected") == want, "a command during the latch rejected", text)
+            )
         elif key == "vo_fixes":
             checks.append(
                 Check(

@@ -41,9 +41,11 @@ TOLERANCE_KEYS: dict[str, float] = {
     "pointing_tol_rad": math.radians(3.0),
     "distance_tol_m": 0.10,
     "motion_tol_m": 0.02,
+    "odometry_tol_frac": 0.05,
 }
 """Tolerances and their built-in values: position on goal/waydisc/goal line/standoff, pointing at the
-goal, path length against the commanded length, and the translation that still counts as not moving."""
+goal, distance driven against the commanded length, the translation that still counts as not moving,
+and the odometry drift (fraction of the path) the truth-side checks allow on top."""
 
 OUTCOMES = ("completed", "faulted", "rejected", "refused")
 """`refused`: rejected at once, or accepted and then faulted before any motion (GUARDED, umbilical)."""
