@@ -187,12 +187,16 @@ def _geometric(key: str, want: Any, view: _View, waydisc: float, standoff: float
     dist = math.dist((end.x, end.y), goal)
     name = (f"points_{want}" if key == "points" else key) + view.label
     if key == "points":
+        # Pointing is what lets the next command drive straight onto the goal: within the angle, or (for
+        # a goal close by, e.g. on a waydisc) with the goal within position_tol_m of the rover's axis.
         error = pointing_error_rad(end, goal, want)
+        lateral = dist * math.sin(abs(error)) if abs(error) < math.pi / 2 else dist
         return Check(
             name,
-            abs(error) <= view.pointing_tol_rad,
-            f"the {want} pointing at the goal within {_deg(view.pointing_tol_rad)}",
-            f"pointing error {_deg(error)} at {end}",
+            abs(error) <= view.pointing_tol_rad or lateral <= ptol,
+            f"the {want} pointing at the goal within {_deg(view.pointing_tol_rad)} "
+            f"or with the goal within {ptol:.3f} m of its axis",
+            f"pointing error {_deg(error)}, goal {lateral:.3f} m off the axis, at {end}",
         )
     if key == "at_goal":
         return Check(
@@ -256,8 +260,9 @@ def evaluate(test: TestCase, obs: Observation) -> list[Check]:
     motion_seen = (
         f"moved up to {obs.max_translation_m:.3f} m and turned up to {math.degrees(obs.max_turn_rad):.2f} deg"
     )
-    driven_m = obs.odometer_m if obs.odometer_m is not None else obs.path_m
-    driven_seen = f"drove {driven_m:.3f} m by odometry ({obs.path_m:.3f} m of truth track)"
+    driven_m = obs.path_m
+    odometer = f", {abs(obs.odometer_m):.3f} m by odometry" if obs.odometer_m is not None else ""
+    driven_seen = f"drove {driven_m:.3f} m of truth track{odometer}"
 
     for key, want in test.expect.items():
         if key in GEOMETRIC:
