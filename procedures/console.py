@@ -21,6 +21,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -86,12 +87,28 @@ class GroundLink(Protocol):
     def close(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class FeedSnapshot:
+    """What the redraw takes from the feed: the present, plus what accumulated since the last take."""
+
+    version: int
+    """Counts telemetry objects received; unchanged means nothing new to draw."""
+    telemetry: dict[str, Any]
+    track: list[tuple[float, float]]
+    events: list[dict[str, Any]]
+    """Every event since the previous snapshot, oldest first."""
+    last_wall: float
+    """time.monotonic() of the latest telemetry (0 before the first)."""
+    waydisc_m: float | None
+    """The waydisc of the current goal: the active command's, or the last one seen with this goal."""
+
+
 class FeedBuffer:
     """Telemetry and events as the zenoh threads deliver them, waiting for the next redraw.
 
     Only the latest telemetry is kept (a redraw shows the present), but every event is kept
-    for the log and the track keeps a point every `TRACK_STEP_M`, so neither loses anything
-    between two redraws.
+    for the log, the track keeps a point every `TRACK_STEP_M`, and the waydisc of a command
+    is remembered for its goal after it ends, so none of these depends on when redraws fall.
     """
 
     def __init__(self) -> None:
@@ -101,16 +118,21 @@ class FeedBuffer:
         self._events: deque[dict[str, Any]] = deque()
         self._track: deque[tuple[float, float]] = deque(maxlen=TRACK_POINTS)
         self._last_wall = 0.0
+        self._waydisc: tuple[tuple[float, float], float] | None = None
         self.received = 0
 
     def push_telemetry(self, telemetry: dict[str, Any]) -> None:
         """Called on a zenoh thread for every tick."""
         pose = panels.pose_of(telemetry)
+        goal = panels.goal_of(telemetry)
+        waydisc = panels.waydisc_of(telemetry)
         with self._lock:
             self._telemetry = telemetry
             self._version += 1
             self.received += 1
             self._last_wall = time.monotonic()
+            if goal is not None and waydisc is not None:
+                self._waydisc = (goal, waydisc)
             if pose is not None:
                 if not self._track:
                     self._track.append((pose[0], pose[1]))
@@ -124,12 +146,16 @@ class FeedBuffer:
         with self._lock:
             self._events.append(event)
 
-    def snapshot(self) -> tuple[int, dict[str, Any], list[tuple[float, float]], list[dict[str, Any]], float]:
-        """(version, latest telemetry, track, events since the last call, wall time of the last tick)."""
+    def snapshot(self) -> FeedSnapshot:
+        """Take the present state and the events queued since the previous snapshot."""
         with self._lock:
             events = list(self._events)
             self._events.clear()
-            return self._version, self._telemetry, list(self._track), events, self._last_wall
+            goal = panels.goal_of(self._telemetry)
+            waydisc = self._waydisc[1] if self._waydisc is not None and self._waydisc[0] == goal else None
+            return FeedSnapshot(
+                self._version, self._telemetry, list(self._track), events, self._last_wall, waydisc
+            )
 
     def clear_track(self) -> None:
         with self._lock:
@@ -235,7 +261,6 @@ class ConsoleApp(App[int]):
         self._drawn_version = -1
         self.telemetry: dict[str, Any] = {}
         self.redraws = 0
-        self._waydisc: tuple[tuple[float, float] | None, float] | None = None
         """Panel redraws so far (one per new telemetry at most once per REDRAW_S, not one per tick)."""
 
     # ---- layout ---------------------------------------------------------------------
@@ -303,25 +328,25 @@ class ConsoleApp(App[int]):
 
     def redraw(self) -> None:
         """Draw the panels from the latest telemetry and append the events that came since."""
-        version, telemetry, track, events, last_wall = self.feed.snapshot()
-        if events:
-            for event in events:
-                self.event_log.write(panels.event_line(event))
-                if event.get("kind") == "panic":
-                    self.panic_note = ""
-        self.draw_statusbar(telemetry, last_wall)
-        if version == self._drawn_version:
+        feed = self.feed.snapshot()
+        for event in feed.events:
+            self.event_log.write(panels.event_line(event))
+            if event.get("kind") == "panic":
+                self.panic_note = ""
+        telemetry = feed.telemetry
+        self.draw_statusbar(telemetry, feed.last_wall)
+        if feed.version == self._drawn_version:
             return
-        self._drawn_version = version
+        self._drawn_version = feed.version
         self.redraws += 1
         self.telemetry = telemetry
-        self.panel["pose"].update(panels.pose_panel(telemetry))
+        self.panel["pose"].update(panels.pose_panel(telemetry, feed.waydisc_m))
         pose = panels.pose_of(telemetry)
         lines, frame = render_track(
-            track,
+            feed.track,
             pose,
             panels.goal_of(telemetry),
-            self.remembered_waydisc(telemetry),
+            feed.waydisc_m,
             PLOT_WIDTH,
             PLOT_HEIGHT,
             anchor=panels.point_of(panels.pick(telemetry.get("umbilical"), "anchor", "anchor_m")),
@@ -340,17 +365,6 @@ class ConsoleApp(App[int]):
         umbilical.set_class(state == "warn", "warn")
         umbilical.set_class(state == "critical", "critical")
         self.panel["wear"].update(panels.wear_panel(telemetry))
-
-    def remembered_waydisc(self, telemetry: Mapping[str, Any]) -> float | None:
-        """The waydisc (m) to draw: the active command's, or the last one used with the same goal."""
-        goal = panels.goal_of(telemetry)
-        waydisc = panels.waydisc_of(telemetry)
-        if waydisc is not None:
-            self._waydisc = (goal, waydisc)
-            return waydisc
-        if self._waydisc is not None and self._waydisc[0] == goal and goal is not None:
-            return self._waydisc[1]
-        return None
 
     def draw_statusbar(self, telemetry: Mapping[str, Any], last_wall: float) -> None:
         bar = self.statusbar

@@ -109,8 +109,12 @@ def per_actuator(values: Any, names: Sequence[str], *keys: str) -> list[float | 
     return out
 
 
-def pose_panel(telemetry: Mapping[str, Any]) -> str:
-    """Onboard pose estimate and the navigation goal, with range and bearing to it (lines of <= 32 chars)."""
+def pose_panel(telemetry: Mapping[str, Any], waydisc_m: float | None = None) -> str:
+    """Onboard pose estimate and the navigation goal, with range and bearing to it (lines of <= 32 chars).
+
+    `waydisc_m` is the waydisc to show (the console remembers the last one used with this goal);
+    by default the active command's.
+    """
     pose = pose_of(telemetry)
     goal = goal_of(telemetry)
     lines = [f"t {fmt(telemetry.get('time_s'), '.2f')} s   tick {telemetry.get('tick', DASH)}"]
@@ -127,8 +131,8 @@ def pose_panel(telemetry: Mapping[str, Any]) -> str:
             bearing = math.atan2(dy, dx) - pose[2]
             bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
             lines.append(f"range {math.hypot(dx, dy):.3f} m  bearing {math.degrees(bearing):+.1f} deg")
-    waydisc = waydisc_of(telemetry)
-    if waydisc is not None:
+    waydisc = waydisc_m if waydisc_m is not None else waydisc_of(telemetry)
+    if waydisc is not None and goal is not None:
         lines.append(f"waydisc {waydisc:.2f} m")
     return "\n".join(lines)
 

@@ -82,7 +82,7 @@ async def test_a_flood_of_ticks_is_drawn_at_the_redraw_rate_showing_the_latest(
         await screen.until(pilot, lambda: "tick 2999" in screen.text(app), "the last tick")
         assert app.feed.received == 3000
         assert app.redraws < 100
-        assert len(app.feed.snapshot()[2]) == 1500
+        assert len(app.feed.snapshot().track) == 1500
 
 
 async def test_typed_command_is_sent_and_the_answer_shown(link: Any, tick: Any, screen: Any) -> None:

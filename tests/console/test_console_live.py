@@ -31,7 +31,7 @@ pytestmark = [
 ]
 
 SIZE = (140, 44)
-LIVE_STEPS = 2400
+LIVE_STEPS = 1200
 """UI pauses of 0.05 s a live wait may take before it fails (a safety net, not a speed requirement)."""
 
 PANIC_STOP_BOUND_S = 1.0
@@ -225,6 +225,16 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 "the refusal while latched",
                 steps=LIVE_STEPS,
             )
+            await pilot.press("f5")
+            await screen.until(
+                pilot, lambda: "Reset the gateway?" in screen.text(app), "the dialog", steps=LIVE_STEPS
+            )
+            await pilot.click("#confirm-yes")
+            await screen.until(
+                pilot, lambda: "estop   clear" in screen.text(app), "the latch cleared", steps=LIVE_STEPS
+            )
+            assert "reset: reset" in screen.text(app)
+            assert "PANIC LATCHED" not in screen.text(app).splitlines()[0]
         finally:
             observer.close()
 
@@ -271,3 +281,56 @@ async def test_one_campaign_test_runs_from_the_console_with_its_report(
         assert "started T3.2/negative waydisc" in text and "PASS T3.2/negative waydisc" in text
         assert "1 of 1 passed, 0 failed" in text
     assert (out / "report.json").is_file()
+
+
+PROCEDURE = """
+from procedures.api import Conductor
+
+
+def procedure(tc: Conductor, report) -> None:
+    report("goal 1.2 m ahead, 0.4 m right", 0.2)
+    tc.send_and_assert("NAV_GOAL", {"x_m": 1.2, "y_m": 0.4})
+    report("ARC_TO with a 0.3 m waydisc", 0.5)
+    reply = tc.send_and_assert("ARC_TO", {"arc_length_m": 2.0, "waydisc_m": 0.3})
+    tc.await_completion(reply.command_id, timeout_sim_s=200.0)
+    report("pointing at the goal", 0.9)
+    tc.assert_pointing((1.2, 0.4), end="front", tol_rad=0.1)
+"""
+
+
+async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Path, screen: Any) -> None:
+    path = tmp_path / "approach.py"
+    path.write_text(PROCEDURE)
+    with Stack(plant="kinematic", run_dir=tmp_path / "stack") as stack:
+        link = GroundClient(stack.zenoh_port, "console-live")
+        try:
+            app = ConsoleApp(
+                link,
+                load_command_specs(),
+                conductor_factory=lambda: Conductor.connect(
+                    stack.zenoh_port, client_id="console-live", take_authority=False
+                ),
+            )
+            async with app.run_test(size=SIZE) as pilot:
+                await take_authority(pilot, screen)
+                await pilot.press("f7")
+                app.query_one("#procedure-file", Input).value = str(path)
+                await pilot.click("#procedure-run")
+                await screen.until(
+                    pilot,
+                    lambda: "procedure passed" in screen.text(app),
+                    "the procedure passing",
+                    steps=LIVE_STEPS,
+                )
+                text = screen.text(app)
+                assert "ARC_TO with a 0.3 m waydisc" in text and "pointing at the goal" in text
+                await pilot.press("f6")
+                await screen.until(
+                    pilot,
+                    lambda: "waydisc 0.30 m" in screen.text(app),
+                    "the waydisc on the live tab",
+                    steps=LIVE_STEPS,
+                )
+                assert "authority HELD" in screen.text(app)
+        finally:
+            link.close()

@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 from procedures import console_panels as panels
+from procedures.console import FeedBuffer
 from procedures.console_plot import GOAL_GLYPH, WAYDISC_GLYPH, render_track, rover_glyph
 
 
@@ -95,3 +96,20 @@ def test_plot_puts_north_up_east_right_with_goal_waydisc_and_rover() -> None:
 
 def test_rover_glyph_follows_heading() -> None:
     assert [rover_glyph(math.radians(d)) for d in (0, 90, 180, -90)] == ["^", ">", "v", "<"]
+
+
+def test_feed_remembers_the_waydisc_for_its_goal_after_the_command_ends(tick: Any) -> None:
+    feed = FeedBuffer()
+    feed.push_telemetry(tick())  # ARC_TO with waydisc_m 0.5 active, goal (4, 2)
+    feed.push_telemetry(tick(active=None))
+    assert feed.snapshot().waydisc_m == 0.5
+    feed.push_telemetry(tick(active=None, goal=[1.0, 1.0]))
+    assert feed.snapshot().waydisc_m is None
+
+
+def test_feed_keeps_every_event_between_snapshots(tick: Any) -> None:
+    feed = FeedBuffer()
+    for k in range(5):
+        feed.push_event({"kind": "accepted", "command_id": k})
+    assert [e["command_id"] for e in feed.snapshot().events] == [0, 1, 2, 3, 4]
+    assert feed.snapshot().events == []
