@@ -23,6 +23,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import statistics
 import tempfile
 import threading
@@ -488,12 +489,15 @@ def bench_campaign(work_dir: Path, *, quick: bool) -> dict[str, Any]:
     from procedures.matrix import DEFAULT_MATRIX, load_matrix
 
     only = QUICK_CAMPAIGN if quick else None
-    matrix = load_matrix(DEFAULT_MATRIX)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    matrix_path = work_dir / "matrix.toml"  # one copy: both plants run the very same matrix
+    shutil.copyfile(DEFAULT_MATRIX, matrix_path)
+    matrix = load_matrix(matrix_path)
     terrain = matrix.terrain or "marsyard"
     bare_before = bare_physics_rtf(terrain)  # before and after: the reference sees the same machine load
     runs = {}
     for plant in ("physics", "kinematic"):
-        result = run_campaign(DEFAULT_MATRIX, work_dir / f"campaign-{plant}", plant=plant, only=only)
+        result = run_campaign(matrix_path, work_dir / f"campaign-{plant}", plant=plant, only=only)
         if not result.sim_s > 0:
             reasons = sorted({r.reason for r in result.results if not r.passed})[:3]
             raise BenchError(f"campaign on {plant}: no sim time ran; failures: {reasons}")
