@@ -6,8 +6,9 @@ Tick k, sim time t = k * tick_s:
      from silent nodes nothing;
   3. SYNC(TICK=k, IMU_COUNT, SIM_TIME_MS) closes the burst;
   4. lockstep: take frames until GATEWAY_HEARTBEAT(TICK=k) or the wall timeout (a miss is silence:
-     the controllers keep their setpoint until their deadman expires); realtime: take frames until
-     the tick's wall deadline;
+     the controllers keep their setpoint until their deadman expires); a GATEWAY_HEARTBEAT(TICK=k,
+     STATE=4) ("hold": the gateway is alive and holds tick k, paced lockstep) restarts that timeout
+     and is not the answer; realtime: take frames until the tick's wall deadline;
   5. the controllers decide their outputs and the plant steps by tick_s.
 Truth goes to `truth_sink` (zenoh `vstb/sim/truth`), never onto the bus or the IMU link.
 
@@ -55,6 +56,8 @@ from wire.codec import (
 CRASH_EXIT_CODE = 70
 """Exit status of an injected emulator crash (os._exit, no cleanup)."""
 HEARTBEAT_OPERATIONAL = 5
+GATEWAY_HOLD = 4
+"""GATEWAY_HEARTBEAT.STATE of a gateway holding the tick (paced lockstep): keep waiting."""
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -105,6 +108,8 @@ class EmulatorStats:
     receive_errors: int = 0
     commands_rx: int = 0
     heartbeats_rx: int = 0
+    hold_heartbeats: int = 0
+    """GATEWAY_HEARTBEAT(STATE=4) for the current tick: each restarted the lockstep wait."""
     stale_heartbeats: int = 0
     """GATEWAY_HEARTBEATs for a tick other than the current one (late answers)."""
     missed_ticks: int = 0
@@ -156,6 +161,7 @@ class Emulator:
         self._snapshot: dict = {}
         self._snapshot_lock = threading.Lock()
         self._wall_start: float | None = None
+        self._hold_seen = False
         self.tx_log: list[can.Message] | None = None
         """If set to a list, every frame sent is appended (tests compare runs frame for frame)."""
 
@@ -232,9 +238,14 @@ class Emulator:
         `wall_deadline` (time.monotonic) bounds the wait; by default it is the lockstep timeout from
         now (lockstep) or the tick's slot on the wall clock (realtime).
         """
+        lockstep = self.config.clock == "lockstep"
         if wall_deadline is None:
             wall_deadline = self._default_deadline()
-        answered = self._receive_until(wall_deadline, stop_on_heartbeat=self.config.clock == "lockstep")
+        self._hold_seen = False
+        answered = self._receive_until(wall_deadline, stop_on_heartbeat=lockstep)
+        while lockstep and not answered and self._hold_seen:  # the gateway holds tick k: wait on
+            self._hold_seen = False
+            answered = self._receive_until(time.monotonic() + self.config.lockstep_timeout_s, True)
         if not answered and self.config.clock == "lockstep":
             self.stats.missed_ticks += 1
         t = self.time_s
@@ -381,6 +392,10 @@ class Emulator:
         elif name == "GATEWAY_HEARTBEAT":
             self.stats.heartbeats_rx += 1
             if int(sig["TICK"]) == self.tick & 0xFFFFFF:
+                if int(sig["STATE"]) == GATEWAY_HOLD:
+                    self.stats.hold_heartbeats += 1
+                    self._hold_seen = True
+                    return False
                 return True
             self.stats.stale_heartbeats += 1
         else:
