@@ -637,7 +637,9 @@ class Conductor:
                 return None
             rates = _drive_rates(self.telemetry)
             if rates:
-                return self.sim_time_s if all(abs(rate) <= rate_tol_rad_s for rate in rates) else None
+                if all(abs(rate) <= rate_tol_rad_s for rate in rates):
+                    return float(self.telemetry.get("time_s", self.sim_time_s or 0.0))  # its own clock
+                return None
             trace = self.wheel_trace[max(start - 1, 0) :]
             for (_, before), (time_s, after) in zip(trace, trace[1:], strict=False):
                 if abs(after - before) <= tick_tol_deg:
