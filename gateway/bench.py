@@ -158,8 +158,8 @@ class ScriptedTestbed:
         def heartbeat(msg: can.Message) -> bool:
             if msg.arbitration_id != 0x040:
                 return False
-            d = self.codec.decode(msg)
-            return d is not None and int(d.signals["TICK"]) == k % (1 << 24)
+            d = self.codec.decode(msg)  # STATE 4 is a hold ("alive, keep waiting"), not the answer
+            return d is not None and int(d.signals["TICK"]) == k % (1 << 24) and int(d.signals["STATE"]) != 4
 
         frames = self.collect(heartbeat, self.heartbeat_timeout_s)
         if frames and heartbeat(frames[-1]):

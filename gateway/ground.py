@@ -1,6 +1,8 @@
 """The gateway's zenoh interface (DESIGN.md "zenoh (ground side)") and command authority.
 
-Queryables answer at once: validation is pure and never waits for a tick. Handlers run on
+Queryables answer at once: validation is pure and never waits for a tick, except under pace
+(paced lockstep, gateway.tick): there a request that releases a held tick (an accepted command,
+a reset, a panic, `vstb/advance`) is answered after that tick ran. Handlers run on
 zenoh's threads; everything they touch in the gateway is behind the gateway's model lock.
 Every reply is a JSON object; a malformed request gets `{"status": "rejected", "reason"}` naming
 what was wrong and is counted in `GroundStats.bad_requests`.
@@ -20,6 +22,7 @@ KEY_CMD = "vstb/cmd"
 KEY_AUTHORITY = "vstb/authority"
 KEY_PANIC = "vstb/panic"
 KEY_RESET = "vstb/reset"
+KEY_ADVANCE = "vstb/advance"
 KEY_STATUS = "vstb/status"
 KEY_EVENTS = "vstb/events"
 KEY_TELEMETRY = "vstb/telemetry"
@@ -109,6 +112,10 @@ class GatewayCore(Protocol):
     def submit(self, client: str, command: Any, args: Any) -> dict[str, Any]: ...
     def panic(self, client: str, source: str) -> dict[str, Any]: ...
     def reset(self, client: str) -> dict[str, Any]: ...
+    def advance(self, ticks: int) -> dict[str, Any]: ...
+    def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None) -> bool: ...
+    @property
+    def pace(self) -> bool: ...
     def status(self) -> dict[str, Any]: ...
     def record_command_request(self, client: str | None, command: Any, args: Any,
                                reply: dict[str, Any]) -> None: ...
@@ -158,6 +165,7 @@ class GroundServer:
             KEY_AUTHORITY: self._on_authority,
             KEY_PANIC: self._on_panic,
             KEY_RESET: self._on_reset,
+            KEY_ADVANCE: self._on_advance,
             KEY_STATUS: self._on_status,
         }
         self._entities: list[Any] = []
@@ -220,8 +228,30 @@ class GroundServer:
         client = self._client(request)
         action = request.get("action")
         if not isinstance(action, str):
-            raise ValueError("missing 'action' (take, release or keepalive)")
-        return self.authority.request(client, action)
+            raise ValueError("missing 'action' (take, release, keepalive or pace)")
+        pace = request.get("pace", False)
+        if not isinstance(pace, bool):
+            raise ValueError(f"'pace' must be true or false, got {pace!r}")
+        if action == "pace":
+            reason = self.authority.check(client)
+            if reason is not None:
+                return {"status": "refused", "holder": self.authority.holder, "reason": reason, "pace": False}
+            return self._pace_reply({"status": "ok", "holder": client, "reason": ""}, client, pace)
+        reply = self.authority.request(client, action)
+        if action == "take" and reply["status"] == "granted":
+            return self._pace_reply(reply, client, pace)
+        if action == "release" and reply["status"] == "released":
+            self.gateway.set_pace(False)
+        reply["pace"] = self.gateway.pace if self.authority.holder == client else False
+        return reply
+
+    def _pace_reply(self, reply: dict[str, Any], client: str, pace: bool) -> dict[str, Any]:
+        """Set pace for the holder `client` (it ends when `client` no longer holds authority)."""
+        on = self.gateway.set_pace(pace, lambda: self.authority.holder == client)
+        reply = {**reply, "pace": on}
+        if pace and not on:
+            reply["reason"] = "pace needs the lockstep clock"
+        return reply
 
     def _on_panic(self, request: dict[str, Any]) -> dict[str, Any]:
         client = request.get("client") if isinstance(request.get("client"), str) else "anonymous"
@@ -234,6 +264,13 @@ class GroundServer:
         if reason is not None:
             return {"status": "rejected", "reason": reason}
         return self.gateway.reset(client)
+
+    def _on_advance(self, request: dict[str, Any]) -> dict[str, Any]:
+        client = self._client(request)
+        reason = self.authority.check(client)
+        if reason is not None:
+            return {"status": "rejected", "reason": reason}
+        return self.gateway.advance(request.get("ticks"))
 
     def _on_status(self, _request: dict[str, Any]) -> dict[str, Any]:
         status = dict(self.gateway.status())

@@ -15,6 +15,13 @@ model, so the stop does not wait for the next tick.
 If no SYNC (lockstep) or no status frame (realtime) arrives for `silence_s` of wall time, the
 gateway puts ESTOP and zero setpoints on the bus and latches the model with source "testbed
 silent" (the active command faults, the queue is dropped; a reset is needed to go on).
+
+Paced lockstep (`set_pace(True)`, the authority holder's opt-in): while the model is idle the
+gateway HOLDS at SYNC(k) instead of running tick k, and sends GATEWAY_HEARTBEAT(TICK=k, STATE=4)
+every `HOLD_HEARTBEAT_S` so the emulator keeps waiting. Tick k runs only when a ground request
+releases it: an accepted command, a reset or a panic releases that one tick (and its reply is
+sent after it ran), `advance(n)` releases n ticks. So a sequential conductor's requests land on
+repeatable ticks, whatever the wall-clock speed of the machine.
 """
 
 from __future__ import annotations
@@ -49,8 +56,15 @@ from wire.codec import DRIVE_CMD, STEER_CMD, AngleUnwrapper, Codec, Decoded, Enc
 TESTBED_SILENT = "testbed silent"
 DEFAULT_SILENCE_S = 1.0
 """Wall-clock bound on testbed silence before the gateway stops all motion."""
-DEFAULT_IMU_WAIT_S = 0.05
-"""Wall-clock bound on waiting for the IMU packet(s) a SYNC announces."""
+DEFAULT_IMU_WAIT_S = 1.0
+"""Wall-clock bound on waiting for the IMU packet(s) a SYNC announces. The emulator sent them on
+loopback before SYNC, so they are late (a loaded machine), not lost: a long bound keeps a packet in
+its own tick; the gateway sends hold heartbeats meanwhile so the emulator keeps waiting."""
+HOLD_HEARTBEAT_S = 0.1
+"""Wall interval of GATEWAY_HEARTBEAT(STATE=4) while the gateway holds a tick (emulator timeout 0.5 s)."""
+RELEASE_WAIT_S = 3.0
+"""Wall bound on a ground request waiting for the next tick it released (a dead testbed never runs
+it); under the clients' 5 s query timeout."""
 
 ESTOP_SOURCE_PANIC = 1
 """ESTOP.SOURCE when a panic request put it on the bus from the zenoh handler."""
@@ -59,7 +73,8 @@ ESTOP_SOURCE_LATCHED = 2
 ESTOP_SOURCE_SILENCE = 3
 """ESTOP.SOURCE when the gateway stops everything because the testbed went silent."""
 
-HEARTBEAT_IDLE, HEARTBEAT_DRIVING, HEARTBEAT_FAULTED, HEARTBEAT_ESTOP = 0, 1, 2, 3
+HEARTBEAT_IDLE, HEARTBEAT_DRIVING, HEARTBEAT_FAULTED, HEARTBEAT_ESTOP, HEARTBEAT_HOLD = 0, 1, 2, 3, 4
+"""GATEWAY_HEARTBEAT.STATE; HOLD (4) is not the end of the tick: "alive, keep waiting for tick k"."""
 TICK_MODULO = 1 << 24
 """SYNC.TICK and the *_CMD.TICK signals carry the low 24 bits of the tick number."""
 
@@ -120,6 +135,11 @@ class GatewayStats:
     vo_fixes: int = 0
     imu_late: int = 0
     """Ticks whose announced IMU packet(s) did not arrive within imu_wait_s."""
+    imu_slow: int = 0
+    """Ticks whose IMU packet(s) came in, but only after HOLD_HEARTBEAT_S of waiting."""
+    held_ticks: int = 0
+    """Lockstep ticks held (pace on, model idle) until a ground request released them."""
+    hold_heartbeats: int = 0
     silences: int = 0
     estops_sent: int = 0
     send_errors: int = 0
@@ -204,6 +224,17 @@ class Gateway:
         self._last_telemetry: dict[str, Any] = {}
         self._start_wall = clock()
         self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
+        self._pace = False
+        self._pace_valid: Callable[[], bool] | None = None
+        self._held: tuple[int, float] | None = None
+        """(tick, time_s) of the SYNC the gateway holds, or None."""
+        self._run_until = -1
+        """Held ticks up to this one are released (pace)."""
+        self._done_tick = -1
+        """The last tick whose tick work (frames, events, telemetry) is complete."""
+        self._was_held = False
+        self._last_hold_heartbeat = 0.0
+        self._ticked = threading.Condition(self._model_lock)
 
     # ---- lifecycle ------------------------------------------------------------------------------
 
@@ -240,10 +271,13 @@ class Gateway:
         else:
             with self._model_lock:
                 ack = self.model.submit(parsed)
+                target = self._release(1) if ack.accepted else None
             if ack.accepted:
                 reply = {"status": "accepted", "command_id": ack.command_id}
             else:
                 reply = {"status": "rejected", "reason": ack.reason}
+            if target is not None:
+                self._await_tick(target)
         self.record_command_request(client, command, args, reply)
         return reply
 
@@ -252,22 +286,81 @@ class Gateway:
         self._send_estop(ESTOP_SOURCE_PANIC)
         with self._model_lock:
             events = self.model.panic(source or client)
+            target = self._release(1)
         self._emit(events)
+        if target is not None:
+            self._await_tick(target)
         return {"status": "latched", "time_s": self._time_s}
 
     def reset(self, client: str) -> dict[str, Any]:
         """Clear the model's latch and faults, and ESTOP_RESET every controller."""
         with self._model_lock:
             events = self.model.reset()
+            target = self._release(1)
         self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_SOURCE_PANIC,
                                                   "COUNTER": self._next_estop_counter()})])
         self._emit(events)
+        if target is not None:
+            self._await_tick(target)
         return {"status": "reset"}
+
+    def advance(self, ticks: int) -> dict[str, Any]:
+        """Run `ticks` more lockstep ticks (released from the hold under pace); reply after they ran."""
+        if isinstance(ticks, bool) or not isinstance(ticks, int) or not 1 <= ticks <= 10_000:
+            raise ValueError(f"'ticks' must be an integer from 1 to 10000, got {ticks!r}")
+        if self.config.clock != "lockstep":
+            return {"status": "rejected", "reason": "advance needs the lockstep clock"}
+        with self._model_lock:
+            target = self._next_tick() + ticks - 1
+            self._run_until = max(self._run_until, target)
+        if not self._await_tick(target):
+            why = f"tick {target} not reached: no tick ran for {RELEASE_WAIT_S:.0f} s (wall)"
+            return {"status": "rejected", "reason": why, "tick": self._done_tick}
+        return {"status": "ok", "tick": self._done_tick, "time_s": self._time_s}
+
+    def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None) -> bool:
+        """Turn pace on or off; `still_valid()` False (authority lost) turns it off. Lockstep only."""
+        with self._model_lock:
+            self._pace = bool(on) and self.config.clock == "lockstep"
+            self._pace_valid = still_valid if self._pace else None
+            return self._pace
+
+    @property
+    def pace(self) -> bool:
+        return self._pace
+
+    def _next_tick(self) -> int:
+        """The tick a request now lands on: the held one, else the one after the last tick run."""
+        return self._held[0] if self._held is not None else self._tick + 1
+
+    def _release(self, ticks: int) -> int | None:
+        """Under pace (model lock held): release `ticks` ticks from now; the last one, to wait for."""
+        if not self._pace:
+            return None
+        target = self._next_tick() + ticks - 1
+        self._run_until = max(self._run_until, target)
+        return target
+
+    def _await_tick(self, tick: int) -> bool:
+        """Wait (bounded, wall) until `tick` has run; False if it did not."""
+        deadline = self._clock() + RELEASE_WAIT_S
+        with self._ticked:
+            seen = self._done_tick
+            while self._done_tick < tick:
+                if self._done_tick != seen:  # ticks are running: the bound is on a stall, not the total
+                    seen, deadline = self._done_tick, self._clock() + RELEASE_WAIT_S
+                remaining = deadline - self._clock()
+                if remaining <= 0 or self._stop.is_set():
+                    return False
+                self._ticked.wait(min(remaining, 0.1))
+        return True
 
     def status(self) -> dict[str, Any]:
         """The latest telemetry (or the model's, before the first tick) plus gateway counters."""
         with self._model_lock:
             telemetry = dict(self._last_telemetry) if self._last_telemetry else self._telemetry()
+        telemetry["held"] = self._held is not None
+        telemetry["pace"] = self._pace
         telemetry["gateway"] = self.stats.as_dict()
         if self.recorder is not None:
             telemetry["gateway"]["recorder_dropped"] = self.recorder.stats.dropped
@@ -303,6 +396,8 @@ class Gateway:
         next_tick = self._clock() + self.config.tick_s
         while not self._stop.is_set():
             timeout = max(0.0, next_tick - self._clock()) if realtime else 0.05
+            if self._held is not None:
+                timeout = 0.005  # a held tick: look often for its release
             try:
                 msg = self.bus.recv(timeout=min(timeout, 0.05))
             except (can.CanError, OSError):  # a bad datagram or a bus hiccup: count it, keep ticking
@@ -314,6 +409,9 @@ class Gateway:
                 except Exception:  # one bad frame must not stop the tick loop: count and drop it
                     self.stats.frame_errors += 1
             now = self._clock()
+            if self._held is not None:
+                self._serve_hold(now)
+                continue
             if realtime and now >= next_tick:
                 next_tick += self.config.tick_s
                 if next_tick < now:  # fell behind (machine paused): do not burst
@@ -395,19 +493,29 @@ class Gateway:
             return 0
         return behind
 
-    def _wait_imu(self, announced: int) -> None:
+    def _wait_imu(self, announced: int, tick: int | None = None) -> None:
         """Wait (bounded by imu_wait_s) until the IMU packets SYNC announces are in."""
         self._poll_imu()
         if self.imu is None:
             return
-        deadline = self._clock() + self.config.imu_wait_s
+        start = self._clock()
+        deadline = start + self.config.imu_wait_s
+        next_hold = start + HOLD_HEARTBEAT_S
+        slow = False
         while (behind := self._imu_behind(announced)) > 0:
-            if self._clock() >= deadline:
+            now = self._clock()
+            if now >= deadline:
                 self.stats.imu_late += 1
                 self._imu_shortfall += behind
                 return
+            if tick is not None and now >= next_hold:  # a long wait: tell the emulator to keep waiting
+                self._send_hold_heartbeat(tick)
+                next_hold = now + HOLD_HEARTBEAT_S
+                slow = True
             time.sleep(0.0005)
             self._poll_imu()
+        if slow:
+            self.stats.imu_slow += 1
 
     # ---- ticks --------------------------------------------------------------------------------
 
@@ -417,8 +525,49 @@ class Gateway:
         if self._tick >= 0 and low < (self._tick % TICK_MODULO) - TICK_MODULO // 2:
             self._tick_high += TICK_MODULO
         tick = self._tick_high + low
-        self._wait_imu(int(sync.signals["IMU_COUNT"]))
-        self._run_tick(tick, float(sync.signals["SIM_TIME_MS"]) / 1000.0, received_wall)
+        self._wait_imu(int(sync.signals["IMU_COUNT"]), tick)
+        time_s = float(sync.signals["SIM_TIME_MS"]) / 1000.0
+        with self._model_lock:
+            hold = self._pace and tick > self._run_until and self._model_idle()
+            if hold:
+                self._held = (tick, time_s)
+        if hold:
+            self.stats.held_ticks += 1
+            self._send_hold_heartbeat(tick)
+            return
+        self._run_tick(tick, time_s, received_wall)
+
+    def _model_idle(self) -> bool:
+        """No active command and an empty queue (model lock held)."""
+        telemetry = self.model.telemetry()
+        return not telemetry.get("active") and not telemetry.get("queue")
+
+    def _serve_hold(self, now: float) -> None:
+        """While a tick is held: run it once released (or pace ended), else keep the emulator waiting."""
+        assert self._held is not None
+        tick, time_s = self._held
+        valid = self._pace_valid
+        if self._pace and valid is not None and not valid():
+            self.set_pace(False)
+        with self._model_lock:
+            release = not self._pace or tick <= self._run_until or not self._model_idle()
+            if release:
+                self._held = None
+        if release:
+            self._last_sync_wall = now  # the testbed waited for us: its silence starts now
+            self._was_held = True
+            self._run_tick(tick, time_s, now)
+        elif now - self._last_hold_heartbeat >= HOLD_HEARTBEAT_S:
+            self._send_hold_heartbeat(tick)
+
+    def _send_hold_heartbeat(self, tick: int) -> None:
+        """GATEWAY_HEARTBEAT(TICK=tick, STATE=4): alive, tick not done yet, keep waiting."""
+        self._last_hold_heartbeat = self._clock()
+        self._heartbeat_counter = (self._heartbeat_counter + 1) % 256
+        self._send([self._encode("GATEWAY_HEARTBEAT", {"TICK": max(0, tick) % TICK_MODULO,
+                                                       "STATE": HEARTBEAT_HOLD,
+                                                       "COUNTER": self._heartbeat_counter})])
+        self.stats.hold_heartbeats += 1
 
     def _realtime_tick(self, now: float) -> None:
         self._poll_imu()
@@ -430,9 +579,10 @@ class Gateway:
                           imu=tuple(self._imu_pending), umbilical=inputs.umbilical,
                           hazards=tuple(inputs.hazards), vo_fixes=tuple(self._vo_pending))
         self._imu_pending, self._vo_pending = [], []
-        self._tick, self._time_s = tick, time_s
+        was_held, self._was_held = self._was_held, False
         try:
             with self._model_lock:
+                self._tick, self._time_s = tick, time_s
                 setpoints, events = self.model.tick(sensors)
                 telemetry = self._telemetry()
         except Exception as exc:  # a model bug must not take the bus down: stop and say why
@@ -445,6 +595,8 @@ class Gateway:
         self._emit(events)
         telemetry.setdefault("time_s", time_s)
         telemetry["tick"] = tick
+        telemetry["pace"] = self._pace
+        telemetry["held"] = was_held
         self._add_actuators(telemetry, sensors, setpoints)
         self._last_telemetry = telemetry
         if self.publisher is not None:
@@ -454,6 +606,9 @@ class Gateway:
             pose = telemetry.get("pose") or {}
             if all(isinstance(pose.get(k), int | float) for k in ("x", "y", "heading")):
                 self.recorder.record_pose("estimate", pose["x"], pose["y"], pose["heading"], time_s=time_s)
+        with self._ticked:
+            self._done_tick = tick
+            self._ticked.notify_all()
 
     @staticmethod
     def _add_actuators(telemetry: dict[str, Any], sensors: Sensors, sp: Setpoints) -> None:
@@ -490,6 +645,8 @@ class Gateway:
     def _watch_silence(self, now: float) -> None:
         """Stop everything once the testbed has been silent for silence_s (wall), once per silence."""
         last = self._last_sync_wall if self.config.clock == "lockstep" else self._last_status_wall
+        if self._held is not None:  # the testbed waits for us, it is not silent
+            return
         if last is None or last == self._silenced_after or now - last < self.config.silence_s:
             return
         self._silenced_after = last  # once per silence: the next one needs the testbed to speak first

@@ -144,3 +144,25 @@ def test_verdicts_and_truth_go_to_the_log_only(ground):
     assert len(data.truth) == 1 and data.truth[0].x_m == 1.0
     assert data.truth[0].heading_rad == pytest.approx(0.3)
     assert ground.rig.model.seen == []  # nothing of the truth reached the model (no tick ran at all)
+
+
+def test_pace_comes_with_authority_advance_needs_it_and_release_ends_pace(ground):
+    gateway = ground.rig.gateway
+    taken = ground.ask("vstb/authority", {"client": "tc", "action": "take", "pace": True})
+    assert taken["status"] == "granted" and taken["pace"] is True and gateway.pace
+    assert ground.ask("vstb/advance", {"client": "intruder", "ticks": 1})["reason"] == "no command authority"
+    assert ground.ask("vstb/advance", {"client": "tc", "ticks": 0})["status"] == "rejected"
+    advancing: list[dict] = []
+    thread = threading.Thread(target=lambda: advancing.append(ground.ask("vstb/advance",
+                                                                         {"client": "tc", "ticks": 2})))
+    thread.start()
+    ground.rig.testbed.step()
+    ground.rig.testbed.step()
+    thread.join(timeout=10.0)
+    assert advancing and advancing[0]["status"] == "ok" and advancing[0]["tick"] == 1, advancing
+    assert ground.ask("vstb/status", {})["pace"] is True
+    off = ground.ask("vstb/authority", {"client": "tc", "action": "pace", "pace": False})
+    assert off["status"] == "ok" and off["pace"] is False and not gateway.pace
+    ground.ask("vstb/authority", {"client": "tc", "action": "pace", "pace": True})
+    assert ground.ask("vstb/authority", {"client": "tc", "action": "release"})["status"] == "released"
+    assert not gateway.pace

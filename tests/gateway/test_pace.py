@@ -1,0 +1,99 @@
+"""Paced lockstep, gateway side: an idle model holds SYNC(k) until a ground request releases tick k."""
+
+from __future__ import annotations
+
+import threading
+
+from gateway.tick import HEARTBEAT_HOLD
+from wire.codec import Codec
+
+codec = Codec()
+HEARTBEAT_ID = 0x040
+ARC = {"arc_length_m": 1.0, "delta_heading_rad": 0.0}
+
+
+def _heartbeat(frame, tick: int) -> int | None:
+    """STATE of a GATEWAY_HEARTBEAT for `tick`, else None."""
+    if frame.arbitration_id != HEARTBEAT_ID:
+        return None
+    d = codec.decode(frame)
+    return int(d.signals["STATE"]) if int(d.signals["TICK"]) == tick else None
+
+
+def _sync_and_see_held(testbed) -> list:
+    """Send tick k's burst and SYNC; return the frames up to the gateway's first hold heartbeat for k."""
+    k = testbed.tick
+    testbed.send_burst()
+    testbed.send_sync()
+    frames = testbed.collect(lambda f: _heartbeat(f, k) == HEARTBEAT_HOLD, timeout_s=10.0)
+    names = [codec.name_of(f.arbitration_id) for f in frames]
+    assert frames and _heartbeat(frames[-1], k) == HEARTBEAT_HOLD, names
+    return frames
+
+
+def _finish(testbed) -> list:
+    """Collect the frames of the released tick up to its final heartbeat, and go to the next tick."""
+    k = testbed.tick
+    frames = testbed.collect(lambda f: _heartbeat(f, k) not in (None, HEARTBEAT_HOLD), timeout_s=10.0)
+    assert frames and _heartbeat(frames[-1], k) not in (None, HEARTBEAT_HOLD)
+    testbed.tick += 1
+    return frames
+
+
+def test_an_idle_paced_gateway_holds_the_tick_and_runs_it_only_on_an_accepted_command(make_rig):
+    rig = make_rig()
+    rig.testbed.step()  # tick 0 without pace
+    assert rig.gateway.set_pace(True) is True
+    frames = _sync_and_see_held(rig.testbed)
+    assert all(f.arbitration_id == HEARTBEAT_ID for f in frames)  # no setpoints: the tick did not run
+    more = rig.testbed.collect(timeout_s=0.3)  # holding goes on: only hold heartbeats
+    assert all(_heartbeat(f, 1) == HEARTBEAT_HOLD for f in more)
+    assert rig.gateway.stats.ticks == 1 and rig.gateway.status()["held"] is True
+    reply = rig.gateway.submit("tc", "ARC", ARC)
+    assert reply["status"] == "accepted"
+    assert rig.gateway.stats.ticks == 2 and rig.model.seen[-1].tick == 1  # the reply came after tick 1 ran
+    frames = _finish(rig.testbed)
+    assert [f.arbitration_id for f in frames if f.arbitration_id != HEARTBEAT_ID][:6] == [
+        0x20, 0x21, 0x22, 0x23, 0x24, 0x25]
+    assert rig.published.telemetry[-1]["held"] is True and rig.published.telemetry[-1]["pace"] is True
+    for _ in range(3):  # the command is active: ticks run without a hold
+        assert rig.testbed.step() and rig.testbed.missed_heartbeats == 0
+    assert rig.gateway.stats.held_ticks == 1
+
+
+def test_a_rejected_command_releases_nothing(make_rig):
+    rig = make_rig()
+    rig.gateway.set_pace(True)
+    _sync_and_see_held(rig.testbed)
+    reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0e6, "delta_heading_rad": 0.0})
+    assert reply["status"] == "rejected"
+    more = rig.testbed.collect(timeout_s=0.3)
+    assert all(_heartbeat(f, 0) == HEARTBEAT_HOLD for f in more)
+    assert rig.gateway.stats.ticks == 0 and rig.gateway.status()["held"] is True
+    assert rig.gateway.set_pace(False) is False  # pace off: the held tick runs
+    _finish(rig.testbed)
+    assert rig.gateway.stats.ticks == 1 and rig.model.seen[-1].tick == 0
+
+
+def test_advance_runs_exactly_n_ticks_then_holds_again(make_rig):
+    rig = make_rig()
+    rig.gateway.set_pace(True)
+    _sync_and_see_held(rig.testbed)
+    replies: list[dict] = []
+    advancing = threading.Thread(target=lambda: replies.append(rig.gateway.advance(3)))
+    advancing.start()
+    _finish(rig.testbed)  # tick 0, released
+    assert rig.testbed.step() and rig.testbed.step()  # ticks 1 and 2 run at once
+    assert rig.testbed.missed_heartbeats == 0
+    _sync_and_see_held(rig.testbed)  # tick 3 is held again
+    advancing.join(timeout=10.0)
+    assert replies and replies[0]["status"] == "ok" and replies[0]["tick"] == 2, replies
+    assert replies[0]["time_s"] == 2 * rig.testbed.tick_s
+    assert [s.tick for s in rig.model.seen] == [0, 1, 2]
+    assert rig.gateway.stats.held_ticks == 2
+
+
+def test_pace_needs_the_lockstep_clock(make_rig):
+    rig = make_rig(clock="realtime")
+    assert rig.gateway.set_pace(True) is False
+    assert rig.gateway.advance(1)["status"] == "rejected"
