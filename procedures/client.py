@@ -33,6 +33,7 @@ KEY_TELEMETRY = "vstb/telemetry"
 KEY_VERDICT = "vstb/verdict"
 KEY_TRUTH = "vstb/sim/truth"
 KEY_SIM_CONTROL = "vstb/sim/control"
+KEY_ADVANCE = "vstb/advance"
 
 DEFAULT_QUERY_TIMEOUT_S = 5.0
 """Wall-clock bound on one query: a query is answered at once, so this only catches a dead peer."""
@@ -137,8 +138,11 @@ class GroundClient:
             reason=str(answer.get("reason") or ""),
         )
 
-    def _authority(self, action: str) -> AuthorityReply:
-        answer = self._query(KEY_AUTHORITY, {"client": self.client_id, "action": action})
+    def _authority(self, action: str, pace: bool | None = None) -> AuthorityReply:
+        request: dict[str, Any] = {"client": self.client_id, "action": action}
+        if pace is not None:
+            request["pace"] = pace
+        answer = self._query(KEY_AUTHORITY, request)
         holder = answer.get("holder")
         return AuthorityReply(
             status=str(answer.get("status", "")),
@@ -146,9 +150,12 @@ class GroundClient:
             reason=str(answer.get("reason") or ""),
         )
 
-    def take_authority(self) -> AuthorityReply:
-        """Ask for command authority; while granted, a thread sends keepalives so it does not expire."""
-        reply = self._authority("take")
+    def take_authority(self, pace: bool = False) -> AuthorityReply:
+        """Ask for command authority; while granted, a thread sends keepalives so it does not expire.
+
+        `pace=True` asks for paced lockstep: while the rover is idle the testbed clock waits for this
+        client's requests (`advance`), and an accepted command is answered one tick later."""
+        reply = self._authority("take", pace)
         if reply.status == "granted":
             self._start_keepalive()
         return reply
@@ -204,6 +211,12 @@ class GroundClient:
     def status(self) -> dict[str, Any]:
         """The gateway's latest telemetry object."""
         return self._query(KEY_STATUS, {})
+
+    def advance(self, ticks: int) -> dict[str, Any]:
+        """Under pace, run `ticks` held testbed ticks; the answer, after they ran, is
+        {"status": "ok", "tick", "time_s"} (the query timeout grows with the ticks asked for)."""
+        return self._query(KEY_ADVANCE, {"client": self.client_id, "ticks": int(ticks)},
+                           timeout_s=self.query_timeout_s + 0.5 * int(ticks))
 
     def sim_control(self, action: str, **kwargs: Any) -> dict[str, Any]:
         """Ask the emulator (not the rover): move_anchor, inject_fault, add_obstacle or state."""
