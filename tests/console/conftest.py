@@ -9,6 +9,7 @@ telemetry and events from a background thread, as zenoh does. `until` waits on t
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -142,11 +143,24 @@ def screen_text(app: App) -> str:
     return "\n".join(strip.text for strip in strips)
 
 
-async def until(pilot: Pilot, condition: Callable[[], bool], what: str, steps: int = SETTLE_STEPS) -> None:
-    """Let the app run until `condition()` holds; if it never does, fail naming `what`, showing the screen."""
+async def until(
+    pilot: Pilot,
+    condition: Callable[[], bool],
+    what: str,
+    steps: int = SETTLE_STEPS,
+    wall_s: float | None = None,
+) -> None:
+    """Let the app run until `condition()` holds; if it never does, fail naming `what`, showing the screen.
+
+    Bounded by `steps` UI pauses and, if given, `wall_s` of wall time: a safety net so a broken run
+    fails before pytest's timeout on a loaded machine, not a speed requirement.
+    """
+    deadline = None if wall_s is None else time.monotonic() + wall_s
     for _ in range(steps):
         if condition():
             return
+        if deadline is not None and time.monotonic() > deadline:
+            break
         await pilot.pause(0.05)
     raise AssertionError(f"never saw {what}; the screen shows:\n{screen_text(pilot.app)}")
 

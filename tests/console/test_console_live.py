@@ -33,6 +33,11 @@ pytestmark = [
 SIZE = (140, 44)
 LIVE_STEPS = 1200
 """UI pauses of 0.05 s a live wait may take before it fails (a safety net, not a speed requirement)."""
+LIVE_WALL_S = 90.0
+"""Wall seconds a live wait may take before it fails, so a broken run fails before pytest's timeout."""
+GATEWAY_ARGS = ("--silence", "5")
+"""As the campaign runs it: on a loaded machine a 1 s stall of the emulator would latch the gateway's
+silence stop and refuse every command; these tests are not about silence."""
 
 PANIC_STOP_BOUND_S = 1.0
 """Sim seconds from the panic to every wheel stopped: the bound of the matrix's panic scenario."""
@@ -48,7 +53,7 @@ async def live_console(
     tmp_path: Path, sim_args: Sequence[str] = ()
 ) -> AsyncIterator[tuple[ConsoleApp, Pilot, Stack]]:
     """A Stack (gateway + kinematic emulator), a GroundClient on it, and the console running headless."""
-    with Stack(plant="kinematic", run_dir=tmp_path, sim_args=sim_args) as stack:
+    with Stack(plant="kinematic", run_dir=tmp_path, sim_args=sim_args, gateway_args=GATEWAY_ARGS) as stack:
         link = GroundClient(stack.zenoh_port, "console-live")
         try:
             app = ConsoleApp(link, load_command_specs(), endpoint=f"tcp/127.0.0.1:{stack.zenoh_port}")
@@ -84,10 +89,16 @@ async def submit(pilot: Pilot, line: str) -> None:
 
 
 async def take_authority(pilot: Pilot, screen: Any) -> None:
-    await screen.until(pilot, lambda: "tick " in screen.text(pilot.app), "telemetry", steps=LIVE_STEPS)
+    await screen.until(
+        pilot, lambda: "tick " in screen.text(pilot.app), "telemetry", steps=LIVE_STEPS, wall_s=LIVE_WALL_S
+    )
     await pilot.press("f2")
     await screen.until(
-        pilot, lambda: "authority HELD" in screen.text(pilot.app), "authority", steps=LIVE_STEPS
+        pilot,
+        lambda: "authority HELD" in screen.text(pilot.app),
+        "authority",
+        steps=LIVE_STEPS,
+        wall_s=LIVE_WALL_S,
     )
 
 
@@ -97,7 +108,11 @@ async def test_a_typed_command_moves_the_rover(tmp_path: Path, screen: Any) -> N
         assert shown_pose(screen.text(app)) == (0.0, 0.0)
         await submit(pilot, "NAV_GOAL x_m=1.0 y_m=0.3")
         await screen.until(
-            pilot, lambda: "accepted #" in screen.text(app), "NAV_GOAL accepted", steps=LIVE_STEPS
+            pilot,
+            lambda: "accepted #" in screen.text(app),
+            "NAV_GOAL accepted",
+            steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         # Typed key by key with the completion: "ARC_T" + Tab -> "ARC_TO ", Tab -> "ARC_TO arc_length_m=".
         await pilot.press(*"ARC_T", "tab", "tab", *"1.5")
@@ -108,6 +123,7 @@ async def test_a_typed_command_moves_the_rover(tmp_path: Path, screen: Any) -> N
             lambda: accepted_id(screen.text(app), "ARC_TO arc_length_m=1.5") is not None,
             "ARC_TO accepted",
             steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         command_id = accepted_id(screen.text(app), "ARC_TO arc_length_m=1.5")
         await screen.until(
@@ -115,8 +131,11 @@ async def test_a_typed_command_moves_the_rover(tmp_path: Path, screen: Any) -> N
             lambda: re.search(rf"completed\s+#{command_id} ARC_TO", screen.text(app)) is not None,
             "ARC_TO completed in the event log",
             steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
-        await screen.until(pilot, lambda: "active  idle" in screen.text(app), "idle", steps=LIVE_STEPS)
+        await screen.until(
+            pilot, lambda: "active  idle" in screen.text(app), "idle", steps=LIVE_STEPS, wall_s=LIVE_WALL_S
+        )
         text = screen.text(app)
         x, y = shown_pose(text)
         assert abs(x - 1.0) < 0.1 and abs(y - 0.3) < 0.1, f"rover at ({x}, {y}), goal (1.0, 0.3)"
@@ -135,15 +154,24 @@ async def test_an_invalid_command_shows_the_gateway_reason_and_nothing_moves(
             lambda: "no navigation goal (send NAV_GOAL first)" in screen.text(app),
             "the no-goal rejection",
             steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         assert "rejected ARC_TO arc_length_m=1: " in screen.text(app)
         await submit(pilot, "ARC arc_length_m=900 delta_heading_rad=0")
         await screen.until(
-            pilot, lambda: "beyond the limit" in screen.text(app), "the limit rejection", steps=LIVE_STEPS
+            pilot,
+            lambda: "beyond the limit" in screen.text(app),
+            "the limit rejection",
+            steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         start_tick = shown_tick(screen.text(app))
         await screen.until(
-            pilot, lambda: shown_tick(screen.text(app)) > start_tick + 40, "40 more ticks", steps=LIVE_STEPS
+            pilot,
+            lambda: shown_tick(screen.text(app)) > start_tick + 40,
+            "40 more ticks",
+            steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         assert shown_pose(screen.text(app)) == (0.0, 0.0)
         assert "active  idle" in screen.text(app)
@@ -174,10 +202,15 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 lambda: accepted_id(screen.text(app), "ARC arc_length_m=5") is not None,
                 "the drive accepted",
                 steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             command_id = accepted_id(screen.text(app), "ARC arc_length_m=5")
             await screen.until(
-                pilot, lambda: shown_pose(screen.text(app))[0] > 0.1, "the rover moving", steps=LIVE_STEPS
+                pilot,
+                lambda: shown_pose(screen.text(app))[0] > 0.1,
+                "the rover moving",
+                steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             await pilot.press("f1")
             await screen.until(
@@ -185,6 +218,7 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 lambda: PANIC_RE.search(screen.text(app)) is not None,
                 "the panic answer",
                 steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             panic_s = float(PANIC_RE.search(screen.text(app)).group(1))
             await screen.until(
@@ -192,6 +226,7 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 lambda: "PANIC STOP LATCHED" in screen.text(app),
                 "the latch in the mode panel",
                 steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             assert "PANIC LATCHED" in screen.text(app).splitlines()[0]
             await screen.until(
@@ -199,6 +234,7 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 lambda: re.search(rf"faulted\s+#{command_id} ARC.*panic", screen.text(app)) is not None,
                 "the drive faulted by the panic stop",
                 steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             text = screen.text(app)
             x_latched, tick_latched = shown_pose(text)[0], shown_tick(text)
@@ -208,6 +244,7 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 lambda: shown_tick(screen.text(app)) > tick_latched + 40,
                 "40 more ticks",
                 steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             text = screen.text(app)
             assert abs(shown_pose(text)[0] - x_latched) < 0.01, "the rover kept moving after the latch"
@@ -224,14 +261,23 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
                 lambda: "panic stop latched: reset first" in screen.text(app),
                 "the refusal while latched",
                 steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             await pilot.press("f5")
             await screen.until(
-                pilot, lambda: "Reset the gateway?" in screen.text(app), "the dialog", steps=LIVE_STEPS
+                pilot,
+                lambda: "Reset the gateway?" in screen.text(app),
+                "the dialog",
+                steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             await pilot.click("#confirm-yes")
             await screen.until(
-                pilot, lambda: "estop   clear" in screen.text(app), "the latch cleared", steps=LIVE_STEPS
+                pilot,
+                lambda: "estop   clear" in screen.text(app),
+                "the latch cleared",
+                steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
             )
             assert "reset: reset" in screen.text(app)
             assert "PANIC LATCHED" not in screen.text(app).splitlines()[0]
@@ -245,19 +291,28 @@ async def test_the_umbilical_warning_appears_as_the_rover_nears_the_limit(
     async with live_console(tmp_path, sim_args=["--cable-length", "2.0"]) as (app, pilot, _stack):
         await take_authority(pilot, screen)
         assert "umbilical" in app.telemetry, "vstb/telemetry has no umbilical (DESIGN.md lists it)"
-        await screen.until(pilot, lambda: "cable ok" in screen.text(app), "the cable ok", steps=LIVE_STEPS)
+        await screen.until(
+            pilot,
+            lambda: "cable ok" in screen.text(app),
+            "the cable ok",
+            steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
+        )
         await submit(pilot, "ARC arc_length_m=1.9 delta_heading_rad=0")
         await screen.until(
             pilot,
-            lambda: accepted_id(screen.text(app), "ARC arc_length_m=1.9") is not None,
-            "the drive accepted",
+            lambda: re.search(r"(accepted #\d+|rejected) ARC arc_length_m=1.9", screen.text(app)) is not None,
+            "the answer to the drive",
             steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
+        assert accepted_id(screen.text(app), "ARC arc_length_m=1.9") is not None, screen.text(app)
         await screen.until(
             pilot,
             lambda: "UMBILICAL NEAR LIMIT" in screen.text(app),
             "the umbilical warning",
             steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         assert app.query_one("#umbilical").has_class("warn") or app.query_one("#umbilical").has_class(
             "critical"
@@ -275,7 +330,11 @@ async def test_one_campaign_test_runs_from_the_console_with_its_report(
         app.query_one("#campaign-only", Input).value = "T3.2/negative waydisc"
         await pilot.click("#campaign-run")
         await screen.until(
-            pilot, lambda: "campaign passed" in screen.text(app), "the campaign passing", steps=LIVE_STEPS
+            pilot,
+            lambda: "campaign passed" in screen.text(app),
+            "the campaign passing",
+            steps=LIVE_STEPS,
+            wall_s=LIVE_WALL_S,
         )
         text = screen.text(app)
         assert "started T3.2/negative waydisc" in text and "PASS T3.2/negative waydisc" in text
@@ -301,7 +360,7 @@ def procedure(tc: Conductor, report) -> None:
 async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Path, screen: Any) -> None:
     path = tmp_path / "approach.py"
     path.write_text(PROCEDURE)
-    with Stack(plant="kinematic", run_dir=tmp_path / "stack") as stack:
+    with Stack(plant="kinematic", run_dir=tmp_path / "stack", gateway_args=GATEWAY_ARGS) as stack:
         link = GroundClient(stack.zenoh_port, "console-live")
         try:
             app = ConsoleApp(
@@ -318,10 +377,12 @@ async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Pa
                 await pilot.click("#procedure-run")
                 await screen.until(
                     pilot,
-                    lambda: "procedure passed" in screen.text(app),
-                    "the procedure passing",
+                    lambda: re.search(r"procedure (passed|failed)", screen.text(app)) is not None,
+                    "the procedure ending",
                     steps=LIVE_STEPS,
+                    wall_s=LIVE_WALL_S,
                 )
+                assert "procedure passed" in screen.text(app), screen.text(app)
                 text = screen.text(app)
                 assert "ARC_TO with a 0.3 m waydisc" in text and "pointing at the goal" in text
                 await pilot.press("f6")
@@ -330,6 +391,7 @@ async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Pa
                     lambda: "waydisc 0.30 m" in screen.text(app),
                     "the waydisc on the live tab",
                     steps=LIVE_STEPS,
+                    wall_s=LIVE_WALL_S,
                 )
                 assert "authority HELD" in screen.text(app)
         finally:
