@@ -94,6 +94,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
     parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
+    parser.add_argument("--pace", action="store_true",
+                        help="lockstep: start paced, holding the first tick until the authority holder "
+                             "advances the clock or turns pace off (repeatable campaigns)")
     parser.set_defaults(func=run)
 
 
@@ -135,7 +138,8 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
     imu_port = parse_imu_spec(args.imu)
     start_pose = parse_start(args.start)
-    config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait)
+    config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
+                           pace=args.pace)
     can_spec = resolve_spec(args.can, netns=args.netns)
     log_path = log_file_for(args.log)
 

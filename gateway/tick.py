@@ -112,6 +112,10 @@ class GatewayConfig:
     tick_s: float = CONTROL_TICK_S
     silence_s: float = DEFAULT_SILENCE_S
     imu_wait_s: float = DEFAULT_IMU_WAIT_S
+    pace: bool = False
+    """Start paced (lockstep): hold from the first SYNC, with no holder, until the authority holder
+    releases ticks or turns pace off; so the ticks before the first command do not depend on the
+    wall-clock speed of the machine."""
     record_decoded: bool = True
     """Also write /can/decoded (JSON per frame); raw /can/rx and /can/tx are always written."""
 
@@ -224,7 +228,7 @@ class Gateway:
         self._last_telemetry: dict[str, Any] = {}
         self._start_wall = clock()
         self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
-        self._pace = False
+        self._pace = self.config.pace and self.config.clock == "lockstep"
         self._pace_valid: Callable[[], bool] | None = None
         self._held: tuple[int, float] | None = None
         """(tick, time_s) of the SYNC the gateway holds, or None."""
@@ -359,6 +363,7 @@ class Gateway:
         """The latest telemetry (or the model's, before the first tick) plus gateway counters."""
         with self._model_lock:
             telemetry = dict(self._last_telemetry) if self._last_telemetry else self._telemetry()
+        telemetry.setdefault("tick", self._tick)
         telemetry["held"] = self._held is not None
         telemetry["pace"] = self._pace
         telemetry["gateway"] = self.stats.as_dict()
