@@ -25,7 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from procedures.client import CommandReply, GroundClient
+from procedures.client import CommandReply, GroundClient, GroundClientError
 
 T = TypeVar("T")
 
@@ -35,6 +35,10 @@ STALL_WALL_S = 20.0
 WALL_PER_SIM = 20.0
 """Wall-clock safety net of a wait: this many wall seconds per sim second (plus STALL_WALL_S)."""
 POLL_WALL_S = 0.05
+PACE_IDLE_WALL_S = 0.1
+"""Under pace: wall seconds without sim-time progress after which a wait asks whether the gateway holds."""
+PACE_ADVANCE_TICKS = 8
+"""Under pace: ticks a wait releases at a time from a held (idle) testbed, 1 s of sim time."""
 STOPPED_RATE_RAD_S = 0.005
 """A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
@@ -159,6 +163,8 @@ class Conductor:
         self.wheel_trace: list[tuple[float, float]] = []
         """Every telemetry sample's (time_s, wheel_deg): the six-wheel rotation counter from the encoders."""
         self._event_mark = 0
+        self.paced = False
+        """True once authority was taken with pace: idle sim time then advances on our requests."""
         self.stall_wall_s = STALL_WALL_S
         self.wall_per_sim = WALL_PER_SIM
         client.on_event(self._on_event)
@@ -172,14 +178,18 @@ class Conductor:
         client_id: str = "conductor",
         log_path: str | None = None,
         take_authority: bool = True,
+        pace: bool = True,
     ) -> Conductor:
-        """Connect to the gateway on `zenoh_port`, wait for telemetry, and by default take authority."""
+        """Connect to the gateway on `zenoh_port`, wait for telemetry, and by default take authority
+        with pace (the same seed then gives the same ticks: see `take_authority`)."""
         client = GroundClient(zenoh_port, client_id)
         conductor = cls(client, log_path=log_path, owns_client=True)
         try:
+            if take_authority and pace:  # a gateway started paced (--pace) ticks only once we advance it
+                conductor.take_authority(pace=True)
             conductor.wait_for_telemetry()
-            if take_authority:
-                conductor.take_authority()
+            if take_authority and not pace:
+                conductor.take_authority(pace=False)
         except BaseException:
             conductor.close()
             raise
@@ -233,7 +243,9 @@ class Conductor:
         The timeout is in sim time, measured from the testbed clock at the start of the wait.
         Safety nets on the wall clock: no sim-time progress for `stall_wall_s`, or more than
         `wall_per_sim` x timeout_sim_s + `stall_wall_s` in all, raises WallClockTimeout. `seen()`
-        describes the last state for the failure message.
+        describes the last state for the failure message. Under pace, when sim time has not moved
+        for PACE_IDLE_WALL_S and the gateway holds (idle rover), the wait advances the testbed by
+        PACE_ADVANCE_TICKS instead of waiting on the wall clock.
         """
         describe = seen or self._describe_state
         wall_start = time.monotonic()
@@ -242,6 +254,7 @@ class Conductor:
             sim_start = self.sim_time_s
             last_progress_wall = wall_start
             last_sim = sim_start
+            last_pace_wall = wall_start
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -276,7 +289,38 @@ class Conductor:
                         f"{now_wall - wall_start:.1f} s of wall time passed; {describe()}",
                         self.log_path,
                     )
+                idle_wall = min(now_wall - last_progress_wall, now_wall - last_pace_wall)
+                if self.paced and idle_wall > PACE_IDLE_WALL_S:
+                    last_pace_wall = now_wall
+                    self._cond.release()  # the queries' replies and our callbacks need the lock
+                    try:
+                        advanced = self._advance_if_held()
+                    finally:
+                        self._cond.acquire()
+                    if advanced:
+                        continue
                 self._cond.wait(POLL_WALL_S)
+
+    def _advance_if_held(self) -> bool:
+        """Under pace: if the gateway holds an idle tick and everything up to it has reached us
+        (telemetry of the last tick, truth of the held one), release PACE_ADVANCE_TICKS; True if done.
+        Waiting for what is in flight keeps the number of advances the same from run to run."""
+        try:
+            status = self.client.status()
+            last_tick = status.get("tick")
+            if not status.get("held") or not isinstance(last_tick, int):
+                return False
+            with self._cond:  # last_tick -1: held before the first tick (its truth may have gone by)
+                seen_tel = (self.telemetry or {}).get("tick")
+                seen_truth = (self.truth or {}).get("tick")
+                telemetry_ok = seen_tel >= last_tick if isinstance(seen_tel, int) else last_tick < 0
+                truth_ok = seen_truth >= last_tick + 1 if isinstance(seen_truth, int) else last_tick < 0
+                caught_up = telemetry_ok and truth_ok
+            if not caught_up:
+                return False
+            return self.client.advance(PACE_ADVANCE_TICKS).get("status") == "ok"
+        except GroundClientError:  # a slow answer: the stall safety net decides
+            return False
 
     def _describe_state(self) -> str:
         parts = [f"sim time {self.sim_time_s}"]
@@ -337,9 +381,12 @@ class Conductor:
 
     # ---- authority, commands ---------------------------------------------------------
 
-    def take_authority(self) -> None:
-        """Take command authority or fail saying who holds it."""
-        reply = self.client.take_authority()
+    def take_authority(self, pace: bool = True) -> None:
+        """Take command authority or fail saying who holds it. With `pace` the testbed clock waits
+        while the rover is idle and moves only on our requests (a command, `wait_until` advancing),
+        so a command lands on the same tick in every run of a seed; accepted commands are answered
+        one tick later."""
+        reply = self.client.take_authority(pace=pace)
         if reply.status != "granted":
             raise CommandOutcomeError(
                 "take command authority",
@@ -347,8 +394,10 @@ class Conductor:
                 f"{reply.status} (holder {reply.holder}) {reply.reason}".strip(),
                 self.log_path,
             )
+        self.paced = pace
 
     def release_authority(self) -> None:
+        self.paced = False
         self.client.release_authority()
 
     def mark(self) -> int:
