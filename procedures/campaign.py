@@ -44,7 +44,7 @@ SETTLE_S = 1.0
 """Sim time to watch after a command ends (or is rejected) before the final pose is taken."""
 LATCH_PROBE = ("ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
 """The command a conductor tries while the panic latch is set (it must be rejected)."""
-GATEWAY_ARGS = ("--silence", "5")
+GATEWAY_ARGS = ("--silence", "5", "--pace")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
 CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
 dead emulator."""
