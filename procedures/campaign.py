@@ -44,6 +44,8 @@ SETTLE_S = 1.0
 """Sim time to watch after a command ends (or is rejected) before the final pose is taken."""
 LATCH_PROBE = ("ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
 """The command a conductor tries while the panic latch is set (it must be rejected)."""
+LOST_EVENT_S = 5.0
+"""Sim seconds a command may be absent from telemetry before its missing ending event counts as lost."""
 GATEWAY_ARGS = ("--silence", "5", "--pace")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
 CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
@@ -340,6 +342,44 @@ class TestRunner:
             notes.append(f"verdict not published: {exc}")
         return result
 
+    def _await_ending(self, command_id: int, mark: int, budget_s: float) -> dict[str, Any]:
+        """The command's ending event; fail early, saying so, when telemetry shows it over but no event came.
+
+        A publication can be lost between the gateway and us under load; the gateway's MCAP still has
+        it. Waiting out the whole budget would hide that, so a command absent from telemetry's active
+        command and queue for LOST_EVENT_S of sim time ends the wait with a ProcedureFailure.
+        """
+        tc = self.tc
+        gone_since: list[float] = []
+
+        def ended_or_lost() -> dict[str, Any] | str | None:
+            for event in tc.events[mark:]:
+                if event.get("kind") in ENDINGS and event.get("command_id") == command_id:
+                    return event
+            telemetry = tc.telemetry or {}
+            active = telemetry.get("active") or {}
+            queued = {q.get("id") for q in telemetry.get("queue") or [] if isinstance(q, dict)}
+            time_s = float(telemetry.get("time_s") or 0.0)
+            if active.get("id") == command_id or command_id in queued:
+                gone_since.clear()
+            elif not gone_since:
+                gone_since.append(time_s)
+            elif time_s - gone_since[0] >= LOST_EVENT_S:
+                return "lost"
+            return None
+
+        result = tc.wait_until(f"await the end of command {command_id}", ended_or_lost, budget_s)
+        if isinstance(result, dict):
+            return result
+        raise ProcedureFailure(
+            f"await the end of command {command_id}",
+            "its completed/faulted/rejected event",
+            f"no event, though telemetry shows no such active or queued command since sim "
+            f"{gone_since[0]:.2f} s "
+            "(the event was lost between the gateway and the conductor; the gateway's MCAP has it)",
+            tc.log_path,
+        )
+
     def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, tuple[float, float] | None]:
         tc = self.tc
         start_truth, start_estimate = tc.synced_poses()
@@ -382,9 +422,7 @@ class TestRunner:
                     break
                 self._perform(action, start_truth, notes)
             assert reply.command_id is not None
-            ending = tc.await_event(
-                kind=ENDINGS, command_id=reply.command_id, timeout_sim_s=budget, start=mark
-            )
+            ending = self._await_ending(reply.command_id, mark, budget)
             if "stops_within_s" in test.expect:
                 stopped_at = tc.await_stopped(timeout_sim_s=30.0)
                 stop_latency = max(0.0, stopped_at - float(ending.get("time_s") or stopped_at))
@@ -525,20 +563,33 @@ class _Worker:
             self._close(self.shared)
             self.shared = None
 
+    def _session_for(self, scenario: Scenario) -> StackSession:
+        """A fresh stack for an own_stack scenario, else the worker's shared one (restarted if it died).
+
+        A stack that fails to come up (a StackError, or no telemetry) is retried once: that is the
+        testbed failing to boot, not the rover failing a test; the second failure is reported.
+        """
+        for attempt in (1, 2):
+            try:
+                if scenario.own_stack:
+                    return self._open()
+                if self.shared is not None and not self.shared.alive():
+                    self._close(self.shared)
+                    self.shared = None
+                if self.shared is None:
+                    self.shared = self._open()
+                return self.shared
+            except (StackError, ProcedureFailure, GroundClientError, OSError):
+                if attempt == 2:
+                    raise
+        raise AssertionError("unreachable")
+
     def _run_scenario(self, scenario: Scenario) -> None:
         for test in scenario.tests:
             self.campaign.started(test)
             session: StackSession | None = None
             try:
-                if scenario.own_stack:
-                    session = self._open()
-                else:
-                    if self.shared is not None and not self.shared.alive():
-                        self._close(self.shared)
-                        self.shared = None
-                    if self.shared is None:
-                        self.shared = self._open()
-                    session = self.shared
+                session = self._session_for(scenario)
                 result = TestRunner(session).run(test, scenario.title)
             except (StackError, ProcedureFailure, GroundClientError, OSError) as exc:
                 log = session.log_path if session is not None else "no stack"
