@@ -17,6 +17,7 @@ was expected, what was seen, and where the log is, so it reads well in pytest an
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import math
 import threading
@@ -160,6 +161,8 @@ class Conductor:
         self.sim_time_s: float | None = None
         self.truth_trace: list[tuple[float, float, float, float]] = []
         """Every truth sample as (time_s, x, y, heading), for path lengths and wheel-track plots."""
+        self.rate_trace: list[tuple[float, float]] = []
+        """Every telemetry sample's (time_s, largest |wheel rate| rad/s), when telemetry carries rates."""
         self.wheel_trace: list[tuple[float, float]] = []
         """Every telemetry sample's (time_s, wheel_deg): the six-wheel rotation counter from the encoders."""
         self._event_mark = 0
@@ -211,6 +214,9 @@ class Conductor:
     def _on_telemetry(self, telemetry: dict[str, Any]) -> None:
         with self._cond:
             self.telemetry = telemetry
+            rates = _drive_rates(telemetry)
+            if rates and isinstance(telemetry.get("time_s"), (int, float)):
+                self.rate_trace.append((float(telemetry["time_s"]), max(abs(rate) for rate in rates)))
             wear = telemetry.get("wear") or {}
             if isinstance(telemetry.get("time_s"), (int, float)) and isinstance(
                 wear.get("wheel_deg"), (int, float)
@@ -672,26 +678,28 @@ class Conductor:
         timeout_sim_s: float = 10.0,
         rate_tol_rad_s: float = STOPPED_RATE_RAD_S,
         tick_tol_deg: float = 0.1,
+        since_s: float | None = None,
     ) -> float:
         """Wait until every drive wheel has stopped; return the sim time of the first stopped sample.
 
-        Stopped: every wheel rate in telemetry within `rate_tol_rad_s`, or, where telemetry has no
-        rates, the six-wheel encoder counter (`wear.wheel_deg`) moving less than `tick_tol_deg`
-        between two consecutive telemetry samples.
+        Samples are searched from `since_s` (sim; default now) in the telemetry history, so the
+        answer is when the wheels stopped, not when this call happened to look. Stopped: every wheel
+        rate in telemetry within `rate_tol_rad_s`, or, where telemetry has no rates, the six-wheel
+        encoder counter (`wear.wheel_deg`) moving less than `tick_tol_deg` between two samples.
         """
-        start = len(self.wheel_trace)
+        with self._cond:
+            since = since_s if since_s is not None else (self.sim_time_s or 0.0)
 
         def stopped() -> float | None:
-            if self.telemetry is None:
+            first = bisect.bisect_left(self.rate_trace, (since, -math.inf))
+            for time_s, max_rate in self.rate_trace[first:]:
+                if max_rate <= rate_tol_rad_s:
+                    return time_s
+            if self.rate_trace:
                 return None
-            rates = _drive_rates(self.telemetry)
-            if rates:
-                if all(abs(rate) <= rate_tol_rad_s for rate in rates):
-                    return float(self.telemetry.get("time_s", self.sim_time_s or 0.0))  # its own clock
-                return None
-            trace = self.wheel_trace[max(start - 1, 0) :]
+            trace = [sample for sample in self.wheel_trace if sample[0] >= since - 0.2]
             for (_, before), (time_s, after) in zip(trace, trace[1:], strict=False):
-                if abs(after - before) <= tick_tol_deg:
+                if time_s >= since and abs(after - before) <= tick_tol_deg:
                     return time_s
             return None
 

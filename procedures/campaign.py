@@ -424,8 +424,9 @@ class TestRunner:
             assert reply.command_id is not None
             ending = self._await_ending(reply.command_id, mark, budget)
             if "stops_within_s" in test.expect:
-                stopped_at = tc.await_stopped(timeout_sim_s=30.0)
-                stop_latency = max(0.0, stopped_at - float(ending.get("time_s") or stopped_at))
+                interrupted_at = float(ending.get("time_s") or tc.sim_time_s or 0.0)
+                stopped_at = tc.await_stopped(timeout_sim_s=30.0, since_s=interrupted_at)
+                stop_latency = max(0.0, stopped_at - interrupted_at)
             if test.expect.get("rejected_while_latched") is not None:
                 probe = tc.send(*LATCH_PROBE)
                 latched_probe = f"{probe.status}: {probe.reason}" if not probe.accepted else "accepted"

@@ -79,7 +79,7 @@ def test_panic_from_a_buddy_stops_latches_and_resets(tc: Conductor, buddies: Tes
     event = tc.await_completion(
         reply.command_id, timeout_sim_s=10.0, expect="faulted", reason_contains="panic stop"
     )
-    stopped_at = tc.await_stopped(timeout_sim_s=5.0)
+    stopped_at = tc.await_stopped(timeout_sim_s=5.0, since_s=float(latched["time_s"]))
     assert stopped_at - float(latched["time_s"]) <= 1.0, (
         f"expected every wheel stopped within 1 s of the panic at {latched['time_s']}; "
         f"seen stopped at {stopped_at} (event {event}); log {tc.log_path}"
