@@ -53,8 +53,13 @@ class Progress:
 
 def _campaign(args: argparse.Namespace, out_dir: Path) -> CampaignResult:
     return run_campaign(
-        matrix_path=args.matrix, out_dir=out_dir, plant=args.plant, jobs=args.jobs, seed=args.seed,
-        progress=Progress(), only=args.only,
+        matrix_path=args.matrix,
+        out_dir=out_dir,
+        plant=args.plant,
+        jobs=args.jobs,
+        seed=args.seed,
+        progress=Progress(),
+        only=args.only,
     )
 
 
@@ -80,7 +85,9 @@ def run_wear_command(args: argparse.Namespace) -> int:
     from procedures.wear import WearStudyError, run_wear_study, wear_table
 
     try:
-        study = run_wear_study(out_dir=args.out, plant=args.plant, seed=args.seed, progress=print)
+        study = run_wear_study(
+            out_dir=args.out, plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
+        )
     except (WearStudyError, AssertionError) as exc:
         print(f"vstb wear-study: {exc}", file=sys.stderr)
         return 1
@@ -99,7 +106,9 @@ def run_demo(args: argparse.Namespace) -> int:
     result = _campaign(args, out / "campaign")
     wear_ok = True
     try:
-        study = run_wear_study(out_dir=out / "wear", plant=args.plant, seed=args.seed, progress=print)
+        study = run_wear_study(
+            out_dir=out / "wear", plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
+        )
     except (WearStudyError, AssertionError) as exc:
         print(f"vstb demo: wear study failed: {exc}", file=sys.stderr)
         wear_ok = False
@@ -119,8 +128,12 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def _common(parser: argparse.ArgumentParser, out_default: str) -> None:
     parser.add_argument("--out", default=out_default, help=f"output folder (default {out_default})")
-    parser.add_argument("--plant", choices=("physics", "kinematic"), default="physics",
-                        help="emulator plant (default physics)")
+    parser.add_argument(
+        "--plant",
+        choices=("physics", "kinematic"),
+        default="physics",
+        help="emulator plant (default physics)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="emulator seed (default 0)")
 
 
@@ -133,21 +146,30 @@ def _jobs(text: str) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     campaign = subparsers.add_parser(
-        "campaign", help="run the V&V test matrix (Tables 3 and 4) against the emulator",
+        "campaign",
+        help="run the V&V test matrix (Tables 3 and 4) against the emulator",
         description="Start the emulator and the gateway, run every test of the matrix, and write "
         "report.json, report.md and junit.xml beside the MCAP logs.",
     )
     campaign.add_argument("--matrix", default=None, help=f"matrix TOML (default {DEFAULT_MATRIX})")
     _common(campaign, "out/campaign")
     campaign.add_argument("--jobs", type=_jobs, default=1, help="parallel workers, one stack each")
-    campaign.add_argument("--only", nargs="+", metavar="SCENARIO",
-                          help="scenario ids (T3.4) or single tests (T3.4/front) to run")
+    campaign.add_argument(
+        "--only",
+        nargs="+",
+        metavar="SCENARIO",
+        help="scenario ids (T3.4) or single tests (T3.4/front) to run",
+    )
     campaign.set_defaults(func=run_campaign_command)
 
-    wear = subparsers.add_parser("wear-study", help="the wear study of Tables 1 and 2 on the emulator",
-                                 description="Run the precision approach and dogleg cases, measure wheel "
-                                 "and steer rotation from the encoder frames in the logs.")
+    wear = subparsers.add_parser(
+        "wear-study",
+        help="the wear study of Tables 1 and 2 on the emulator",
+        description="Run the precision approach and dogleg cases, measure wheel "
+        "and steer rotation from the encoder frames in the logs.",
+    )
     _common(wear, "out/wear")
+    wear.add_argument("--jobs", type=_jobs, default=1, help="methods run at once, one stack each")
     wear.set_defaults(func=run_wear_command)
 
     demo = subparsers.add_parser("demo", help="the whole default campaign, then the wear study")
