@@ -29,6 +29,9 @@ MAX_LOSS_S = 1.0
 """The log may miss at most this much (wall) before a kill -9: its chunks are flushed every 0.25 s."""
 DETERMINISM_TEST = "T3.4/front-right"
 """One ARC_TO test of the default matrix (a goal to the front right, waydisc)."""
+CLOCK_FIELDS = ("time_s", "tick", "held")
+"""Telemetry fields about the testbed clock, not the rover: `held` says whether the paced gateway was
+holding the clock when it published, which depends on when (wall) the command arrived."""
 QUIET = ["--vo-interval", "0", "--gyro-noise", "0", "--accel-noise", "0"]
 """Emulator options with no gyro or accelerometer noise and no VO. The attitude noise (ImuConfig) has
 no option in `vstb sim`, so the telemetry's `tilt` still differs and is left out of that comparison."""
@@ -57,7 +60,7 @@ def _from_start(telemetry: list[dict], command: str = "ARC_TO") -> list[dict]:
 
     first = next(i for i, t in enumerate(telemetry) if active(t))
     last = next((i for i in range(first, len(telemetry)) if not active(telemetry[i])), len(telemetry) - 1)
-    return [{k: v for k, v in t.items() if k not in ("time_s", "tick")} for t in telemetry[first:last + 1]]
+    return [{k: v for k, v in t.items() if k not in CLOCK_FIELDS} for t in telemetry[first:last + 1]]
 
 
 def _deadman_stop_sim_s(frames: list, killed_at: float) -> float | None:
@@ -122,7 +125,7 @@ def test_the_same_seed_gives_the_same_verdicts_and_the_same_decoded_telemetry(tm
     assert len(a) == len(b) and not differing, (
         f"{len(differing)} of {min(len(a), len(b))} telemetry messages differ between two runs of seed 7 "
         f"(lengths {len(a)}, {len(b)}), the first {differing[0] if differing else '-'} ticks after the "
-        f"start: the command lands on a different lockstep tick in each run, so the seeded noise differs")
+        f"start (without pacing the command lands on a different tick in each run and the noise differs)")
 
 
 @pytest.mark.parametrize("quiet", [QUIET])

@@ -129,7 +129,7 @@ def test_the_emulator_killed_mid_drive_makes_the_gateway_stop_and_say_why(fresh_
     killed_frames = len(live.tap.snapshot())
     faulted = live.wait_event(since, ("faulted",))
     assert faulted["command_id"] == command_id, faulted
-    assert faulted["reason"] == "testbed silent", faulted  # the gateway faults the model itself, naming the cause
+    assert faulted["reason"] == "testbed silent", faulted  # the gateway faults the model, naming the cause
 
     def after() -> list:
         return [f for _, f in live.tap.snapshot()[killed_frames:]]

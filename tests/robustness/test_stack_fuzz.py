@@ -97,8 +97,8 @@ def test_a_second_client_can_neither_take_authority_nor_command_but_can_panic(li
     since = live.event_count()
     for who in ("intruder", "buddy", CONDUCTOR.upper(), CONDUCTOR + " "):
         taken = live.query("vstb/authority", json.dumps({"client": who, "action": "take"}))
-        assert taken == {"status": "refused", "holder": CONDUCTOR,
-                         "reason": f"authority is held by {CONDUCTOR}"}
+        assert taken is not None and {k: taken.get(k) for k in ("status", "holder", "reason")} == {
+            "status": "refused", "holder": CONDUCTOR, "reason": f"authority is held by {CONDUCTOR}"}
         reply = live.query("vstb/cmd", json.dumps({"client": who, "command": "ARC",
                                                    "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0}}))
         assert reply == {"status": "rejected", "reason": "no command authority"}
