@@ -291,10 +291,11 @@ class Gateway:
         with self._model_lock:
             events = self.model.panic(source or client)
             target = self._release(1)
+            latched_s = self._time_s
         self._emit(events)
         if target is not None:
             self._await_tick(target)
-        return {"status": "latched", "time_s": self._time_s}
+        return {"status": "latched", "time_s": latched_s}
 
     def reset(self, client: str) -> dict[str, Any]:
         """Clear the model's latch and faults, and ESTOP_RESET every controller."""
@@ -320,7 +321,20 @@ class Gateway:
         if not self._await_tick(target):
             why = f"tick {target} not reached: no tick ran for {RELEASE_WAIT_S:.0f} s (wall)"
             return {"status": "rejected", "reason": why, "tick": self._done_tick}
-        return {"status": "ok", "tick": self._done_tick, "time_s": self._time_s}
+        held = self._await_next_sync(target)
+        return {"status": "ok", "tick": self._done_tick, "time_s": self._time_s, "held": held}
+
+    def _await_next_sync(self, tick: int) -> bool:
+        """After `tick` ran: wait (briefly, wall) for the next SYNC; True if the gateway now holds it,
+        so a pacing client knows at once that it may advance again."""
+        deadline = self._clock() + HOLD_HEARTBEAT_S * 5
+        with self._ticked:
+            while self._held is None and self._done_tick <= tick and not self._stop.is_set():
+                remaining = deadline - self._clock()
+                if remaining <= 0:
+                    break
+                self._ticked.wait(min(remaining, 0.05))
+            return self._held is not None
 
     def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None) -> bool:
         """Turn pace on or off; `still_valid()` False (authority lost) turns it off. Lockstep only."""
@@ -536,6 +550,7 @@ class Gateway:
             hold = self._pace and tick > self._run_until and self._model_idle()
             if hold:
                 self._held = (tick, time_s)
+                self._ticked.notify_all()
         if hold:
             self.stats.held_ticks += 1
             self._send_hold_heartbeat(tick)

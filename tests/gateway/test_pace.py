@@ -88,6 +88,7 @@ def test_advance_runs_exactly_n_ticks_then_holds_again(make_rig):
     _sync_and_see_held(rig.testbed)  # tick 3 is held again
     advancing.join(timeout=10.0)
     assert replies and replies[0]["status"] == "ok" and replies[0]["tick"] == 2, replies
+    assert replies[0]["held"] is True  # it answered once the next tick was held
     assert replies[0]["time_s"] == 2 * rig.testbed.tick_s
     assert [s.tick for s in rig.model.seen] == [0, 1, 2]
     assert rig.gateway.stats.held_ticks == 2
