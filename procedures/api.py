@@ -38,8 +38,11 @@ WALL_PER_SIM = 20.0
 POLL_WALL_S = 0.05
 PACE_IDLE_WALL_S = 0.1
 """Under pace: wall seconds without sim-time progress after which a wait asks whether the gateway holds."""
-PACE_ADVANCE_TICKS = 8
-"""Under pace: ticks a wait releases at a time from a held (idle) testbed, 1 s of sim time."""
+PACE_ADVANCE_TICKS = 1
+"""Under pace: ticks a wait releases at a time from a held (idle) testbed. One, so the wait's condition
+sees every tick's state, as it would unpaced (8 at a time made a stop time read 1 s late)."""
+PACE_CATCH_UP_WALL_S = 1.0
+"""Under pace: wall bound on waiting for the held tick's telemetry and truth before advancing anyway."""
 STOPPED_RATE_RAD_S = 0.005
 """A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
@@ -251,7 +254,8 @@ class Conductor:
         `wall_per_sim` x timeout_sim_s + `stall_wall_s` in all, raises WallClockTimeout. `seen()`
         describes the last state for the failure message. Under pace, when sim time has not moved
         for PACE_IDLE_WALL_S and the gateway holds (idle rover), the wait advances the testbed by
-        PACE_ADVANCE_TICKS instead of waiting on the wall clock.
+        PACE_ADVANCE_TICKS at a time, each once the condition has seen the previous tick, instead of
+        waiting on the wall clock.
         """
         describe = seen or self._describe_state
         wall_start = time.monotonic()
@@ -261,6 +265,7 @@ class Conductor:
             last_progress_wall = wall_start
             last_sim = sim_start
             last_pace_wall = wall_start
+            held: tuple[int, float] | None = None
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -295,38 +300,54 @@ class Conductor:
                         f"{now_wall - wall_start:.1f} s of wall time passed; {describe()}",
                         self.log_path,
                     )
-                idle_wall = min(now_wall - last_progress_wall, now_wall - last_pace_wall)
-                if self.paced and idle_wall > PACE_IDLE_WALL_S:
-                    last_pace_wall = now_wall
-                    self._cond.release()  # the queries' replies and our callbacks need the lock
-                    try:
-                        advanced = self._advance_if_held()
-                    finally:
-                        self._cond.acquire()
-                    if advanced:
+                if self.paced:  # held: (tick before the held one, since when), from status or advance
+                    idle_wall = min(now_wall - last_progress_wall, now_wall - last_pace_wall)
+                    if held is None and idle_wall > PACE_IDLE_WALL_S:
+                        last_pace_wall = now_wall
+                        held = self._unlocked(self._held_after)
+                        continue
+                    # checked under the lock right after condition(): it has seen what we wait for
+                    if held is not None and (self._caught_up(held[0])
+                                             or now_wall - held[1] > PACE_CATCH_UP_WALL_S):
+                        held = self._unlocked(self._advance_one)
+                        last_pace_wall = time.monotonic()
                         continue
                 self._cond.wait(POLL_WALL_S)
 
-    def _advance_if_held(self) -> bool:
-        """Under pace: if the gateway holds an idle tick and everything up to it has reached us
-        (telemetry of the last tick, truth of the held one), release PACE_ADVANCE_TICKS; True if done.
-        Waiting for what is in flight keeps the number of advances the same from run to run."""
+    def _unlocked(self, query: Callable[[], T]) -> T:
+        """Run a query without our lock: its reply and our subscriber callbacks need it."""
+        self._cond.release()
+        try:
+            return query()
+        finally:
+            self._cond.acquire()
+
+    def _held_after(self) -> tuple[int, float] | None:
+        """(last tick run, now) if the gateway holds the next one (pace, idle rover), else None."""
         try:
             status = self.client.status()
-            last_tick = status.get("tick")
-            if not status.get("held") or not isinstance(last_tick, int):
-                return False
-            with self._cond:  # last_tick -1: held before the first tick (its truth may have gone by)
-                seen_tel = (self.telemetry or {}).get("tick")
-                seen_truth = (self.truth or {}).get("tick")
-                telemetry_ok = seen_tel >= last_tick if isinstance(seen_tel, int) else last_tick < 0
-                truth_ok = seen_truth >= last_tick + 1 if isinstance(seen_truth, int) else last_tick < 0
-                caught_up = telemetry_ok and truth_ok
-            if not caught_up:
-                return False
-            return self.client.advance(PACE_ADVANCE_TICKS).get("status") == "ok"
         except GroundClientError:  # a slow answer: the stall safety net decides
-            return False
+            return None
+        last_tick = status.get("tick")
+        return (last_tick, time.monotonic()) if status.get("held") and isinstance(last_tick, int) else None
+
+    def _advance_one(self) -> tuple[int, float] | None:
+        """Release PACE_ADVANCE_TICKS held ticks; like _held_after for the tick after them."""
+        try:
+            reply = self.client.advance(PACE_ADVANCE_TICKS)
+        except GroundClientError:
+            return None
+        ok = reply.get("status") == "ok" and reply.get("held") and isinstance(reply.get("tick"), int)
+        return (reply["tick"], time.monotonic()) if ok else None
+
+    def _caught_up(self, last_tick: int) -> bool:
+        """(Lock held) the telemetry of `last_tick` and the truth of the held tick after it are in, so
+        the wait's condition saw them before we advance: the same advances in every run of a seed."""
+        seen_tel = (self.telemetry or {}).get("tick")
+        seen_truth = (self.truth or {}).get("tick")
+        telemetry_ok = seen_tel >= last_tick if isinstance(seen_tel, int) else last_tick < 0
+        truth_ok = seen_truth >= last_tick + 1 if isinstance(seen_truth, int) else last_tick < 0
+        return telemetry_ok and truth_ok
 
     def _describe_state(self) -> str:
         parts = [f"sim time {self.sim_time_s}"]
