@@ -261,7 +261,11 @@ COMMAND_TYPES: dict[str, type] = {
 def _number(cmd: str, spec: ArgSpec, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise CommandRejected(f"{cmd} {spec.name}: expected a number in {spec.unit}, got {value!r}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise CommandRejected(f"{cmd} {spec.name}: {value!r} is too large for a number in {spec.unit}"
+                              ) from None
     if not math.isfinite(x):
         raise CommandRejected(f"{cmd} {spec.name}: must be finite, got {value!r}")
     if spec.minimum is not None and x < spec.minimum:

@@ -18,6 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import zenoh
+
 KEY_CMD = "vstb/cmd"
 KEY_AUTHORITY = "vstb/authority"
 KEY_PANIC = "vstb/panic"
@@ -145,6 +147,8 @@ def _parse(payload: Any) -> dict[str, Any]:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"payload is not JSON ({exc.msg} at char {exc.pos}): {text[:80]!r}") from None
+    except RecursionError:
+        raise ValueError("payload JSON is nested too deeply to be a request") from None
     if not isinstance(obj, dict):
         raise ValueError(f"payload must be a JSON object, got {type(obj).__name__}")
     return obj
@@ -158,7 +162,9 @@ class GroundServer:
         self.gateway = gateway
         self.authority = authority
         self.stats = GroundStats()
-        self._events_pub = session.declare_publisher(KEY_EVENTS)
+        # Events are few and procedures wait on them: block rather than drop under congestion.
+        self._events_pub = session.declare_publisher(
+            KEY_EVENTS, congestion_control=zenoh.CongestionControl.BLOCK)
         self._telemetry_pub = session.declare_publisher(KEY_TELEMETRY)
         handlers: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
             KEY_CMD: self._on_cmd,
@@ -201,6 +207,10 @@ class GroundServer:
             except (ValueError, AuthorityError) as exc:
                 self.stats.bad_requests += 1
                 reply = {"status": "rejected", "reason": f"{key}: {exc}"}
+            except Exception as exc:  # a request nobody foresaw still gets an answer, and the gateway goes on
+                self.stats.bad_requests += 1
+                reply = {"status": "rejected", "reason": f"{key}: cannot handle this request "
+                                                         f"({type(exc).__name__}: {exc})"}
             try:
                 query.reply(key, json.dumps(reply, default=str))
             except Exception:  # the querier went away: nothing to answer

@@ -180,8 +180,10 @@ class Stack:
                 raise StackError(f"anchor must be (x_m, y_m), got {anchor!r}")
             self.sim_args.append("--anchor=" + ",".join(repr(float(v)) for v in anchor))
         self.authority_timeout_s = authority_timeout_s
-        self.run_dir = Path(run_dir) if run_dir is not None else Path(tempfile.mkdtemp(prefix="vstb-run-"))
-        self.log_dir = Path(log_dir) if log_dir is not None else self.run_dir
+        # Absolute, because the children run with cwd=run_dir: a relative log dir would nest in itself.
+        run_dir = run_dir if run_dir is not None else tempfile.mkdtemp(prefix="vstb-run-")
+        self.run_dir = Path(run_dir).resolve()
+        self.log_dir = Path(log_dir).resolve() if log_dir is not None else self.run_dir
         self._can_request = can
         self._netns_request = netns
         self._start_sim_now = start_sim

@@ -374,9 +374,11 @@ class Gateway:
         return True
 
     def status(self) -> dict[str, Any]:
-        """The latest telemetry (or the model's, before the first tick) plus gateway counters."""
+        """The latest tick's telemetry with the model's state as it is now (a panic or a silence latched
+        since that tick shows at once), plus gateway counters."""
         with self._model_lock:
-            telemetry = dict(self._last_telemetry) if self._last_telemetry else self._telemetry()
+            telemetry = dict(self._last_telemetry)
+            telemetry.update(self._telemetry())
         telemetry.setdefault("tick", self._tick)
         telemetry["held"] = self._held is not None
         telemetry["pace"] = self._pace
