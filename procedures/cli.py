@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from gateway.stack import StackError
 from procedures.campaign import CampaignResult, ProgressUpdate, run_campaign
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import report_dict, summary_line
@@ -88,7 +89,7 @@ def run_wear_command(args: argparse.Namespace) -> int:
         study = run_wear_study(
             out_dir=args.out, plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
         )
-    except (WearStudyError, AssertionError) as exc:
+    except (WearStudyError, AssertionError, StackError) as exc:
         print(f"vstb wear-study: {exc}", file=sys.stderr)
         return 1
     print(wear_table(study))
@@ -109,7 +110,7 @@ def run_demo(args: argparse.Namespace) -> int:
         study = run_wear_study(
             out_dir=out / "wear", plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
         )
-    except (WearStudyError, AssertionError) as exc:
+    except (WearStudyError, AssertionError, StackError) as exc:
         print(f"vstb demo: wear study failed: {exc}", file=sys.stderr)
         wear_ok = False
     print()
