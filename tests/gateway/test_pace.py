@@ -98,3 +98,16 @@ def test_pace_needs_the_lockstep_clock(make_rig):
     rig = make_rig(clock="realtime")
     assert rig.gateway.set_pace(True) is False
     assert rig.gateway.advance(1)["status"] == "rejected"
+
+
+def test_pace_ends_when_its_holder_loses_authority_and_the_held_tick_runs(make_rig):
+    rig = make_rig()
+    holds_authority = threading.Event()
+    holds_authority.set()
+    rig.gateway.set_pace(True, still_valid=holds_authority.is_set)
+    _sync_and_see_held(rig.testbed)
+    assert rig.gateway.stats.ticks == 0
+    holds_authority.clear()  # authority expired or went to someone else
+    _finish(rig.testbed)
+    assert rig.gateway.pace is False and rig.model.seen[-1].tick == 0
+    assert rig.testbed.step() and rig.gateway.stats.held_ticks == 1  # no more holds
