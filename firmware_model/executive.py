@@ -65,6 +65,9 @@ class ModelConfig:
     """umbilical_limit when paid_out >= length - margin (or the cable reports taut) while moving."""
     arrive_tolerance_m: float = 0.002
     heading_tolerance_rad: float = math.radians(0.05)
+    pointing_swing_min_rad: float = math.radians(0.5)
+    """ARC_TO's early stop on the goal bearing crossing the axis applies only to plans that turn at least
+    this much: a nearly straight plan already points, and estimator noise would 'cross' at once."""
     decel_m_s2: float = 0.05
     """Planned deceleration into a stop (m/s^2), below the drives' capability so stops land on target."""
     turn_decel_rad_s2: float = 0.03
@@ -542,7 +545,8 @@ class MobilityModel:
         previous, a.last_goal_y_m = a.last_goal_y_m, gy
         ahead = math.copysign(1.0, seg.length_m) * gx > 0.0
         crossed = previous is not None and previous != 0.0 and (previous > 0.0) != (gy > 0.0)
-        if a.planned_reason == "pointing" and ahead and crossed:
+        swings = abs(seg.curvature_per_m * seg.length_m) >= self.config.pointing_swing_min_rad
+        if a.planned_reason == "pointing" and swings and ahead and crossed:
             a.done_reason = "pointing"
             return True
         return False

@@ -106,3 +106,28 @@ def test_the_regions_cover_motion_and_no_motion_outcomes():
             stop = arcs.arc_until_to(goal, *_until_arc(goal, sign), 0.3)
             expected = "pointing" if sign * goal[0] > 0 else "moving_away"
             assert stop.reason == expected, (region, sign, stop)
+
+
+def test_arc_to_a_goal_dead_ahead_drives_its_distance_despite_gyro_noise(plant, run):
+    """A goal a hair off the axis makes a 'pointing' plan that barely turns; gyro noise then flips the
+    goal's side every tick. That must not read as the front sweeping past the goal (it stopped at once)."""
+    import random
+
+    rng = random.Random(3)
+
+    class NoisyGyroPlant(type(plant)):
+        def sensors(self):
+            s = super().sensors()
+            noisy = tuple(type(i)(i.time_s, (0.0, 0.0, i.gyro_rad_s[2] + rng.gauss(0.0, 1e-4)), i.accel_m_s2)
+                          for i in s.imu)
+            return type(s)(s.time_s, s.tick, s.drive, s.steer, noisy, s.umbilical, s.hazards, s.vo_fixes)
+
+    noisy_plant = NoisyGyroPlant()
+    goal = (2.5, 1e-4)
+    assert arcs.arc_to(goal, 2.5, 0.0).reason == "pointing"
+    model = MobilityModel()
+    _submit(model, "NAV_GOAL", {"x_m": goal[0], "y_m": goal[1]})
+    _submit(model, "ARC_TO", {"arc_length_m": 2.5, "waydisc_m": 0.0})
+    done = _completed(run(model, noisy_plant), "ARC_TO")
+    assert done.kind == "completed"
+    assert noisy_plant.x == pytest.approx(2.5, abs=0.03)
