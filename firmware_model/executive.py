@@ -65,6 +65,8 @@ class ModelConfig:
     """umbilical_limit when paid_out >= length - margin (or the cable reports taut) while moving."""
     arrive_tolerance_m: float = 0.002
     heading_tolerance_rad: float = math.radians(0.05)
+    arc_to_replan_min_m: float = 0.25
+    """ARC_TO re-plans its arc from the estimate each tick while more than this remains (m)."""
     pointing_swing_min_rad: float = math.radians(0.5)
     """ARC_TO's early stop on the goal bearing crossing the axis applies only to plans that turn at least
     this much: a nearly straight plan already points, and estimator noise would 'cross' at once."""
@@ -523,12 +525,38 @@ class MobilityModel:
         a.progress = travelled / abs(seg.length_m)
         if isinstance(c, ArcUntil | ArcUntilTo):
             return self._step_until(a, c, seg, travelled, remaining)
-        if isinstance(c, ArcTo) and a.goal_site is not None and self._arc_to_arrived(a, seg):
-            return None
+        if isinstance(c, ArcTo) and a.goal_site is not None:
+            if self._arc_to_arrived(a, seg):
+                return None
+            self._replan_arc_to(a, seg, travelled, abs(c.arc_length_m) - travelled)
+            remaining = abs(seg.length_m) - travelled
         if remaining <= self.config.arrive_tolerance_m:
             a.done_reason = a.planned_reason or "distance"
             return None
         return self._arc_wheels(seg, remaining)
+
+    def _replan_arc_to(self, a: _Active, seg: _Segment, travelled_m: float, budget_m: float) -> None:
+        """Re-plan ARC_TO's arc from the onboard estimate (the issue allows it; documented policy).
+
+        An open-loop arc cannot see slip: on the physics plant it ended 15 deg off pointing by the rover's
+        own estimate. Each tick, once steered and while more than `arc_to_replan_min_m` remains, solve
+        ARC_TO again from where the estimate says the rover is, over what is left of the commanded
+        distance (`budget_m`), and keep the new curvature if it can be steered. Without slip the new plan
+        is the old one.
+        """
+        assert a.goal_site is not None
+        if not seg.steered or abs(seg.length_m) - travelled_m < self.config.arc_to_replan_min_m:
+            return
+        sign = math.copysign(1.0, seg.length_m)
+        plan = arcs.arc_to(self._goal_rover(a.goal_site), sign * budget_m, a.disc_m)
+        if plan.arc_length == 0.0 or plan.reason not in ("pointing", "waydisc"):
+            return
+        curvature = plan.delta_heading / plan.arc_length
+        if not kinematics.curvature_feasible(curvature):
+            return
+        seg.curvature_per_m = curvature
+        seg.length_m = sign * (travelled_m + abs(plan.arc_length))
+        a.planned_reason = plan.reason
 
     def _arc_to_arrived(self, a: _Active, seg: _Segment) -> bool:
         """ARC_TO checks each tick on the estimate: inside the waydisc, or front (rear) swept past the goal.

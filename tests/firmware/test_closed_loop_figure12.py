@@ -131,3 +131,21 @@ def test_arc_to_a_goal_dead_ahead_drives_its_distance_despite_gyro_noise(plant, 
     done = _completed(run(model, noisy_plant), "ARC_TO")
     assert done.kind == "completed"
     assert noisy_plant.x == pytest.approx(2.5, abs=0.03)
+
+
+@pytest.mark.parametrize("slip", [0.1, 0.3])
+def test_arc_to_re_plans_from_the_estimate_so_slip_does_not_leave_it_pointing_off(slip, make_plant, run):
+    """Slip the open-loop arc cannot see (the estimate counts wheel turns) used to leave ARC_TO 6 deg
+    (10 % slip) to 15 deg (30 %) off pointing; re-planned each tick from the estimate it points."""
+    goal = (4.0, 2.0)
+    plant = make_plant(slip=slip)
+    model = MobilityModel()
+    _submit(model, "NAV_GOAL", {"x_m": goal[0], "y_m": goal[1]})
+    _submit(model, "ARC_TO", {"arc_length_m": 3.0, "waydisc_m": 0.0})
+    done = _completed(run(model, plant), "ARC_TO")
+    assert done.kind == "completed"
+    pose = model.telemetry()["pose"]
+    # the last arc_to_replan_min_m is driven as planned, so the error left grows with the slip
+    assert _pointing_error(goal, pose["x"], pose["y"], pose["heading"], rear=False) < math.radians(10 * slip)
+    # truth is further off: the estimate cannot see where slip left the rover (no slip knowledge, as on MSL)
+    assert _pointing_error(goal, plant.x, plant.y, plant.heading, rear=False) < math.radians(40 * slip)
