@@ -65,7 +65,7 @@ class ModelConfig:
     """umbilical_limit when paid_out >= length - margin (or the cable reports taut) while moving."""
     arrive_tolerance_m: float = 0.002
     heading_tolerance_rad: float = math.radians(0.05)
-    arc_to_replan_min_m: float = 0.25
+    arc_to_replan_min_m: float = 0.1
     """ARC_TO re-plans its arc from the estimate each tick while more than this remains (m)."""
     pointing_swing_min_rad: float = math.radians(0.5)
     """ARC_TO's early stop on the goal bearing crossing the axis applies only to plans that turn at least

@@ -307,8 +307,10 @@ def evaluate(test: TestCase, obs: Observation) -> list[Check]:
                 ok = (driven_m < commanded - tol["distance_tol_m"]) == want
                 expected = f"less than the commanded {commanded:.2f} m by more than {tol['distance_tol_m']} m"
             else:
-                ok = (abs(driven_m - commanded) <= tol["distance_tol_m"]) == want
-                expected = f"the commanded {commanded:.2f} m within {tol['distance_tol_m']} m"
+                # truth, so the odometry-drift allowance applies: slip shortens the track the wheels drove
+                allowed = tol["distance_tol_m"] + tol["odometry_tol_frac"] * commanded
+                ok = (abs(driven_m - commanded) <= allowed) == want
+                expected = f"the commanded {commanded:.2f} m within {allowed:.2f} m"
             checks.append(Check(key, ok, expected, driven_seen))
         elif key == "stops_within_s":
             latency = obs.stop_latency_s
