@@ -66,7 +66,11 @@ class ModelConfig:
     arrive_tolerance_m: float = 0.002
     heading_tolerance_rad: float = math.radians(0.05)
     arc_to_replan_min_m: float = 0.1
-    """ARC_TO re-plans its arc from the estimate each tick while more than this remains (m)."""
+    """ARC_TO re-plans its arc from the estimate each tick while more than this remains (m)..."""
+    arc_to_replan_clearance_m: float = 0.5
+    """...and while the goal is farther than this beyond the waydisc (m): close to the goal the ARC_TO
+    solution is ill-conditioned (its heading change swings with centimetres of position), and a
+    steer that jumps while driving binds the wheels (seen as drive_stall on the physics plant)."""
     pointing_swing_min_rad: float = math.radians(0.5)
     """ARC_TO's early stop on the goal bearing crossing the axis applies only to plans that turn at least
     this much: a nearly straight plan already points, and estimator noise would 'cross' at once."""
@@ -547,8 +551,11 @@ class MobilityModel:
         assert a.goal_site is not None
         if not seg.steered or abs(seg.length_m) - travelled_m < self.config.arc_to_replan_min_m:
             return
+        goal = self._goal_rover(a.goal_site)
+        if math.hypot(*goal) - a.disc_m < self.config.arc_to_replan_clearance_m:
+            return
         sign = math.copysign(1.0, seg.length_m)
-        plan = arcs.arc_to(self._goal_rover(a.goal_site), sign * budget_m, a.disc_m)
+        plan = arcs.arc_to(goal, sign * budget_m, a.disc_m)
         if plan.arc_length == 0.0 or plan.reason not in ("pointing", "waydisc"):
             return
         curvature = plan.delta_heading / plan.arc_length
