@@ -67,7 +67,7 @@ class ModelConfig:
     heading_tolerance_rad: float = math.radians(0.05)
     arc_to_replan_min_m: float = 0.1
     """ARC_TO re-plans its arc from the estimate each tick while more than this remains (m)..."""
-    arc_to_replan_clearance_m: float = 0.5
+    arc_to_replan_clearance_m: float = 1.0
     """...and while the goal is farther than this beyond the waydisc (m): close to the goal the ARC_TO
     solution is ill-conditioned (its heading change swings with centimetres of position), and a
     steer that jumps while driving binds the wheels (seen as drive_stall on the physics plant)."""
