@@ -18,6 +18,7 @@ from firmware_model import geometry
 from vstb_sim.actuators import ActuatorBank, ActuatorLimits
 from vstb_sim.plant import (
     GRAVITY_M_S2,
+    PlantBase,
     PlantState,
     euler_rates_to_body,
     longitudinal_slip,
@@ -88,7 +89,7 @@ def solve_twist(wheel_steer_rad: list[float], rolling_speed_m_s: list[float]) ->
     return float(sol[0]), float(sol[1]), float(sol[2])
 
 
-class KinematicPlant:
+class KinematicPlant(PlantBase):
     """Rolling without slip (unless asked), on the terrain's surface, held by the umbilical."""
 
     def __init__(
@@ -127,18 +128,6 @@ class KinematicPlant:
         )
 
     # -- Plant protocol ------------------------------------------------------------------------------
-    def state(self) -> PlantState:
-        return self._state
-
-    def set_drive_stalled(self, wheel: str, stalled: bool) -> None:
-        self.actuators.set_drive_stalled(wheel, stalled)
-
-    def set_steer_stalled(self, corner: str, stalled: bool) -> None:
-        self.actuators.set_steer_stalled(corner, stalled)
-
-    def move_anchor(self, x_m: float, y_m: float) -> None:
-        self.umbilical.move_anchor(x_m, y_m)
-
     def close(self) -> None:
         """Nothing to release."""
 

@@ -22,6 +22,7 @@ from firmware_model import geometry
 from vstb_sim.actuators import ActuatorBank, ActuatorLimits
 from vstb_sim.plant import (
     GRAVITY_M_S2,
+    PlantBase,
     PlantState,
     longitudinal_slip,
     site_to_body,
@@ -83,7 +84,7 @@ def _to_site(v: tuple[float, float, float]) -> tuple[float, float, float]:
     return (v[0], -v[1], -v[2])
 
 
-class PhysicsPlant:
+class PhysicsPlant(PlantBase):
     """The pybullet rover. Use one instance per run; `close()` disconnects its physics server."""
 
     def __init__(
@@ -221,18 +222,6 @@ class PhysicsPlant:
         return rover
 
     # -- Plant protocol ------------------------------------------------------------------------------
-    def state(self) -> PlantState:
-        return self._state
-
-    def set_drive_stalled(self, wheel: str, stalled: bool) -> None:
-        self.actuators.set_drive_stalled(wheel, stalled)
-
-    def set_steer_stalled(self, corner: str, stalled: bool) -> None:
-        self.actuators.set_steer_stalled(corner, stalled)
-
-    def move_anchor(self, x_m: float, y_m: float) -> None:
-        self.umbilical.move_anchor(x_m, y_m)
-
     def add_obstacle(self, x_m: float, y_m: float, radius_m: float) -> None:
         """A static 1 m tall cylinder at (x, y) in the site frame: the rover hits it if it drives on."""
         c = self._client

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from firmware_model.interface import UmbilicalStatus
 from vstb_sim.umbilical import Umbilical
+
+if TYPE_CHECKING:
+    from vstb_sim.actuators import ActuatorBank
 
 GRAVITY_M_S2 = 9.80665
 """The VSTB drives on Earth."""
@@ -75,6 +78,29 @@ class Plant(Protocol):
     def move_anchor(self, x_m: float, y_m: float) -> None: ...
 
     def close(self) -> None: ...
+
+
+class PlantBase:
+    """The Plant methods that only pass through to the shared actuators and umbilical.
+
+    A plant sets `self._state`, `self.actuators` and `self.umbilical`, and provides `step` and `close`.
+    """
+
+    _state: PlantState
+    actuators: ActuatorBank
+    umbilical: Umbilical
+
+    def state(self) -> PlantState:
+        return self._state
+
+    def set_drive_stalled(self, wheel: str, stalled: bool) -> None:
+        self.actuators.set_drive_stalled(wheel, stalled)
+
+    def set_steer_stalled(self, corner: str, stalled: bool) -> None:
+        self.actuators.set_steer_stalled(corner, stalled)
+
+    def move_anchor(self, x_m: float, y_m: float) -> None:
+        self.umbilical.move_anchor(x_m, y_m)
 
 
 def rotation_body_to_site(heading_rad: float, pitch_rad: float, roll_rad: float) -> list[list[float]]:
