@@ -54,6 +54,8 @@ class PoseEstimator:
 
     def update(self, sensors: Sensors, apply_vo: bool) -> list[VoFix]:
         """Fold one tick of sensors into the estimate; returns the VO fixes that were applied."""
+        if sensors.testbed_restarted:
+            self.rebaseline()
         heading_before = self.heading_rad
         for sample in sensors.imu:
             if self.last_imu_time_s is not None:
@@ -112,6 +114,14 @@ class PoseEstimator:
                 self.heading_rad += wrap_angle(fix.heading_rad - self.heading_rad)
                 applied.append(fix)
         return applied
+
+    def rebaseline(self) -> None:
+        """Forget the previous encoder, steer and IMU readings: the next ones start new series."""
+        self._drive_angle = [None] * len(geometry.WHEELS)
+        self._steer_angle = [None] * len(geometry.STEERED)
+        self.wheel_rate_rad_s = [None] * len(geometry.WHEELS)
+        self.last_imu_time_s = None
+        self.last_tick_s = None
 
     def to_rover(self, site_x_m: float, site_y_m: float) -> tuple[float, float]:
         """A site point (m) in the current rover frame (m)."""

@@ -9,6 +9,7 @@ The model has no I/O and no clock: time is `Sensors.time_s`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -873,6 +874,5 @@ def _sanitized(sensors: Sensors) -> Sensors:
                          f"entries, got {len(drive)} and {len(steer)}")
     if not math.isfinite(sensors.time_s):
         raise ValueError(f"Sensors.time_s must be finite, got {sensors.time_s!r}")
-    return Sensors(time_s=sensors.time_s, tick=sensors.tick, drive=drive, steer=steer, imu=imu,
-                   umbilical=sensors.umbilical, hazards=sensors.hazards, vo_fixes=sensors.vo_fixes)
+    return dataclasses.replace(sensors, drive=drive, steer=steer, imu=imu)
 

@@ -93,6 +93,9 @@ class Sensors:
     umbilical: UmbilicalStatus | None = None
     hazards: tuple[Obstacle, ...] = ()
     vo_fixes: tuple[VoFix, ...] = ()
+    testbed_restarted: bool = False
+    """The testbed restarted since the previous tick (its tick or clock went back): the encoder, steer
+    and IMU series begin again, so the estimate re-baselines them and counts no motion across the gap."""
 
 
 @dataclass(frozen=True)

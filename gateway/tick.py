@@ -14,7 +14,12 @@ model, so the stop does not wait for the next tick.
 
 If no SYNC (lockstep) or no status frame (realtime) arrives for `silence_s` of wall time, the
 gateway puts ESTOP and zero setpoints on the bus and latches the model with source "testbed
-silent" (the active command faults, the queue is dropped; a reset is needed to go on).
+silent" (the active command faults, the queue is dropped; a reset is needed to go on). Silence is
+a state, not an event: while the testbed is silent a reset is refused. When it speaks again the
+gateway checks continuity (a SYNC whose tick or sim time went back is a restarted testbed: latched
+as "testbed restarted", encoders re-baselined) and refuses a reset until every drive and steer node
+has reported since its return. So nothing accepted before a silence can run on a testbed that came
+back, and nothing moves until someone resets and commands it.
 
 Paced lockstep (`set_pace(True)`, the authority holder's opt-in): while the model is idle the
 gateway HOLDS at SYNC(k) instead of running tick k, and sends GATEWAY_HEARTBEAT(TICK=k, STATE=4)
@@ -54,6 +59,7 @@ from logs.recorder import Recorder
 from wire.codec import DRIVE_CMD, STEER_CMD, AngleUnwrapper, Codec, Decoded, EncodeError
 
 TESTBED_SILENT = "testbed silent"
+TESTBED_RESTARTED = "testbed restarted"
 DEFAULT_SILENCE_S = 1.0
 """Wall-clock bound on testbed silence before the gateway stops all motion."""
 DEFAULT_IMU_WAIT_S = 1.0
@@ -80,6 +86,8 @@ TICK_MODULO = 1 << 24
 
 _DRIVE_STATUS_NAMES = {f"DRIVE_STATUS_{w}": i for i, w in enumerate(WHEELS)}
 _STEER_STATUS_NAMES = {f"STEER_STATUS_{c}": i for i, c in enumerate(STEERED)}
+_MOTION_NODES = tuple(f"DRIVE_{w}" for w in WHEELS) + tuple(f"STEER_{c}" for c in STEERED)
+"""Nodes that must all have reported after a silence or restart before a reset is allowed."""
 _DRIVE_RATE_LIMIT = 3.2767
 """DRIVE_CMD.RATE_CMD wire range (rad/s): values beyond are clamped and counted."""
 _STEER_ANGLE_LIMIT = 1.5708
@@ -145,6 +153,8 @@ class GatewayStats:
     """Lockstep ticks held (pace on, model idle) until a ground request released them."""
     hold_heartbeats: int = 0
     silences: int = 0
+    restarts: int = 0
+    """SYNCs whose tick or sim time went back: the testbed restarted under the gateway."""
     estops_sent: int = 0
     send_errors: int = 0
     recv_errors: int = 0
@@ -225,6 +235,12 @@ class Gateway:
         self._last_sync_wall: float | None = None
         self._last_status_wall: float | None = None
         self._silenced_after: float | None = None
+        self._testbed = "up"
+        """'up'; 'silent' (no SYNC/status for silence_s: reset refused); 'back' (spoke again after a
+        silence or restart: reset refused until every motion node reported, see `_reset_refusal`)."""
+        self._heard_since_back: set[str] = set()
+        self._restarted = False
+        """The next tick's Sensors carry testbed_restarted (the estimate re-baselines)."""
         self._last_telemetry: dict[str, Any] = {}
         self._start_wall = clock()
         self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
@@ -298,8 +314,13 @@ class Gateway:
         return {"status": "latched", "time_s": latched_s}
 
     def reset(self, client: str) -> dict[str, Any]:
-        """Clear the model's latch and faults, and ESTOP_RESET every controller."""
+        """Clear the model's latch and faults, and ESTOP_RESET every controller; refused while the
+        testbed is silent, or back from a silence or restart with a motion node not yet heard."""
         with self._model_lock:
+            refusal = self._reset_refusal()
+            if refusal:
+                return {"status": "rejected", "reason": refusal}
+            self._testbed = "up"
             events = self.model.reset()
             target = self._release(1)
         self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_SOURCE_PANIC,
@@ -308,6 +329,23 @@ class Gateway:
         if target is not None:
             self._await_tick(target)
         return {"status": "reset"}
+
+    def _reset_refusal(self) -> str:
+        """Why the testbed's state refuses a reset now ('' when it does not; model lock held)."""
+        if self._testbed == "silent":
+            what = "SYNC" if self.config.clock == "lockstep" else "status frame"
+            return f"{TESTBED_SILENT}: no {what} from the testbed; reset refused until it speaks again"
+        if self._testbed == "back":
+            missing = [n for n in _MOTION_NODES if n not in self._heard_since_back]
+            if missing:
+                return (f"testbed back but incomplete: no status yet from {', '.join(missing)}; "
+                        "reset refused until every drive and steer node reports")
+        return ""
+
+    @property
+    def testbed_state(self) -> str:
+        """'up', 'silent' or 'back' (see the module docstring)."""
+        return self._testbed
 
     def advance(self, ticks: int) -> dict[str, Any]:
         """Run `ticks` more lockstep ticks (released from the hold under pace); reply after they ran."""
@@ -382,6 +420,7 @@ class Gateway:
         telemetry.setdefault("tick", self._tick)
         telemetry["held"] = self._held is not None
         telemetry["pace"] = self._pace
+        telemetry["testbed"] = self._testbed
         telemetry["gateway"] = self.stats.as_dict()
         if self.recorder is not None:
             telemetry["gateway"]["recorder_dropped"] = self.recorder.stats.dropped
@@ -459,7 +498,10 @@ class Gateway:
             self.stats.syncs += 1
             self._last_sync_wall = self._clock()
             if self.config.clock == "lockstep":
+                self._check_continuity(decoded)
                 self._lockstep_tick(decoded)
+        elif self.config.clock == "realtime" and self._testbed == "silent" and self._inputs.status_frames:
+            self._testbed_back(restarted=False)
 
     def _fold(self, d: Decoded) -> None:
         """Fold one status frame into the current tick's inputs."""
@@ -468,6 +510,7 @@ class Gateway:
         index = _DRIVE_STATUS_NAMES.get(d.name)
         if index is not None:
             wheel = WHEELS[index]
+            self._heard_since_back.add(f"DRIVE_{wheel}")
             inputs.drive[index] = DriveStatus(angle_rad=self._unwrap.unwrap(wheel, float(s["ANGLE"])),
                                               rate_rad_s=float(s["RATE"]), current_a=float(s["CURRENT"]),
                                               fault_bits=int(s["FAULT"]))
@@ -476,6 +519,7 @@ class Gateway:
             return
         index = _STEER_STATUS_NAMES.get(d.name)
         if index is not None:
+            self._heard_since_back.add(f"STEER_{STEERED[index]}")
             inputs.steer[index] = SteerStatus(angle_rad=float(s["ANGLE"]), current_a=float(s["CURRENT"]),
                                               fault_bits=int(s["FAULT"]), rate_rad_s=float(s["RATE"]))
             inputs.status_frames += 1
@@ -540,6 +584,39 @@ class Gateway:
 
     # ---- ticks --------------------------------------------------------------------------------
 
+    def _check_continuity(self, sync: Decoded) -> None:
+        """A SYNC after a silence ends it; one whose tick or sim time went back is a restarted testbed."""
+        low = int(sync.signals["TICK"])
+        time_s = float(sync.signals["SIM_TIME_MS"]) / 1000.0
+        went_back = self._tick >= 0 and (time_s < self._time_s or (
+            low <= self._tick % TICK_MODULO and low >= (self._tick % TICK_MODULO) - TICK_MODULO // 2))
+        if went_back:
+            self._poll_imu()
+            # the IMU count starts again too: count what has arrived as caught up with this SYNC
+            self._imu_shortfall = (int(sync.signals["IMU_COUNT"]) - self.stats.imu_samples) % 256
+            self._testbed_back(restarted=True, detail={"tick": low, "time_s": time_s,
+                                                       "last_tick": self._tick, "last_time_s": self._time_s})
+        elif self._testbed == "silent":
+            self._testbed_back(restarted=False)
+
+    def _testbed_back(self, restarted: bool, detail: dict[str, Any] | None = None) -> None:
+        """The testbed speaks again: refuse resets until every motion node reported; after a restart,
+        start the tick count and the encoder series again and latch the stop."""
+        with self._model_lock:
+            self._testbed = "back"
+            self._heard_since_back = set()
+            if not restarted:
+                return
+            self.stats.restarts += 1
+            self._tick, self._tick_high, self._run_until, self._done_tick = -1, 0, -1, -1
+            self._unwrap.reset()
+            self._inputs.drive = [None] * len(WHEELS)  # unwrapped against the old series: not trusted
+            self._restarted = True
+        self._send_estop(ESTOP_SOURCE_SILENCE)
+        with self._model_lock:
+            events = self.model.abort(TESTBED_RESTARTED, detail or {}, estop=True)
+        self._emit(events)
+
     def _lockstep_tick(self, sync: Decoded) -> None:
         received_wall = self._clock()
         low = int(sync.signals["TICK"])
@@ -599,7 +676,9 @@ class Gateway:
         inputs, self._inputs = self._inputs, _TickInputs()
         sensors = Sensors(time_s=time_s, tick=tick, drive=tuple(inputs.drive), steer=tuple(inputs.steer),
                           imu=tuple(self._imu_pending), umbilical=inputs.umbilical,
-                          hazards=tuple(inputs.hazards), vo_fixes=tuple(self._vo_pending))
+                          hazards=tuple(inputs.hazards), vo_fixes=tuple(self._vo_pending),
+                          testbed_restarted=self._restarted)
+        self._restarted = False
         self._imu_pending, self._vo_pending = [], []
         was_held, self._was_held = self._was_held, False
         try:
@@ -673,6 +752,8 @@ class Gateway:
             return
         self._silenced_after = last  # once per silence: the next one needs the testbed to speak first
         self.stats.silences += 1
+        with self._model_lock:
+            self._testbed = "silent"
         self._send_estop(ESTOP_SOURCE_SILENCE)
         self._send_setpoints(Setpoints(estop=True), self._tick, heartbeat_state=HEARTBEAT_ESTOP)
         with self._model_lock:

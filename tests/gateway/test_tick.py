@@ -190,3 +190,92 @@ def test_realtime_silence_fires_once_while_the_timer_keeps_ticking(make_rig):
     assert rig.gateway.stats.ticks > ticks_at_silence
     assert rig.gateway.stats.silences == 1
     assert sum(e["kind"] == "faulted" and e["reason"] == "testbed silent" for e in rig.published.events) == 1
+
+
+def _restart(testbed) -> None:
+    """The emulator process restarted: tick, clock, IMU count and encoders from zero, no latch."""
+    testbed.tick, testbed.imu_count, testbed.estop = 0, 0, False
+    testbed.wheel_angle_rad = [0.0] * 6
+    testbed.wheel_rate_rad_s = [0.0] * 6
+
+
+def test_a_reset_is_refused_while_the_testbed_is_silent(make_rig):
+    rig = make_rig(silence_s=0.3)
+    rig.testbed.step()
+    rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    for _ in range(5):
+        rig.testbed.step()
+    rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)  # the silence ESTOP
+    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
+    reply = rig.gateway.reset("tc")
+    assert reply["status"] == "rejected" and reply["reason"].startswith("testbed silent"), reply
+    assert rig.gateway.model.telemetry()["estop"] is True
+    late = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    assert late["status"] == "rejected" and "reset first" in late["reason"]
+    assert rig.gateway.status()["testbed"] == "silent"
+
+
+def test_a_command_accepted_before_a_silence_never_runs_on_a_restarted_testbed(make_rig):
+    rig = make_rig(silence_s=0.3)
+    rig.testbed.step()
+    before = rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
+    queued = rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
+    assert before["status"] == queued["status"] == "accepted"
+    for _ in range(5):
+        rig.testbed.step()
+    rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)
+    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
+    _restart(rig.testbed)
+    for _ in range(20):
+        rig.testbed.step()
+        assert rig.testbed.wheel_rate_rad_s == [0.0] * 6  # nobody has commanded this testbed
+    assert rig.gateway.stats.restarts == 1 and rig.gateway.testbed_state == "back"
+    reasons = [e["reason"] for e in rig.published.events if e["kind"] == "faulted"]
+    assert "testbed silent" in reasons and "testbed restarted" in reasons
+    assert rig.gateway.reset("tc") == {"status": "reset"}  # every node has reported since it came back
+    for _ in range(20):
+        rig.testbed.step()
+        assert rig.testbed.wheel_rate_rad_s == [0.0] * 6  # the reset moves nothing; the old queue is gone
+    started = {e["command_id"] for e in rig.published.events if e["kind"] == "started"}
+    assert queued["command_id"] not in started
+    assert abs(rig.model.telemetry()["odometer_m"]) < 0.5  # no jump from the encoders starting at zero
+    fresh = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
+    assert fresh["status"] == "accepted"
+    for _ in range(60):
+        rig.testbed.step()
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s) or rig.testbed.wheel_angle_rad[0] > 0
+
+
+def test_a_testbed_restarted_within_the_silence_bound_latches_the_stop(make_rig):
+    rig = make_rig()
+    rig.testbed.step()
+    rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
+    for _ in range(30):
+        rig.testbed.step()
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
+    _restart(rig.testbed)
+    rig.testbed.step()
+    assert rig.testbed.estop is True  # the gateway put ESTOP on the bus at once
+    for _ in range(5):
+        rig.testbed.step()
+        assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
+    assert faulted[-1]["reason"] == "testbed restarted" and faulted[-1]["detail"]["tick"] == 0
+    assert rig.gateway.model.telemetry()["estop"] is True
+
+
+def test_a_reset_after_a_return_waits_for_every_motion_node(make_rig):
+    rig = make_rig(silence_s=0.3)
+    for _ in range(3):
+        rig.testbed.step()
+    rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)
+    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
+    rig.testbed.silent = {"DRIVE_LM", "STEER_RR"}
+    for _ in range(3):
+        rig.testbed.step()
+    reply = rig.gateway.reset("tc")
+    assert reply["status"] == "rejected" and "DRIVE_LM, STEER_RR" in reply["reason"], reply
+    rig.testbed.silent = set()
+    rig.testbed.step()
+    assert rig.gateway.reset("tc") == {"status": "reset"}
+    assert rig.gateway.testbed_state == "up"
