@@ -18,8 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_model import geometry
+from firmware_model.geometry import TWO_PI, wrap_angle
 
-TWO_PI = 2.0 * math.pi
 SMALL_THETA_RAD = 1e-3
 """Below this |heading change| (rad) ARC_UNTIL_TO brackets and bisects instead of using the closed forms."""
 ROOT_TOLERANCE = 1e-10
@@ -72,12 +72,6 @@ def sinc(a: float) -> float:
 def cosc(a: float) -> float:
     """(1 - cos a)/a, 0 at 0, computed as sin(a/2) * sinc(a/2) so it stays exact near 0."""
     return math.sin(a / 2.0) * sinc(a / 2.0)
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped into (-pi, pi]."""
-    w = math.remainder(a, TWO_PI)
-    return math.pi if w == -math.pi else w
 
 
 def arc_pose(arc_length: float, delta_heading: float, fraction: float = 1.0) -> tuple[float, float, float]:

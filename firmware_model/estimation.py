@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from firmware_model import geometry, kinematics
-from firmware_model.arcs import wrap_angle
+from firmware_model.geometry import wrap_angle
 from firmware_model.interface import Sensors, VoFix
 
 

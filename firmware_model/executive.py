@@ -41,9 +41,6 @@ from firmware_model.interface import (
     UmbilicalStatus,
 )
 
-FAULT_STALL_BIT = 0x01
-FAULT_OVERCURRENT_BIT = 0x02
-
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -497,7 +494,7 @@ class MobilityModel:
 
     def _turn_to_delta(self, c: TurnTo) -> float:
         if c.heading_rad is not None:
-            return arcs.wrap_angle(c.heading_rad - self._est.heading_rad)
+            return geometry.wrap_angle(c.heading_rad - self._est.heading_rad)
         target = c.goal if c.goal is not None else self._goal
         assert target is not None
         gx, gy = self._goal_rover(target)
@@ -748,17 +745,17 @@ class MobilityModel:
         for name, status in zip(geometry.WHEELS, sensors.drive, strict=True):
             if status is None:
                 continue
-            if status.fault_bits & FAULT_STALL_BIT:
-                raise _Fault("drive_stall", {"wheel": name, "fault_bits": status.fault_bits})
-            if status.fault_bits & FAULT_OVERCURRENT_BIT or abs(status.current_a) > cfg.drive_current_limit_a:
+            if "stall" in status.faults:
+                raise _Fault("drive_stall", {"wheel": name, "faults": sorted(status.faults)})
+            if "overcurrent" in status.faults or abs(status.current_a) > cfg.drive_current_limit_a:
                 raise _Fault("drive_overcurrent", {"wheel": name, "current_a": status.current_a,
                                                    "limit_a": cfg.drive_current_limit_a})
         for name, status in zip(geometry.STEERED, sensors.steer, strict=True):
             if status is None:
                 continue
-            if status.fault_bits & FAULT_STALL_BIT:
-                raise _Fault("steer_stall", {"corner": name, "fault_bits": status.fault_bits})
-            if status.fault_bits & FAULT_OVERCURRENT_BIT or abs(status.current_a) > cfg.steer_current_limit_a:
+            if "stall" in status.faults:
+                raise _Fault("steer_stall", {"corner": name, "faults": sorted(status.faults)})
+            if "overcurrent" in status.faults or abs(status.current_a) > cfg.steer_current_limit_a:
                 raise _Fault("steer_overcurrent", {"corner": name, "current_a": status.current_a,
                                                    "limit_a": cfg.steer_current_limit_a})
         for i, name in enumerate(geometry.WHEELS):
@@ -802,7 +799,7 @@ class MobilityModel:
         return [Event("faulted", self._time_s, a.command_id, a.command.name, reason=reason, detail=detail)]
 
     def _pose_dict(self) -> dict:
-        return {"x": self._est.x_m, "y": self._est.y_m, "heading": arcs.wrap_angle(self._est.heading_rad)}
+        return {"x": self._est.x_m, "y": self._est.y_m, "heading": geometry.wrap_angle(self._est.heading_rad)}
 
 
 # ---------------------------------------------------------------------- helpers

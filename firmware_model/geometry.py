@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+TWO_PI = 2.0 * math.pi
+
 WHEELS: tuple[str, ...] = ("LF", "LM", "LR", "RF", "RM", "RR")
 """Drive wheels in CAN order: left front, middle, rear; right front, middle, rear."""
 
@@ -81,3 +83,9 @@ ROVER_FOOTPRINT_M: tuple[float, float, float, float] = (
     1.194 + WHEEL_RADIUS_M,
 )
 """Rover footprint in RNAV (x_min, x_max, y_min, y_max), m: the wheel centres grown by a wheel radius."""
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Angle (rad) wrapped into (-pi, pi]: the heading convention of every frame here."""
+    wrapped = math.remainder(angle_rad, TWO_PI)
+    return math.pi if wrapped == -math.pi else wrapped

@@ -18,7 +18,8 @@ class DriveStatus:
     """Cumulative wheel angle from the encoder (rad, unwrapped)."""
     rate_rad_s: float
     current_a: float
-    fault_bits: int = 0
+    faults: frozenset[str] = frozenset()
+    """Fault names the controller reports (the DBC's FAULT value table: "stall", "overcurrent", ...)."""
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,8 @@ class SteerStatus:
     angle_rad: float
     """Steer angle (rad); positive turns the wheel toward +y (right)."""
     current_a: float
-    fault_bits: int = 0
+    faults: frozenset[str] = frozenset()
+    """Fault names the actuator reports, as for DriveStatus."""
     rate_rad_s: float = 0.0
 
 

@@ -56,7 +56,16 @@ from firmware_model.interface import (
     VoFix,
 )
 from logs.recorder import Recorder
-from wire.codec import DRIVE_CMD, STEER_CMD, AngleUnwrapper, Codec, Decoded, EncodeError
+from wire.codec import (
+    DRIVE_CMD,
+    FAULT_BIT,
+    STEER_CMD,
+    AngleUnwrapper,
+    Codec,
+    Decoded,
+    EncodeError,
+    fault_names,
+)
 
 TESTBED_SILENT = "testbed silent"
 TESTBED_RESTARTED = "testbed restarted"
@@ -180,7 +189,7 @@ def _measured(status: DriveStatus | SteerStatus | None) -> dict[str, Any]:
     if status is None:
         return {"angle_rad": None, "rate_rad_s": None, "current_a": None, "fault": None}
     return {"angle_rad": status.angle_rad, "rate_rad_s": status.rate_rad_s, "current_a": status.current_a,
-            "fault": status.fault_bits}
+            "fault": sum(FAULT_BIT[name] for name in status.faults)}
 
 
 def _event_dict(event: Event) -> dict[str, Any]:
@@ -513,7 +522,7 @@ class Gateway:
             self._heard_since_back.add(f"DRIVE_{wheel}")
             inputs.drive[index] = DriveStatus(angle_rad=self._unwrap.unwrap(wheel, float(s["ANGLE"])),
                                               rate_rad_s=float(s["RATE"]), current_a=float(s["CURRENT"]),
-                                              fault_bits=int(s["FAULT"]))
+                                              faults=fault_names(int(s["FAULT"])))
             inputs.status_frames += 1
             self._last_status_wall = self._clock()
             return
@@ -521,7 +530,8 @@ class Gateway:
         if index is not None:
             self._heard_since_back.add(f"STEER_{STEERED[index]}")
             inputs.steer[index] = SteerStatus(angle_rad=float(s["ANGLE"]), current_a=float(s["CURRENT"]),
-                                              fault_bits=int(s["FAULT"]), rate_rad_s=float(s["RATE"]))
+                                              faults=fault_names(int(s["FAULT"])),
+                                              rate_rad_s=float(s["RATE"]))
             inputs.status_frames += 1
             self._last_status_wall = self._clock()
             return

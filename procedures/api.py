@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from firmware_model.geometry import wrap_angle
 from procedures.client import CommandReply, GroundClient, GroundClientError
 
 T = TypeVar("T")
@@ -118,17 +119,11 @@ class Pose:
         return f"(x={self.x:.3f} m, y={self.y:.3f} m, heading={math.degrees(self.heading):.2f} deg)"
 
 
-def wrap_angle_rad(angle: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
-
-
 def pointing_error_rad(pose: Pose, goal_xy: tuple[float, float], end: str = "front") -> float:
     """Signed angle between the rover's front (or rear) axis and the ray to the goal (rad)."""
     bearing = math.atan2(goal_xy[1] - pose.y, goal_xy[0] - pose.x)
     axis = pose.heading if end == "front" else pose.heading + math.pi
-    return wrap_angle_rad(bearing - axis)
+    return wrap_angle(bearing - axis)
 
 
 def pose_from_telemetry(telemetry: dict[str, Any]) -> Pose:
@@ -571,8 +566,8 @@ class Conductor:
             errors.append(f"x off by {pose.x - x:+.3f} m")
         if y is not None and abs(pose.y - y) > tol_m:
             errors.append(f"y off by {pose.y - y:+.3f} m")
-        if heading is not None and abs(wrap_angle_rad(pose.heading - heading)) > tol_rad:
-            errors.append(f"heading off by {math.degrees(wrap_angle_rad(pose.heading - heading)):+.2f} deg")
+        if heading is not None and abs(wrap_angle(pose.heading - heading)) > tol_rad:
+            errors.append(f"heading off by {math.degrees(wrap_angle(pose.heading - heading)):+.2f} deg")
         if errors:
             wanted = (("x", x), ("y", y), ("heading", heading))
             want = ", ".join(f"{name}={value:.3f}" for name, value in wanted if value is not None)
@@ -644,7 +639,7 @@ class Conductor:
             for time_s, x, y, heading in self.truth_trace[-400:]:
                 if start_time <= time_s <= end_time:
                     distance = math.hypot(x - x0, y - y0)
-                    turn = abs(wrap_angle_rad(heading - h0))
+                    turn = abs(wrap_angle(heading - h0))
                     if distance > tol_m or turn > tol_rad:
                         moved.append(
                             f"moved {distance:.3f} m and turned {math.degrees(turn):.2f} deg "

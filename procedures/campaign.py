@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from firmware_model.geometry import wrap_angle
 from gateway.stack import Stack, StackError
 from procedures.api import (
     ENDINGS,
@@ -30,7 +31,6 @@ from procedures.api import (
     Pose,
     ProcedureFailure,
     TestBuddies,
-    wrap_angle_rad,
 )
 from procedures.client import GroundClient, GroundClientError
 from procedures.expectations import Check, Observation, evaluate
@@ -496,7 +496,7 @@ def _track_metrics(start: Pose, trace: list[tuple[float, float, float, float]]) 
         path += math.hypot(x - previous[0], y - previous[1])
         previous = (x, y)
         max_translation = max(max_translation, math.hypot(x - start.x, y - start.y))
-        max_turn = max(max_turn, abs(wrap_angle_rad(heading - start.heading)))
+        max_turn = max(max_turn, abs(wrap_angle(heading - start.heading)))
     return path, max_translation, max_turn
 
 

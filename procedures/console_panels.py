@@ -13,7 +13,7 @@ from typing import Any
 
 from rich.markup import escape
 
-from firmware_model.geometry import STEERED, WHEELS
+from firmware_model.geometry import STEERED, WHEELS, wrap_angle
 
 UMBILICAL_WARN_FRACTION = 0.85
 """Warn when the cable paid out reaches this fraction of its usable length."""
@@ -128,8 +128,7 @@ def pose_panel(telemetry: Mapping[str, Any], waydisc_m: float | None = None) -> 
         lines.append(f"goal x {goal[0]:.3f} m  y {goal[1]:.3f} m")
         if pose is not None:
             dx, dy = goal[0] - pose[0], goal[1] - pose[1]
-            bearing = math.atan2(dy, dx) - pose[2]
-            bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
+            bearing = wrap_angle(math.atan2(dy, dx) - pose[2])
             lines.append(f"range {math.hypot(dx, dy):.3f} m  bearing {math.degrees(bearing):+.1f} deg")
     waydisc = waydisc_m if waydisc_m is not None else waydisc_of(telemetry)
     if waydisc is not None and goal is not None:

@@ -12,7 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from procedures.api import Pose, pointing_error_rad, wrap_angle_rad
+from firmware_model.geometry import wrap_angle
+from procedures.api import Pose, pointing_error_rad
 from procedures.matrix import TestCase
 
 
@@ -255,7 +256,7 @@ def evaluate(test: TestCase, obs: Observation) -> list[Check]:
     waydisc, standoff = _number_arg(test.args, "waydisc_m"), _number_arg(test.args, "standoff_m")
     end = obs.end_truth
     translation = math.hypot(end.x - obs.start_truth.x, end.y - obs.start_truth.y)
-    turn = wrap_angle_rad(end.heading - obs.start_truth.heading)
+    turn = wrap_angle(end.heading - obs.start_truth.heading)
     moved = obs.max_translation_m > tol["motion_tol_m"] or obs.max_turn_rad > tol["pointing_tol_rad"] / 3.0
     motion_seen = (
         f"moved up to {obs.max_translation_m:.3f} m and turned up to {math.degrees(obs.max_turn_rad):.2f} deg"

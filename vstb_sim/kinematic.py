@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from firmware_model import geometry
+from firmware_model.geometry import wrap_angle
 from vstb_sim.actuators import ActuatorBank, ActuatorLimits
 from vstb_sim.plant import (
     GRAVITY_M_S2,
@@ -23,7 +24,6 @@ from vstb_sim.plant import (
     euler_rates_to_body,
     longitudinal_slip,
     specific_force_body,
-    wrap_angle,
 )
 from vstb_sim.terrain import Terrain, fit_stance, make_terrain
 from vstb_sim.umbilical import Umbilical

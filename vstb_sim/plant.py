@@ -144,14 +144,6 @@ def specific_force_body(accel_site_m_s2: Vec3, heading_rad: float, pitch_rad: fl
     return site_to_body(f_site, heading_rad, pitch_rad, roll_rad)
 
 
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap to (-pi, pi]."""
-    wrapped = math.fmod(angle_rad + math.pi, 2.0 * math.pi)
-    if wrapped <= 0.0:
-        wrapped += 2.0 * math.pi
-    return wrapped - math.pi
-
-
 def longitudinal_slip(rolling_speed_m_s: float, ground_speed_m_s: float, eps_m_s: float = 1e-4) -> float:
     """Slip ratio in [-1, 1]: positive when the wheel turns faster than the ground goes by."""
     scale = max(abs(rolling_speed_m_s), abs(ground_speed_m_s))

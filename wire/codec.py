@@ -1,9 +1,15 @@
 """The CAN codec both sides share: wire/vstb.dbc through cantools.
 
-The database (cantools) holds IDs, layouts, scaling and ranges; this module adds what the control
-loop needs on top: encoding that refuses out-of-range values with an error naming the message,
-signal, value and range, and decoding that never raises (an unknown ID, a wrong DLC or undecodable
-data is counted in `Codec.stats` and returns None).
+The database (cantools) holds IDs, layouts, scaling, ranges and value tables (`VAL_`); this module
+adds what the control loop needs on top: encoding that refuses out-of-range values with an error
+naming the message, signal, value and range, and decoding that never raises (an unknown ID, a wrong
+DLC or undecodable data is counted in `Codec.stats` and returns None).
+
+The contract constants other parts need (fault bits, heartbeat states, ESTOP sources, the tick
+modulo, setpoint limits) are read here from the DBC, once, and nowhere else:
+
+    FAULT_BIT["stall"] == 0x01          GATEWAY_STATE["hold"] == 4      ESTOP_SOURCE["latched"] == 2
+    NODE_STATE["operational"] == 5      TICK_MODULO == 1 << 24          fault_names(0x05) == {"stall", ...}
 
 Physical units are the DBC's: rad, rad/s, A, m, N, ms.
 """
@@ -18,6 +24,7 @@ import can
 import cantools
 from cantools.database.can import Message as DbcMessage
 
+from firmware_model.errors import VstbError
 from firmware_model.geometry import STEERED, WHEELS
 
 DEFAULT_DBC_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "vstb.dbc")
@@ -34,19 +41,17 @@ NODE_HEARTBEAT: dict[str, str] = {
 }
 """Controller node name (DBC BU_) -> its heartbeat message."""
 
-DRIVE_ANGLE_SCALE_RAD = 1e-5
-"""DRIVE_STATUS.ANGLE resolution (rad per count)."""
-DRIVE_ANGLE_BITS = 32
-DRIVE_ANGLE_SPAN_COUNTS = 1 << DRIVE_ANGLE_BITS
-DRIVE_ANGLE_SPAN_RAD = DRIVE_ANGLE_SPAN_COUNTS * DRIVE_ANGLE_SCALE_RAD
-"""42949.67296 rad: the wire value repeats after this much wheel rotation (10.7 km at r = 0.25 m)."""
 
 
-class DbcError(RuntimeError):
+class WireError(VstbError):
+    """The wire layer's family: the DBC, frames, buses, namespaces, the IMU link, zenoh config."""
+
+
+class DbcError(WireError, RuntimeError):
     """The DBC file is missing or does not parse; the message names the path."""
 
 
-class EncodeError(ValueError):
+class EncodeError(WireError, ValueError):
     """A frame cannot be encoded: unknown message, missing/unknown signal, or a value out of range."""
 
 
@@ -105,6 +110,53 @@ def _load_database(path: str) -> cantools.database.can.Database:
     if not isinstance(database, cantools.database.can.Database):
         raise DbcError(f"DBC file {path} is not a CAN database")
     return database
+
+
+_CONTRACT = _load_database(DEFAULT_DBC_PATH)
+
+
+def _signal(message: str, signal: str) -> cantools.database.can.Signal:
+    return _CONTRACT.get_message_by_name(message).get_signal_by_name(signal)
+
+
+def _choices(message: str, signal: str) -> dict[str, int]:
+    """The DBC value table of `message.signal`: label -> raw value."""
+    return {str(label): int(value) for value, label in (_signal(message, signal).choices or {}).items()}
+
+
+FAULT_BIT: dict[str, int] = _choices("DRIVE_STATUS_LF", "FAULT")
+"""Status FAULT bits by name (the same table on every DRIVE_STATUS_* and STEER_STATUS_*)."""
+GATEWAY_STATE: dict[str, int] = _choices("GATEWAY_HEARTBEAT", "STATE")
+"""GATEWAY_HEARTBEAT.STATE by name; "hold" is not the end of a tick (paced lockstep)."""
+NODE_STATE: dict[str, int] = _choices("HEARTBEAT_DRIVE_LF", "STATE")
+"""Controller node HEARTBEAT_*.STATE by name (CANopen style)."""
+ESTOP_SOURCE: dict[str, int] = _choices("ESTOP", "SOURCE")
+"""ESTOP.SOURCE by name: who put the stop on the bus."""
+ESTOP_RESET_SOURCE: dict[str, int] = _choices("ESTOP_RESET", "SOURCE")
+TICK_MODULO: int = 1 << _signal("SYNC", "TICK").length
+"""SYNC.TICK and every *_CMD.TICK carry the tick number modulo this."""
+IMU_COUNT_MODULO: int = 1 << _signal("SYNC", "IMU_COUNT").length
+DRIVE_RATE_LIMIT_RAD_S: float = float(_signal("DRIVE_CMD_LF", "RATE_CMD").maximum)
+"""Largest |DRIVE_CMD.RATE_CMD| the wire carries (rad/s)."""
+STEER_ANGLE_LIMIT_RAD: float = float(_signal("STEER_CMD_LF", "ANGLE_CMD").maximum)
+"""Largest |STEER_CMD.ANGLE_CMD| the wire carries (rad)."""
+DRIVE_ANGLE_SCALE_RAD: float = float(_signal("DRIVE_STATUS_LF", "ANGLE").scale)
+"""DRIVE_STATUS.ANGLE resolution (rad per count)."""
+DRIVE_ANGLE_BITS: int = _signal("DRIVE_STATUS_LF", "ANGLE").length
+DRIVE_ANGLE_SPAN_COUNTS = 1 << DRIVE_ANGLE_BITS
+DRIVE_ANGLE_SPAN_RAD = DRIVE_ANGLE_SPAN_COUNTS * DRIVE_ANGLE_SCALE_RAD
+"""The wire value repeats after this much wheel rotation (rad)."""
+
+
+def fault_names(fault: int) -> frozenset[str]:
+    """The names of the FAULT bits set in a status frame's FAULT value."""
+    return frozenset(name for name, bit in FAULT_BIT.items() if fault & bit)
+
+
+def limits(message: str, signal: str) -> tuple[float, float]:
+    """The DBC's physical (minimum, maximum) of `message.signal`."""
+    sig = _signal(message, signal)
+    return float(sig.minimum), float(sig.maximum)
 
 
 class Codec:

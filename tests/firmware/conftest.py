@@ -51,8 +51,8 @@ class KinematicPlant:
     steer_stuck: int | None = None
     last_yaw_rate: float = 0.0
     drive_current_a: float = 1.0
-    drive_fault_bits: int = 0
-    steer_fault_bits: int = 0
+    drive_faults: frozenset[str] = frozenset()
+    steer_faults: frozenset[str] = frozenset()
 
     @property
     def time_s(self) -> float:
@@ -62,9 +62,9 @@ class KinematicPlant:
         drive = tuple(
             None if i == self.silent_drive
             else DriveStatus(self.wheel_angle[i], self.wheel_rate[i], self.drive_current_a,
-                             self.drive_fault_bits)
+                             self.drive_faults)
             for i in range(6))
-        steer = tuple(SteerStatus(a, 0.5, self.steer_fault_bits) for a in self.steer_angle)
+        steer = tuple(SteerStatus(a, 0.5, self.steer_faults) for a in self.steer_angle)
         imu = () if self.imu_silent else (
             ImuSample(self.time_s, (0.0, 0.0, self.last_yaw_rate), (0.0, 0.0, 9.81), self.tilt_rad, 0.0),)
         fixes, self.vo_fixes = self.vo_fixes, ()

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from firmware_model import arcs
+from firmware_model import arcs, geometry
 
 SETTINGS = settings(max_examples=250, deadline=None)
 
@@ -33,7 +33,7 @@ def integrate_arc(d: float, theta: float, steps: int = 4000) -> tuple[float, flo
 def pointing_error(goal, x, y, h, rear: bool) -> float:
     """Angle (rad) between the front (or rear) direction at (x, y, h) and the direction to the goal."""
     facing = h + (math.pi if rear else 0.0)
-    return abs(arcs.wrap_angle(math.atan2(goal[1] - y, goal[0] - x) - facing))
+    return abs(geometry.wrap_angle(math.atan2(goal[1] - y, goal[0] - x) - facing))
 
 
 @SETTINGS

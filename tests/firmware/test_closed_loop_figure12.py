@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from firmware_model import arcs
+from firmware_model import arcs, geometry
 from firmware_model.commands import parse_command
 from firmware_model.executive import MobilityModel
 
@@ -39,7 +39,7 @@ def _submit(model, name, args):
 
 def _pointing_error(goal, x, y, heading, rear):
     facing = heading + (math.pi if rear else 0.0)
-    return abs(arcs.wrap_angle(math.atan2(goal[1] - y, goal[0] - x) - facing))
+    return abs(geometry.wrap_angle(math.atan2(goal[1] - y, goal[0] - x) - facing))
 
 
 @pytest.mark.parametrize("direction", ["forward", "backward"])

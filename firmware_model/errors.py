@@ -1,0 +1,30 @@
+"""The project's exception root.
+
+Every error the project raises on purpose is a `VstbError`, so a caller that wants "anything this
+project refused" catches one class; each layer has its own family below it (python-can's `CanError`
+tree is the model):
+
+    VstbError
+    ├── FirmwareError        firmware_model: CommandRejected, ArcArgumentError
+    ├── WireError            wire: DbcError, EncodeError, BusSpecError, NetnsError, ...
+    ├── SimError             vstb_sim
+    ├── GatewayError         gateway: StackError, AuthorityError, ...
+    ├── LogError             logs: ReviewError
+    ├── ProcedureError       procedures: MatrixError, ProcedureFailure, ...
+    ├── ConsoleError         console
+    └── BenchError           benchmarks
+
+It lives in the bottom layer so every layer may import it. Each family class is defined in its own
+layer; classes keep their old builtin base (ValueError, RuntimeError, ...) as a second base, so code
+that caught those still works.
+"""
+
+from __future__ import annotations
+
+
+class VstbError(Exception):
+    """Anything the VSTB project refuses or cannot do, with a message that names what was wrong."""
+
+
+class FirmwareError(VstbError):
+    """The mobility model refused something (a command, an argument)."""
