@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_model import geometry
-from firmware_model.geometry import TWO_PI, wrap_angle
+from firmware_model.errors import FirmwareError
 
 SMALL_THETA_RAD = 1e-3
 """Below this |heading change| (rad) ARC_UNTIL_TO brackets and bisects instead of using the closed forms."""
@@ -30,7 +30,7 @@ DISC_EPS = 1e-9
 """A start this close (relative, m) to the waydisc counts as inside it: no motion."""
 
 
-class ArcArgumentError(ValueError):
+class ArcArgumentError(FirmwareError, ValueError):
     """Invalid input to the arc math; the message names the argument and the limit."""
 
 
@@ -197,11 +197,11 @@ def arc_to(goal: tuple[float, float], arc_length: float, waydisc: float) -> ArcT
 def _fractions(phi0: float, theta: float) -> list[float]:
     """Fractions k in (0, 1] with k*theta = phi0 + 2*pi*n for some integer n."""
     lo, hi = (0.0, theta) if theta > 0 else (theta, 0.0)
-    n_lo = math.floor((lo - phi0) / TWO_PI) - 1
-    n_hi = math.ceil((hi - phi0) / TWO_PI) + 1
+    n_lo = math.floor((lo - phi0) / geometry.TWO_PI) - 1
+    n_hi = math.ceil((hi - phi0) / geometry.TWO_PI) + 1
     out = []
     for n in range(n_lo, n_hi + 1):
-        k = (phi0 + TWO_PI * n) / theta
+        k = (phi0 + geometry.TWO_PI * n) / theta
         if 0.0 < k <= 1.0 + 1e-12:
             out.append(min(k, 1.0))
     return out
@@ -410,7 +410,7 @@ def arc_until_to(goal: tuple[float, float], arc_length: float, delta_heading: fl
     sign = 1.0 if d > 0 else -1.0
     if pointing:
         facing = 0.0 if sign > 0 else math.pi
-        if abs(wrap_angle(math.atan2(yg, xg) - facing)) <= max(band, POINTING_EPS_RAD):
+        if abs(geometry.wrap_angle(math.atan2(yg, xg) - facing)) <= max(band, POINTING_EPS_RAD):
             return ArcStop(0.0, "already_pointing")
     closest = pointing or normal is None  # legacy ARC_UNTIL with a goal line stops on the line instead
     if closest and sign * xg <= POINTING_EPS_RAD * math.hypot(xg, yg):

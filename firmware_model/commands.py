@@ -14,9 +14,10 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from firmware_model import geometry, kinematics
+from firmware_model.errors import FirmwareError
 
 
-class CommandRejected(ValueError):
+class CommandRejected(FirmwareError, ValueError):
     """A command that fails validation; `reason` names the argument and the violated limit."""
 
     def __init__(self, reason: str) -> None:

@@ -5,7 +5,7 @@ project refused" catches one class; each layer has its own family below it (pyth
 tree is the model):
 
     VstbError
-    ├── FirmwareError        firmware_model: CommandRejected, ArcArgumentError
+    ├── FirmwareError        firmware_model: CommandRejected, ArcArgumentError, ConfigError, SensorsError
     ├── WireError            wire: DbcError, EncodeError, BusSpecError, NetnsError, ...
     ├── SimError             vstb_sim
     ├── GatewayError         gateway: StackError, AuthorityError, ...
