@@ -28,6 +28,10 @@ POINTING_EPS_RAD = 1e-12
 """A start pointing error below this (rad) counts as already pointing even with a zero deadband."""
 DISC_EPS = 1e-9
 """A start this close (relative, m) to the waydisc counts as inside it: no motion."""
+SINC_SERIES_RAD = 1e-4
+"""Below this |angle| (rad) sinc uses its Taylor series, exact to rounding where sin(a)/a cancels."""
+ARC_TO_SCAN_STEP_RAD = math.pi / 64.0
+"""ARC_TO scans the heading change outward from 0 in steps of this (rad) for roots of eq. (4)."""
 
 
 class ArcArgumentError(FirmwareError, ValueError):
@@ -63,7 +67,7 @@ class ArcStop:
 
 def sinc(a: float) -> float:
     """sin(a)/a, 1 at 0."""
-    if abs(a) < 1e-4:
+    if abs(a) < SINC_SERIES_RAD:
         a2 = a * a
         return 1.0 - a2 / 6.0 + a2 * a2 / 120.0
     return math.sin(a) / a
@@ -124,7 +128,7 @@ def pointing_terms(goal: tuple[float, float], arc_length: float, phi: float,
 def _arc_to_pointing(xg: float, yg: float, d: float) -> float | None:
     """Smallest-|theta| heading change (rad) whose arc of length d ends pointing (front or rear) at the goal.
 
-    No closed form exists (paper eq. 4): scan theta outward from 0 in steps of pi/64 for sign changes of
+    No closed form exists (paper eq. 4): scan theta outward from 0 in ARC_TO_SCAN_STEP_RAD for sign changes of
     G(theta) = y_g cos t - x_g sin t + d cosc(t), bisect each bracket, keep roots with sign(H) = sign(d).
     """
     sign = 1.0 if d > 0 else -1.0
@@ -137,7 +141,7 @@ def _arc_to_pointing(xg: float, yg: float, d: float) -> float | None:
 
     if g_of(0.0) == 0.0 and ok(0.0):
         return 0.0
-    step = math.pi / 64.0
+    step = ARC_TO_SCAN_STEP_RAD
     n_steps = int(math.ceil(geometry.MAX_DELTA_HEADING_RAD / step))
     prev = {1.0: (0.0, g_of(0.0)), -1.0: (0.0, g_of(0.0))}
     for i in range(1, n_steps + 1):

@@ -74,6 +74,9 @@ _H = geometry.MAX_DELTA_HEADING_RAD
 _W = geometry.MAX_DISC_M
 _S = geometry.MAX_SITE_COORD_M
 
+GO_TO_TOLERANCE_M = 0.5
+"""GO_TO's default tolerance (m)."""
+
 
 def _f(name: str, unit: str, lo: float, hi: float, help_: str, default: float | None = None) -> ArgSpec:
     return ArgSpec(name, "float", unit, default is None, default, lo, hi, help_)
@@ -104,7 +107,7 @@ COMMAND_SPECS: dict[str, CommandSpec] = {
             _DEADBAND,
         ), "closed-loop turn in place to a heading, a point, or (neither given) the navigation goal", True),
         CommandSpec("GO_TO", (_GOAL, _f("tolerance_m", "m", geometry.MIN_GO_TO_TOLERANCE_M, _W,
-                                        "stop when this close to the goal", 0.5)),
+                                        "stop when this close to the goal", GO_TO_TOLERANCE_M)),
                     "short arcs toward a site goal until within tolerance (no fine positioning)", True),
         CommandSpec("ARC_TO", (_ARC_LEN, _WAYDISC),
                     "arc of chosen curvature that points at the navigation goal or meets its waydisc", True),
@@ -192,7 +195,7 @@ class GoTo:
 
     name: ClassVar[str] = "GO_TO"
     goal: tuple[float, float]
-    tolerance_m: float = 0.5
+    tolerance_m: float = GO_TO_TOLERANCE_M
 
 
 @dataclass(frozen=True)

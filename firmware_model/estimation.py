@@ -16,6 +16,9 @@ from firmware_model import geometry, kinematics
 from firmware_model.geometry import wrap_angle
 from firmware_model.interface import Sensors, VoFix
 
+MAX_IMU_GAP_S = 1.0
+"""A gap between IMU samples longer than this (s) is not integrated into the heading."""
+
 
 @dataclass
 class WearCounters:
@@ -60,7 +63,7 @@ class PoseEstimator:
         for sample in sensors.imu:
             if self.last_imu_time_s is not None:
                 dt = sample.time_s - self.last_imu_time_s
-                if 0.0 < dt <= 1.0:
+                if 0.0 < dt <= MAX_IMU_GAP_S:
                     self.heading_rad += sample.gyro_rad_s[2] * dt
             self.last_imu_time_s = sample.time_s
             self.last_imu_rx_s = sensors.time_s

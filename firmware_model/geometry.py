@@ -70,17 +70,17 @@ MIN_GO_TO_TOLERANCE_M = 0.1
 MAX_SITE_COORD_M = 1000.0
 """Largest |x| or |y| (m) of a goal in the site frame."""
 
-MAX_HEADING_RAD = 2.0 * math.pi
+MAX_HEADING_RAD = TWO_PI
 """Largest |absolute heading| (rad) TURN_TO accepts."""
 
 MAX_DEADBAND_RAD = math.pi
 """Largest TURN_TO / ARC_UNTIL_TO deadband (rad)."""
 
 ROVER_FOOTPRINT_M: tuple[float, float, float, float] = (
-    -1.074 - WHEEL_RADIUS_M,
-    1.184 + WHEEL_RADIUS_M,
-    -1.194 - WHEEL_RADIUS_M,
-    1.194 + WHEEL_RADIUS_M,
+    min(x for x, _ in WHEEL_POSITION_M.values()) - WHEEL_RADIUS_M,
+    max(x for x, _ in WHEEL_POSITION_M.values()) + WHEEL_RADIUS_M,
+    min(y for _, y in WHEEL_POSITION_M.values()) - WHEEL_RADIUS_M,
+    max(y for _, y in WHEEL_POSITION_M.values()) + WHEEL_RADIUS_M,
 )
 """Rover footprint in RNAV (x_min, x_max, y_min, y_max), m: the wheel centres grown by a wheel radius."""
 

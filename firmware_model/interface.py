@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from firmware_model.geometry import STEERED, WHEELS
+
 
 @dataclass(frozen=True)
 class DriveStatus:
@@ -104,10 +106,10 @@ class Sensors:
 class Setpoints:
     """What the model asks of the actuators for the next tick."""
 
-    drive_rate_rad_s: tuple[float, ...] = (0.0,) * 6
-    drive_enable: tuple[bool, ...] = (False,) * 6
-    steer_angle_rad: tuple[float, ...] = (0.0,) * 4
-    steer_enable: tuple[bool, ...] = (False,) * 4
+    drive_rate_rad_s: tuple[float, ...] = (0.0,) * len(WHEELS)
+    drive_enable: tuple[bool, ...] = (False,) * len(WHEELS)
+    steer_angle_rad: tuple[float, ...] = (0.0,) * len(STEERED)
+    steer_enable: tuple[bool, ...] = (False,) * len(STEERED)
     estop: bool = False
     """True while the panic-stop latch is set: the gateway sends ESTOP before anything else."""
 

@@ -14,6 +14,11 @@ from dataclasses import dataclass
 
 from firmware_model import geometry
 
+STEER_LIMIT_SLACK_RAD = 1e-12
+"""An arc whose largest corner steer exceeds the limit by no more than this (rad, rounding) is feasible."""
+SINGULAR_DET = 1e-9
+"""Odometry gives no motion when its normal equations are this close to singular (too few wheels known)."""
+
 
 @dataclass(frozen=True)
 class WheelCommand:
@@ -70,7 +75,7 @@ def max_steer_for_curvature(curvature_per_m: float) -> float:
 
 def curvature_feasible(curvature_per_m: float) -> bool:
     """True when every corner can reach its angle for this arc (within geometry.STEER_LIMIT_RAD)."""
-    return max_steer_for_curvature(curvature_per_m) <= geometry.STEER_LIMIT_RAD + 1e-12
+    return max_steer_for_curvature(curvature_per_m) <= geometry.STEER_LIMIT_RAD + STEER_LIMIT_SLACK_RAD
 
 
 def _scaled(vx: float, yaw_rate: float, steer: tuple[float, ...]) -> WheelCommand:
@@ -140,6 +145,6 @@ def body_motion_from_wheels(
         b1 += c1 * travel
         b2 += c2 * travel
     det = a11 * a22 - a12 * a12
-    if det < 1e-9:
+    if det < SINGULAR_DET:
         return 0.0, 0.0
     return (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
