@@ -135,8 +135,8 @@ def test_arc_to_a_goal_dead_ahead_drives_its_distance_despite_gyro_noise(plant, 
 
 @pytest.mark.parametrize("slip", [0.1, 0.3])
 def test_arc_to_re_plans_from_the_estimate_so_slip_does_not_leave_it_pointing_off(slip, make_plant, run):
-    """Slip the open-loop arc cannot see (the estimate counts wheel turns) used to leave ARC_TO 6 deg
-    (10 % slip) to 15 deg (30 %) off pointing; re-planned each tick from the estimate it points."""
+    """Slip the open-loop arc cannot see (the estimate counts wheel turns) would leave an arc planned once
+    6 deg (10 % slip) to 15 deg (30 %) off pointing; re-planned each tick from the estimate it points."""
     goal = (4.0, 2.0)
     plant = make_plant(slip=slip)
     model = MobilityModel()
