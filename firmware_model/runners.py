@@ -81,7 +81,10 @@ class Runner:
         return goal, guarded
 
     def preview(self, rover: Rover, goal: Goal) -> tuple[list[Pose], bool]:
-        """The planned path from the current estimate, rover frame: (poses, is a turn in place)."""
+        """The planned path from the current estimate, rover frame: (poses, is a turn in place).
+
+        `goal` is the navigation goal as it will be when this command starts (queued NAV_GOALs count).
+        """
         return [], False
 
     def start(self, rover: Rover, events: list[Event]) -> None:

@@ -23,7 +23,8 @@ def test_package_imports_and_runs_with_sockets_disabled():
 
         import firmware_model, firmware_model.arcs, firmware_model.commands, firmware_model.executive
         import firmware_model.estimation, firmware_model.kinematics, firmware_model.geometry
-        import firmware_model.interface
+        import firmware_model.interface, firmware_model.config, firmware_model.motion, firmware_model.runners
+        import firmware_model.errors
         from firmware_model.commands import parse_command
         from firmware_model.executive import MobilityModel
         from firmware_model.interface import DriveStatus, ImuSample, Sensors, SteerStatus
