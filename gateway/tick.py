@@ -22,7 +22,7 @@ has reported since its return. So nothing accepted before a silence can run on a
 back, and nothing moves until someone resets and commands it.
 
 Paced lockstep (`set_pace(True)`, the authority holder's opt-in): while the model is idle the
-gateway HOLDS at SYNC(k) instead of running tick k, and sends GATEWAY_HEARTBEAT(TICK=k, STATE=4)
+gateway HOLDS at SYNC(k) instead of running tick k, and sends GATEWAY_HEARTBEAT(TICK=k, STATE=hold)
 every `HOLD_HEARTBEAT_S` so the emulator keeps waiting. Tick k runs only when a ground request
 releases it: an accepted command, a reset or a panic releases that one tick (and its reply is
 sent after it ran), `advance(n)` releases n ticks. So a sequential conductor's requests land on
@@ -57,9 +57,17 @@ from firmware_model.interface import (
 )
 from logs.recorder import Recorder
 from wire.codec import (
+    COUNTER_MODULO,
     DRIVE_CMD,
+    DRIVE_RATE_LIMIT_RAD_S,
+    ESTOP_RESET_SOURCE,
+    ESTOP_SOURCE,
     FAULT_BIT,
+    GATEWAY_STATE,
+    IMU_COUNT_MODULO,
+    STEER_ANGLE_LIMIT_RAD,
     STEER_CMD,
+    TICK_MODULO,
     AngleUnwrapper,
     Codec,
     Decoded,
@@ -76,30 +84,30 @@ DEFAULT_IMU_WAIT_S = 1.0
 loopback before SYNC, so they are late (a loaded machine), not lost: a long bound keeps a packet in
 its own tick; the gateway sends hold heartbeats meanwhile so the emulator keeps waiting."""
 HOLD_HEARTBEAT_S = 0.1
-"""Wall interval of GATEWAY_HEARTBEAT(STATE=4) while the gateway holds a tick (emulator timeout 0.5 s)."""
+"""Wall interval of GATEWAY_HEARTBEAT(STATE=hold) while the gateway holds a tick (emulator timeout 0.5 s)."""
 RELEASE_WAIT_S = 3.0
 """Wall bound on a ground request waiting for the next tick it released (a dead testbed never runs
 it); under the clients' 5 s query timeout."""
 
-ESTOP_SOURCE_PANIC = 1
+ESTOP_SOURCE_PANIC = ESTOP_SOURCE["panic_request"]
 """ESTOP.SOURCE when a panic request put it on the bus from the zenoh handler."""
-ESTOP_SOURCE_LATCHED = 2
+ESTOP_SOURCE_LATCHED = ESTOP_SOURCE["latched"]
 """ESTOP.SOURCE when the tick repeats it while the model's latch is set."""
-ESTOP_SOURCE_SILENCE = 3
-"""ESTOP.SOURCE when the gateway stops everything because the testbed went silent."""
+ESTOP_SOURCE_SILENCE = ESTOP_SOURCE["testbed_silent"]
+"""ESTOP.SOURCE when the gateway stops everything because the testbed went silent or restarted."""
+ESTOP_RESET_SOURCE_REQUEST = ESTOP_RESET_SOURCE["reset_request"]
 
-HEARTBEAT_IDLE, HEARTBEAT_DRIVING, HEARTBEAT_FAULTED, HEARTBEAT_ESTOP, HEARTBEAT_HOLD = 0, 1, 2, 3, 4
-"""GATEWAY_HEARTBEAT.STATE; HOLD (4) is not the end of the tick: "alive, keep waiting for tick k"."""
-TICK_MODULO = 1 << 24
-"""SYNC.TICK and the *_CMD.TICK signals carry the low 24 bits of the tick number."""
+HEARTBEAT_IDLE = GATEWAY_STATE["idle"]
+HEARTBEAT_DRIVING = GATEWAY_STATE["driving"]
+HEARTBEAT_FAULTED = GATEWAY_STATE["faulted"]
+HEARTBEAT_ESTOP = GATEWAY_STATE["estop"]
+HEARTBEAT_HOLD = GATEWAY_STATE["hold"]
+"""GATEWAY_HEARTBEAT.STATE "hold" is not the end of the tick: "alive, keep waiting for tick k"."""
 
 _DRIVE_STATUS_NAMES = {f"DRIVE_STATUS_{w}": i for i, w in enumerate(WHEELS)}
 _STEER_STATUS_NAMES = {f"STEER_STATUS_{c}": i for i, c in enumerate(STEERED)}
 _MOTION_NODES = tuple(f"DRIVE_{w}" for w in WHEELS) + tuple(f"STEER_{c}" for c in STEERED)
 """Nodes that must all have reported after a silence or restart before a reset is allowed."""
-_DRIVE_RATE_LIMIT = 3.2767
-"""DRIVE_CMD.RATE_CMD wire range (rad/s): values beyond are clamped and counted."""
-_STEER_ANGLE_LIMIT = 1.5708
 
 
 class Model(Protocol):
@@ -332,7 +340,7 @@ class Gateway:
             self._testbed = "up"
             events = self.model.reset()
             target = self._release(1)
-        self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_SOURCE_PANIC,
+        self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_RESET_SOURCE_REQUEST,
                                                   "COUNTER": self._next_estop_counter()})])
         self._emit(events)
         if target is not None:
@@ -560,10 +568,10 @@ class Gateway:
 
     def _imu_behind(self, announced: int) -> int:
         """How many announced IMU packets have not arrived yet (0 when caught up or ahead)."""
-        received = (self.stats.imu_samples + self._imu_shortfall) % 256
-        behind = (announced - received) % 256
-        if behind >= 128:  # ahead: late packets arrived after an earlier timeout
-            ahead = 256 - behind
+        received = (self.stats.imu_samples + self._imu_shortfall) % IMU_COUNT_MODULO
+        behind = (announced - received) % IMU_COUNT_MODULO
+        if behind >= IMU_COUNT_MODULO // 2:  # ahead: late packets arrived after an earlier timeout
+            ahead = IMU_COUNT_MODULO - behind
             self._imu_shortfall -= min(self._imu_shortfall, ahead)
             return 0
         return behind
@@ -603,7 +611,7 @@ class Gateway:
         if went_back:
             self._poll_imu()
             # the IMU count starts again too: count what has arrived as caught up with this SYNC
-            self._imu_shortfall = (int(sync.signals["IMU_COUNT"]) - self.stats.imu_samples) % 256
+            self._imu_shortfall = (int(sync.signals["IMU_COUNT"]) - self.stats.imu_samples) % IMU_COUNT_MODULO
             self._testbed_back(restarted=True, detail={"tick": low, "time_s": time_s,
                                                        "last_tick": self._tick, "last_time_s": self._time_s})
         elif self._testbed == "silent":
@@ -670,9 +678,9 @@ class Gateway:
             self._send_hold_heartbeat(tick)
 
     def _send_hold_heartbeat(self, tick: int) -> None:
-        """GATEWAY_HEARTBEAT(TICK=tick, STATE=4): alive, tick not done yet, keep waiting."""
+        """GATEWAY_HEARTBEAT(TICK=tick, STATE=hold): alive, tick not done yet, keep waiting."""
         self._last_hold_heartbeat = self._clock()
-        self._heartbeat_counter = (self._heartbeat_counter + 1) % 256
+        self._heartbeat_counter = (self._heartbeat_counter + 1) % COUNTER_MODULO
         self._send([self._encode("GATEWAY_HEARTBEAT", {"TICK": max(0, tick) % TICK_MODULO,
                                                        "STATE": HEARTBEAT_HOLD,
                                                        "COUNTER": self._heartbeat_counter})])
@@ -790,7 +798,7 @@ class Gateway:
     # ---- sending ------------------------------------------------------------------------------
 
     def _next_estop_counter(self) -> int:
-        self._estop_counter = (self._estop_counter + 1) % 256
+        self._estop_counter = (self._estop_counter + 1) % COUNTER_MODULO
         return self._estop_counter
 
     def _encode(self, name: str, signals: dict[str, float | int]) -> can.Message:
@@ -820,13 +828,13 @@ class Gateway:
                 self.stats.estops_sent += 1
             for i, wheel in enumerate(WHEELS):
                 frames.append(self._encode(DRIVE_CMD[wheel], {
-                    "RATE_CMD": self._clamp(float(sp.drive_rate_rad_s[i]), _DRIVE_RATE_LIMIT),
+                    "RATE_CMD": self._clamp(float(sp.drive_rate_rad_s[i]), DRIVE_RATE_LIMIT_RAD_S),
                     "ENABLE": int(bool(sp.drive_enable[i])), "TICK": tick24}))
             for i, corner in enumerate(STEERED):
                 frames.append(self._encode(STEER_CMD[corner], {
-                    "ANGLE_CMD": self._clamp(float(sp.steer_angle_rad[i]), _STEER_ANGLE_LIMIT),
+                    "ANGLE_CMD": self._clamp(float(sp.steer_angle_rad[i]), STEER_ANGLE_LIMIT_RAD),
                     "ENABLE": int(bool(sp.steer_enable[i])), "TICK": tick24}))
-            self._heartbeat_counter = (self._heartbeat_counter + 1) % 256
+            self._heartbeat_counter = (self._heartbeat_counter + 1) % COUNTER_MODULO
             frames.append(self._encode("GATEWAY_HEARTBEAT", {"TICK": tick24, "STATE": heartbeat_state,
                                                              "COUNTER": self._heartbeat_counter}))
         except (EncodeError, IndexError, TypeError, ValueError):

@@ -25,11 +25,13 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from firmware_model.geometry import STEERED, WHEEL_POSITION_M, WHEELS
 from logs import schemas
-from wire.codec import AngleUnwrapper, Codec
+from wire.codec import DRIVE_STATUS, FAULT_BIT, STEER_STATUS, AngleUnwrapper, Codec, frame_id
 
-_DRIVE_STATUS_ID = {0x100 + i: wheel for i, wheel in enumerate(WHEELS)}
-_STEER_STATUS_ID = {0x110 + i: corner for i, corner in enumerate(STEERED)}
-_FAULT_BITS = {0x01: "stall", 0x02: "overcurrent", 0x04: "estop latched", 0x08: "deadman", 0x10: "encoder"}
+_WHEEL_OF_STATUS = {name: wheel for wheel, name in DRIVE_STATUS.items()}
+_CORNER_OF_STATUS = {name: corner for corner, name in STEER_STATUS.items()}
+_ESTOP_ID = frame_id("ESTOP")
+_FAULT_LABELS = {bit: name.replace("_", " ") for name, bit in sorted(FAULT_BIT.items(), key=lambda kv: kv[1])}
+"""FAULT bit -> the label the review prints ("estop latched"), in bit order."""
 
 
 class ReviewError(RuntimeError):
@@ -127,7 +129,7 @@ class _Reader:
         rec = schemas.unpack_can(msg.data)
         if topic == "/can/tx":
             d.frames_tx[rec.arbitration_id] += 1
-            if rec.arbitration_id == 0:
+            if rec.arbitration_id == _ESTOP_ID:
                 d.estop_frames += 1
             return
         d.frames_rx[rec.arbitration_id] += 1
@@ -141,15 +143,15 @@ class _Reader:
             d.sync_log.append((msg.log_time, d.sim_time_s))
             if d.sim_time_first_s is None:
                 d.sim_time_first_s = d.sim_time_s
-        elif rec.arbitration_id in _DRIVE_STATUS_ID:
-            wheel = _DRIVE_STATUS_ID[rec.arbitration_id]
+        elif decoded.name in _WHEEL_OF_STATUS:
+            wheel = _WHEEL_OF_STATUS[decoded.name]
             angle = self.unwrap.unwrap(wheel, float(s["ANGLE"]))
             if wheel in self.last_drive:
                 d.wheel_rad[wheel] += abs(angle - self.last_drive[wheel])
             self.last_drive[wheel] = angle
             self._fault(rec.arbitration_id, decoded.name, int(s["FAULT"]), msg.log_time)
-        elif rec.arbitration_id in _STEER_STATUS_ID:
-            corner = _STEER_STATUS_ID[rec.arbitration_id]
+        elif decoded.name in _CORNER_OF_STATUS:
+            corner = _CORNER_OF_STATUS[decoded.name]
             angle = float(s["ANGLE"])
             if corner in self.last_steer:
                 d.steer_rad[corner] += abs(angle - self.last_steer[corner])
@@ -168,7 +170,7 @@ class _Reader:
         previous = self.last_fault.get(frame_id, 0)
         self.last_fault[frame_id] = bits
         if bits and bits != previous:
-            labels = [label for bit, label in _FAULT_BITS.items() if bits & bit]
+            labels = [label for bit, label in _FAULT_LABELS.items() if bits & bit]
             self.data.node_faults.append({"time_s": None, "log_ns": log_ns, "node": name,
                                           "bits": bits, "faults": labels})
 
@@ -326,10 +328,10 @@ def summarize(data: LogData) -> dict:
     frames_by_id: dict[str, int] = {}
     frame_names: dict[str, str] = {}
     codec = Codec()
-    for frame_id in sorted(set(data.frames_rx) | set(data.frames_tx)):
-        key = f"0x{frame_id:03X}"
-        frames_by_id[key] = data.frames_rx[frame_id] + data.frames_tx[frame_id]
-        frame_names[key] = codec.name_of(frame_id) or "unknown"
+    for can_id in sorted(set(data.frames_rx) | set(data.frames_tx)):
+        key = f"0x{can_id:03X}"
+        frames_by_id[key] = data.frames_rx[can_id] + data.frames_tx[can_id]
+        frame_names[key] = codec.name_of(can_id) or "unknown"
     estimate = data.estimate[-1] if data.estimate else None
     truth = data.truth[-1] if data.truth else None
     error_m = (math.hypot(estimate.x_m - truth.x_m, estimate.y_m - truth.y_m)

@@ -7,7 +7,7 @@ Tick k, sim time t = k * tick_s:
   3. SYNC(TICK=k, IMU_COUNT, SIM_TIME_MS) closes the burst;
   4. lockstep: take frames until GATEWAY_HEARTBEAT(TICK=k) or the wall timeout (a miss is silence:
      the controllers keep their setpoint until their deadman expires); a GATEWAY_HEARTBEAT(TICK=k,
-     STATE=4) ("hold": the gateway is alive and holds tick k, paced lockstep) restarts that timeout
+     STATE=hold) (the gateway is alive and holds tick k, paced lockstep) restarts that timeout
      and is not the answer; realtime: take frames until the tick's wall deadline;
   5. the controllers decide their outputs and the plant steps by tick_s.
 Truth goes to `truth_sink` (zenoh `vstb/sim/truth`), never onto the bus or the IMU link.
@@ -43,21 +43,35 @@ from vstb_sim.nodes import (
 from vstb_sim.plant import Plant, PlantState
 from vstb_sim.sensors import ImuConfig, ImuModel, VoConfig, VoModel
 from wire.codec import (
+    COUNTER_MODULO,
     DRIVE_CMD,
     DRIVE_STATUS,
+    GATEWAY_STATE,
+    IMU_COUNT_MODULO,
     NODE_HEARTBEAT,
+    NODE_STATE,
+    SIM_TIME_MS_MODULO,
     STEER_CMD,
     STEER_STATUS,
+    TICK_MODULO,
     Codec,
     EncodeError,
+    limits,
     wrap_drive_angle,
 )
 
 CRASH_EXIT_CODE = 70
 """Exit status of an injected emulator crash (os._exit, no cleanup)."""
-HEARTBEAT_OPERATIONAL = 5
-GATEWAY_HOLD = 4
+HEARTBEAT_OPERATIONAL = NODE_STATE["operational"]
+GATEWAY_HOLD = GATEWAY_STATE["hold"]
 """GATEWAY_HEARTBEAT.STATE of a gateway holding the tick (paced lockstep): keep waiting."""
+_DRIVE_RATE_MAX = limits(DRIVE_STATUS["LF"], "RATE")[1]
+_STEER_ANGLE_MAX = limits(STEER_STATUS["LF"], "ANGLE")[1]
+_STEER_RATE_MAX = limits(STEER_STATUS["LF"], "RATE")[1]
+"""Status values are clamped to +- these DBC maxima (rad/s, rad) before encoding."""
+_PAID_OUT_RANGE_M = limits("UMBILICAL_STATUS", "PAID_OUT")
+_LENGTH_MAX_M = limits("UMBILICAL_STATUS", "LENGTH")[1]
+_TENSION_RANGE_N = limits("UMBILICAL_STATUS", "TENSION")
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -109,7 +123,7 @@ class EmulatorStats:
     commands_rx: int = 0
     heartbeats_rx: int = 0
     hold_heartbeats: int = 0
-    """GATEWAY_HEARTBEAT(STATE=4) for the current tick: each restarted the lockstep wait."""
+    """GATEWAY_HEARTBEAT(STATE=hold) for the current tick: each restarted the lockstep wait."""
     stale_heartbeats: int = 0
     """GATEWAY_HEARTBEATs for a tick other than the current one (late answers)."""
     missed_ticks: int = 0
@@ -190,22 +204,22 @@ class Emulator:
             if node.name not in silent:
                 if math.isfinite(signals["ANGLE"]):  # NaN goes on to encode, which refuses and counts it
                     signals["ANGLE"] = wrap_drive_angle(signals["ANGLE"])
-                signals["RATE"] = _clamp(signals["RATE"], 3.2767)
+                signals["RATE"] = _clamp(signals["RATE"], _DRIVE_RATE_MAX)
                 self._send(DRIVE_STATUS[node.wheel], signals)
         for i, node in enumerate(self.steers):
             signals = node.status(t, dt, state.steer_angle_rad[i], state.steer_rate_rad_s[i])
             if node.name not in silent:
-                signals["ANGLE"] = _clamp(signals["ANGLE"], 3.2767)
-                signals["RATE"] = _clamp(signals["RATE"], 3.2767)
+                signals["ANGLE"] = _clamp(signals["ANGLE"], _STEER_ANGLE_MAX)
+                signals["RATE"] = _clamp(signals["RATE"], _STEER_RATE_MAX)
                 self._send(STEER_STATUS[node.corner], signals)
         if "UMBILICAL" not in silent:
             u = state.umbilical
             self._send(
                 "UMBILICAL_STATUS",
                 {
-                    "PAID_OUT": min(65.535, max(0.0, u.paid_out_m)),
-                    "LENGTH": min(65.535, u.length_m),
-                    "TENSION": min(6553.5, max(0.0, u.tension_n)),
+                    "PAID_OUT": min(_PAID_OUT_RANGE_M[1], max(_PAID_OUT_RANGE_M[0], u.paid_out_m)),
+                    "LENGTH": min(_LENGTH_MAX_M, u.length_m),
+                    "TENSION": min(_TENSION_RANGE_N[1], max(_TENSION_RANGE_N[0], u.tension_n)),
                     "TAUT": int(u.taut),
                 },
             )
@@ -220,14 +234,14 @@ class Emulator:
                 if node in no_heartbeat:
                     continue
                 counter = self._heartbeat_counter[node]
-                self._heartbeat_counter[node] = (counter + 1) % 256
+                self._heartbeat_counter[node] = (counter + 1) % COUNTER_MODULO
                 self._send(message, {"STATE": HEARTBEAT_OPERATIONAL, "COUNTER": counter})
         self._send(
             "SYNC",
             {
-                "TICK": self.tick & 0xFFFFFF,
-                "IMU_COUNT": self.stats.imu_sent % 256,
-                "SIM_TIME_MS": round(t * 1000.0) & 0xFFFFFFFF,
+                "TICK": self.tick % TICK_MODULO,
+                "IMU_COUNT": self.stats.imu_sent % IMU_COUNT_MODULO,
+                "SIM_TIME_MS": round(t * 1000.0) % SIM_TIME_MS_MODULO,
             },
         )
         self._publish_truth(state)
@@ -391,7 +405,7 @@ class Emulator:
                 node.on_estop_reset()
         elif name == "GATEWAY_HEARTBEAT":
             self.stats.heartbeats_rx += 1
-            if int(sig["TICK"]) == self.tick & 0xFFFFFF:
+            if int(sig["TICK"]) == self.tick % TICK_MODULO:
                 if int(sig["STATE"]) == GATEWAY_HOLD:
                     self.stats.hold_heartbeats += 1
                     self._hold_seen = True

@@ -4,8 +4,8 @@ Spec syntax (CLI `--fault`, repeatable): `KIND[:NODE]@T_S[+DURATION_S]`, e.g. `d
 `can_silence:STEER_RR@5+3`, `imu_dropout@20`, `crash@30`. Without a duration a fault stays.
 
 Kinds and what hardware would show:
-- drive_stall:WHEEL  the wheel locks; its controller reports FAULT 0x01 (stall) and high current.
-- steer_stall:CORNER the steer actuator locks at its angle; FAULT 0x01 on its status.
+- drive_stall:WHEEL  the wheel locks; its controller reports the FAULT stall bit and high current.
+- steer_stall:CORNER the steer actuator locks at its angle; the FAULT stall bit on its status.
 - imu_dropout        no IMU packets (SYNC's IMU_COUNT stops advancing).
 - can_silence:NODE   the node sends nothing (status and heartbeat); it still hears commands.
 - heartbeat_loss:NODE the node's heartbeat stops; its status frames continue.

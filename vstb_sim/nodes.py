@@ -4,8 +4,8 @@ Each node is a small state machine with no I/O: it takes commands (with the sim 
 decides what its actuator does this tick, and produces its status signals from the plant's truth.
 The emulator encodes those with wire.codec and puts them on the bus.
 
-FAULT bits (DBC): 0x01 stall, 0x02 overcurrent, 0x04 ESTOP latched, 0x08 deadman (no command in
-time), 0x10 encoder (never raised: the emulated encoders do not fail).
+FAULT bits are the DBC's (wire.codec.FAULT_BIT); "encoder" is never raised: the emulated encoders
+do not fail.
 """
 
 from __future__ import annotations
@@ -16,13 +16,20 @@ from dataclasses import dataclass
 from firmware_model import geometry
 from firmware_model.interface import Obstacle
 from vstb_sim.actuators import ActuatorLimits
+from wire.codec import DRIVE_STATUS, FAULT_BIT, STEER_STATUS, limits
 
-FAULT_STALL = 0x01
-FAULT_OVERCURRENT = 0x02
-FAULT_ESTOP = 0x04
-FAULT_DEADMAN = 0x08
-CURRENT_MAX_A = 12.75
-"""Top of the CURRENT signal range (DBC)."""
+FAULT_STALL = FAULT_BIT["stall"]
+FAULT_OVERCURRENT = FAULT_BIT["overcurrent"]
+FAULT_ESTOP = FAULT_BIT["estop_latched"]
+FAULT_DEADMAN = FAULT_BIT["deadman"]
+DRIVE_CURRENT_MAX_A = limits(DRIVE_STATUS["LF"], "CURRENT")[1]
+STEER_CURRENT_MAX_A = limits(STEER_STATUS["LF"], "CURRENT")[1]
+"""Top of the CURRENT signal ranges (DBC)."""
+HAZARD_MAX_COUNT = int(limits("HAZARD", "COUNT")[1])
+"""The most obstacles one tick's HAZARD frames can carry (COUNT's range)."""
+_HAZARD_X_MAX_M = limits("HAZARD", "X")[1]
+_HAZARD_Y_MAX_M = limits("HAZARD", "Y")[1]
+_HAZARD_RADIUS_MAX_M = limits("HAZARD", "RADIUS")[1]
 
 
 @dataclass(frozen=True)
@@ -145,7 +152,7 @@ class DriveNode(_Controller):
             current = self.config.drive_idle_current_a + self.config.drive_current_per_nm * abs(torque_nm)
         else:
             current = 0.0
-        current = min(CURRENT_MAX_A, max(0.0, current))
+        current = min(DRIVE_CURRENT_MAX_A, max(0.0, current))
         bits = self._common_bits(time_s)
         if current > self.config.overcurrent_a:
             bits |= FAULT_OVERCURRENT
@@ -189,7 +196,7 @@ class SteerNode(_Controller):
             current = self.config.steer_idle_current_a + self.config.steer_current_per_rad_s * abs(rate_rad_s)
         else:
             current = 0.0
-        current = min(CURRENT_MAX_A, current)
+        current = min(STEER_CURRENT_MAX_A, current)
         return {
             "ANGLE": angle_rad,
             "RATE": rate_rad_s,
@@ -204,7 +211,7 @@ def hazards_in_range(
     y_m: float,
     heading_rad: float,
     range_m: float,
-    max_count: int = 15,
+    max_count: int = HAZARD_MAX_COUNT,
 ) -> list[Obstacle]:
     """Obstacles (site x, y, radius) whose near edge is within `range_m` of the rover, in RNAV, nearest first.
 
@@ -226,14 +233,13 @@ def hazard_frames(hazards: list[Obstacle]) -> list[dict]:
     """HAZARD signal sets: one per obstacle, or a single COUNT=0 frame when there are none."""
     if not hazards:
         return [{"INDEX": 0, "COUNT": 0, "X": 0.0, "Y": 0.0, "RADIUS": 0.0}]
-    clip = 32.767
     return [
         {
             "INDEX": i,
             "COUNT": len(hazards),
-            "X": max(-clip, min(clip, h.x_m)),
-            "Y": max(-clip, min(clip, h.y_m)),
-            "RADIUS": min(65.535, h.radius_m),
+            "X": max(-_HAZARD_X_MAX_M, min(_HAZARD_X_MAX_M, h.x_m)),
+            "Y": max(-_HAZARD_Y_MAX_M, min(_HAZARD_Y_MAX_M, h.y_m)),
+            "RADIUS": min(_HAZARD_RADIUS_MAX_M, h.radius_m),
         }
         for i, h in enumerate(hazards)
     ]

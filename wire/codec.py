@@ -10,6 +10,7 @@ modulo, setpoint limits) are read here from the DBC, once, and nowhere else:
 
     FAULT_BIT["stall"] == 0x01          GATEWAY_STATE["hold"] == 4      ESTOP_SOURCE["latched"] == 2
     NODE_STATE["operational"] == 5      TICK_MODULO == 1 << 24          fault_names(0x05) == {"stall", ...}
+    frame_id("SYNC") == 0x010           limits("HAZARD", "X") == (-32.768, 32.767)
 
 Physical units are the DBC's: rad, rad/s, A, m, N, ms.
 """
@@ -136,6 +137,11 @@ ESTOP_RESET_SOURCE: dict[str, int] = _choices("ESTOP_RESET", "SOURCE")
 TICK_MODULO: int = 1 << _signal("SYNC", "TICK").length
 """SYNC.TICK and every *_CMD.TICK carry the tick number modulo this."""
 IMU_COUNT_MODULO: int = 1 << _signal("SYNC", "IMU_COUNT").length
+"""SYNC.IMU_COUNT carries the count of IMU packets sent modulo this."""
+SIM_TIME_MS_MODULO: int = 1 << _signal("SYNC", "SIM_TIME_MS").length
+"""SYNC.SIM_TIME_MS carries the sim time (ms) modulo this."""
+COUNTER_MODULO: int = 1 << _signal("GATEWAY_HEARTBEAT", "COUNTER").length
+"""Every COUNTER signal (ESTOP, ESTOP_RESET, GATEWAY_HEARTBEAT, HEARTBEAT_*) counts modulo this."""
 DRIVE_RATE_LIMIT_RAD_S: float = float(_signal("DRIVE_CMD_LF", "RATE_CMD").maximum)
 """Largest |DRIVE_CMD.RATE_CMD| the wire carries (rad/s)."""
 STEER_ANGLE_LIMIT_RAD: float = float(_signal("STEER_CMD_LF", "ANGLE_CMD").maximum)
@@ -157,6 +163,11 @@ def limits(message: str, signal: str) -> tuple[float, float]:
     """The DBC's physical (minimum, maximum) of `message.signal`."""
     sig = _signal(message, signal)
     return float(sig.minimum), float(sig.maximum)
+
+
+def frame_id(name: str) -> int:
+    """The 11-bit CAN ID of message `name` in the contract DBC (wire/vstb.dbc)."""
+    return int(_CONTRACT.get_message_by_name(name).frame_id)
 
 
 class Codec:

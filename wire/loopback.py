@@ -28,13 +28,17 @@ from dataclasses import dataclass, field
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from firmware_model.interface import ImuSample
 from wire.codec import (
+    COUNTER_MODULO,
     DRIVE_ANGLE_SCALE_RAD,
     DRIVE_CMD,
     DRIVE_STATUS,
+    GATEWAY_STATE,
+    IMU_COUNT_MODULO,
     STEER_CMD,
     STEER_STATUS,
     AngleUnwrapper,
     Codec,
+    limits,
 )
 from wire.imu_link import ImuReceiver
 from wire.ports import free_port
@@ -43,7 +47,7 @@ from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
 
 FRAMES_PER_TICK = 2 * (COMMANDS_PER_TICK + 1)
 """11 frames each way per tick."""
-START_ANGLE_RAD = 21474.83647 - 5.0
+START_ANGLE_RAD = limits(DRIVE_STATUS["LF"], "ANGLE")[1] - 5.0
 """The stand-in's wheels start 5 rad below the DRIVE_STATUS.ANGLE wrap, so a run crosses it."""
 RATE_TOLERANCE = 1.5e-4
 """One RATE count (1e-4 rad/s) plus float slack."""
@@ -189,7 +193,8 @@ class _Client:
             )
         self.heartbeat_sent_at[tick] = time.perf_counter()
         self.bus.send(
-            self.codec.encode("GATEWAY_HEARTBEAT", {"TICK": tick, "STATE": 1, "COUNTER": tick % 256})
+            self.codec.encode("GATEWAY_HEARTBEAT", {"TICK": tick, "STATE": GATEWAY_STATE["driving"],
+                                                "COUNTER": tick % COUNTER_MODULO})
         )
         self.frames_to_node += FRAMES_PER_TICK // 2
 
@@ -260,7 +265,7 @@ class _Client:
         consumed = [t for t in self.imu_ticks if t <= tick]
         self.imu_ticks.difference_update(consumed)
         self.imu_consumed += len(consumed)
-        if self.imu_consumed % 256 != imu_count:
+        if self.imu_consumed % IMU_COUNT_MODULO != imu_count:
             self.counters["imu_count_mismatches"] += 1
 
     def run(self) -> float:

@@ -21,13 +21,26 @@ from dataclasses import asdict, dataclass, field
 
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from firmware_model.interface import ImuSample
-from wire.codec import DRIVE_CMD, DRIVE_STATUS, STEER_CMD, STEER_STATUS, Codec, DbcError, wrap_drive_angle
+from wire.codec import (
+    DRIVE_CMD,
+    DRIVE_STATUS,
+    IMU_COUNT_MODULO,
+    SIM_TIME_MS_MODULO,
+    STEER_CMD,
+    STEER_STATUS,
+    TICK_MODULO,
+    Codec,
+    DbcError,
+    limits,
+    wrap_drive_angle,
+)
 from wire.imu_link import ImuLinkError, ImuSender
 from wire.transport import BusSpecError, open_bus
 
 READY_LINE = "READY"
 COMMANDS_PER_TICK = len(WHEELS) + len(STEERED)
 MARS_GRAVITY_M_S2 = 3.71
+_CURRENT_MAX_A = limits(DRIVE_STATUS["LF"], "CURRENT")[1]
 
 
 class _Terminated(Exception):
@@ -124,7 +137,7 @@ class Standin:
                     {
                         "ANGLE": wrap_drive_angle(self.angle_rad[wheel]),
                         "RATE": rate,
-                        "CURRENT": min(12.75, 0.5 + abs(rate)),
+                        "CURRENT": min(_CURRENT_MAX_A, 0.5 + abs(rate)),
                         "FAULT": 0,
                     },
                 )
@@ -142,9 +155,9 @@ class Standin:
         return self.codec.encode(
             "SYNC",
             {
-                "TICK": tick & 0xFFFFFF,
-                "IMU_COUNT": imu_count % 256,
-                "SIM_TIME_MS": round(tick * self.tick_s * 1000) & 0xFFFFFFFF,
+                "TICK": tick % TICK_MODULO,
+                "IMU_COUNT": imu_count % IMU_COUNT_MODULO,
+                "SIM_TIME_MS": round(tick * self.tick_s * 1000) % SIM_TIME_MS_MODULO,
             },
         )
 
