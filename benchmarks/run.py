@@ -6,9 +6,9 @@ in the same run under the same load, gives a ratio that does. The sections:
 - campaign: the default campaign (procedures.campaign.run_campaign) on the physics and on the
   kinematic plant, wall and sim time, against the bare pybullet step rate of the same rover model
   with no I/O (vstb_sim.physics.PhysicsPlant.bare_step_rate_hz);
-- gateway: gateway.bench.bench_saturated_bus (8,000 frames/s offered), against the raw python-can
+- gateway: benchmarks.gateway.bench_saturated_bus (8,000 frames/s offered), against the raw python-can
   throughput of the same transport (one sender bus, one receiver bus, nothing else);
-- panic: gateway.bench.bench_panic_latency (zenoh request -> ESTOP on the bus), and ESTOP -> all six
+- panic: benchmarks.gateway.bench_panic_latency (zenoh request -> ESTOP on the bus), and ESTOP -> all six
   wheels reporting zero rate in the emulator (a whole Stack on the kinematic plant);
 - arcs: firmware_model.arcs.arc_to / arc_until_to per call, closed-form and bisection cases, against
   the control tick;
@@ -279,9 +279,9 @@ def raw_transport_fps(can_spec: str, frames: int = 20000) -> dict[str, Any]:
 
 
 def bench_gateway(work_dir: Path, *, duration_s: float) -> dict[str, Any]:
-    """gateway.bench.bench_saturated_bus at SATURATED_FPS, then raw python-can on a transport like it."""
+    """benchmarks.gateway.bench_saturated_bus at SATURATED_FPS, then raw python-can on a transport like it."""
+    from benchmarks.gateway import bench_saturated_bus
     from firmware_model.geometry import CONTROL_TICK_S
-    from gateway.bench import bench_saturated_bus
     from wire.netns import PrivateNamespace
     from wire.transport import DEFAULT_GROUP, vcan0_present
 
@@ -314,7 +314,7 @@ def bench_gateway(work_dir: Path, *, duration_s: float) -> dict[str, Any]:
 def estop_to_zero(work_dir: Path, *, samples: int) -> dict[str, Any]:
     """On a whole Stack (kinematic plant, lockstep): drive, panic, and time ESTOP on the bus -> all six
     DRIVE_STATUS rates at zero (wall ms, and sim s from the SYNC frames around it)."""
-    from gateway.bench import percentile
+    from benchmarks.gateway import percentile
     from gateway.stack import Stack
     from procedures.client import GroundClient
     from wire.codec import DRIVE_STATUS, Codec
@@ -431,9 +431,9 @@ def _zero_after_estop(frames: list, mark: int, drive_ids: dict[int, str], sync_i
 
 
 def bench_panic(work_dir: Path, *, samples: int, stop_samples: int) -> dict[str, Any]:
-    """gateway.bench.bench_panic_latency, plus ESTOP -> wheels at zero on a whole Stack."""
+    """benchmarks.gateway.bench_panic_latency, plus ESTOP -> wheels at zero on a whole Stack."""
+    from benchmarks.gateway import bench_panic_latency
     from firmware_model.geometry import CONTROL_TICK_S
-    from gateway.bench import bench_panic_latency
 
     latency = bench_panic_latency(samples=samples, run_dir=str(work_dir / "panic"))
     if latency["estops_seen"] < samples:

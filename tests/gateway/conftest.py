@@ -11,9 +11,9 @@ import pytest
 
 from firmware_model.executive import MobilityModel
 from firmware_model.interface import Sensors
-from gateway.bench import ScriptedTestbed
 from gateway.tick import Gateway, GatewayConfig
 from logs.recorder import Recorder
+from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.imu_link import ImuReceiver
 
 _channels = itertools.count()

@@ -14,9 +14,9 @@ from collections import Counter
 
 import pytest
 
-from gateway.bench import ScriptedTestbed
 from gateway.stack import Stack, StackError
 from logs.review import review
+from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.netns import PrivateNamespace, namespaces_supported
 from wire.transport import open_bus
 

@@ -18,11 +18,11 @@ import pytest
 
 from firmware_model.executive import ModelConfig
 from firmware_model.geometry import CONTROL_TICK_S
-from gateway.bench import ScriptedTestbed
 from gateway.stack import Stack, wait_for
 from procedures.client import GroundClient
 from vstb_sim.actuators import ActuatorLimits
 from vstb_sim.nodes import NodeConfig
+from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.codec import Codec
 from wire.transport import open_bus
 

@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 import can
 import pytest
 
-from vstb_sim.commander import Commander
 from vstb_sim.emulator import Emulator, EmulatorConfig
 from vstb_sim.faults import FaultSchedule
 from vstb_sim.kinematic import KinematicPlant
+from vstb_sim.standin.commander import Commander
 
 _channels = itertools.count()
 

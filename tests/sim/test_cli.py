@@ -154,7 +154,7 @@ def test_zenoh_truth_and_control():
 @pytest.mark.netns
 def test_sim_process_answers_on_udp_multicast_in_a_private_namespace(private_netns, processes):
     """The real transport: `vstb sim` in lockstep, this test as the gateway (commands, IMU link)."""
-    from vstb_sim.commander import Commander
+    from vstb_sim.standin.commander import Commander
     from wire.imu_link import ImuReceiver
     from wire.transport import DEFAULT_GROUP, open_bus
 

@@ -277,8 +277,8 @@ def _tx_stream(seed: int) -> list[tuple[int, bytes]]:
     channel = f"vstb-sim-det-{seed}-{id(object())}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     cmd_bus = can.Bus(interface="virtual", channel=channel)
-    from vstb_sim.commander import Commander
     from vstb_sim.emulator import Emulator
+    from vstb_sim.standin.commander import Commander
 
     plant = KinematicPlant(make_terrain("marsyard", seed), sand_slip=0.2)
     emu = Emulator(plant, emu_bus, config=EmulatorConfig(seed=seed, vo=VoConfig(interval_s=0.5)))

@@ -1,10 +1,8 @@
-"""Gateway measurements (not tests): a scripted testbed, bus saturation, tick and panic latency.
+"""Gateway measurements (not tests): bus saturation, tick and panic latency.
 
-`ScriptedTestbed` stands in for the emulator on a CAN bus: ideal controllers (corners at their
-commanded angle, wheels at their commanded rate, ESTOP latching), no slip, gyro from the wheel
-odometry. Tests use it to drive the tick in-process; the benchmarks use it as the load generator.
+The load generator is the scripted testbed (vstb_sim.standin.testbed.ScriptedTestbed).
 
-    from gateway.bench import bench_saturated_bus, bench_panic_latency
+    from benchmarks.gateway import bench_saturated_bus, bench_panic_latency
     bench_saturated_bus(duration_s=10, frames_per_s=8000)   # frames lost to MCAP, tick latency
     bench_panic_latency(samples=100)                        # zenoh panic request -> ESTOP on the bus
 
@@ -20,18 +18,11 @@ import statistics
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
 from typing import Any
 
-import can
-
-from firmware_model import kinematics
-from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEEL_RADIUS_M, WHEELS
-from firmware_model.interface import ImuSample
-from wire.codec import DRIVE_STATUS, STEER_STATUS, Codec, wrap_drive_angle
-
-_CMD_IDS = {0x20 + i: ("drive", i) for i in range(len(WHEELS))} | {
-    0x30 + i: ("steer", i) for i in range(len(STEERED))}
+from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
+from vstb_sim.standin.testbed import ScriptedTestbed
+from wire.codec import ESTOP_SOURCE, NODE_STATE, Codec
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -40,146 +31,6 @@ def percentile(values: list[float], q: float) -> float:
         return math.nan
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, max(0, math.ceil(q / 100.0 * len(ordered)) - 1))]
-
-
-class ScriptedTestbed:
-    """A minimal VSTB on `bus`: status frames, IMU packets and SYNC per tick, ideal actuators.
-
-    `step()` runs one lockstep tick k: sends the IMU packet (if `imu_port`), the status frames of
-    every node not in `silent`, UMBILICAL_STATUS, HAZARD(COUNT=0), then SYNC(k); waits (bounded by
-    `heartbeat_timeout_s`, wall) for GATEWAY_HEARTBEAT(TICK=k), applies the commands and advances
-    the ideal plant by tick_s. Every frame from the gateway is kept in `received`, in order.
-    """
-
-    def __init__(self, bus: can.BusABC, imu_port: int | None = None, *, tick_s: float = CONTROL_TICK_S,
-                 silent: tuple[str, ...] = (), heartbeat_timeout_s: float = 2.0,
-                 start_angle_rad: float = 0.0, codec: Codec | None = None,
-                 lose_imu_at: tuple[int, ...] = ()) -> None:
-        from wire.imu_link import ImuSender
-
-        self.bus = bus
-        self.codec = codec or Codec()
-        self.imu = ImuSender(imu_port) if imu_port is not None else None
-        self.tick_s = tick_s
-        self.silent = set(silent)
-        self.lose_imu_at = set(lose_imu_at)
-        """Ticks whose IMU packet is counted in SYNC.IMU_COUNT but never sent (a datagram lost)."""
-        self.heartbeat_timeout_s = heartbeat_timeout_s
-        self.tick = 0
-        self.imu_count = 0
-        self.wheel_angle_rad = [start_angle_rad] * len(WHEELS)
-        self.wheel_rate_rad_s = [0.0] * len(WHEELS)
-        self.steer_rad = [0.0] * len(STEERED)
-        self.estop = False
-        self.heading_rad = 0.0
-        self.received: list[can.Message] = []
-        self.sync_sent_at: dict[int, float] = {}
-        self.heartbeat_at: dict[int, float] = {}
-        self.missed_heartbeats = 0
-
-    @property
-    def time_s(self) -> float:
-        return self.tick * self.tick_s
-
-    def _send(self, name: str, signals: dict[str, float | int]) -> None:
-        self.bus.send(self.codec.encode(name, signals))
-
-    def send_burst(self) -> None:
-        """Everything of tick k before SYNC: IMU packet, status frames, umbilical, hazards."""
-        yaw_rate = self._yaw_rate()
-        if self.imu is not None:
-            if self.tick not in self.lose_imu_at:
-                self.imu.send_imu(ImuSample(time_s=self.time_s, gyro_rad_s=(0.0, 0.0, yaw_rate),
-                                            accel_m_s2=(0.0, 0.0, -9.81)))
-            self.imu_count += 1
-        fault = 0x04 if self.estop else 0
-        for i, wheel in enumerate(WHEELS):
-            if f"DRIVE_{wheel}" not in self.silent:
-                self._send(DRIVE_STATUS[wheel], {"ANGLE": wrap_drive_angle(self.wheel_angle_rad[i]),
-                                                 "RATE": self.wheel_rate_rad_s[i], "CURRENT": 1.0,
-                                                 "FAULT": fault})
-        for i, corner in enumerate(STEERED):
-            if f"STEER_{corner}" not in self.silent:
-                self._send(STEER_STATUS[corner], {"ANGLE": self.steer_rad[i], "RATE": 0.0, "CURRENT": 0.5,
-                                                  "FAULT": fault})
-        self._send("UMBILICAL_STATUS", {"PAID_OUT": 2.0, "LENGTH": 30.0, "TENSION": 4.0, "TAUT": 0})
-        self._send("HAZARD", {"INDEX": 0, "COUNT": 0, "X": 0.0, "Y": 0.0, "RADIUS": 0.0})
-
-    def send_sync(self) -> None:
-        self.sync_sent_at[self.tick] = time.perf_counter()
-        self._send("SYNC", {"TICK": self.tick % (1 << 24), "IMU_COUNT": self.imu_count % 256,
-                            "SIM_TIME_MS": round(self.time_s * 1000)})
-
-    def _yaw_rate(self) -> float:
-        travel = tuple(r * WHEEL_RADIUS_M for r in self.wheel_rate_rad_s)
-        _forward, dheading = kinematics.body_motion_from_wheels(travel, tuple(self.steer_rad))
-        return dheading
-
-    def apply(self, msg: can.Message) -> None:
-        """Apply one gateway frame to the ideal actuators."""
-        if msg.arbitration_id == 0x000:
-            self.estop = True
-            self.wheel_rate_rad_s = [0.0] * len(WHEELS)
-        elif msg.arbitration_id == 0x001:
-            self.estop = False
-        elif msg.arbitration_id in _CMD_IDS:
-            kind, i = _CMD_IDS[msg.arbitration_id]
-            d = self.codec.decode(msg)
-            if d is None:
-                return
-            if kind == "drive":
-                enabled = bool(d.signals["ENABLE"]) and not self.estop
-                self.wheel_rate_rad_s[i] = float(d.signals["RATE_CMD"]) if enabled else 0.0
-            elif bool(d.signals["ENABLE"]) and not self.estop:
-                self.steer_rad[i] = float(d.signals["ANGLE_CMD"])
-
-    def collect(self, until: Callable[[can.Message], bool] | None = None, timeout_s: float = 0.0
-                ) -> list[can.Message]:
-        """Receive gateway frames for up to timeout_s (wall), stopping after one matching `until`."""
-        got: list[can.Message] = []
-        deadline = time.monotonic() + timeout_s
-        while True:
-            remaining = deadline - time.monotonic()
-            msg = self.bus.recv(timeout=max(0.0, remaining))
-            if msg is None:
-                return got
-            self.received.append(msg)
-            got.append(msg)
-            self.apply(msg)
-            if until is not None and until(msg):
-                return got
-
-    def step(self) -> list[can.Message]:
-        """One lockstep tick; returns the gateway frames received for it (up to its heartbeat)."""
-        k = self.tick
-        self.send_burst()
-        self.send_sync()
-
-        def heartbeat(msg: can.Message) -> bool:
-            if msg.arbitration_id != 0x040:
-                return False
-            d = self.codec.decode(msg)  # STATE 4 is a hold ("alive, keep waiting"), not the answer
-            return d is not None and int(d.signals["TICK"]) == k % (1 << 24) and int(d.signals["STATE"]) != 4
-
-        frames = self.collect(heartbeat, self.heartbeat_timeout_s)
-        if frames and heartbeat(frames[-1]):
-            self.heartbeat_at[k] = time.perf_counter()
-        else:
-            self.missed_heartbeats += 1
-        for i in range(len(WHEELS)):
-            self.wheel_angle_rad[i] += self.wheel_rate_rad_s[i] * self.tick_s
-        self.heading_rad += self._yaw_rate() * self.tick_s
-        self.tick += 1
-        return frames
-
-    def tick_latencies_s(self) -> list[float]:
-        """SYNC sent -> GATEWAY_HEARTBEAT received, per answered tick (wall s)."""
-        return [self.heartbeat_at[k] - self.sync_sent_at[k]
-                for k in self.heartbeat_at if k in self.sync_sent_at]
-
-    def close(self) -> None:
-        if self.imu is not None:
-            self.imu.close()
 
 
 def _filler_names(codec: Codec) -> list[str]:
@@ -228,7 +79,8 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         bus = open_bus(stack.can_spec)
         testbed = ScriptedTestbed(bus, stack.imu_port, heartbeat_timeout_s=0.1, codec=codec)
         stop = threading.Event()
-        filler = [codec.encode(name, {"STATE": 5, "COUNTER": 0}) for name in _filler_names(codec)]
+        filler = [codec.encode(name, {"STATE": NODE_STATE["operational"], "COUNTER": 0})
+                  for name in _filler_names(codec)]
         tick_frames = len(WHEELS) + len(STEERED) + 3
         filler_per_s = max(0.0, frames_per_s - tick_frames / CONTROL_TICK_S)
 
@@ -301,6 +153,8 @@ def bench_panic_latency(samples: int = 100, run_dir: str | None = None) -> dict[
     from wire.transport import open_bus
     from wire.zenoh_config import open_session
 
+    codec = Codec()
+    estop_id = codec.frame_id("ESTOP")
     with Stack(start_sim=False, run_dir=run_dir) as stack:
         bus = open_bus(stack.can_spec)
         session = open_session(connect_port=stack.zenoh_port)
@@ -311,8 +165,12 @@ def bench_panic_latency(samples: int = 100, run_dir: str | None = None) -> dict[
         def listen() -> None:
             while not stop.is_set():
                 msg = bus.recv(timeout=0.05)
-                if msg is not None and msg.arbitration_id == 0x000 and msg.data[0] == 1:  # SOURCE panic
-                    arrived.append(time.perf_counter())
+                t = time.perf_counter()
+                if msg is None or msg.arbitration_id != estop_id:
+                    continue
+                d = codec.decode(msg)
+                if d is not None and d.signals["SOURCE"] == ESTOP_SOURCE["panic_request"]:
+                    arrived.append(t)
                     seen.set()
 
         thread = threading.Thread(target=listen, name="bench-estop-listener", daemon=True)
@@ -352,7 +210,7 @@ def bench_panic_latency(samples: int = 100, run_dir: str | None = None) -> dict[
 
 
 def main() -> int:
-    """`python -m gateway.bench [DURATION_S] [FRAMES_PER_S] [PANIC_SAMPLES]`: print both results as JSON."""
+    """`python -m benchmarks.gateway [DURATION_S] [FRAMES_PER_S] [PANIC_SAMPLES]`: both results as JSON."""
     import sys
 
     duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0

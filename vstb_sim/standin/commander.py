@@ -1,4 +1,4 @@
-"""A minimal gateway stand-in for tests and benchmarks: it answers each SYNC with commands.
+"""`Commander`: a minimal gateway stand-in for emulator tests and benchmarks; it answers each SYNC.
 
 Not the gateway: no firmware model, no zenoh. It decodes what the emulator sends (keeping the last
 status of each node), and on `answer()` sends the tick's frames in the DESIGN.md order: ESTOP or
@@ -17,7 +17,17 @@ import can
 
 from firmware_model import geometry
 from vstb_sim.kinematic import wheel_commands_for_arc, wheel_commands_for_turn
-from wire.codec import DRIVE_CMD, STEER_CMD, AngleUnwrapper, Codec, Decoded
+from wire.codec import (
+    COUNTER_MODULO,
+    DRIVE_CMD,
+    ESTOP_RESET_SOURCE,
+    ESTOP_SOURCE,
+    GATEWAY_STATE,
+    STEER_CMD,
+    AngleUnwrapper,
+    Codec,
+    Decoded,
+)
 
 
 @dataclass
@@ -59,10 +69,10 @@ class Commander:
 
     def steer_only(self, steer_rad: tuple[float, ...]) -> None:
         """Hold the wheels, steer the corners (as the firmware does before a turn)."""
-        self.rates, self.steer, self.enable = [0.0] * 6, list(steer_rad), True
+        self.rates, self.steer, self.enable = [0.0] * len(geometry.WHEELS), list(steer_rad), True
 
     def stop(self) -> None:
-        self.rates = [0.0] * 6
+        self.rates = [0.0] * len(geometry.WHEELS)
         self.enable = True
 
     def estop(self) -> None:
@@ -129,10 +139,11 @@ class Commander:
             tick = self.received.sync_ticks[-1]
         frames: list[can.Message] = []
         if self._estop:
-            frames.append(self.codec.encode("ESTOP", {"SOURCE": 1, "COUNTER": 0}))
+            frames.append(self.codec.encode("ESTOP", {"SOURCE": ESTOP_SOURCE["panic_request"], "COUNTER": 0}))
             self._estop = False
         if self._reset:
-            frames.append(self.codec.encode("ESTOP_RESET", {"SOURCE": 1, "COUNTER": 0}))
+            frames.append(self.codec.encode("ESTOP_RESET", {"SOURCE": ESTOP_RESET_SOURCE["reset_request"],
+                                                            "COUNTER": 0}))
             self._reset = False
         en = int(self.enable)
         for wheel, rate in zip(geometry.WHEELS, self.rates, strict=True):
@@ -146,7 +157,8 @@ class Commander:
                 )
             )
         frames.append(
-            self.codec.encode("GATEWAY_HEARTBEAT", {"TICK": tick, "STATE": 1, "COUNTER": tick % 256})
+            self.codec.encode("GATEWAY_HEARTBEAT", {"TICK": tick, "STATE": GATEWAY_STATE["driving"],
+                                                    "COUNTER": tick % COUNTER_MODULO})
         )
         for frame in frames:
             self.bus.send(frame)

@@ -5,8 +5,8 @@ Three layers of the same physics model, so the overhead of each is a ratio, not 
 - plant: PhysicsPlant.step (actuators, rate loop, umbilical, sand, truth read-out), no bus;
 - emulator: the full lockstep tick on a virtual bus, answered by the in-process Commander
   (status frames, SYNC, commands, heartbeat, IMU model), for the physics and the kinematic plant.
-Real-time factor (RTF) is sim seconds per wall second. `python -m vstb_sim.bench [SIM_S]` prints JSON;
-`python -m vstb_sim.bench --steps` prints the physics sanity figures at 1/240, 1/120 and 1/80 s steps.
+Real-time factor (RTF) is sim seconds per wall second. `python -m benchmarks.sim [SIM_S]` prints JSON;
+`python -m benchmarks.sim --steps` prints the physics sanity figures at 1/240, 1/120 and 1/80 s steps.
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ from typing import Any
 import can
 
 from firmware_model import geometry
-from vstb_sim.commander import Commander
 from vstb_sim.emulator import Emulator, EmulatorConfig
 from vstb_sim.kinematic import KinematicPlant, wheel_commands_for_arc
 from vstb_sim.physics import PhysicsPlant
+from vstb_sim.standin.commander import Commander
 from vstb_sim.terrain import make_terrain
 
 _channels = itertools.count()
