@@ -32,14 +32,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from benchmarks.errors import BenchError
+
 SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap")
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
-
-
-class BenchError(RuntimeError):
-    """A benchmark could not be run or gave an impossible result; the message says which and why."""
 
 
 # ---------------------------------------------------------------- helpers

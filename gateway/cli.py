@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gateway.errors import GatewayError
 from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
 from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
 from logs.recorder import Recorder
@@ -26,7 +27,7 @@ from logs.recorder import Recorder
 READY_PREFIX = "vstb gateway ready"
 
 
-class GatewayArgError(ValueError):
+class GatewayArgError(GatewayError, ValueError):
     """A command-line value that cannot be used; the message names the option."""
 
 

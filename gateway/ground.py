@@ -20,6 +20,9 @@ from typing import Any, Protocol
 
 import zenoh
 
+from gateway.errors import GatewayError
+from wire.request import parse_request
+
 KEY_CMD = "vstb/cmd"
 KEY_AUTHORITY = "vstb/authority"
 KEY_PANIC = "vstb/panic"
@@ -36,7 +39,7 @@ DEFAULT_AUTHORITY_TIMEOUT_S = 5.0
 """Wall-clock silence after which the holder loses authority (clients keep alive every ~0.5 s)."""
 
 
-class AuthorityError(ValueError):
+class AuthorityError(GatewayError, ValueError):
     """A bad authority request (unknown action, missing client)."""
 
 
@@ -136,24 +139,6 @@ class GroundStats:
     """vstb/verdict or vstb/sim/truth samples that were not JSON objects: dropped."""
 
 
-def _parse(payload: Any) -> dict[str, Any]:
-    """The JSON object of a query/sample payload; ValueError naming what is wrong."""
-    if payload is None:
-        return {}
-    text = payload.to_string() if hasattr(payload, "to_string") else bytes(payload).decode()
-    if not text.strip():
-        return {}
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"payload is not JSON ({exc.msg} at char {exc.pos}): {text[:80]!r}") from None
-    except RecursionError:
-        raise ValueError("payload JSON is nested too deeply to be a request") from None
-    if not isinstance(obj, dict):
-        raise ValueError(f"payload must be a JSON object, got {type(obj).__name__}")
-    return obj
-
-
 class GroundServer:
     """Declares the gateway's queryables, publishers and log-only subscribers on one session."""
 
@@ -202,7 +187,7 @@ class GroundServer:
         def on_query(query: Any) -> None:
             self.stats.queries += 1
             try:
-                request = _parse(query.payload)
+                request = parse_request(query.payload, allow_empty=True)
                 reply = handler(request)
             except (ValueError, AuthorityError) as exc:
                 self.stats.bad_requests += 1
@@ -292,7 +277,7 @@ class GroundServer:
     def _sample_handler(self, topic: str) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
             try:
-                obj = _parse(sample.payload)
+                obj = parse_request(sample.payload, allow_empty=True)
             except ValueError:
                 self.stats.bad_samples += 1
                 return

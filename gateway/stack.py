@@ -27,13 +27,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
+from gateway.errors import GatewayError
+
 GATEWAY_READY = "vstb gateway ready"
 SIM_READY = "vstb sim ready"
 DEFAULT_START_TIMEOUT_S = 60.0
 DEFAULT_STOP_TIMEOUT_S = 15.0
 
 
-class StackError(RuntimeError):
+class StackError(GatewayError, RuntimeError):
     """The stack could not start (or a process died); the message names the process and why."""
 
 

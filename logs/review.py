@@ -25,6 +25,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from firmware_model.geometry import STEERED, WHEEL_POSITION_M, WHEELS
 from logs import schemas
+from logs.errors import LogError
 from wire.codec import DRIVE_STATUS, FAULT_BIT, STEER_STATUS, AngleUnwrapper, Codec, frame_id
 
 _WHEEL_OF_STATUS = {name: wheel for wheel, name in DRIVE_STATUS.items()}
@@ -34,7 +35,7 @@ _FAULT_LABELS = {bit: name.replace("_", " ") for name, bit in sorted(FAULT_BIT.i
 """FAULT bit -> the label the review prints ("estop latched"), in bit order."""
 
 
-class ReviewError(RuntimeError):
+class ReviewError(LogError, RuntimeError):
     """The file cannot be reviewed at all (missing, not an MCAP); the message says which and why."""
 
 

@@ -16,13 +16,14 @@ import sys
 import threading
 
 from firmware_model import geometry
+from vstb_sim.errors import SimError
 from vstb_sim.umbilical import DEFAULT_CABLE_LENGTH_M
 
 READY_PREFIX = "vstb sim ready"
 PLANTS = ("physics", "kinematic")
 
 
-class SimArgError(ValueError):
+class SimArgError(SimError, ValueError):
     """A command-line value that cannot be used; the message names the option."""
 
 

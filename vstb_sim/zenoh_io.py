@@ -1,8 +1,8 @@
 """The emulator's zenoh side: `vstb/sim/truth` publication and the `vstb/sim/control` queryable.
 
 The session comes from wire.zenoh_config (loopback only, no scouting, no gossip) and connects to
-the gateway's port. Replies are UTF-8 JSON; a request that is not a JSON object is rejected with
-the reason, never raised into zenoh's thread.
+the gateway's port. Requests are parsed by wire.request; replies are UTF-8 JSON. A request that is
+not a JSON object is rejected with the reason, never raised into zenoh's thread.
 """
 
 from __future__ import annotations
@@ -12,33 +12,11 @@ import json
 from typing import Any
 
 from vstb_sim.emulator import Emulator
+from wire.request import parse_request
 from wire.zenoh_config import open_session
 
 KEY_TRUTH = "vstb/sim/truth"
 KEY_CONTROL = "vstb/sim/control"
-MAX_REQUEST_BYTES = 65536
-
-
-def parse_request(payload: Any) -> dict:
-    """The JSON object in a query payload; ValueError naming what is wrong."""
-    if payload is None:
-        raise ValueError('empty request: send a JSON object such as {"action": "state"}')
-    raw = bytes(payload.to_bytes()) if hasattr(payload, "to_bytes") else bytes(payload)
-    if len(raw) > MAX_REQUEST_BYTES:
-        raise ValueError(f"request is {len(raw)} bytes; at most {MAX_REQUEST_BYTES} are accepted")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"request is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"request is not JSON ({exc.msg} at char {exc.pos}): {text[:80]!r}") from None
-    except RecursionError:
-        raise ValueError("request JSON nests too deeply") from None
-    if not isinstance(obj, dict):
-        raise ValueError(f"request must be a JSON object, got {type(obj).__name__}")
-    return obj
 
 
 class SimZenoh:

@@ -25,8 +25,8 @@ import can
 import cantools
 from cantools.database.can import Message as DbcMessage
 
-from firmware_model.errors import VstbError
 from firmware_model.geometry import STEERED, WHEELS
+from wire.errors import WireError
 
 DEFAULT_DBC_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "vstb.dbc")
 
@@ -41,11 +41,6 @@ NODE_HEARTBEAT: dict[str, str] = {
     "HAZCAM": "HEARTBEAT_HAZCAM",
 }
 """Controller node name (DBC BU_) -> its heartbeat message."""
-
-
-
-class WireError(VstbError):
-    """The wire layer's family: the DBC, frames, buses, namespaces, the IMU link, zenoh config."""
 
 
 class DbcError(WireError, RuntimeError):

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_model.interface import ImuSample, VoFix
+from wire.errors import WireError
 
 LOOPBACK = "127.0.0.1"
 MAVLINK2_MARKER = 0xFD
@@ -37,7 +38,7 @@ SYSTEM_ID = 1
 COMPONENT_ID = mavlink2.MAV_COMP_ID_IMU
 
 
-class ImuLinkError(OSError):
+class ImuLinkError(WireError, OSError):
     """The IMU link cannot bind or send; the message says what to do."""
 
 

@@ -40,6 +40,7 @@ from wire.codec import (
     Codec,
     limits,
 )
+from wire.errors import WireError
 from wire.imu_link import ImuReceiver
 from wire.ports import free_port
 from wire.standin import COMMANDS_PER_TICK, READY_LINE
@@ -59,7 +60,7 @@ DRAIN_TIMEOUT_S = 5.0
 STANDIN_EXIT_TIMEOUT_S = 10.0
 
 
-class LoopbackError(RuntimeError):
+class LoopbackError(WireError, RuntimeError):
     """The exchange could not be set up (transport, stand-in start); the message says what to do."""
 
 

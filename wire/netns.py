@@ -19,6 +19,8 @@ import subprocess
 import threading
 from collections.abc import Iterator, Sequence
 
+from wire.errors import WireError
+
 NETNS_DIR = "/run/netns"
 """Where `ip netns add` mounts named namespaces."""
 
@@ -29,7 +31,7 @@ _counter = itertools.count(1)
 _libc = ctypes.CDLL(None, use_errno=True)
 
 
-class NetnsError(RuntimeError):
+class NetnsError(WireError, RuntimeError):
     """A namespace could not be created, entered or deleted; the message says what to do."""
 
 

@@ -26,6 +26,7 @@ import can
 import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
 
+from wire.errors import WireError
 from wire.netns import NetnsError, enter_netns, netns_exists, thread_in_private_netns
 
 DEFAULT_GROUP = "239.74.163.2"
@@ -41,7 +42,7 @@ AUTO_VIRTUAL_CHANNEL = "vstb"
 _USAGE = "use one of socketcan:vcan0, udp_multicast:239.74.163.2@NETNS, virtual:NAME, auto (see docs/wire.md)"
 
 
-class BusSpecError(ValueError):
+class BusSpecError(WireError, ValueError):
     """A bus spec is malformed or cannot be opened here; the message says what to do."""
 
 

@@ -14,6 +14,8 @@ import json
 
 import zenoh
 
+from wire.errors import WireError
+
 LOOPBACK = "127.0.0.1"
 LISTEN_MODE = "router"
 """Mode of the session that listens (the gateway): it routes between the clients connected to it."""
@@ -21,7 +23,7 @@ CONNECT_MODE = "client"
 """Mode of every other session: one TCP link to the listener, no listening socket of its own."""
 
 
-class ZenohConfigError(RuntimeError):
+class ZenohConfigError(WireError, RuntimeError):
     """A session could not be configured or opened; the message says what to do."""
 
 

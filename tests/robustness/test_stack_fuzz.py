@@ -150,8 +150,8 @@ def test_only_accepted_commands_ever_started_a_motion(live) -> None:
 @pytest.mark.parametrize("payload, needle", [
     (b"not json at all", "not JSON"),
     (b"[1, 2, 3]", "JSON object"),
-    (b"\xff\xfe\xfd", "UTF8"),
-    (b"[" * 100_000 + b"]" * 100_000, "JSON"),
+    (b"\xff\xfe\xfd", "not UTF-8"),
+    (b"[" * 100_000 + b"]" * 100_000, "at most 65536"),
     (b'{"client": "robustness-conductor", "command": "NAV_GOAL", "args": {"x_m": 1' + b"0" * 400 +
      b', "y_m": 0}}', "x_m"),
 ])

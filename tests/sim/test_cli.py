@@ -215,7 +215,7 @@ def test_sim_process_answers_on_udp_multicast_in_a_private_namespace(private_net
     ],
 )
 def test_malformed_control_requests_get_a_reason(payload, needle):
-    from vstb_sim.zenoh_io import parse_request
+    from wire.request import parse_request
 
     emu = Emulator(KinematicPlant(), can.Bus(interface="virtual", channel="vstb-sim-malformed"))
     try:
