@@ -16,7 +16,7 @@ import pytest
 
 from gateway.stack import Stack, wait_for
 from logs.review import review
-from wire.codec import Codec
+from wire.codec import DRIVE_STATUS, FAULT_BIT, Codec, frame_id
 from wire.netns import PrivateNamespace, namespaces_supported
 from wire.transport import open_bus
 from wire.zenoh_config import open_session
@@ -25,7 +25,9 @@ pytestmark = [pytest.mark.netns,
               pytest.mark.skipif(not namespaces_supported()[0], reason=namespaces_supported()[1])]
 
 codec = Codec()
-DRIVE_STATUS_IDS = range(0x100, 0x106)
+DRIVE_STATUS_IDS = {frame_id(name) for name in DRIVE_STATUS.values()}
+SYNC_KEY = f"0x{frame_id('SYNC'):03X}"
+LATCHED, DEADMAN = FAULT_BIT["estop_latched"], FAULT_BIT["deadman"]
 WAIT_S = 120.0
 
 
@@ -180,14 +182,14 @@ def test_a_panic_mid_drive_zeroes_every_wheel_and_latches(rig):
     assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
     assert tc.ask("vstb/panic", source="panic button")["status"] == "latched"
     assert tc.outcome(reply["command_id"])["kind"] == "faulted"
-    assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & 0x04), WAIT_S)
+    assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & LATCHED), WAIT_S)
     x_stop = tc.truth["x"]
     again = tc.command("ARC", arc_length_m=0.5, delta_heading_rad=0.0)
     assert again["status"] == "rejected" and "panic" in again["reason"]
     tick = tc.telemetry["tick"]
     assert wait_for(lambda: tc.telemetry["tick"] >= tick + 16, WAIT_S)
     assert tc.truth["x"] == pytest.approx(x_stop, abs=1e-3) and tc.telemetry["estop"] is True
-    assert watch.counts[0x000] >= 1
+    assert watch.counts[frame_id("ESTOP")] >= 1
 
 
 def test_the_mcap_holds_every_frame_the_bus_carried(rig, tmp_path):
@@ -204,7 +206,7 @@ def test_the_mcap_holds_every_frame_the_bus_carried(rig, tmp_path):
     report = review(stack.log_path)
     assert report["truncated"] is False
     assert report["frames_by_id"] == {f"0x{i:03X}": n for i, n in sorted(counts.items())}
-    assert report["frames_by_id"]["0x010"] > 20
+    assert report["frames_by_id"][SYNC_KEY] > 20
     assert [c["status"] for c in report["commands"]] == ["completed"]
     assert report["distance_m"] == pytest.approx(0.2, abs=0.01)
     # the review's rotation from the logged encoder frames agrees with the model's own wear counters
@@ -220,11 +222,11 @@ def test_a_gateway_killed_with_sigkill_leaves_a_readable_log_and_the_motors_stop
     assert wait_for(lambda: tc.truth is not None and tc.truth["x"] > 0.1, WAIT_S)
     assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
     assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
-    # nobody commands the wheels now: each drive controller stops itself on its deadman (FAULT 0x08)
-    assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & 0x08), WAIT_S)
+    # nobody commands the wheels now: each drive controller stops itself on its deadman
+    assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & DEADMAN), WAIT_S)
     report = review(stack.log_path)
     assert report["truncated"] is True and report["recovered_messages"] > 100
-    assert report["commands"][0]["command"] == "ARC" and report["frames_by_id"]["0x010"] > 8
+    assert report["commands"][0]["command"] == "ARC" and report["frames_by_id"][SYNC_KEY] > 8
 
 
 def test_stack_options_reach_both_processes_and_the_estimate_starts_at_the_start_pose(tmp_path):

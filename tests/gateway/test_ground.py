@@ -11,6 +11,7 @@ import pytest
 from gateway.ground import Authority, GroundServer
 from gateway.stack import wait_for
 from logs.review import read_log
+from wire.codec import frame_id
 from wire.zenoh_config import open_session
 
 
@@ -108,8 +109,9 @@ def test_panic_from_anyone_latches_and_reset_needs_authority(ground):
     ground.rig.testbed.step()
     answer = ground.ask("vstb/panic", {"client": "buddy", "source": "panic button"})
     assert answer["status"] == "latched" and answer["time_s"] == pytest.approx(0.0)
-    got = ground.rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=2.0)
-    assert got and got[-1].arbitration_id == 0x000
+    estop = frame_id("ESTOP")
+    got = ground.rig.testbed.collect(lambda m: m.arbitration_id == estop, timeout_s=2.0)
+    assert got and got[-1].arbitration_id == estop
     ground.ask("vstb/authority", {"client": "tc", "action": "take"})
     refused = ground.ask("vstb/cmd", {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
     assert refused["status"] == "rejected" and "panic" in refused["reason"]

@@ -5,10 +5,10 @@ from __future__ import annotations
 import threading
 
 from gateway.tick import HEARTBEAT_HOLD
-from wire.codec import Codec
+from wire.codec import DRIVE_CMD, Codec, frame_id
 
 codec = Codec()
-HEARTBEAT_ID = 0x040
+HEARTBEAT_ID = frame_id("GATEWAY_HEARTBEAT")
 ARC = {"arc_length_m": 1.0, "delta_heading_rad": 0.0}
 
 
@@ -54,7 +54,7 @@ def test_an_idle_paced_gateway_holds_the_tick_and_runs_it_only_on_an_accepted_co
     assert rig.gateway.stats.ticks == 2 and rig.model.seen[-1].tick == 1  # the reply came after tick 1 ran
     frames = _finish(rig.testbed)
     assert [f.arbitration_id for f in frames if f.arbitration_id != HEARTBEAT_ID][:6] == [
-        0x20, 0x21, 0x22, 0x23, 0x24, 0x25]
+        frame_id(name) for name in DRIVE_CMD.values()]
     assert rig.published.telemetry[-1]["held"] is True and rig.published.telemetry[-1]["pace"] is True
     for _ in range(3):  # the command is active: ticks run without a hold
         assert rig.testbed.step() and rig.testbed.missed_heartbeats == 0

@@ -17,9 +17,11 @@ import pytest
 from gateway.stack import Stack, StackError
 from logs.review import review
 from vstb_sim.standin.testbed import ScriptedTestbed
+from wire.codec import frame_id
 from wire.netns import PrivateNamespace, namespaces_supported
 from wire.transport import open_bus
 
+SYNC_KEY, HEARTBEAT_KEY = (f"0x{frame_id(name):03X}" for name in ("SYNC", "GATEWAY_HEARTBEAT"))
 pytestmark = [pytest.mark.netns,
               pytest.mark.skipif(not namespaces_supported()[0], reason=namespaces_supported()[1])]
 
@@ -74,7 +76,7 @@ def test_the_mcap_holds_every_frame_the_bus_carried_and_sigint_closes_it(tmp_pat
     assert report["truncated"] is False
     on_bus = {f"0x{i:03X}": n for i, n in sorted(counts.items())}
     assert report["frames_by_id"] == on_bus
-    assert on_bus["0x010"] == 25 and on_bus["0x040"] == 26  # 25 ticks + the stop on the way out
+    assert on_bus[SYNC_KEY] == 25 and on_bus[HEARTBEAT_KEY] == 26  # 25 ticks + the stop on the way out
     stderr = (tmp_path / "gateway.stderr.log").read_text()
     assert "0 dropped" in stderr
 
@@ -98,7 +100,7 @@ def test_a_gateway_killed_with_sigkill_leaves_a_log_review_can_read(tmp_path):
         log_path = stack.log_path
     report = review(log_path)
     assert report["truncated"] is True
-    assert report["frames_by_id"]["0x010"] == 40  # every SYNC before the kill was recovered
+    assert report["frames_by_id"][SYNC_KEY] == 40  # every SYNC before the kill was recovered
     assert report["recovered_messages"] > 40 * 12
 
 
@@ -116,7 +118,7 @@ def test_sigterm_stops_the_gateway_cleanly_with_a_complete_log(tmp_path):
         log_path = stack.log_path
     report = review(log_path)
     assert report["truncated"] is False and report["summary_message_count"] == report["recovered_messages"]
-    assert report["frames_by_id"]["0x010"] == 5
+    assert report["frames_by_id"][SYNC_KEY] == 5
 
 
 def test_a_process_that_fails_to_start_is_named_with_its_stderr_and_cleaned_up(tmp_path):

@@ -9,10 +9,13 @@ import pytest
 
 from gateway.stack import wait_for
 from logs.review import read_log
-from wire.codec import DRIVE_ANGLE_SPAN_RAD, Codec
+from wire.codec import DRIVE_ANGLE_SPAN_RAD, DRIVE_CMD, ESTOP_SOURCE, STEER_CMD, Codec, frame_id
 
 codec = Codec()
-TICK_ORDER = [0x20, 0x21, 0x22, 0x23, 0x24, 0x25, 0x30, 0x31, 0x32, 0x33, 0x40]
+ESTOP, ESTOP_RESET, HEARTBEAT = (frame_id(n) for n in ("ESTOP", "ESTOP_RESET", "GATEWAY_HEARTBEAT"))
+DRIVE_CMD_IDS = {frame_id(n) for n in DRIVE_CMD.values()}
+COMMAND_IDS = DRIVE_CMD_IDS | {frame_id(n) for n in STEER_CMD.values()}
+TICK_ORDER = [frame_id(n) for n in (*DRIVE_CMD.values(), *STEER_CMD.values(), "GATEWAY_HEARTBEAT")]
 
 
 def _names(frames):
@@ -20,7 +23,7 @@ def _names(frames):
 
 
 def _ticks(frames):
-    return {int(codec.decode(f).signals["TICK"]) for f in frames if f.arbitration_id != 0}
+    return {int(codec.decode(f).signals["TICK"]) for f in frames if f.arbitration_id != ESTOP}
 
 
 def test_each_sync_is_answered_with_drive_steer_then_heartbeat_for_that_tick(make_rig):
@@ -72,7 +75,7 @@ def test_invalid_command_is_rejected_with_the_reason_and_nothing_moves(make_rig)
     for _ in range(4):
         frames = rig.testbed.step()
         for f in frames:
-            if 0x20 <= f.arbitration_id <= 0x25:
+            if f.arbitration_id in DRIVE_CMD_IDS:
                 assert codec.decode(f).signals["ENABLE"] == 0
     assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
 
@@ -86,20 +89,20 @@ def test_panic_puts_estop_on_the_bus_before_the_next_tick_and_latches(make_rig):
     assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s), "should be driving before the panic"
     reply = rig.gateway.panic("buddy", "panic button")
     assert reply["status"] == "latched"
-    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=2.0)
-    assert got and got[-1].arbitration_id == 0x000  # no tick ran in between: the handler sent it
-    assert codec.decode(got[-1]).signals["SOURCE"] == 1
+    got = rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=2.0)
+    assert got and got[-1].arbitration_id == ESTOP  # no tick ran in between: the handler sent it
+    assert codec.decode(got[-1]).signals["SOURCE"] == ESTOP_SOURCE["panic_request"]
     assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
     frames = rig.testbed.step()
     assert _names(frames)[0] == "ESTOP" and [f.arbitration_id for f in frames[1:]] == TICK_ORDER
-    assert all(codec.decode(f).signals["ENABLE"] == 0 for f in frames if 0x20 <= f.arbitration_id <= 0x33)
+    assert all(codec.decode(f).signals["ENABLE"] == 0 for f in frames if f.arbitration_id in COMMAND_IDS)
     kinds = [e["kind"] for e in rig.published.events]
     assert "panic" in kinds and "faulted" in kinds
     assert rig.published.telemetry[-1]["estop"] is True
     reset = rig.gateway.reset("tc")
     assert reset == {"status": "reset"}
-    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x001, timeout_s=2.0)
-    assert got and got[-1].arbitration_id == 0x001 and rig.testbed.estop is False
+    got = rig.testbed.collect(lambda m: m.arbitration_id == ESTOP_RESET, timeout_s=2.0)
+    assert got and got[-1].arbitration_id == ESTOP_RESET and rig.testbed.estop is False
 
 
 def test_a_silent_testbed_stops_all_motion_and_faults_the_active_command(make_rig):
@@ -110,8 +113,8 @@ def test_a_silent_testbed_stops_all_motion_and_faults_the_active_command(make_ri
         rig.testbed.step()
     assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
     # no more SYNC: within the wall-clock bound the gateway stops everything on its own
-    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x040, timeout_s=5.0)
-    assert got and got[0].arbitration_id == 0x000
+    got = rig.testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=5.0)
+    assert got and got[0].arbitration_id == ESTOP
     assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
     assert wait_for(lambda: any(e["kind"] == "faulted" for e in rig.published.events), 2.0)
     faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
@@ -128,10 +131,9 @@ def test_the_mcap_holds_every_frame_both_ways(make_rig):
     rig.gateway.stop(send_stop=False)
     rig.recorder.close()
     data = read_log(rig.recorder.path)
-    sent_by_testbed = {0x010: 10, 0x100: 10, 0x113: 10, 0x120: 10, 0x130: 10}
-    for frame_id, n in sent_by_testbed.items():
-        assert data.frames_rx[frame_id] == n
-    assert data.frames_tx[0x040] == 10 and data.frames_tx[0x020] == 10
+    for name in ("SYNC", "DRIVE_STATUS_LF", "STEER_STATUS_RR", "UMBILICAL_STATUS", "HAZARD"):
+        assert data.frames_rx[frame_id(name)] == 10, name
+    assert data.frames_tx[HEARTBEAT] == 10 and data.frames_tx[frame_id("DRIVE_CMD_LF")] == 10
     assert len(rig.testbed.received) == sum(data.frames_tx.values())
     assert data.messages_by_topic["/telemetry"] == 10 and data.messages_by_topic["/imu"] == 10
     assert math.isclose(data.estimate[-1].time_s, 9 * 0.125)
@@ -142,8 +144,8 @@ def test_realtime_clock_ticks_on_its_own_timer_without_sync(make_rig):
     ticks = set()
     for _ in range(6):  # the testbed sends its status frames but never a SYNC
         rig.testbed.send_burst()
-        got = rig.testbed.collect(lambda m: m.arbitration_id == 0x040, timeout_s=2.0)
-        assert got and got[-1].arbitration_id == 0x040
+        got = rig.testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=2.0)
+        assert got and got[-1].arbitration_id == HEARTBEAT
         ticks.add(int(codec.decode(got[-1]).signals["TICK"]))
     assert len(ticks) >= 5 and rig.gateway.stats.syncs == 0
     assert any(s.drive[0] is not None for s in rig.model.seen)
@@ -163,7 +165,9 @@ def test_a_lost_imu_packet_costs_one_bounded_wait_not_one_per_tick(make_rig):
 def test_malformed_and_unknown_frames_are_counted_recorded_and_dropped(make_rig):
     rig = make_rig()
     rig.testbed.step()
-    rig.testbed.bus.send(can.Message(arbitration_id=0x100, data=b"\x01\x02", is_extended_id=False))  # short
+    drive_lf = frame_id("DRIVE_STATUS_LF")
+    short = can.Message(arbitration_id=drive_lf, data=b"\x01\x02", is_extended_id=False)
+    rig.testbed.bus.send(short)
     rig.testbed.bus.send(can.Message(arbitration_id=0x5AA, data=bytes(8), is_extended_id=False))  # not in DBC
     rig.testbed.bus.send(can.Message(arbitration_id=0x1ABCDEF, data=bytes(4), is_extended_id=True))
     for _ in range(3):
@@ -174,17 +178,17 @@ def test_malformed_and_unknown_frames_are_counted_recorded_and_dropped(make_rig)
     rig.gateway.stop(send_stop=False)
     rig.recorder.close()
     data = read_log(rig.recorder.path)
-    assert data.frames_rx[0x5AA] == 1 and data.frames_rx[0x1ABCDEF] == 1 and data.frames_rx[0x100] == 5
+    assert data.frames_rx[0x5AA] == 1 and data.frames_rx[0x1ABCDEF] == 1 and data.frames_rx[drive_lf] == 5
 
 
 def test_realtime_silence_fires_once_while_the_timer_keeps_ticking(make_rig):
     rig = make_rig(clock="realtime", tick_s=0.05, silence_s=0.3)
     for _ in range(3):
         rig.testbed.send_burst()
-        rig.testbed.collect(lambda m: m.arbitration_id == 0x040, timeout_s=2.0)
+        rig.testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=2.0)
     # the status frames stop; the gateway's own timer goes on ticking
-    got = rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)
-    assert got and got[-1].arbitration_id == 0x000
+    got = rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)
+    assert got and got[-1].arbitration_id == ESTOP
     ticks_at_silence = rig.gateway.stats.ticks
     rig.testbed.collect(timeout_s=0.5)
     assert rig.gateway.stats.ticks > ticks_at_silence
@@ -205,7 +209,7 @@ def test_a_reset_is_refused_while_the_testbed_is_silent(make_rig):
     rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
     for _ in range(5):
         rig.testbed.step()
-    rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)  # the silence ESTOP
+    rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)  # the silence ESTOP
     assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
     reply = rig.gateway.reset("tc")
     assert reply["status"] == "rejected" and reply["reason"].startswith("testbed silent"), reply
@@ -223,7 +227,7 @@ def test_a_command_accepted_before_a_silence_never_runs_on_a_restarted_testbed(m
     assert before["status"] == queued["status"] == "accepted"
     for _ in range(5):
         rig.testbed.step()
-    rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)
+    rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)
     assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
     _restart(rig.testbed)
     for _ in range(20):
@@ -268,7 +272,7 @@ def test_a_reset_after_a_return_waits_for_every_motion_node(make_rig):
     rig = make_rig(silence_s=0.3)
     for _ in range(3):
         rig.testbed.step()
-    rig.testbed.collect(lambda m: m.arbitration_id == 0x000, timeout_s=5.0)
+    rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)
     assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
     rig.testbed.silent = {"DRIVE_LM", "STEER_RR"}
     for _ in range(3):

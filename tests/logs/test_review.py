@@ -17,9 +17,23 @@ from firmware_model.geometry import STEERED, WHEELS
 from logs.recorder import Recorder
 from logs.review import PoseSample, read_log, review, wheel_tracks
 from vstb.cli import main as vstb_main
-from wire.codec import DRIVE_ANGLE_SPAN_RAD, Codec, wrap_drive_angle
+from wire.codec import (
+    COUNTER_MODULO,
+    DRIVE_ANGLE_SPAN_RAD,
+    FAULT_BIT,
+    GATEWAY_STATE,
+    IMU_COUNT_MODULO,
+    Codec,
+    frame_id,
+    wrap_drive_angle,
+)
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+def _key(name: str) -> str:
+    """The review's frames_by_id key of message `name`."""
+    return f"0x{frame_id(name):03X}"
 
 
 def _drive_status(codec: Codec, wheel: str, angle_rad: float):
@@ -40,19 +54,22 @@ def _write_run(path: Path, start_angle_rad: float = 0.0) -> None:
         n = 40
         for k in range(n + 1):
             t = t0 + k * 125_000_000
-            sync = codec.encode("SYNC", {"TICK": k, "IMU_COUNT": k % 256, "SIM_TIME_MS": k * 125})
+            sync = codec.encode("SYNC", {"TICK": k, "IMU_COUNT": k % IMU_COUNT_MODULO,
+                                         "SIM_TIME_MS": k * 125})
             for wheel in WHEELS:
                 frame = _drive_status(codec, wheel, start_angle_rad + 2 * math.pi * k / n)
                 rec.record_can("rx", frame.arbitration_id, frame.data, log_time_ns=t)
             steer = 0.5 * math.sin(math.pi * k / n)  # 0 -> 0.5 -> 0: 1.0 rad of travel
             for corner in STEERED:
-                frame = _steer_status(codec, corner, steer, fault=0x01 if (k == 30 and corner == "LF") else 0)
+                stalled = k == 30 and corner == "LF"
+                frame = _steer_status(codec, corner, steer, fault=FAULT_BIT["stall"] if stalled else 0)
                 rec.record_can("rx", frame.arbitration_id, frame.data, log_time_ns=t)
             umb = codec.encode("UMBILICAL_STATUS", {"PAID_OUT": 3.0 + k * 0.05, "LENGTH": 30.0,
                                                     "TENSION": 5.0, "TAUT": 0})
             rec.record_can("rx", umb.arbitration_id, umb.data, log_time_ns=t)
             rec.record_can("rx", sync.arbitration_id, sync.data, log_time_ns=t)
-            hb = codec.encode("GATEWAY_HEARTBEAT", {"TICK": k, "STATE": 1, "COUNTER": k % 256})
+            hb = codec.encode("GATEWAY_HEARTBEAT", {"TICK": k, "STATE": GATEWAY_STATE["driving"],
+                                                    "COUNTER": k % COUNTER_MODULO})
             rec.record_can("tx", hb.arbitration_id, hb.data, log_time_ns=t)
             rec.record_pose("truth", 0.05 * k, 0.0, 0.0, time_s=k * 0.125, log_time_ns=t)
             rec.record_pose("estimate", 0.05 * k + 0.01, 0.0, 0.0, time_s=k * 0.125, log_time_ns=t)
@@ -83,8 +100,9 @@ def test_review_computes_rotation_from_encoder_frames_and_lists_outcomes(tmp_pat
     assert r["distance_m"] == pytest.approx(2.0, abs=1e-9) and r["distance_source"] == "truth"
     assert r["umbilical_max_m"] == pytest.approx(5.0, abs=1e-3)
     assert r["panic_stops"] == 1
-    assert r["frames_by_id"]["0x010"] == 41 and r["frame_names"]["0x010"] == "SYNC"
-    assert r["frames_by_id"]["0x100"] == 41 and r["frames_by_id"]["0x040"] == 41
+    assert r["frames_by_id"][_key("SYNC")] == 41 and r["frame_names"][_key("SYNC")] == "SYNC"
+    assert r["frames_by_id"][_key("DRIVE_STATUS_LF")] == 41
+    assert r["frames_by_id"][_key("GATEWAY_HEARTBEAT")] == 41
     statuses = [(c["command"], c["status"], c["reason"]) for c in r["commands"]]
     assert statuses == [("ARC_TO", "completed", "arc length reached"),
                         ("ARC", "rejected", "no command authority")]

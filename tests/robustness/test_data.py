@@ -19,9 +19,11 @@ from logs.review import read_log
 from procedures.campaign import run_campaign
 from vstb_sim.actuators import ActuatorLimits
 from vstb_sim.nodes import NodeConfig
-from wire.codec import Codec
+from wire.codec import DRIVE_STATUS, FAULT_BIT, Codec, frame_id
 
-SYNC_ID = 0x010
+SYNC_ID = frame_id("SYNC")
+HEARTBEAT_ID = frame_id("GATEWAY_HEARTBEAT")
+DRIVE_STATUS_IDS = {frame_id(name) for name in DRIVE_STATUS.values()}
 CODEC = Codec()
 NODES = NodeConfig()
 LIMITS = ActuatorLimits()
@@ -65,21 +67,21 @@ def _from_start(telemetry: list[dict], command: str = "ARC_TO") -> list[dict]:
 
 def _deadman_stop_sim_s(frames: list, killed_at: float) -> float | None:
     """Sim s from the last tick the gateway answered before `killed_at` to the first SYNC closing a
-    burst in which all six DRIVE_STATUS report rate 0 with the deadman bit (0x08); None if not yet."""
+    burst in which all six DRIVE_STATUS report rate 0 with the deadman bit; None if not yet."""
     answered_ms = None
     rates: dict[int, tuple[float, int]] = {}
     last_sync_ms = None
     for t, msg in frames:
         i = msg.arbitration_id
-        if i == 0x040 and t < killed_at:
+        if i == HEARTBEAT_ID and t < killed_at:
             answered_ms = last_sync_ms
-        elif 0x100 <= i <= 0x105:
+        elif i in DRIVE_STATUS_IDS:
             d = CODEC.decode(msg)
             rates[i] = (d.signals["RATE"], d.signals["FAULT"])
         elif i == SYNC_ID:
             last_sync_ms = CODEC.decode(msg).signals["SIM_TIME_MS"]
             if t > killed_at and answered_ms is not None and len(rates) == 6 and all(
-                    r == 0.0 and f & 0x08 for r, f in rates.values()):
+                    r == 0.0 and f & FAULT_BIT["deadman"] for r, f in rates.values()):
                 return (last_sync_ms - answered_ms) / 1e3
             rates = {}
     return None
@@ -109,7 +111,7 @@ def test_a_gateway_killed_mid_drive_loses_under_a_second_of_log_and_the_drives_s
     assert review.returncode == 0, review.stderr
     report = json.loads(review.stdout)
     assert report["truncated"] is True and report["commands"][0]["command"] == "ARC"
-    assert report["frames_by_id"]["0x010"] == data.frames_rx[SYNC_ID]
+    assert report["frames_by_id"][f"0x{SYNC_ID:03X}"] == data.frames_rx[SYNC_ID]
 
 
 def test_the_same_seed_gives_the_same_verdicts_and_the_same_decoded_telemetry(tmp_path) -> None:

@@ -23,13 +23,16 @@ from procedures.client import GroundClient
 from vstb_sim.actuators import ActuatorLimits
 from vstb_sim.nodes import NodeConfig
 from vstb_sim.standin.testbed import ScriptedTestbed
-from wire.codec import Codec
+from wire.codec import DRIVE_CMD, ESTOP_SOURCE, STEER_STATUS, Codec, frame_id
 from wire.transport import open_bus
 
 LIVE_STACK = {"seed": 4, "sim_args": ["--vo-interval", "0"], "gateway_args": ["--silence", "10"]}
 """--silence 10: on a loaded shared machine the emulator can stall for seconds of wall time; the
 1 s default would then latch a 'testbed silent' stop in the middle of another fault's test."""
 CODEC = Codec()
+ESTOP_ID = frame_id("ESTOP")
+DRIVE_CMD_IDS = {frame_id(name) for name in DRIVE_CMD.values()}
+STEER_STATUS_IDS = {frame_id(name) for name in STEER_STATUS.values()}
 MODEL = ModelConfig()
 NODES = NodeConfig()
 LIMITS = ActuatorLimits()
@@ -90,7 +93,7 @@ def test_a_stalled_steer_actuator_stops_the_steering_and_names_the_corner(live) 
     assert faulted["time_s"] - injected_s <= NODES.stall_time_s + 4 * CONTROL_TICK_S
     tick = live.client.status()["tick"]
     live.wait_sim(1.0)
-    steer = [f for t, f in live.tap.snapshot() if 0x110 <= f.arbitration_id <= 0x113]
+    steer = [f for t, f in live.tap.snapshot() if f.arbitration_id in STEER_STATUS_IDS]
     rates = {f.arbitration_id: CODEC.decode(f).signals["RATE"] for f in steer[-4:]}
     assert len(rates) == 4 and all(r == 0.0 for r in rates.values()), rates
     assert live.client.status()["tick"] > tick
@@ -134,10 +137,10 @@ def test_the_emulator_killed_mid_drive_makes_the_gateway_stop_and_say_why(fresh_
     def after() -> list:
         return [f for _, f in live.tap.snapshot()[killed_frames:]]
 
-    assert live.wait(lambda: any(f.arbitration_id == 0x000 for f in after()), 10.0), "no ESTOP on the bus"
-    estops = [CODEC.decode(f) for f in after() if f.arbitration_id == 0x000]
-    assert estops[0].signals["SOURCE"] == 3, estops  # ESTOP.SOURCE 3: testbed silent
-    drive_cmds = [CODEC.decode(f) for f in after() if 0x020 <= f.arbitration_id <= 0x025]
+    assert live.wait(lambda: any(f.arbitration_id == ESTOP_ID for f in after()), 10.0), "no ESTOP on the bus"
+    estops = [CODEC.decode(f) for f in after() if f.arbitration_id == ESTOP_ID]
+    assert estops[0].signals["SOURCE"] == ESTOP_SOURCE["testbed_silent"], estops
+    drive_cmds = [CODEC.decode(f) for f in after() if f.arbitration_id in DRIVE_CMD_IDS]
     assert drive_cmds and all(d.signals["RATE_CMD"] == 0.0 for d in drive_cmds)
     assert live.stack.alive() == {"gateway": True, "sim": False}
     status = live.client.status()

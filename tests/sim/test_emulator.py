@@ -14,6 +14,7 @@ from vstb_sim.kinematic import KinematicPlant
 from vstb_sim.nodes import FAULT_DEADMAN, FAULT_ESTOP, FAULT_STALL
 from vstb_sim.sensors import VoConfig
 from vstb_sim.umbilical import Umbilical
+from wire.codec import frame_id
 
 
 def _burst(names: list[str]) -> list[list[str]]:
@@ -262,7 +263,8 @@ def test_malformed_frames_are_counted_and_dropped(make_rig):
     rig = make_rig()
     rig.cmd.drive_arc(geometry.TOP_SPEED_M_S, 0.0)
     rig.run(1)
-    short_drive_cmd = can.Message(arbitration_id=0x20, data=b"\x01\x02", is_extended_id=False)
+    short_drive_cmd = can.Message(arbitration_id=frame_id("DRIVE_CMD_LF"), data=b"\x01\x02",
+                                  is_extended_id=False)
     rig.cmd_bus.send(short_drive_cmd)
     rig.cmd_bus.send(can.Message(arbitration_id=0x5FF, data=b"\x00" * 8, is_extended_id=False))  # unknown id
     rig.run(8)

@@ -12,6 +12,7 @@ from vstb_sim.physics import PhysicsPlant
 from vstb_sim.terrain import make_terrain
 from vstb_sim.umbilical import Umbilical
 from vstb_sim.urdf import URDF_PATH, rover_urdf
+from wire.codec import frame_id
 
 pytestmark = pytest.mark.physics
 TICK = geometry.CONTROL_TICK_S
@@ -151,7 +152,7 @@ def test_physics_status_stream_is_deterministic(make_rig):
         streams.append([(m.arbitration_id, bytes(m.data)) for m in rig.emu.tx_log])
     assert len(streams[0]) > 32 * 13
     assert streams[0] == streams[1]
-    angles = [f for f in streams[0] if f[0] == 0x100]  # DRIVE_STATUS_LF changes as the wheel turns
+    angles = [f for f in streams[0] if f[0] == frame_id("DRIVE_STATUS_LF")]  # it changes as the wheel turns
     assert angles[-1] != angles[0]
 
 
