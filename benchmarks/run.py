@@ -134,10 +134,17 @@ def bench_arcs() -> dict[str, Any]:
 
 
 def _mcap_workload(ticks: int) -> list[tuple]:
-    """What a lockstep tick records: 14 status frames in, 11 command frames out, one telemetry object.
+    """What a lockstep tick records: 14 frames in (status x10, umbilical, two HAZARD, SYNC), 11 command
+    frames out, one telemetry object.
 
     Items are ("can", direction, id, data) or ("json", topic, message).
     """
+    from firmware_model.geometry import CONTROL_TICK_S
+    from wire.codec import DRIVE_CMD, DRIVE_STATUS, STEER_CMD, STEER_STATUS, frame_id
+
+    rx_ids = [frame_id(name) for name in (*DRIVE_STATUS.values(), *STEER_STATUS.values(), "UMBILICAL_STATUS",
+                                          "HAZARD", "HAZARD", "SYNC")]
+    tx_ids = [frame_id(name) for name in (*DRIVE_CMD.values(), *STEER_CMD.values(), "GATEWAY_HEARTBEAT")]
     telemetry = {"time_s": 0.0, "tick": 0, "pose": {"x": 1.25, "y": -0.5, "heading": 0.3},
                  "goal": [4.0, 1.0], "drive": [0.168] * 6, "steer": [0.1, -0.1, 0.1, -0.1],
                  "wear": {"wheel_deg": 1234.5, "steer_deg": 88.0}, "umbilical": {"paid_out_m": 2.0},
@@ -146,11 +153,9 @@ def _mcap_workload(ticks: int) -> list[tuple]:
     items: list[tuple] = []
     payload = bytes(range(8))
     for k in range(ticks):
-        for i in range(14):
-            items.append(("can", "rx", 0x100 + i, payload))
-        for i in range(11):
-            items.append(("can", "tx", 0x020 + i, payload))
-        items.append(("json", "/telemetry", {**telemetry, "tick": k, "time_s": k * 0.125}))
+        items.extend(("can", "rx", can_id, payload) for can_id in rx_ids)
+        items.extend(("can", "tx", can_id, payload) for can_id in tx_ids)
+        items.append(("json", "/telemetry", {**telemetry, "tick": k, "time_s": k * CONTROL_TICK_S}))
     return items
 
 
@@ -199,6 +204,7 @@ def _recorder_mcap(path: Path, items: list[tuple]) -> tuple[float, int, int]:
 
 def bench_mcap(work_dir: Path, *, ticks: int = 4000, rounds: int = 3) -> dict[str, Any]:
     """Messages/s through the Recorder and through the bare Writer, alternating, best of `rounds` each."""
+    from firmware_model.geometry import CONTROL_TICK_S
     from logs.review import read_log
 
     items = _mcap_workload(ticks)
@@ -223,7 +229,7 @@ def bench_mcap(work_dir: Path, *, ticks: int = 4000, rounds: int = 3) -> dict[st
         "messages": len(items),
         "recorder_dropped": dropped,
         "recorder_written": written,
-        "needed_msgs_s": round(SATURATED_FPS + 1.0 / 0.125 * 12),
+        "needed_msgs_s": round(SATURATED_FPS + 1.0 / CONTROL_TICK_S * 12),
     }
 
 

@@ -1,4 +1,4 @@
-"""`vstb bench`'s output contract (the keys issue 8 lists, the table), on its fast sections only.
+"""`vstb bench`'s output contract (the keys docs/benchmarks.md lists, the table), on its fast sections only.
 
 No figure is judged here: speed belongs in the benchmark, not in a test.
 """
