@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import zenoh
 
-from gateway.errors import GatewayError
+from gateway.errors import GatewayError, GatewayInputError
 from wire.request import parse_request
 
 KEY_CMD = "vstb/cmd"
@@ -53,7 +53,7 @@ class Authority:
     def __init__(self, timeout_s: float = DEFAULT_AUTHORITY_TIMEOUT_S,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if timeout_s <= 0:
-            raise ValueError(f"authority timeout must be > 0 s, got {timeout_s}")
+            raise GatewayInputError(f"authority timeout must be > 0 s, got {timeout_s}")
         self.timeout_s = timeout_s
         self._clock = clock
         self._lock = threading.Lock()
@@ -206,7 +206,7 @@ class GroundServer:
     def _client(request: dict[str, Any]) -> str:
         client = request.get("client")
         if not isinstance(client, str) or not client:
-            raise ValueError("missing 'client' (a non-empty string naming the requester)")
+            raise GatewayInputError("missing 'client' (a non-empty string naming the requester)")
         return client
 
     def _on_cmd(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -223,10 +223,10 @@ class GroundServer:
         client = self._client(request)
         action = request.get("action")
         if not isinstance(action, str):
-            raise ValueError("missing 'action' (take, release, keepalive or pace)")
+            raise GatewayInputError("missing 'action' (take, release, keepalive or pace)")
         pace = request.get("pace", False)
         if not isinstance(pace, bool):
-            raise ValueError(f"'pace' must be true or false, got {pace!r}")
+            raise GatewayInputError(f"'pace' must be true or false, got {pace!r}")
         if action == "pace":
             reason = self.authority.check(client)
             if reason is not None:

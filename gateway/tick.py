@@ -55,6 +55,7 @@ from firmware_model.interface import (
     UmbilicalStatus,
     VoFix,
 )
+from gateway.errors import GatewayInputError
 from logs.recorder import Recorder
 from wire.codec import (
     COUNTER_MODULO,
@@ -146,10 +147,10 @@ class GatewayConfig:
 
     def __post_init__(self) -> None:
         if self.clock not in ("lockstep", "realtime"):
-            raise ValueError(f"clock must be 'lockstep' or 'realtime', got {self.clock!r}")
+            raise GatewayInputError(f"clock must be 'lockstep' or 'realtime', got {self.clock!r}")
         for name in ("tick_s", "silence_s", "imu_wait_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 s, got {getattr(self, name)}")
+                raise GatewayInputError(f"{name} must be > 0 s, got {getattr(self, name)}")
 
 
 @dataclass
@@ -367,7 +368,7 @@ class Gateway:
     def advance(self, ticks: int) -> dict[str, Any]:
         """Run `ticks` more lockstep ticks (released from the hold under pace); reply after they ran."""
         if isinstance(ticks, bool) or not isinstance(ticks, int) or not 1 <= ticks <= 10_000:
-            raise ValueError(f"'ticks' must be an integer from 1 to 10000, got {ticks!r}")
+            raise GatewayInputError(f"'ticks' must be an integer from 1 to 10000, got {ticks!r}")
         if self.config.clock != "lockstep":
             return {"status": "rejected", "reason": "advance needs the lockstep clock"}
         with self._model_lock:

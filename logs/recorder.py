@@ -23,6 +23,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from logs import schemas
+from logs.errors import LogInputError
 
 DEFAULT_CHUNK_SIZE = 32 * 1024
 DEFAULT_FLUSH_INTERVAL_S = 0.25
@@ -81,9 +82,9 @@ class Recorder:
         metadata: dict[str, str] | None = None,
     ) -> None:
         if chunk_size < 1024:
-            raise ValueError(f"chunk_size {chunk_size} B is too small; use at least 1024 B")
+            raise LogInputError(f"chunk_size {chunk_size} B is too small; use at least 1024 B")
         if flush_interval_s <= 0:
-            raise ValueError(f"flush_interval_s must be > 0 s, got {flush_interval_s}")
+            raise LogInputError(f"flush_interval_s must be > 0 s, got {flush_interval_s}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.stats = RecorderStats()
@@ -133,7 +134,7 @@ class Recorder:
         """Queue one raw frame for /can/rx (`direction='rx'`) or /can/tx ('tx'). False if dropped."""
         topic = "/can/rx" if direction == "rx" else "/can/tx" if direction == "tx" else None
         if topic is None:
-            raise ValueError(f"CAN direction must be 'rx' or 'tx', got {direction!r}")
+            raise LogInputError(f"CAN direction must be 'rx' or 'tx', got {direction!r}")
         return self._put((_KIND_CAN, self._channels[topic], log_time_ns or time.time_ns(),
                           arbitration_id, bytes(data), flags))
 
@@ -141,7 +142,7 @@ class Recorder:
         """Queue one JSON message (a dict, dataclasses allowed inside) on a known topic."""
         channel = self._channels.get(topic)
         if channel is None:
-            raise ValueError(f"unknown MCAP topic {topic!r}; known: {sorted(schemas.TOPIC_NAMES)}")
+            raise LogInputError(f"unknown MCAP topic {topic!r}; known: {sorted(schemas.TOPIC_NAMES)}")
         return self._put((_KIND_JSON, channel, log_time_ns or time.time_ns(), message))
 
     def record_event(self, event: dict, *, log_time_ns: int | None = None) -> bool:
@@ -154,7 +155,7 @@ class Recorder:
                     pitch_rad: float = 0.0, log_time_ns: int | None = None) -> bool:
         """Queue a rover pose (`which` = 'estimate' or 'truth') on /pose/<which> and /tf."""
         if which not in ("estimate", "truth"):
-            raise ValueError(f"pose must be 'estimate' or 'truth', got {which!r}")
+            raise LogInputError(f"pose must be 'estimate' or 'truth', got {which!r}")
         t = log_time_ns or time.time_ns()
         child = schemas.ESTIMATE_FRAME if which == "estimate" else schemas.TRUTH_FRAME
         kw = {"z_m": z_m, "roll_rad": roll_rad, "pitch_rad": pitch_rad}

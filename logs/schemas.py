@@ -16,6 +16,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from logs.errors import LogInputError
+
 # ---------------------------------------------------------------------------------------------
 # Raw CAN: the "vstb.can" binary record.
 
@@ -50,17 +52,17 @@ class CanRecord:
 def pack_can(arbitration_id: int, data: bytes, flags: int = 0) -> bytes:
     """Pack one frame into the 14-byte `vstb.can` record (data longer than 8 bytes is refused)."""
     if len(data) > 8:
-        raise ValueError(f"CAN data is {len(data)} bytes; a classic frame carries at most 8")
+        raise LogInputError(f"CAN data is {len(data)} bytes; a classic frame carries at most 8")
     return CAN_RECORD.pack(arbitration_id, flags, len(data), bytes(data).ljust(8, b"\0"))
 
 
 def unpack_can(blob: bytes) -> CanRecord:
     """Unpack a `vstb.can` record; raises ValueError naming the size or DLC that is wrong."""
     if len(blob) != CAN_RECORD.size:
-        raise ValueError(f"vstb.can record is {len(blob)} bytes, expected {CAN_RECORD.size}")
+        raise LogInputError(f"vstb.can record is {len(blob)} bytes, expected {CAN_RECORD.size}")
     arbitration_id, flags, dlc, data = CAN_RECORD.unpack(blob)
     if dlc > 8:
-        raise ValueError(f"vstb.can record has dlc {dlc} > 8")
+        raise LogInputError(f"vstb.can record has dlc {dlc} > 8")
     return CanRecord(arbitration_id=arbitration_id, dlc=dlc, data=data[:dlc], flags=flags)
 
 

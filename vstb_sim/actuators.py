@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_model import geometry
+from vstb_sim.errors import SimInputError
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,7 @@ class ActuatorLimits:
         for name in ("top_wheel_rate_rad_s", "wheel_accel_rad_s2", "steer_rate_rad_s", "steer_limit_rad"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"ActuatorLimits.{name} must be a positive finite number, got {value!r}")
+                raise SimInputError(f"ActuatorLimits.{name} must be a positive finite number, got {value!r}")
 
 
 def _slew(current: float, target: float, max_step: float) -> float:
@@ -100,11 +101,11 @@ class ActuatorBank:
     ) -> tuple[list[float], list[float]]:
         """Advance every actuator; returns (wheel rates rad/s, steer angles rad)."""
         if len(wheel_rate_cmd_rad_s) != len(geometry.WHEELS):
-            raise ValueError(
+            raise SimInputError(
                 f"expected {len(geometry.WHEELS)} wheel rate commands, got {len(wheel_rate_cmd_rad_s)}"
             )
         if len(steer_angle_cmd_rad) != len(geometry.STEERED):
-            raise ValueError(
+            raise SimInputError(
                 f"expected {len(geometry.STEERED)} steer angle commands, got {len(steer_angle_cmd_rad)}"
             )
         rates = [d.update(dt_s, c) for d, c in zip(self.drives, wheel_rate_cmd_rad_s, strict=True)]

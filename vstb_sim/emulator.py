@@ -32,6 +32,7 @@ import can
 
 from firmware_model import geometry
 from vstb_sim.actuators import ActuatorLimits
+from vstb_sim.errors import SimInputError
 from vstb_sim.faults import FaultSchedule, make_fault
 from vstb_sim.nodes import (
     NodeConfig,
@@ -101,11 +102,11 @@ class EmulatorConfig:
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
-            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+            raise SimInputError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if not (self.lockstep_timeout_s > 0.0):
-            raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s!r}")
+            raise SimInputError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s!r}")
         if not (self.hazcam_range_m > 0.0):
-            raise ValueError(f"hazcam range must be > 0 m, got {self.hazcam_range_m!r}")
+            raise SimInputError(f"hazcam range must be > 0 m, got {self.hazcam_range_m!r}")
         self.imu.ticks_per_sample(self.tick_s)  # fail early on a rate the tick cannot carry
 
 
@@ -296,7 +297,7 @@ class Emulator:
 
     def _control(self, request: dict) -> dict:
         if not isinstance(request, dict):
-            raise ValueError(f"request must be a JSON object, got {type(request).__name__}")
+            raise SimInputError(f"request must be a JSON object, got {type(request).__name__}")
         action = request.get("action")
         if action == "state":
             with self._snapshot_lock:
@@ -332,10 +333,11 @@ class Emulator:
         if action == "add_obstacle":
             x, y, r = _number(request, "x"), _number(request, "y"), _number(request, "radius")
             if r <= 0.0:
-                raise ValueError(f"obstacle radius must be > 0 m, got {r!r}")
+                raise SimInputError(f"obstacle radius must be > 0 m, got {r!r}")
             self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
             return {"status": "ok", "obstacle": [x, y, r]}
-        raise ValueError(f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
+        raise SimInputError(
+            f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
 
     def _apply_requests(self) -> None:
         while True:
@@ -490,7 +492,7 @@ def _number(request: dict, key: str) -> float:
         ok = False
     if not ok:
         shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
-        raise ValueError(
+        raise SimInputError(
             f"{request.get('action')}: {key!r} must be a finite number of metres/seconds, got {shown}"
         )
     return float(value)

@@ -17,6 +17,7 @@ import numpy as np
 from firmware_model import geometry
 from firmware_model.geometry import wrap_angle
 from vstb_sim.actuators import ActuatorBank, ActuatorLimits
+from vstb_sim.errors import SimInputError
 from vstb_sim.plant import (
     GRAVITY_M_S2,
     PlantBase,
@@ -105,7 +106,7 @@ class KinematicPlant(PlantBase):
     ) -> None:
         for name, value in (("slip", slip), ("sand_slip", sand_slip)):
             if not (0.0 <= value < 1.0):
-                raise ValueError(f"KinematicPlant {name} must be in [0, 1), got {value!r}")
+                raise SimInputError(f"KinematicPlant {name} must be in [0, 1), got {value!r}")
         self.terrain = terrain or make_terrain("flat")
         self.umbilical = umbilical or Umbilical()
         self.actuators = ActuatorBank(limits or ActuatorLimits())
@@ -135,7 +136,7 @@ class KinematicPlant(PlantBase):
         self, dt_s: float, wheel_rate_cmd_rad_s: tuple[float, ...], steer_angle_cmd_rad: tuple[float, ...]
     ) -> PlantState:
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise ValueError(f"plant step dt_s must be positive, got {dt_s!r}")
+            raise SimInputError(f"plant step dt_s must be positive, got {dt_s!r}")
         old_accel_rates = [d.rate_rad_s for d in self.actuators.drives]
         rates, _ = self.actuators.update(dt_s, wheel_rate_cmd_rad_s, steer_angle_cmd_rad)
         deltas = self.actuators.wheel_steer_angles()

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from firmware_model import geometry
 from firmware_model.interface import Obstacle
 from vstb_sim.actuators import ActuatorLimits
+from vstb_sim.errors import SimInputError
 from wire.codec import DRIVE_STATUS, FAULT_BIT, STEER_STATUS, limits
 
 FAULT_STALL = FAULT_BIT["stall"]
@@ -56,7 +57,7 @@ class NodeConfig:
         for name in ("deadman_s", "stall_time_s", "drive_torque_limit_nm", "overcurrent_a"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"NodeConfig.{name} must be a positive number, got {value!r}")
+                raise SimInputError(f"NodeConfig.{name} must be a positive number, got {value!r}")
 
     @property
     def drive_stall_current_a(self) -> float:

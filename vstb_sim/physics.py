@@ -20,6 +20,7 @@ from pybullet_utils import bullet_client
 
 from firmware_model import geometry
 from vstb_sim.actuators import ActuatorBank, ActuatorLimits
+from vstb_sim.errors import SimInputError
 from vstb_sim.plant import (
     GRAVITY_M_S2,
     PlantBase,
@@ -101,7 +102,7 @@ class PhysicsPlant(PlantBase):
         settle_s: float = 1.0,
     ) -> None:
         if not (0.0 < physics_step_s <= 0.02):
-            raise ValueError(f"physics_step_s must be in (0, 0.02] s, got {physics_step_s!r}")
+            raise SimInputError(f"physics_step_s must be in (0, 0.02] s, got {physics_step_s!r}")
         self.terrain = terrain or make_terrain("flat")
         self.umbilical = umbilical or Umbilical()
         self.actuators = ActuatorBank(limits or ActuatorLimits())
@@ -239,7 +240,7 @@ class PhysicsPlant(PlantBase):
     ) -> PlantState:
         n = int(round(dt_s / self.physics_step_s))
         if n < 1 or abs(n * self.physics_step_s - dt_s) > 1e-9:
-            raise ValueError(
+            raise SimInputError(
                 f"dt_s={dt_s!r} is not a whole number of physics steps of {self.physics_step_s!r} s"
             )
         self._update_sand()

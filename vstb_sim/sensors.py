@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from firmware_model import geometry
 from firmware_model.interface import ImuSample, VoFix
+from vstb_sim.errors import SimInputError
 from vstb_sim.plant import PlantState, Vec3
 
 
@@ -30,11 +31,11 @@ class ImuConfig:
     def ticks_per_sample(self, tick_s: float = geometry.CONTROL_TICK_S) -> int:
         """Whole ticks between samples; ValueError when the rate does not divide the tick rate."""
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
-            raise ValueError(f"IMU rate must be a positive number of Hz, got {self.rate_hz!r}")
+            raise SimInputError(f"IMU rate must be a positive number of Hz, got {self.rate_hz!r}")
         tick_rate = 1.0 / tick_s
         n = round(tick_rate / self.rate_hz)
         if n < 1 or abs(tick_rate / n - self.rate_hz) > 1e-6:
-            raise ValueError(
+            raise SimInputError(
                 f"IMU rate {self.rate_hz:g} Hz must be the tick rate {tick_rate:g} Hz divided by a "
                 f"whole number (e.g. {tick_rate:g}, {tick_rate / 2:g}, {tick_rate / 4:g})"
             )
@@ -98,7 +99,7 @@ class VoConfig:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.interval_s) and self.interval_s >= 0.0):
-            raise ValueError(f"VO interval must be >= 0 s (0 turns VO off), got {self.interval_s!r}")
+            raise SimInputError(f"VO interval must be >= 0 s (0 turns VO off), got {self.interval_s!r}")
 
 
 class VoModel:

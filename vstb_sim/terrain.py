@@ -15,6 +15,8 @@ import math
 import random
 from dataclasses import dataclass
 
+from vstb_sim.errors import SimInputError
+
 TERRAIN_NAMES: tuple[str, ...] = ("flat", "slope", "rocks", "sand", "marsyard")
 DEFAULT_TERRAIN = "marsyard"
 MAX_SLOPE_DEG = 20.0
@@ -157,11 +159,11 @@ def make_terrain(spec: str, seed: int = 0) -> Terrain:
     name, _, arg = spec.strip().partition(":")
     name = name.lower()
     if name not in TERRAIN_NAMES:
-        raise ValueError(
+        raise SimInputError(
             f"unknown terrain {spec!r}: choose one of {', '.join(TERRAIN_NAMES)} (slope may be slope:DEG)"
         )
     if arg and name != "slope":
-        raise ValueError(f"terrain {name!r} takes no argument, got {spec!r}")
+        raise SimInputError(f"terrain {name!r} takes no argument, got {spec!r}")
     rng = random.Random(f"vstb-terrain-{name}-{seed}")
     if name == "flat":
         return Terrain(name, seed)
@@ -169,9 +171,9 @@ def make_terrain(spec: str, seed: int = 0) -> Terrain:
         try:
             deg = float(arg) if arg else 15.0
         except ValueError:
-            raise ValueError(f"slope angle must be a number of degrees, got {arg!r} in {spec!r}") from None
+            raise SimInputError(f"slope angle must be a number of degrees, got {arg!r} in {spec!r}") from None
         if not (0.0 < deg <= MAX_SLOPE_DEG):
-            raise ValueError(f"slope angle must be in (0, {MAX_SLOPE_DEG:g}] deg, got {deg:g}")
+            raise SimInputError(f"slope angle must be in (0, {MAX_SLOPE_DEG:g}] deg, got {deg:g}")
         return Terrain(name, seed, slope_rad=math.radians(deg))
     if name == "rocks":
         rocks = _random_rocks(rng, 80, (0.05, 0.2), 25.0, clear_m=3.0)

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_model.interface import UmbilicalStatus
+from vstb_sim.errors import SimInputError
 
 DEFAULT_CABLE_LENGTH_M = 30.0
 
@@ -35,17 +36,17 @@ class Umbilical:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.length_m) and 0.0 < self.length_m <= 65.0):
-            raise ValueError(
+            raise SimInputError(
                 f"umbilical length must be in (0, 65] m (the UMBILICAL_STATUS range), got {self.length_m!r}"
             )
         for name in ("anchor_x_m", "anchor_y_m"):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"umbilical {name} must be finite, got {getattr(self, name)!r}")
+                raise SimInputError(f"umbilical {name} must be finite, got {getattr(self, name)!r}")
 
     def move_anchor(self, x_m: float, y_m: float) -> None:
         """The test buddies carry the anchor to (x, y) in the site frame."""
         if not (math.isfinite(x_m) and math.isfinite(y_m)):
-            raise ValueError(f"anchor position must be finite, got ({x_m!r}, {y_m!r})")
+            raise SimInputError(f"anchor position must be finite, got ({x_m!r}, {y_m!r})")
         self.anchor_x_m, self.anchor_y_m = float(x_m), float(y_m)
 
     def distance_m(self, x_m: float, y_m: float) -> float:

@@ -8,13 +8,15 @@ import pytest
 from benchmarks.run import BenchError
 from firmware_model.errors import VstbError
 from gateway.cli import GatewayArgError
-from gateway.errors import GatewayError
+from gateway.errors import GatewayError, GatewayInputError
 from gateway.ground import Authority, AuthorityError
 from gateway.stack import StackError
-from logs.errors import LogError
+from logs.errors import LogError, LogInputError
+from logs.recorder import Recorder
 from logs.review import ReviewError, read_log
 from vstb_sim.cli import SimArgError
-from vstb_sim.errors import SimError
+from vstb_sim.errors import SimError, SimInputError
+from vstb_sim.faults import parse_fault
 from wire.codec import Codec, DbcError, EncodeError
 from wire.errors import WireError
 from wire.imu_link import ImuLinkError
@@ -29,10 +31,10 @@ FAMILIES = [
     (BusSpecError, WireError, ValueError), (NetnsError, WireError, RuntimeError),
     (ImuLinkError, WireError, OSError), (ZenohConfigError, WireError, RuntimeError),
     (LoopbackError, WireError, RuntimeError), (RequestError, WireError, ValueError),
-    (SimArgError, SimError, ValueError),
+    (SimArgError, SimError, ValueError), (SimInputError, SimError, ValueError),
     (GatewayArgError, GatewayError, ValueError), (AuthorityError, GatewayError, ValueError),
-    (StackError, GatewayError, RuntimeError),
-    (ReviewError, LogError, RuntimeError),
+    (GatewayInputError, GatewayError, ValueError), (StackError, GatewayError, RuntimeError),
+    (ReviewError, LogError, RuntimeError), (LogInputError, LogError, ValueError),
     (BenchError, VstbError, RuntimeError),
 ]
 
@@ -53,3 +55,7 @@ def test_refusals_are_caught_by_family(tmp_path) -> None:
         Authority().request("tc", "steal")
     with pytest.raises(LogError, match="missing.mcap"):
         read_log(tmp_path / "missing.mcap")
+    with pytest.raises(LogError, match="chunk_size 10 B is too small"):
+        Recorder(tmp_path / "r.mcap", chunk_size=10)
+    with pytest.raises(SimError, match="unknown fault kind 'melt'"):
+        parse_fault("melt@3")
