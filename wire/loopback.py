@@ -10,7 +10,7 @@ Checked per tick, on decoded values: every status RATE equals the commanded RATE
 wheel ANGLE (unwrapped with AngleUnwrapper; the stand-in starts near the 32-bit wrap so the run
 crosses it) equals the start angle plus the integral of the commanded rates, every steer ANGLE
 equals ANGLE_CMD, SYNC TICKs are continuous, SYNC.IMU_COUNT equals the IMU packets received
-(mod 256), and the IMU sample time is the tick's sim time. Latency is the time from sending
+(modulo IMU_COUNT_MODULO), and the IMU sample time is the tick's sim time. Latency is the time from sending
 GATEWAY_HEARTBEAT(k) to receiving SYNC(k): one round trip through the stand-in.
 """
 
@@ -248,7 +248,8 @@ class _Client:
     def _check_imu(self, tick: int, imu_count: int) -> None:
         """The IMU packet for `tick` was sent before SYNC(tick): wait for it, bounded, as the gateway
         will. Then the packets of ticks up to `tick` are consumed, and their running count must equal
-        SYNC.IMU_COUNT (mod 256). The receiver may already hold later packets when this side lags."""
+        SYNC.IMU_COUNT (modulo IMU_COUNT_MODULO). The receiver may already hold later packets when this
+        side lags."""
         deadline = time.perf_counter() + IMU_WAIT_S
         while tick not in self.imu_ticks:
             for sample in self.imu.poll():
