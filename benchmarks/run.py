@@ -6,9 +6,9 @@ in the same run under the same load, gives a ratio that does. The sections:
 - campaign: the default campaign (procedures.campaign.run_campaign) on the physics and on the
   kinematic plant, wall and sim time, against the bare pybullet step rate of the same rover model
   with no I/O (vstb_sim.physics.PhysicsPlant.bare_step_rate_hz);
-- gateway: gateway.bench.bench_saturated_bus (8,000 frames/s offered), against the raw python-can
+- gateway: benchmarks.gateway.bench_saturated_bus (8,000 frames/s offered), against the raw python-can
   throughput of the same transport (one sender bus, one receiver bus, nothing else);
-- panic: gateway.bench.bench_panic_latency (zenoh request -> ESTOP on the bus), and ESTOP -> all six
+- panic: benchmarks.gateway.bench_panic_latency (zenoh request -> ESTOP on the bus), and ESTOP -> all six
   wheels reporting zero rate in the emulator (a whole Stack on the kinematic plant);
 - arcs: firmware_model.arcs.arc_to / arc_until_to per call, closed-form and bisection cases, against
   the control tick;
@@ -32,14 +32,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from benchmarks.errors import BenchError
+
 SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap")
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
-
-
-class BenchError(RuntimeError):
-    """A benchmark could not be run or gave an impossible result; the message says which and why."""
 
 
 # ---------------------------------------------------------------- helpers
@@ -136,10 +134,17 @@ def bench_arcs() -> dict[str, Any]:
 
 
 def _mcap_workload(ticks: int) -> list[tuple]:
-    """What a lockstep tick records: 14 status frames in, 11 command frames out, one telemetry object.
+    """What a lockstep tick records: 14 frames in (status x10, umbilical, two HAZARD, SYNC), 11 command
+    frames out, one telemetry object.
 
     Items are ("can", direction, id, data) or ("json", topic, message).
     """
+    from firmware_model.geometry import CONTROL_TICK_S
+    from wire.codec import DRIVE_CMD, DRIVE_STATUS, STEER_CMD, STEER_STATUS, frame_id
+
+    rx_ids = [frame_id(name) for name in (*DRIVE_STATUS.values(), *STEER_STATUS.values(), "UMBILICAL_STATUS",
+                                          "HAZARD", "HAZARD", "SYNC")]
+    tx_ids = [frame_id(name) for name in (*DRIVE_CMD.values(), *STEER_CMD.values(), "GATEWAY_HEARTBEAT")]
     telemetry = {"time_s": 0.0, "tick": 0, "pose": {"x": 1.25, "y": -0.5, "heading": 0.3},
                  "goal": [4.0, 1.0], "drive": [0.168] * 6, "steer": [0.1, -0.1, 0.1, -0.1],
                  "wear": {"wheel_deg": 1234.5, "steer_deg": 88.0}, "umbilical": {"paid_out_m": 2.0},
@@ -148,11 +153,9 @@ def _mcap_workload(ticks: int) -> list[tuple]:
     items: list[tuple] = []
     payload = bytes(range(8))
     for k in range(ticks):
-        for i in range(14):
-            items.append(("can", "rx", 0x100 + i, payload))
-        for i in range(11):
-            items.append(("can", "tx", 0x020 + i, payload))
-        items.append(("json", "/telemetry", {**telemetry, "tick": k, "time_s": k * 0.125}))
+        items.extend(("can", "rx", can_id, payload) for can_id in rx_ids)
+        items.extend(("can", "tx", can_id, payload) for can_id in tx_ids)
+        items.append(("json", "/telemetry", {**telemetry, "tick": k, "time_s": k * CONTROL_TICK_S}))
     return items
 
 
@@ -201,6 +204,7 @@ def _recorder_mcap(path: Path, items: list[tuple]) -> tuple[float, int, int]:
 
 def bench_mcap(work_dir: Path, *, ticks: int = 4000, rounds: int = 3) -> dict[str, Any]:
     """Messages/s through the Recorder and through the bare Writer, alternating, best of `rounds` each."""
+    from firmware_model.geometry import CONTROL_TICK_S
     from logs.review import read_log
 
     items = _mcap_workload(ticks)
@@ -225,7 +229,7 @@ def bench_mcap(work_dir: Path, *, ticks: int = 4000, rounds: int = 3) -> dict[st
         "messages": len(items),
         "recorder_dropped": dropped,
         "recorder_written": written,
-        "needed_msgs_s": round(SATURATED_FPS + 1.0 / 0.125 * 12),
+        "needed_msgs_s": round(SATURATED_FPS + 1.0 / CONTROL_TICK_S * 12),
     }
 
 
@@ -279,9 +283,9 @@ def raw_transport_fps(can_spec: str, frames: int = 20000) -> dict[str, Any]:
 
 
 def bench_gateway(work_dir: Path, *, duration_s: float) -> dict[str, Any]:
-    """gateway.bench.bench_saturated_bus at SATURATED_FPS, then raw python-can on a transport like it."""
+    """benchmarks.gateway.bench_saturated_bus at SATURATED_FPS, then raw python-can on a transport like it."""
+    from benchmarks.gateway import bench_saturated_bus
     from firmware_model.geometry import CONTROL_TICK_S
-    from gateway.bench import bench_saturated_bus
     from wire.netns import PrivateNamespace
     from wire.transport import DEFAULT_GROUP, vcan0_present
 
@@ -314,7 +318,7 @@ def bench_gateway(work_dir: Path, *, duration_s: float) -> dict[str, Any]:
 def estop_to_zero(work_dir: Path, *, samples: int) -> dict[str, Any]:
     """On a whole Stack (kinematic plant, lockstep): drive, panic, and time ESTOP on the bus -> all six
     DRIVE_STATUS rates at zero (wall ms, and sim s from the SYNC frames around it)."""
-    from gateway.bench import percentile
+    from benchmarks.gateway import percentile
     from gateway.stack import Stack
     from procedures.client import GroundClient
     from wire.codec import DRIVE_STATUS, Codec
@@ -431,9 +435,9 @@ def _zero_after_estop(frames: list, mark: int, drive_ids: dict[int, str], sync_i
 
 
 def bench_panic(work_dir: Path, *, samples: int, stop_samples: int) -> dict[str, Any]:
-    """gateway.bench.bench_panic_latency, plus ESTOP -> wheels at zero on a whole Stack."""
+    """benchmarks.gateway.bench_panic_latency, plus ESTOP -> wheels at zero on a whole Stack."""
+    from benchmarks.gateway import bench_panic_latency
     from firmware_model.geometry import CONTROL_TICK_S
-    from gateway.bench import bench_panic_latency
 
     latency = bench_panic_latency(samples=samples, run_dir=str(work_dir / "panic"))
     if latency["estops_seen"] < samples:

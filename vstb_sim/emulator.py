@@ -7,7 +7,7 @@ Tick k, sim time t = k * tick_s:
   3. SYNC(TICK=k, IMU_COUNT, SIM_TIME_MS) closes the burst;
   4. lockstep: take frames until GATEWAY_HEARTBEAT(TICK=k) or the wall timeout (a miss is silence:
      the controllers keep their setpoint until their deadman expires); a GATEWAY_HEARTBEAT(TICK=k,
-     STATE=4) ("hold": the gateway is alive and holds tick k, paced lockstep) restarts that timeout
+     STATE=hold) (the gateway is alive and holds tick k, paced lockstep) restarts that timeout
      and is not the answer; realtime: take frames until the tick's wall deadline;
   5. the controllers decide their outputs and the plant steps by tick_s.
 Truth goes to `truth_sink` (zenoh `vstb/sim/truth`), never onto the bus or the IMU link.
@@ -32,6 +32,7 @@ import can
 
 from firmware_model import geometry
 from vstb_sim.actuators import ActuatorLimits
+from vstb_sim.errors import SimInputError
 from vstb_sim.faults import FaultSchedule, make_fault
 from vstb_sim.nodes import (
     NodeConfig,
@@ -43,21 +44,35 @@ from vstb_sim.nodes import (
 from vstb_sim.plant import Plant, PlantState
 from vstb_sim.sensors import ImuConfig, ImuModel, VoConfig, VoModel
 from wire.codec import (
+    COUNTER_MODULO,
     DRIVE_CMD,
     DRIVE_STATUS,
+    GATEWAY_STATE,
+    IMU_COUNT_MODULO,
     NODE_HEARTBEAT,
+    NODE_STATE,
+    SIM_TIME_MS_MODULO,
     STEER_CMD,
     STEER_STATUS,
+    TICK_MODULO,
     Codec,
     EncodeError,
+    limits,
     wrap_drive_angle,
 )
 
 CRASH_EXIT_CODE = 70
 """Exit status of an injected emulator crash (os._exit, no cleanup)."""
-HEARTBEAT_OPERATIONAL = 5
-GATEWAY_HOLD = 4
+HEARTBEAT_OPERATIONAL = NODE_STATE["operational"]
+GATEWAY_HOLD = GATEWAY_STATE["hold"]
 """GATEWAY_HEARTBEAT.STATE of a gateway holding the tick (paced lockstep): keep waiting."""
+_DRIVE_RATE_MAX = limits(DRIVE_STATUS["LF"], "RATE")[1]
+_STEER_ANGLE_MAX = limits(STEER_STATUS["LF"], "ANGLE")[1]
+_STEER_RATE_MAX = limits(STEER_STATUS["LF"], "RATE")[1]
+"""Status values are clamped to +- these DBC maxima (rad/s, rad) before encoding."""
+_PAID_OUT_RANGE_M = limits("UMBILICAL_STATUS", "PAID_OUT")
+_LENGTH_MAX_M = limits("UMBILICAL_STATUS", "LENGTH")[1]
+_TENSION_RANGE_N = limits("UMBILICAL_STATUS", "TENSION")
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -87,11 +102,11 @@ class EmulatorConfig:
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
-            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+            raise SimInputError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if not (self.lockstep_timeout_s > 0.0):
-            raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s!r}")
+            raise SimInputError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s!r}")
         if not (self.hazcam_range_m > 0.0):
-            raise ValueError(f"hazcam range must be > 0 m, got {self.hazcam_range_m!r}")
+            raise SimInputError(f"hazcam range must be > 0 m, got {self.hazcam_range_m!r}")
         self.imu.ticks_per_sample(self.tick_s)  # fail early on a rate the tick cannot carry
 
 
@@ -109,7 +124,7 @@ class EmulatorStats:
     commands_rx: int = 0
     heartbeats_rx: int = 0
     hold_heartbeats: int = 0
-    """GATEWAY_HEARTBEAT(STATE=4) for the current tick: each restarted the lockstep wait."""
+    """GATEWAY_HEARTBEAT(STATE=hold) for the current tick: each restarted the lockstep wait."""
     stale_heartbeats: int = 0
     """GATEWAY_HEARTBEATs for a tick other than the current one (late answers)."""
     missed_ticks: int = 0
@@ -190,22 +205,22 @@ class Emulator:
             if node.name not in silent:
                 if math.isfinite(signals["ANGLE"]):  # NaN goes on to encode, which refuses and counts it
                     signals["ANGLE"] = wrap_drive_angle(signals["ANGLE"])
-                signals["RATE"] = _clamp(signals["RATE"], 3.2767)
+                signals["RATE"] = _clamp(signals["RATE"], _DRIVE_RATE_MAX)
                 self._send(DRIVE_STATUS[node.wheel], signals)
         for i, node in enumerate(self.steers):
             signals = node.status(t, dt, state.steer_angle_rad[i], state.steer_rate_rad_s[i])
             if node.name not in silent:
-                signals["ANGLE"] = _clamp(signals["ANGLE"], 3.2767)
-                signals["RATE"] = _clamp(signals["RATE"], 3.2767)
+                signals["ANGLE"] = _clamp(signals["ANGLE"], _STEER_ANGLE_MAX)
+                signals["RATE"] = _clamp(signals["RATE"], _STEER_RATE_MAX)
                 self._send(STEER_STATUS[node.corner], signals)
         if "UMBILICAL" not in silent:
             u = state.umbilical
             self._send(
                 "UMBILICAL_STATUS",
                 {
-                    "PAID_OUT": min(65.535, max(0.0, u.paid_out_m)),
-                    "LENGTH": min(65.535, u.length_m),
-                    "TENSION": min(6553.5, max(0.0, u.tension_n)),
+                    "PAID_OUT": min(_PAID_OUT_RANGE_M[1], max(_PAID_OUT_RANGE_M[0], u.paid_out_m)),
+                    "LENGTH": min(_LENGTH_MAX_M, u.length_m),
+                    "TENSION": min(_TENSION_RANGE_N[1], max(_TENSION_RANGE_N[0], u.tension_n)),
                     "TAUT": int(u.taut),
                 },
             )
@@ -220,14 +235,14 @@ class Emulator:
                 if node in no_heartbeat:
                     continue
                 counter = self._heartbeat_counter[node]
-                self._heartbeat_counter[node] = (counter + 1) % 256
+                self._heartbeat_counter[node] = (counter + 1) % COUNTER_MODULO
                 self._send(message, {"STATE": HEARTBEAT_OPERATIONAL, "COUNTER": counter})
         self._send(
             "SYNC",
             {
-                "TICK": self.tick & 0xFFFFFF,
-                "IMU_COUNT": self.stats.imu_sent % 256,
-                "SIM_TIME_MS": round(t * 1000.0) & 0xFFFFFFFF,
+                "TICK": self.tick % TICK_MODULO,
+                "IMU_COUNT": self.stats.imu_sent % IMU_COUNT_MODULO,
+                "SIM_TIME_MS": round(t * 1000.0) % SIM_TIME_MS_MODULO,
             },
         )
         self._publish_truth(state)
@@ -282,7 +297,7 @@ class Emulator:
 
     def _control(self, request: dict) -> dict:
         if not isinstance(request, dict):
-            raise ValueError(f"request must be a JSON object, got {type(request).__name__}")
+            raise SimInputError(f"request must be a JSON object, got {type(request).__name__}")
         action = request.get("action")
         if action == "state":
             with self._snapshot_lock:
@@ -318,10 +333,11 @@ class Emulator:
         if action == "add_obstacle":
             x, y, r = _number(request, "x"), _number(request, "y"), _number(request, "radius")
             if r <= 0.0:
-                raise ValueError(f"obstacle radius must be > 0 m, got {r!r}")
+                raise SimInputError(f"obstacle radius must be > 0 m, got {r!r}")
             self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
             return {"status": "ok", "obstacle": [x, y, r]}
-        raise ValueError(f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
+        raise SimInputError(
+            f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
 
     def _apply_requests(self) -> None:
         while True:
@@ -391,7 +407,7 @@ class Emulator:
                 node.on_estop_reset()
         elif name == "GATEWAY_HEARTBEAT":
             self.stats.heartbeats_rx += 1
-            if int(sig["TICK"]) == self.tick & 0xFFFFFF:
+            if int(sig["TICK"]) == self.tick % TICK_MODULO:
                 if int(sig["STATE"]) == GATEWAY_HOLD:
                     self.stats.hold_heartbeats += 1
                     self._hold_seen = True
@@ -476,7 +492,7 @@ def _number(request: dict, key: str) -> float:
         ok = False
     if not ok:
         shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
-        raise ValueError(
+        raise SimInputError(
             f"{request.get('action')}: {key!r} must be a finite number of metres/seconds, got {shown}"
         )
     return float(value)

@@ -10,7 +10,7 @@ Checked per tick, on decoded values: every status RATE equals the commanded RATE
 wheel ANGLE (unwrapped with AngleUnwrapper; the stand-in starts near the 32-bit wrap so the run
 crosses it) equals the start angle plus the integral of the commanded rates, every steer ANGLE
 equals ANGLE_CMD, SYNC TICKs are continuous, SYNC.IMU_COUNT equals the IMU packets received
-(mod 256), and the IMU sample time is the tick's sim time. Latency is the time from sending
+(modulo IMU_COUNT_MODULO), and the IMU sample time is the tick's sim time. Latency is the time from sending
 GATEWAY_HEARTBEAT(k) to receiving SYNC(k): one round trip through the stand-in.
 """
 
@@ -28,14 +28,19 @@ from dataclasses import dataclass, field
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from firmware_model.interface import ImuSample
 from wire.codec import (
+    COUNTER_MODULO,
     DRIVE_ANGLE_SCALE_RAD,
     DRIVE_CMD,
     DRIVE_STATUS,
+    GATEWAY_STATE,
+    IMU_COUNT_MODULO,
     STEER_CMD,
     STEER_STATUS,
     AngleUnwrapper,
     Codec,
+    limits,
 )
+from wire.errors import WireError
 from wire.imu_link import ImuReceiver
 from wire.ports import free_port
 from wire.standin import COMMANDS_PER_TICK, READY_LINE
@@ -43,7 +48,7 @@ from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
 
 FRAMES_PER_TICK = 2 * (COMMANDS_PER_TICK + 1)
 """11 frames each way per tick."""
-START_ANGLE_RAD = 21474.83647 - 5.0
+START_ANGLE_RAD = limits(DRIVE_STATUS["LF"], "ANGLE")[1] - 5.0
 """The stand-in's wheels start 5 rad below the DRIVE_STATUS.ANGLE wrap, so a run crosses it."""
 RATE_TOLERANCE = 1.5e-4
 """One RATE count (1e-4 rad/s) plus float slack."""
@@ -55,7 +60,7 @@ DRAIN_TIMEOUT_S = 5.0
 STANDIN_EXIT_TIMEOUT_S = 10.0
 
 
-class LoopbackError(RuntimeError):
+class LoopbackError(WireError, RuntimeError):
     """The exchange could not be set up (transport, stand-in start); the message says what to do."""
 
 
@@ -189,7 +194,8 @@ class _Client:
             )
         self.heartbeat_sent_at[tick] = time.perf_counter()
         self.bus.send(
-            self.codec.encode("GATEWAY_HEARTBEAT", {"TICK": tick, "STATE": 1, "COUNTER": tick % 256})
+            self.codec.encode("GATEWAY_HEARTBEAT", {"TICK": tick, "STATE": GATEWAY_STATE["driving"],
+                                                "COUNTER": tick % COUNTER_MODULO})
         )
         self.frames_to_node += FRAMES_PER_TICK // 2
 
@@ -242,7 +248,8 @@ class _Client:
     def _check_imu(self, tick: int, imu_count: int) -> None:
         """The IMU packet for `tick` was sent before SYNC(tick): wait for it, bounded, as the gateway
         will. Then the packets of ticks up to `tick` are consumed, and their running count must equal
-        SYNC.IMU_COUNT (mod 256). The receiver may already hold later packets when this side lags."""
+        SYNC.IMU_COUNT (modulo IMU_COUNT_MODULO). The receiver may already hold later packets when this
+        side lags."""
         deadline = time.perf_counter() + IMU_WAIT_S
         while tick not in self.imu_ticks:
             for sample in self.imu.poll():
@@ -260,7 +267,7 @@ class _Client:
         consumed = [t for t in self.imu_ticks if t <= tick]
         self.imu_ticks.difference_update(consumed)
         self.imu_consumed += len(consumed)
-        if self.imu_consumed % 256 != imu_count:
+        if self.imu_consumed % IMU_COUNT_MODULO != imu_count:
             self.counters["imu_count_mismatches"] += 1
 
     def run(self) -> float:

@@ -14,6 +14,7 @@ from vstb_sim.kinematic import KinematicPlant
 from vstb_sim.nodes import FAULT_DEADMAN, FAULT_ESTOP, FAULT_STALL
 from vstb_sim.sensors import VoConfig
 from vstb_sim.umbilical import Umbilical
+from wire.codec import frame_id
 
 
 def _burst(names: list[str]) -> list[list[str]]:
@@ -262,7 +263,8 @@ def test_malformed_frames_are_counted_and_dropped(make_rig):
     rig = make_rig()
     rig.cmd.drive_arc(geometry.TOP_SPEED_M_S, 0.0)
     rig.run(1)
-    short_drive_cmd = can.Message(arbitration_id=0x20, data=b"\x01\x02", is_extended_id=False)
+    short_drive_cmd = can.Message(arbitration_id=frame_id("DRIVE_CMD_LF"), data=b"\x01\x02",
+                                  is_extended_id=False)
     rig.cmd_bus.send(short_drive_cmd)
     rig.cmd_bus.send(can.Message(arbitration_id=0x5FF, data=b"\x00" * 8, is_extended_id=False))  # unknown id
     rig.run(8)
@@ -277,8 +279,8 @@ def _tx_stream(seed: int) -> list[tuple[int, bytes]]:
     channel = f"vstb-sim-det-{seed}-{id(object())}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     cmd_bus = can.Bus(interface="virtual", channel=channel)
-    from vstb_sim.commander import Commander
     from vstb_sim.emulator import Emulator
+    from vstb_sim.standin.commander import Commander
 
     plant = KinematicPlant(make_terrain("marsyard", seed), sand_slip=0.2)
     emu = Emulator(plant, emu_bus, config=EmulatorConfig(seed=seed, vo=VoConfig(interval_s=0.5)))
