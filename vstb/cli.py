@@ -19,7 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "gateway.cli": ("gateway",),
     "logs.cli": ("review",),
     "procedures.cli": ("campaign", "wear-study", "demo"),
-    "procedures.console": ("console",),
+    "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
 }
 

@@ -11,7 +11,7 @@ from wire.ports import free_port
 def test_console_options_parse() -> None:
     args = build_parser().parse_args(["console", "--zenoh", "7501", "--client", "tc-1"])
     assert (args.zenoh, args.client) == (7501, "tc-1")
-    assert args.func.__module__ == "procedures.console"
+    assert args.func.__module__ == "console.cli"
     defaults = build_parser().parse_args(["console"])
     assert defaults.zenoh == 7447 and defaults.client is None
 

@@ -6,14 +6,14 @@ import math
 
 import pytest
 
-from firmware_model.commands import COMMAND_SPECS
-from procedures.console_commands import (
+from console.commands import (
     CommandLineError,
     complete,
     describe_line,
     load_command_specs,
     parse_command_line,
 )
+from firmware_model.commands import COMMAND_SPECS
 
 COMMANDS = load_command_specs()
 

@@ -8,10 +8,10 @@ from typing import Any
 
 from textual.widgets import Input, ProgressBar
 
+from console.app import ConsoleApp
+from console.commands import load_command_specs
 from procedures.api import Conductor
 from procedures.campaign import ProgressUpdate
-from procedures.console import ConsoleApp
-from procedures.console_commands import load_command_specs
 
 SIZE = (140, 44)
 

@@ -17,12 +17,12 @@ import pytest
 from textual.pilot import Pilot
 from textual.widgets import Input
 
+from console.app import ConsoleApp
+from console.commands import load_command_specs
 from gateway.stack import Stack
 from procedures.api import Conductor
 from procedures.campaign import run_campaign
 from procedures.client import GroundClient
-from procedures.console import ConsoleApp
-from procedures.console_commands import load_command_specs
 from wire.netns import namespaces_supported
 
 pytestmark = [

@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from procedures import console_panels as panels
-from procedures.console import FeedBuffer
-from procedures.console_plot import GOAL_GLYPH, WAYDISC_GLYPH, render_track, rover_glyph
+from console import panels
+from console.app import FeedBuffer
+from console.plot import GOAL_GLYPH, WAYDISC_GLYPH, render_track, rover_glyph
 
 
 def test_model_shaped_telemetry_is_read(tick: Any) -> None:

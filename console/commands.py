@@ -19,8 +19,11 @@ from typing import Any
 
 from rich.markup import escape
 
+from console.errors import ConsoleError
+from firmware_model.commands import COMMAND_SPECS
 
-class CommandLineError(ValueError):
+
+class CommandLineError(ConsoleError, ValueError):
     """The typed line is not a well-formed command; the message says what is wrong and what to type."""
 
 
@@ -79,8 +82,6 @@ class CommandHelp:
 
 def load_command_specs() -> dict[str, CommandHelp]:
     """The console's view of `firmware_model.commands.COMMAND_SPECS`, in the specs' own order."""
-    from firmware_model.commands import COMMAND_SPECS
-
     return {
         name: CommandHelp(
             name=spec.name,

@@ -26,6 +26,8 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, Input, Label, ProgressBar, RichLog, Static
 
+from console.errors import ConsoleError
+
 CampaignRunner = Callable[..., Any]
 """`procedures.campaign.run_campaign(matrix_path=, out_dir=, plant=, jobs=, seed=, progress=, only=)`: calls
 `progress(ProgressUpdate(done, total, test_id, result))` and returns a CampaignResult with `.summary`."""
@@ -36,7 +38,7 @@ ConductorFactory = Callable[[], Any]
 ProcedureFunction = Callable[[Any, Callable[..., None]], Any]
 
 
-class ProcedureLoadError(ValueError):
+class ProcedureLoadError(ConsoleError, ValueError):
     """The procedure file cannot be run; the message names the file and what is missing."""
 
 
@@ -149,7 +151,7 @@ class JobsPanel(Vertical):
         if not self.can_start():
             return
         if self.conductor_factory is None:
-            self.note("[red]no procedure API on this console (procedures.api did not import)[/]")
+            self.note("[red]this console was started without a conductor for procedures[/]")
             return
         path_text = self.query_one("#procedure-file", Input).value.strip()
         if not path_text:
@@ -202,7 +204,7 @@ class JobsPanel(Vertical):
         if not self.can_start():
             return
         if self.campaign_runner is None:
-            self.note("[red]no campaign runner on this console (procedures.campaign did not import)[/]")
+            self.note("[red]this console was started without a campaign runner[/]")
             return
         matrix_text = self.query_one("#campaign-matrix", Input).value.strip()
         plant = self.query_one("#campaign-plant", Input).value.strip() or "kinematic"

@@ -15,8 +15,6 @@ back with `call_from_thread`.
 
 from __future__ import annotations
 
-import argparse
-import os
 import threading
 import time
 from collections import deque
@@ -44,16 +42,16 @@ from textual.widgets import (
     TabPane,
 )
 
-from procedures import console_panels as panels
-from procedures.console_commands import (
+from console import panels
+from console.commands import (
     CommandHelp,
     CommandLineError,
     complete,
     describe_line,
     parse_command_line,
 )
-from procedures.console_jobs import CampaignRunner, ConductorFactory, JobsPanel
-from procedures.console_plot import render_track
+from console.jobs import CampaignRunner, ConductorFactory, JobsPanel
+from console.plot import render_track
 
 REDRAW_S = 0.1
 """Wall-clock interval of panel redraws (10 Hz): telemetry may come far faster in lockstep."""
@@ -223,7 +221,7 @@ class ConfirmReset(ModalScreen[bool]):
 class ConsoleApp(App[int]):
     """The test conductor console on one gateway, through one GroundLink."""
 
-    CSS_PATH = "console.tcss"
+    CSS_PATH = "styles.tcss"
     TITLE = "VSTB console"
     ENABLE_COMMAND_PALETTE = False
 
@@ -527,87 +525,3 @@ class ConsoleApp(App[int]):
             return
         if telemetry and self.feed.received == 0:
             self.feed.push_telemetry(telemetry)
-
-
-# ---- the command-line entry point ----------------------------------------------------
-
-
-def default_client_id() -> str:
-    return f"console-{os.getpid()}"
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `vstb console [--zenoh PORT] [--client ID]`."""
-    parser = subparsers.add_parser(
-        "console",
-        help="the test conductor's live console (F1 = panic stop)",
-        description="Live console on a running gateway: telemetry, events, commands, authority, "
-        "panic (F1), reset (F5, asks first), and the campaign.",
-    )
-    parser.add_argument(
-        "--zenoh",
-        type=int,
-        default=7447,
-        metavar="PORT",
-        help="the gateway's zenoh port on 127.0.0.1 (default 7447)",
-    )
-    parser.add_argument(
-        "--client", default=None, metavar="ID", help="client id for command authority (default console-PID)"
-    )
-    parser.add_argument(
-        "--campaign-out",
-        type=Path,
-        default=Path("runs") / "console-campaign",
-        metavar="DIR",
-        help="where a campaign started from the console writes its report",
-    )
-    parser.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    """Connect to the gateway and run the console until the operator quits."""
-    from procedures.client import GroundClient
-    from procedures.console_commands import load_command_specs
-
-    client_id = args.client or default_client_id()
-    try:
-        link = GroundClient(args.zenoh, client_id)
-    except Exception as exc:
-        print(f"vstb console: cannot open a zenoh session to tcp/127.0.0.1:{args.zenoh}: {exc}")
-        return 1
-    try:
-        app = ConsoleApp(
-            link,
-            load_command_specs(),
-            endpoint=f"tcp/127.0.0.1:{args.zenoh}",
-            campaign_runner=load_campaign_runner(),
-            campaign_out=args.campaign_out,
-            conductor_factory=conductor_factory(args.zenoh, client_id),
-        )
-        app.run()
-    finally:
-        link.close()
-    return 0
-
-
-def conductor_factory(zenoh_port: int, client_id: str) -> ConductorFactory | None:
-    """Conductors for procedures run from the console: their own session, the console's client id
-    (so they command with the console's authority, and do not take or release it themselves)."""
-    try:
-        from procedures.api import Conductor
-    except ImportError:
-        return None
-
-    def make() -> Any:
-        return Conductor.connect(zenoh_port, client_id=client_id, take_authority=False)
-
-    return make
-
-
-def load_campaign_runner() -> CampaignRunner | None:
-    """`procedures.campaign.run_campaign` if that module is present, else None (the tab says so)."""
-    try:
-        from procedures.campaign import run_campaign
-    except ImportError:
-        return None
-    return run_campaign

@@ -1,0 +1,1 @@
+"""The test conductor's live console (`vstb console`): a Textual app on the gateway's zenoh interface."""

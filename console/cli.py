@@ -1,0 +1,79 @@
+"""`vstb console [--zenoh PORT] [--client ID] [--campaign-out DIR]`: connect and run the console."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from console.app import ConsoleApp
+from console.commands import load_command_specs
+from console.jobs import ConductorFactory
+from procedures.api import Conductor
+from procedures.campaign import run_campaign
+from procedures.client import GroundClient
+
+
+def default_client_id() -> str:
+    return f"console-{os.getpid()}"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `vstb console [--zenoh PORT] [--client ID]`."""
+    parser = subparsers.add_parser(
+        "console",
+        help="the test conductor's live console (F1 = panic stop)",
+        description="Live console on a running gateway: telemetry, events, commands, authority, "
+        "panic (F1), reset (F5, asks first), and the campaign.",
+    )
+    parser.add_argument(
+        "--zenoh",
+        type=int,
+        default=7447,
+        metavar="PORT",
+        help="the gateway's zenoh port on 127.0.0.1 (default 7447)",
+    )
+    parser.add_argument(
+        "--client", default=None, metavar="ID", help="client id for command authority (default console-PID)"
+    )
+    parser.add_argument(
+        "--campaign-out",
+        type=Path,
+        default=Path("runs") / "console-campaign",
+        metavar="DIR",
+        help="where a campaign started from the console writes its report",
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Connect to the gateway and run the console until the operator quits."""
+    client_id = args.client or default_client_id()
+    try:
+        link = GroundClient(args.zenoh, client_id)
+    except Exception as exc:  # whatever zenoh raises, the operator gets one plain line and exit 1
+        print(f"vstb console: cannot open a zenoh session to tcp/127.0.0.1:{args.zenoh}: {exc}")
+        return 1
+    try:
+        app = ConsoleApp(
+            link,
+            load_command_specs(),
+            endpoint=f"tcp/127.0.0.1:{args.zenoh}",
+            campaign_runner=run_campaign,
+            campaign_out=args.campaign_out,
+            conductor_factory=conductor_factory(args.zenoh, client_id),
+        )
+        app.run()
+    finally:
+        link.close()
+    return 0
+
+
+def conductor_factory(zenoh_port: int, client_id: str) -> ConductorFactory:
+    """Conductors for procedures run from the console: their own session, the console's client id
+    (so they command with the console's authority, and do not take or release it themselves)."""
+
+    def make() -> Conductor:
+        return Conductor.connect(zenoh_port, client_id=client_id, take_authority=False)
+
+    return make
