@@ -1,8 +1,9 @@
 """The matrix loader's rejections, and the default matrix checked against the commands' definitions.
 
 The second part re-derives each ARC_TO / ARC_UNTIL_TO expectation of the default matrix from
-procedures.oracle (an independent brute-force reading of paper sections 4-5 and the issue 3
-policies), so a matrix entry that does not follow from the definitions fails here, before any run.
+tests/procedures/oracle.py (an independent brute-force reading of paper sections 4-5 and the
+policies of docs/firmware_model.md), so a matrix entry that does not follow from the definitions
+fails here, before any run.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from firmware_model import kinematics
-from procedures import oracle
 from procedures.matrix import DEFAULT_MATRIX, MatrixError, TestCase, load_matrix, parse_matrix
+from tests.procedures import oracle
 
 DEFAULT = load_matrix()
 RAW = tomllib.loads(DEFAULT_MATRIX.read_text())

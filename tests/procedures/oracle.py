@@ -1,10 +1,11 @@
 """An independent reading of ARC_TO and ARC_UNTIL_TO, to check the test matrix against the definitions.
 
 The matrix states its expectations as data; this module lets a test confirm that each stated
-expectation follows from the commands' definitions (paper sections 4-5 and the issue 3 policies)
-for the matrix's goals and arguments. It is deliberately brute force (dense sampling along the
-ideal arc, then bisection) and shares no code with `firmware_model.arcs`, so the two cannot agree
-by construction. The campaign never uses it to judge a run.
+expectation follows from the commands' definitions (paper sections 4-5, and the policies of
+docs/firmware_model.md where the paper is silent) for the matrix's goals and arguments. It is
+deliberately brute force (dense sampling along the ideal arc, then bisection) and shares no code
+with `firmware_model.arcs`, so the two cannot agree by construction. It lives under tests/: the
+campaign never uses it to judge a run.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def arc_to(goal: tuple[float, float], arc_length_m: float, waydisc_m: float) -> 
     """ARC_TO by its definition: end pointing (front for d > 0, rear for d < 0) at the goal, or meet the
     waydisc while pointing if that takes no more than |d|; smallest |heading change| among solutions.
 
-    Policies (issue 3): from inside the waydisc, no motion; zero distance turns in place to face the goal.
+    Policies: from inside the waydisc, no motion; zero distance turns in place to face the goal.
     """
     distance = math.hypot(*goal)
     if distance <= waydisc_m:
@@ -146,7 +147,7 @@ def arc_until_to(
     for d > 0, rear for d < 0), touching the waydisc or the standoff, crossing the goal line (through the
     goal, normal to the start-to-goal direction), or the closest approach.
 
-    Policies (issue 3): no motion for zero distance, when pointing within the deadband, when inside the
+    Policies: no motion for zero distance, when pointing within the deadband, when inside the
     standoff or waydisc, or when the arc would immediately take the rover away from the goal.
     """
     rear = arc_length_m < 0.0
