@@ -17,8 +17,6 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +33,8 @@ from procedures.api import (
 from procedures.client import GroundClient, GroundClientError
 from procedures.expectations import Check, Observation, evaluate
 from procedures.matrix import DEFAULT_MATRIX, Action, Matrix, Scenario, TestCase, load_matrix
+from procedures.report import write_reports
+from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
 
 TOP_SPEED_M_S = 0.042
 """VSTB top speed (paper section 6), for sizing sim-time timeouts only."""
@@ -50,94 +50,6 @@ GATEWAY_ARGS = ("--silence", "5", "--pace")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
 CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
 dead emulator."""
-
-
-@dataclass
-class TestResult:
-    """One test's verdict with everything the report shows."""
-
-    __test__ = False  # not a pytest class
-
-    test: TestCase
-    scenario_title: str
-    passed: bool
-    reason: str
-    checks: list[Check]
-    observation: Observation | None
-    goal_site: tuple[float, float] | None
-    log: str
-    sim_s: float
-    wall_s: float
-
-    @property
-    def truth_pose(self) -> dict[str, float] | None:
-        return self.observation.end_truth.as_dict() if self.observation else None
-
-    def as_dict(self) -> dict[str, Any]:
-        t = self.test
-        return {
-            "id": t.test_id,
-            "table": t.table,
-            "scenario": t.scenario,
-            "scenario_id": t.scenario_id,
-            "scenario_title": self.scenario_title,
-            "name": t.name,
-            "command": t.command,
-            "args": t.args,
-            "goal": {
-                "name": t.goal_name,
-                "rover": list(t.goal_rover_m) if t.goal_rover_m else None,
-                "site": list(self.goal_site) if self.goal_site else None,
-            },
-            "expected": t.expect,
-            "tolerances": t.tolerances,
-            "observed": self.observation.as_dict() if self.observation else None,
-            "checks": [c.as_dict() for c in self.checks],
-            "passed": self.passed,
-            "reason": self.reason,
-            "truth_pose": self.truth_pose,
-            "log": self.log,
-            "sim_s": self.sim_s,
-            "wall_s": self.wall_s,
-        }
-
-
-@dataclass
-class CampaignResult:
-    """Every test's result plus what it took (wall and sim time) and where the logs are."""
-
-    matrix: Matrix
-    plant: str
-    seed: int
-    jobs: int
-    out_dir: Path
-    results: list[TestResult] = field(default_factory=list)
-    logs: list[str] = field(default_factory=list)
-    wall_s: float = 0.0
-    sim_s: float = 0.0
-    reports: dict[str, str] = field(default_factory=dict)
-
-    @property
-    def summary(self) -> dict[str, int]:
-        passed = sum(r.passed for r in self.results)
-        return {"total": len(self.results), "passed": passed, "failed": len(self.results) - passed}
-
-    @property
-    def passed(self) -> bool:
-        return bool(self.results) and all(r.passed for r in self.results)
-
-
-@dataclass(frozen=True)
-class ProgressUpdate:
-    """Sent to the progress callback when a test starts (`result` None) and when it ends."""
-
-    done: int
-    total: int
-    test_id: str
-    result: TestResult | None = None
-
-
-ProgressCallback = Callable[[ProgressUpdate], None]
 
 
 def timeout_sim_s(test: TestCase) -> float:
@@ -658,8 +570,6 @@ def run_campaign(
     `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
     MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
     """
-    from procedures.report import write_reports
-
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)

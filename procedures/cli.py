@@ -14,9 +14,10 @@ from pathlib import Path
 from typing import TextIO
 
 from gateway.stack import StackError
-from procedures.campaign import CampaignResult, ProgressUpdate, run_campaign
+from procedures.campaign import run_campaign
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import report_dict, summary_line
+from procedures.results import CampaignResult, ProgressUpdate
 
 BAR_WIDTH = 30
 

@@ -16,10 +16,9 @@ import json
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from procedures.campaign import CampaignResult
+from procedures.results import CampaignResult
 
 TABLE_TITLES = {3: "Table 3: ARC_TO", 4: "Table 4: ARC_UNTIL_TO", 6: "Section 6: panic button and umbilical"}
 

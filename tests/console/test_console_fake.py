@@ -11,7 +11,7 @@ from textual.widgets import Input, ProgressBar
 from console.app import ConsoleApp
 from console.commands import load_command_specs
 from procedures.api import Conductor
-from procedures.campaign import ProgressUpdate
+from procedures.results import ProgressUpdate
 
 SIZE = (140, 44)
 

@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from logs.review import read_log
-from procedures.campaign import CampaignResult, ProgressUpdate, run_campaign
+from procedures.campaign import run_campaign
 from procedures.matrix import load_matrix
+from procedures.results import CampaignResult, ProgressUpdate
 
 PHYSICS_SUBSET = [
     "T3.2/negative waydisc",
