@@ -5,8 +5,9 @@ predicates over a history) and ArduPilot's autotest (one waiting primitive under
 typed timeout errors). A `Conductor` keeps histories of what the gateway and the emulator
 publish, and every wait goes through `Conductor.wait_until`, which measures the timeout on the
 testbed clock (`time_s` of telemetry and truth) and keeps a wall-clock safety net in case the
-testbed stops ticking. Every failure is an `AssertionError` subclass whose message says what
-was expected, what was seen, and where the log is, so it reads well in pytest and in a report.
+testbed stops ticking. Every failure is a `ProcedureFailure` (a `ProcedureError` and an
+`AssertionError`) whose message says what was expected, what was seen, and where the log is, so it
+reads well in pytest and in a report.
 
     with Conductor.connect(stack.zenoh_port, log_path=stack.log_path) as tc:
         tc.send_and_assert("NAV_GOAL", {"x_m": 3.0, "y_m": 1.0})
@@ -28,6 +29,7 @@ from typing import Any, TypeVar
 
 from firmware_model.geometry import wrap_angle
 from procedures.client import CommandReply, GroundClient, GroundClientError
+from procedures.errors import ProcedureArgumentError, ProcedureError
 
 T = TypeVar("T")
 
@@ -54,7 +56,7 @@ ENDINGS = ("completed", "faulted", "rejected")
 # ---- failures -------------------------------------------------------------------------
 
 
-class ProcedureFailure(AssertionError):
+class ProcedureFailure(ProcedureError, AssertionError):
     """A procedure step failed: what was expected, what was seen, and where the log is."""
 
     def __init__(self, step: str, expected: str, seen: str, log_path: str | None) -> None:
@@ -442,7 +444,7 @@ class Conductor:
     ) -> CommandReply:
         """Send a command and assert the gateway's immediate answer (accepted or rejected, and why)."""
         if outcome not in ("accepted", "rejected"):
-            raise ValueError(f"outcome must be 'accepted' or 'rejected', not {outcome!r}")
+            raise ProcedureArgumentError(f"outcome must be 'accepted' or 'rejected', not {outcome!r}")
         reply = self.send(command, args)
         step = f"send {command} {args or {}}"
         if reply.status != outcome:

@@ -30,7 +30,8 @@ from procedures.api import (
     ProcedureFailure,
     TestBuddies,
 )
-from procedures.client import GroundClient, GroundClientError
+from procedures.client import GroundClient
+from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.expectations import Check, Observation, evaluate
 from procedures.matrix import DEFAULT_MATRIX, Action, Matrix, Scenario, TestCase, load_matrix
 from procedures.report import write_reports
@@ -213,7 +214,7 @@ class TestRunner:
             reason = "; ".join(str(c) for c in failed)
             if failed:
                 reason += f"; log: {self.session.log_path}"
-        except (ProcedureFailure, GroundClientError) as exc:
+        except ProcedureError as exc:
             reason = f"procedure step failed: {exc}"
         except Exception as exc:  # a bug or a dead stack must fail this test, not the campaign
             reason = f"procedure step failed: {type(exc).__name__}: {exc}; log: {self.session.log_path}"
@@ -482,20 +483,20 @@ class _Worker:
         A stack that fails to come up (a StackError, or no telemetry) is retried once: that is the
         testbed failing to boot, not the rover failing a test; the second failure is reported.
         """
-        for attempt in (1, 2):
-            try:
-                if scenario.own_stack:
-                    return self._open()
-                if self.shared is not None and not self.shared.alive():
-                    self._close(self.shared)
-                    self.shared = None
-                if self.shared is None:
-                    self.shared = self._open()
-                return self.shared
-            except (StackError, ProcedureFailure, GroundClientError, OSError):
-                if attempt == 2:
-                    raise
-        raise AssertionError("unreachable")
+        try:
+            return self._open_session_for(scenario)
+        except (StackError, ProcedureError, OSError):
+            return self._open_session_for(scenario)
+
+    def _open_session_for(self, scenario: Scenario) -> StackSession:
+        if scenario.own_stack:
+            return self._open()
+        if self.shared is not None and not self.shared.alive():
+            self._close(self.shared)
+            self.shared = None
+        if self.shared is None:
+            self.shared = self._open()
+        return self.shared
 
     def _run_scenario(self, scenario: Scenario) -> None:
         for test in scenario.tests:
@@ -504,7 +505,7 @@ class _Worker:
             try:
                 session = self._session_for(scenario)
                 result = TestRunner(session).run(test, scenario.title)
-            except (StackError, ProcedureFailure, GroundClientError, OSError) as exc:
+            except (StackError, ProcedureError, OSError) as exc:
                 log = session.log_path if session is not None else "no stack"
                 result = _failed(test, scenario.title, f"could not run the test: {exc}", log)
                 if session is not None and session is self.shared:
@@ -571,7 +572,7 @@ def run_campaign(
     MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
     """
     if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
+        raise ProcedureArgumentError(f"jobs must be >= 1, got {jobs}")
     matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -15,9 +15,11 @@ from typing import TextIO
 
 from gateway.stack import StackError
 from procedures.campaign import run_campaign
+from procedures.errors import ProcedureError
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import report_dict, summary_line
 from procedures.results import CampaignResult, ProgressUpdate
+from procedures.wear import run_wear_study, wear_table
 
 BAR_WIDTH = 30
 
@@ -84,13 +86,11 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 
 def run_wear_command(args: argparse.Namespace) -> int:
-    from procedures.wear import WearStudyError, run_wear_study, wear_table
-
     try:
         study = run_wear_study(
             out_dir=args.out, plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
         )
-    except (WearStudyError, AssertionError, StackError) as exc:
+    except (ProcedureError, StackError) as exc:
         print(f"vstb wear-study: {exc}", file=sys.stderr)
         return 1
     print(wear_table(study))
@@ -101,8 +101,6 @@ def run_wear_command(args: argparse.Namespace) -> int:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The whole default campaign, then the wear study; both summaries; non-zero if anything failed."""
-    from procedures.wear import WearStudyError, run_wear_study, wear_table
-
     out = Path(args.out)
     args.matrix, args.only = None, None
     result = _campaign(args, out / "campaign")
@@ -111,7 +109,7 @@ def run_demo(args: argparse.Namespace) -> int:
         study = run_wear_study(
             out_dir=out / "wear", plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
         )
-    except (WearStudyError, AssertionError, StackError) as exc:
+    except (ProcedureError, StackError) as exc:
         print(f"vstb demo: wear study failed: {exc}", file=sys.stderr)
         wear_ok = False
     print()

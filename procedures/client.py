@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from procedures.errors import ProcedureError
 from wire.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
@@ -42,7 +43,7 @@ DEFAULT_KEEPALIVE_S = 0.5
 """Wall-clock interval of authority keepalives while authority is held."""
 
 
-class GroundClientError(RuntimeError):
+class GroundClientError(ProcedureError, RuntimeError):
     """A query got no usable answer: the message names the key, the request and what came back."""
 
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from procedures.errors import ProcedureError
+
 DEFAULT_MATRIX = Path(__file__).with_name("matrices") / "default.toml"
 
 COMMANDS: tuple[str, ...] = (
@@ -101,7 +103,7 @@ TEST_KEYS = {
 }
 
 
-class MatrixError(ValueError):
+class MatrixError(ProcedureError, ValueError):
     """A matrix that cannot be run; the message names the file, scenario, test and field."""
 
 

@@ -30,6 +30,7 @@ from gateway.stack import Stack
 from logs.review import read_log, summarize, wheel_tracks
 from procedures.api import Conductor
 from procedures.campaign import GATEWAY_ARGS
+from procedures.errors import ProcedureError
 
 STEER_LIMIT_NOTE = "steer = sum over the 4 corner actuators, wheel = sum over the 6 wheels (degrees)"
 
@@ -190,7 +191,7 @@ def percent(before: float, after: float) -> float:
     return 100.0 * (after - before) / before if before else math.nan
 
 
-class WearStudyError(RuntimeError):
+class WearStudyError(ProcedureError, RuntimeError):
     """A method could not be run to its end; the message names the method, the step and the log."""
 
 

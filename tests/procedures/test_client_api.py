@@ -25,6 +25,7 @@ from procedures.api import (
     pointing_error_rad,
 )
 from procedures.client import GroundClient
+from procedures.errors import ProcedureError
 
 
 def _wait_for(condition: Callable[[], bool], what: str, attempts: int = 400) -> None:
@@ -187,8 +188,9 @@ def test_assert_pointing_front_and_rear(conductor, fake_gateway) -> None:
         conductor.wait_sim_s(0.5)
     assert abs(conductor.assert_pointing((3.0, 3.0), end="front", tol_rad=1e-6)) < 1e-9
     assert abs(conductor.assert_pointing((0.0, 0.0), end="rear", tol_rad=1e-6)) < 1e-9
-    with pytest.raises(PoseAssertionError, match="pointing error within 1.00 deg"):
+    with pytest.raises(PoseAssertionError, match="pointing error within 1.00 deg") as failure:
         conductor.assert_pointing((3.0, 1.0), end="front", tol_rad=math.radians(1.0))
+    assert isinstance(failure.value, ProcedureError) and isinstance(failure.value, AssertionError)
 
 
 def test_pose_frames_round_trip() -> None:

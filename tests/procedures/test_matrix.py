@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 
 from firmware_model import kinematics
+from firmware_model.errors import VstbError
+from procedures.errors import ProcedureError
 from procedures.matrix import DEFAULT_MATRIX, MatrixError, TestCase, load_matrix, parse_matrix
 from tests.procedures import oracle
 
@@ -211,3 +213,10 @@ def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
             f"heading change {math.degrees(heading):.1f} deg) "
             "cannot be steered, so the test would exercise a refusal instead"
         )
+
+
+def test_matrix_errors_are_procedure_errors_and_value_errors(tmp_path: Path) -> None:
+    with pytest.raises(MatrixError) as failure:
+        load_matrix(tmp_path / "missing.toml")
+    assert isinstance(failure.value, ProcedureError) and isinstance(failure.value, VstbError)
+    assert isinstance(failure.value, ValueError), "callers that caught ValueError still do"
