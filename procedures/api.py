@@ -13,7 +13,7 @@ reads well in pytest and in a report.
         tc.send_and_assert("NAV_GOAL", {"x_m": 3.0, "y_m": 1.0})
         reply = tc.send_and_assert("ARC_TO", {"arc_length_m": 4.0, "waydisc_m": 0.0})
         tc.await_completion(reply.command_id, timeout_sim_s=200.0)
-        tc.assert_pointing((3.0, 1.0), end="front", tol_rad=0.03)
+        tc.assert_pointing(SitePoint(3.0, 1.0), end="front", tol_rad=0.03)
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from firmware_model.geometry import wrap_angle
 from procedures.client import CommandReply, GroundClient, GroundClientError
 from procedures.errors import ProcedureArgumentError, ProcedureError
+from procedures.frames import Pose, SitePoint, pointing_error_rad
 
 T = TypeVar("T")
 
@@ -92,40 +92,6 @@ class WallClockTimeout(WaitTimeout):
 
 
 # ---- values ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Pose:
-    """A planar pose in the site frame (m, rad); heading from +x toward +y."""
-
-    x: float
-    y: float
-    heading: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {"x": self.x, "y": self.y, "heading": self.heading}
-
-    def to_site(self, rover_xy: tuple[float, float]) -> tuple[float, float]:
-        """A point given in this pose's rover frame (x forward, y right), in the site frame."""
-        fx, fy = rover_xy
-        c, s = math.cos(self.heading), math.sin(self.heading)
-        return (self.x + c * fx - s * fy, self.y + s * fx + c * fy)
-
-    def to_rover(self, site_xy: tuple[float, float]) -> tuple[float, float]:
-        """A site-frame point in this pose's rover frame (x forward, y right)."""
-        dx, dy = site_xy[0] - self.x, site_xy[1] - self.y
-        c, s = math.cos(self.heading), math.sin(self.heading)
-        return (c * dx + s * dy, -s * dx + c * dy)
-
-    def __str__(self) -> str:
-        return f"(x={self.x:.3f} m, y={self.y:.3f} m, heading={math.degrees(self.heading):.2f} deg)"
-
-
-def pointing_error_rad(pose: Pose, goal_xy: tuple[float, float], end: str = "front") -> float:
-    """Signed angle between the rover's front (or rear) axis and the ray to the goal (rad)."""
-    bearing = math.atan2(goal_xy[1] - pose.y, goal_xy[0] - pose.x)
-    axis = pose.heading if end == "front" else pose.heading + math.pi
-    return wrap_angle(bearing - axis)
 
 
 def pose_from_telemetry(telemetry: dict[str, Any]) -> Pose:
@@ -583,17 +549,17 @@ class Conductor:
 
     def assert_pointing(
         self,
-        goal_xy: tuple[float, float],
+        goal: SitePoint,
         end: str = "front",
         tol_rad: float = math.radians(2.0),
         source: str = "truth",
     ) -> float:
         """Assert the front (or rear) points at the site-frame goal within `tol_rad`; return the error."""
         pose = self.pose(source)
-        error = pointing_error_rad(pose, goal_xy, end)
+        error = pointing_error_rad(pose, goal, end)
         if abs(error) > tol_rad:
             raise PoseAssertionError(
-                f"assert the {end} points at goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f})",
+                f"assert the {end} points at goal ({goal.x:.3f}, {goal.y:.3f})",
                 f"pointing error within {math.degrees(tol_rad):.2f} deg",
                 f"{math.degrees(error):+.2f} deg at {source} pose {pose}",
                 self.log_path,
@@ -800,11 +766,11 @@ class TestBuddies:
         self.client = client
         self.log_path = log_path
 
-    def walk_umbilical_to(self, x_m: float, y_m: float) -> dict[str, Any]:
-        """Walk the umbilical's anchor to (x_m, y_m) in the site frame; assert the emulator did it."""
-        answer = self.client.sim_control("move_anchor", x=x_m, y=y_m)
+    def walk_umbilical_to(self, anchor: SitePoint) -> dict[str, Any]:
+        """Walk the umbilical's anchor to a site-frame point; assert the emulator did it."""
+        answer = self.client.sim_control("move_anchor", x=anchor.x, y=anchor.y)
         if answer.get("status") != "ok":
-            step = f"test buddies walk the umbilical anchor to ({x_m:.2f}, {y_m:.2f})"
+            step = f"test buddies walk the umbilical anchor to ({anchor.x:.2f}, {anchor.y:.2f})"
             raise CommandOutcomeError(step, "ok", str(answer), self.log_path)
         return answer
 

@@ -33,6 +33,7 @@ from procedures.api import (
 from procedures.client import GroundClient
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.expectations import Check, Observation, evaluate
+from procedures.frames import RoverPoint, SitePoint, rover_to_site
 from procedures.matrix import DEFAULT_MATRIX, Action, Matrix, Scenario, TestCase, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
@@ -125,9 +126,9 @@ class TestRunner:
             if reply.accepted and reply.command_id is not None:
                 tc.await_completion(reply.command_id, timeout_sim_s=30.0, expect="completed")
         elif action.action == "add_obstacle":
-            x, y = start_truth.to_site(p["at"])
+            at = rover_to_site(p["at"], start_truth)
             answer = self.session.buddy_client.sim_control(
-                "add_obstacle", x=x, y=y, radius=float(p["radius_m"])
+                "add_obstacle", x=at.x, y=at.y, radius=float(p["radius_m"])
             )
             if answer.get("status") != "ok":
                 raise ProcedureFailure("add an obstacle", "ok", str(answer), tc.log_path)
@@ -159,11 +160,11 @@ class TestRunner:
         now = self.tc.truth_pose()
         length = self.session.cable_length_m
         if "slack_m" in p:
-            x, y = now.to_site((-(length - float(p["slack_m"])), 0.0))
+            anchor = rover_to_site(RoverPoint(-(length - float(p["slack_m"])), 0.0), now)
         elif "behind_m" in p:
-            x, y = now.to_site((-float(p["behind_m"]), 0.0))
+            anchor = rover_to_site(RoverPoint(-float(p["behind_m"]), 0.0), now)
         elif "to" in p:
-            x, y = start_truth.to_site(p["to"])
+            anchor = rover_to_site(p["to"], start_truth)
         elif "away_m" in p:
             state = self.session.buddy_client.sim_control("state")
             ax, ay = state.get("anchor") or (now.x, now.y)
@@ -172,10 +173,10 @@ class TestRunner:
             ux, uy = (
                 (dx / norm, dy / norm) if norm > 1e-6 else (-math.cos(now.heading), -math.sin(now.heading))
             )
-            x, y = ax + ux * float(p["away_m"]), ay + uy * float(p["away_m"])
+            anchor = SitePoint(ax + ux * float(p["away_m"]), ay + uy * float(p["away_m"]))
         else:
-            x, y = now.x, now.y
-        self.buddies.walk_umbilical_to(x, y)
+            anchor = now.position
+        self.buddies.walk_umbilical_to(anchor)
         self.tc.wait_sim_s(0.5)  # the anchor moves at the next tick; let the umbilical status follow
 
     # -- between legs ---------------------------------------------------------------------------------
@@ -203,7 +204,7 @@ class TestRunner:
         sim_start = tc.sim_time_s or 0.0
         notes: list[str] = []
         observation: Observation | None = None
-        goal_site: tuple[float, float] | None = None
+        goal_site: SitePoint | None = None
         reason = ""
         checks: list[Check] = []
         try:
@@ -293,16 +294,16 @@ class TestRunner:
             tc.log_path,
         )
 
-    def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, tuple[float, float] | None]:
+    def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, SitePoint | None]:
         tc = self.tc
         start_truth, start_estimate = tc.synced_poses()
         start_odometer = _odometer(tc.telemetry)
         trace_start = len(tc.truth_trace)
         goal_truth = goal_site = None
         if test.goal_rover_m is not None:
-            goal_site = start_estimate.to_site(test.goal_rover_m)
-            goal_truth = start_truth.to_site(test.goal_rover_m)
-            reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal_site[0], "y_m": goal_site[1]})
+            goal_site = rover_to_site(test.goal_rover_m, start_estimate)
+            goal_truth = rover_to_site(test.goal_rover_m, start_truth)
+            reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal_site.x, "y_m": goal_site.y})
             assert reply.command_id is not None
             tc.await_completion(reply.command_id, timeout_sim_s=30.0)
         for action in test.setup:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_model.geometry import wrap_angle
-from procedures.api import Pose, pointing_error_rad
+from procedures.frames import Pose, SitePoint, pointing_error_rad
 from procedures.matrix import TestCase
 
 
@@ -30,9 +30,9 @@ class Observation:
     end_truth: Pose
     start_estimate: Pose
     end_estimate: Pose
-    goal_truth: tuple[float, float] | None
+    goal_truth: SitePoint | None
     """The goal placed relative to the truth start pose, as NAV_GOAL was relative to the estimate."""
-    goal_estimate: tuple[float, float] | None
+    goal_estimate: SitePoint | None
     """The NAV_GOAL sent (site frame, from the onboard estimate)."""
     path_m: float
     """Length of the truth track during the test."""
@@ -52,14 +52,13 @@ class Observation:
 
     def as_dict(self) -> dict[str, Any]:
         goal_dist = (
-            math.hypot(self.end_truth.x - self.goal_truth[0], self.end_truth.y - self.goal_truth[1])
+            math.hypot(self.end_truth.x - self.goal_truth.x, self.end_truth.y - self.goal_truth.y)
             if self.goal_truth is not None
             else None
         )
+        estimate, goal = self.end_estimate, self.goal_estimate
         goal_dist_estimate = (
-            math.dist((self.end_estimate.x, self.end_estimate.y), self.goal_estimate)
-            if self.goal_estimate is not None
-            else None
+            math.dist((estimate.x, estimate.y), (goal.x, goal.y)) if goal is not None else None
         )
         return {
             "reply": {"status": self.reply_status, "reason": self.reply_reason},
@@ -68,8 +67,8 @@ class Observation:
             "truth_pose": self.end_truth.as_dict(),
             "start_estimate": self.start_estimate.as_dict(),
             "estimate_pose": self.end_estimate.as_dict(),
-            "goal_truth": list(self.goal_truth) if self.goal_truth else None,
-            "goal_site": list(self.goal_estimate) if self.goal_estimate else None,
+            "goal_truth": self.goal_truth.as_list() if self.goal_truth else None,
+            "goal_site": self.goal_estimate.as_list() if self.goal_estimate else None,
             "distance_to_goal_m": goal_dist,
             "distance_to_goal_estimate_m": goal_dist_estimate,
             "pointing_error_estimate_rad": (
@@ -146,7 +145,7 @@ class _View:
     label: str
     start: Pose
     end: Pose
-    goal: tuple[float, float]
+    goal: SitePoint
     position_tol_m: float
     pointing_tol_rad: float
 
@@ -169,7 +168,7 @@ def _views(test: TestCase, obs: Observation) -> list[_View]:
         # The estimate drifts from truth by wheel odometry error (slip, no VO): allow a fraction of the
         # path on top, in position and as the angle that offset subtends from the goal.
         drift = tol["odometry_tol_frac"] * obs.path_m
-        dist = math.dist((obs.end_truth.x, obs.end_truth.y), obs.goal_truth)
+        dist = math.dist((obs.end_truth.x, obs.end_truth.y), (obs.goal_truth.x, obs.goal_truth.y))
         views.append(
             _View(
                 " (truth)",
@@ -185,7 +184,7 @@ def _views(test: TestCase, obs: Observation) -> list[_View]:
 
 def _geometric(key: str, want: Any, view: _View, waydisc: float, standoff: float) -> Check:
     end, goal, ptol = view.end, view.goal, view.position_tol_m
-    dist = math.dist((end.x, end.y), goal)
+    dist = math.dist((end.x, end.y), (goal.x, goal.y))
     name = (f"points_{want}" if key == "points" else key) + view.label
     if key == "points":
         # Pointing is what lets the next command drive straight onto the goal: within the angle, or (for
@@ -221,9 +220,9 @@ def _geometric(key: str, want: Any, view: _View, waydisc: float, standoff: float
             f"{dist:.3f} m from the goal",
         )
     if key in ("on_goal_line", "not_past_goal_line"):
-        ux, uy = goal[0] - view.start.x, goal[1] - view.start.y
+        ux, uy = goal.x - view.start.x, goal.y - view.start.y
         norm = math.hypot(ux, uy) or 1.0
-        past = ((end.x - goal[0]) * ux + (end.y - goal[1]) * uy) / norm
+        past = ((end.x - goal.x) * ux + (end.y - goal.y) * uy) / norm
         if key == "on_goal_line":
             return Check(
                 name,

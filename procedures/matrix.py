@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from procedures.errors import ProcedureError
+from procedures.frames import RoverPoint
 
 DEFAULT_MATRIX = Path(__file__).with_name("matrices") / "default.toml"
 
@@ -129,7 +130,7 @@ class TestCase:
     command: str
     args: dict[str, Any]
     goal_name: str | None
-    goal_rover_m: tuple[float, float] | None
+    goal_rover_m: RoverPoint | None
     """Goal in the rover frame at the start of the test (x forward, y right), m; None for no NAV_GOAL."""
     setup: tuple[Action, ...]
     during: tuple[Action, ...]
@@ -166,7 +167,7 @@ class Matrix:
     description: str
     terrain: str
     cable_length_m: float | None
-    goals: dict[str, tuple[float, float]]
+    goals: dict[str, RoverPoint]
     scenarios: tuple[Scenario, ...]
     defaults: dict[str, float] = field(default_factory=dict)
 
@@ -215,14 +216,15 @@ def _where(path: Path, scenario: str | None = None, test: str | None = None) -> 
     return where
 
 
-def _point(value: Any, where: str, name: str) -> tuple[float, float]:
+def _point(value: Any, where: str, name: str) -> RoverPoint:
+    """A rover-frame point from TOML `[x, y]` (every point of a matrix is in the rover frame)."""
     if (
         not isinstance(value, list)
         or len(value) != 2
         or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
     ):
         raise MatrixError(f"{where}: field {name}: expected [x, y] in metres, got {value!r}")
-    return (float(value[0]), float(value[1]))
+    return RoverPoint(float(value[0]), float(value[1]))
 
 
 def _unknown(table: dict[str, Any], allowed: set[str], where: str, what: str) -> None:
@@ -325,7 +327,7 @@ def _test(
     raw: Any,
     scenario: dict[str, Any],
     sid: str,
-    goals: dict[str, tuple[float, float]],
+    goals: dict[str, RoverPoint],
     defaults: dict[str, float],
     path: Path,
 ) -> TestCase:
@@ -344,7 +346,7 @@ def _test(
         raise MatrixError(f"{where}: field args: expected a table of command arguments, got {args!r}")
     goal = raw.get("goal")
     goal_name: str | None = None
-    goal_xy: tuple[float, float] | None = None
+    goal_xy: RoverPoint | None = None
     if isinstance(goal, str):
         if goal not in goals:
             raise MatrixError(f"{where}: field goal: {goal!r} is not in [goals] ({', '.join(goals)})")

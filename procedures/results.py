@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from procedures.expectations import Check, Observation
+from procedures.frames import SitePoint
 from procedures.matrix import Matrix, TestCase
 
 
@@ -27,7 +28,7 @@ class TestResult:
     reason: str
     checks: list[Check]
     observation: Observation | None
-    goal_site: tuple[float, float] | None
+    goal_site: SitePoint | None
     log: str
     sim_s: float
     wall_s: float
@@ -49,8 +50,8 @@ class TestResult:
             "args": t.args,
             "goal": {
                 "name": t.goal_name,
-                "rover": list(t.goal_rover_m) if t.goal_rover_m else None,
-                "site": list(self.goal_site) if self.goal_site else None,
+                "rover": t.goal_rover_m.as_list() if t.goal_rover_m else None,
+                "site": self.goal_site.as_list() if self.goal_site else None,
             },
             "expected": t.expect,
             "tolerances": t.tolerances,

@@ -31,6 +31,7 @@ from logs.review import read_log, summarize, wheel_tracks
 from procedures.api import Conductor
 from procedures.campaign import GATEWAY_ARGS
 from procedures.errors import ProcedureError
+from procedures.frames import RoverPoint, rover_to_site
 
 STEER_LIMIT_NOTE = "steer = sum over the 4 corner actuators, wheel = sum over the 6 wheels (degrees)"
 
@@ -51,14 +52,14 @@ class Method:
     case: str
     method: str
     label: str
-    goal_rover_m: tuple[float, float] | None
+    goal_rover_m: RoverPoint | None
     steps: tuple[Step, ...]
 
 
-APPROACH_GOAL_M = (3.0, 0.2)
+APPROACH_GOAL_M = RoverPoint(3.0, 0.2)
 """Target 3 m ahead and 20 cm to the right of where the GO_TO left the rover."""
-DOGLEG_ARC_GOAL_M = (8.0, 5.0)
-"""Where the dogleg's quarter circle ends: 8 m north and 5 m east of the start, heading east."""
+DOGLEG_ARC_GOAL_M = RoverPoint(8.0, 5.0)
+"""Where the dogleg's quarter circle ends: 8 m ahead and 5 m right of the start (north and east)."""
 
 METHODS: tuple[Method, ...] = (
     Method(
@@ -212,8 +213,8 @@ def run_method(method: Method, out_dir: Path, plant: str, seed: int, terrain: st
         log_path = str(stack.log_path)
         with Conductor.connect(stack.zenoh_port, client_id=f"wear-{name}", log_path=log_path) as tc:
             if method.goal_rover_m is not None:
-                gx, gy = tc.estimate().to_site(method.goal_rover_m)
-                reply = tc.send_and_assert("NAV_GOAL", {"x_m": gx, "y_m": gy})
+                goal = rover_to_site(method.goal_rover_m, tc.estimate())
+                reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal.x, "y_m": goal.y})
                 assert reply.command_id is not None
                 tc.await_completion(reply.command_id, timeout_sim_s=30.0)
             for step in method.steps:

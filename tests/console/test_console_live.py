@@ -344,6 +344,7 @@ async def test_one_campaign_test_runs_from_the_console_with_its_report(
 
 PROCEDURE = """
 from procedures.api import Conductor
+from procedures.frames import SitePoint
 
 
 def procedure(tc: Conductor, report) -> None:
@@ -353,7 +354,7 @@ def procedure(tc: Conductor, report) -> None:
     reply = tc.send_and_assert("ARC_TO", {"arc_length_m": 2.0, "waydisc_m": 0.3})
     tc.await_completion(reply.command_id, timeout_sim_s=200.0)
     report("pointing at the goal", 0.9)
-    tc.assert_pointing((1.2, 0.4), end="front", tol_rad=0.1)
+    tc.assert_pointing(SitePoint(1.2, 0.4), end="front", tol_rad=0.1)
 """
 
 

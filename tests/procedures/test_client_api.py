@@ -17,15 +17,22 @@ from procedures.api import (
     CommandOutcomeError,
     Conductor,
     MotionAssertionError,
-    Pose,
     PoseAssertionError,
     SimTimeout,
     TestBuddies,
     WallClockTimeout,
-    pointing_error_rad,
 )
 from procedures.client import GroundClient
 from procedures.errors import ProcedureError
+from procedures.frames import (
+    FrameError,
+    Pose,
+    RoverPoint,
+    SitePoint,
+    pointing_error_rad,
+    rover_to_site,
+    site_to_rover,
+)
 
 
 def _wait_for(condition: Callable[[], bool], what: str, attempts: int = 400) -> None:
@@ -186,29 +193,41 @@ def test_assert_no_motion_catches_a_drift(conductor, fake_gateway) -> None:
 def test_assert_pointing_front_and_rear(conductor, fake_gateway) -> None:
     with Ticker(fake_gateway, pose_at=lambda t: (1.0, 1.0, math.pi / 4)):
         conductor.wait_sim_s(0.5)
-    assert abs(conductor.assert_pointing((3.0, 3.0), end="front", tol_rad=1e-6)) < 1e-9
-    assert abs(conductor.assert_pointing((0.0, 0.0), end="rear", tol_rad=1e-6)) < 1e-9
+    assert abs(conductor.assert_pointing(SitePoint(3.0, 3.0), end="front", tol_rad=1e-6)) < 1e-9
+    assert abs(conductor.assert_pointing(SitePoint(0.0, 0.0), end="rear", tol_rad=1e-6)) < 1e-9
     with pytest.raises(PoseAssertionError, match="pointing error within 1.00 deg") as failure:
-        conductor.assert_pointing((3.0, 1.0), end="front", tol_rad=math.radians(1.0))
+        conductor.assert_pointing(SitePoint(3.0, 1.0), end="front", tol_rad=math.radians(1.0))
     assert isinstance(failure.value, ProcedureError) and isinstance(failure.value, AssertionError)
 
 
 def test_pose_frames_round_trip() -> None:
     pose = Pose(2.0, -1.0, math.radians(30.0))
-    site = pose.to_site((1.5, -0.5))
-    back = pose.to_rover(site)
-    assert back == pytest.approx((1.5, -0.5), abs=1e-12)
-    assert pose.to_site((1.0, 0.0)) == pytest.approx(
-        (2.0 + math.cos(pose.heading), -1.0 + math.sin(pose.heading))
+    site = rover_to_site(RoverPoint(1.5, -0.5), pose)
+    back = site_to_rover(site, pose)
+    assert isinstance(site, SitePoint) and isinstance(back, RoverPoint)
+    assert back.as_list() == pytest.approx([1.5, -0.5], abs=1e-12)
+    assert rover_to_site(RoverPoint(1.0, 0.0), pose).as_list() == pytest.approx(
+        [2.0 + math.cos(pose.heading), -1.0 + math.sin(pose.heading)]
     )
     # A goal to the right (+y in RNAV) of a rover facing +x is at +90 deg from its front.
-    assert pointing_error_rad(Pose(0, 0, 0), (0.0, 1.0)) == pytest.approx(math.pi / 2)
+    assert pointing_error_rad(Pose(0, 0, 0), SitePoint(0.0, 1.0)) == pytest.approx(math.pi / 2)
+
+
+def test_a_point_in_the_wrong_frame_is_refused_naming_both_frames() -> None:
+    pose = Pose(0.0, 0.0, 0.0)
+    with pytest.raises(FrameError, match=r"rover_to_site: expected a RoverPoint, got SitePoint\(x=1.0"):
+        rover_to_site(SitePoint(1.0, 2.0), pose)  # type: ignore[arg-type]
+    with pytest.raises(FrameError, match="site_to_rover: expected a SitePoint, got RoverPoint"):
+        site_to_rover(RoverPoint(1.0, 2.0), pose)  # type: ignore[arg-type]
+    with pytest.raises(FrameError, match=r"pointing_error_rad: expected a SitePoint, got \(3.0, 1.0\)"):
+        pointing_error_rad(pose, (3.0, 1.0))  # type: ignore[arg-type]
+    assert isinstance(FrameError("x"), TypeError) and isinstance(FrameError("x"), ProcedureError)
 
 
 def test_buddies_walk_the_anchor_and_press_panic(fake_gateway) -> None:
     with GroundClient(fake_gateway.port, "buddies") as client:
         buddies = TestBuddies(client)
-        assert buddies.walk_umbilical_to(3.0, -1.0)["status"] == "ok"
+        assert buddies.walk_umbilical_to(SitePoint(3.0, -1.0))["status"] == "ok"
         assert fake_gateway.requests["vstb/sim/control"][-1] == {"action": "move_anchor", "x": 3.0, "y": -1.0}
         assert buddies.press_panic()["status"] == "latched"
         assert fake_gateway.requests["vstb/panic"][-1] == {"client": "buddies", "source": "test buddy"}

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from procedures.api import Pose
 from procedures.expectations import Observation, evaluate
+from procedures.frames import Pose, RoverPoint, SitePoint
 from procedures.matrix import TOLERANCE_KEYS, TestCase
 
 ORIGIN = Pose(0.0, 0.0, 0.0)
@@ -21,7 +21,7 @@ def _test(expect: dict, args: dict | None = None) -> TestCase:
         command="ARC_TO",
         args=args or {"arc_length_m": 3.0, "waydisc_m": 0.5},
         goal_name=None,
-        goal_rover_m=(3.0, 0.0),
+        goal_rover_m=RoverPoint(3.0, 0.0),
         setup=(),
         during=(),
         teardown=(),
@@ -42,8 +42,8 @@ def _obs(
         end_truth=end,
         start_estimate=ORIGIN,
         end_estimate=estimate or end,
-        goal_truth=(3.0, 0.0),
-        goal_estimate=(3.0, 0.0),
+        goal_truth=SitePoint(3.0, 0.0),
+        goal_estimate=SitePoint(3.0, 0.0),
         path_m=path_m,
         max_translation_m=math.hypot(end.x, end.y),
         max_turn_rad=abs(end.heading),

@@ -14,6 +14,7 @@ import pytest
 from gateway.stack import Stack
 from procedures.api import CommandOutcomeError, Conductor, SimTimeout, TestBuddies
 from procedures.client import GroundClient
+from procedures.frames import RoverPoint, SitePoint, rover_to_site
 
 
 @pytest.fixture(scope="module")
@@ -35,17 +36,17 @@ def buddies(stack: Stack) -> Iterator[TestBuddies]:
         yield TestBuddies(client, log_path=str(stack.log_path))
 
 
-def _set_goal(tc: Conductor, rover_xy: tuple[float, float]) -> tuple[float, float]:
-    """NAV_GOAL at `rover_xy` in the rover frame now; returns the goal placed the same way on truth."""
-    site = tc.estimate().to_site(rover_xy)
-    reply = tc.send_and_assert("NAV_GOAL", {"x_m": site[0], "y_m": site[1]})
+def _set_goal(tc: Conductor, goal: RoverPoint) -> SitePoint:
+    """NAV_GOAL at `goal` in the rover frame now; returns the goal placed the same way on truth."""
+    site = rover_to_site(goal, tc.estimate())
+    reply = tc.send_and_assert("NAV_GOAL", {"x_m": site.x, "y_m": site.y})
     assert reply.command_id is not None
     tc.await_completion(reply.command_id, timeout_sim_s=10.0)
-    return tc.truth_pose().to_site(rover_xy)
+    return rover_to_site(goal, tc.truth_pose())
 
 
 def test_arc_to_ends_pointing_at_the_goal(tc: Conductor) -> None:
-    goal = _set_goal(tc, (3.0, 1.2))
+    goal = _set_goal(tc, RoverPoint(3.0, 1.2))
     reply = tc.send_and_assert("ARC_TO", {"arc_length_m": 1.2, "waydisc_m": 0.0})
     assert reply.command_id is not None
     event = tc.await_completion(reply.command_id, timeout_sim_s=200.0, reason_contains="pointing")
@@ -56,7 +57,7 @@ def test_arc_to_ends_pointing_at_the_goal(tc: Conductor) -> None:
 
 
 def test_invalid_command_is_rejected_and_nothing_moves(tc: Conductor) -> None:
-    _set_goal(tc, (2.0, 0.5))
+    _set_goal(tc, RoverPoint(2.0, 0.5))
     reply = tc.send_and_assert(
         "ARC_UNTIL_TO",
         {"arc_length_m": 2.0, "delta_heading_rad": 0.1, "standoff_m": -1.0},
@@ -70,7 +71,7 @@ def test_invalid_command_is_rejected_and_nothing_moves(tc: Conductor) -> None:
 
 
 def test_panic_from_a_buddy_stops_latches_and_resets(tc: Conductor, buddies: TestBuddies) -> None:
-    _set_goal(tc, (4.0, 0.4))
+    _set_goal(tc, RoverPoint(4.0, 0.4))
     reply = tc.send_and_assert("ARC_TO", {"arc_length_m": 3.0, "waydisc_m": 0.0})
     assert reply.command_id is not None
     tc.await_event(kind="started", command_id=reply.command_id, timeout_sim_s=20.0)
@@ -112,7 +113,7 @@ def test_a_wait_that_cannot_be_met_times_out_in_sim_time(tc: Conductor) -> None:
 
 def test_buddies_walk_the_anchor(tc: Conductor, buddies: TestBuddies) -> None:
     pose = tc.truth_pose()
-    buddies.walk_umbilical_to(pose.x - 2.0, pose.y + 1.0)
+    buddies.walk_umbilical_to(SitePoint(pose.x - 2.0, pose.y + 1.0))
     tc.wait_sim_s(0.5)
     state = buddies.client.sim_control("state")
     assert state["anchor"] == pytest.approx([pose.x - 2.0, pose.y + 1.0], abs=1e-9), state["anchor"]

@@ -18,6 +18,7 @@ import pytest
 from firmware_model import kinematics
 from firmware_model.errors import VstbError
 from procedures.errors import ProcedureError
+from procedures.frames import RoverPoint
 from procedures.matrix import DEFAULT_MATRIX, MatrixError, TestCase, load_matrix, parse_matrix
 from tests.procedures import oracle
 
@@ -170,7 +171,7 @@ def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
     expect = test.expect
     derived: dict[str, object] = {}
     if test.command == "ARC_TO":
-        plan = oracle.arc_to(goal, length, float(args["waydisc_m"]))
+        plan = oracle.arc_to((goal.x, goal.y), length, float(args["waydisc_m"]))
         driven = abs(plan.arc_length_m)
         derived["moved"] = plan.moves
         derived["turned_in_place"] = plan.turn_in_place
@@ -181,7 +182,7 @@ def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
         heading, arc = plan.delta_heading_rad, plan.arc_length_m
     else:
         stop = oracle.arc_until_to(
-            goal,
+            (goal.x, goal.y),
             length,
             float(args["delta_heading_rad"]),
             float(args["waydisc_m"]),
@@ -220,3 +221,17 @@ def test_matrix_errors_are_procedure_errors_and_value_errors(tmp_path: Path) -> 
         load_matrix(tmp_path / "missing.toml")
     assert isinstance(failure.value, ProcedureError) and isinstance(failure.value, VstbError)
     assert isinstance(failure.value, ValueError), "callers that caught ValueError still do"
+
+
+def test_every_point_of_the_matrix_enters_as_a_rover_point() -> None:
+    assert DEFAULT.goals["front_right"] == RoverPoint(3.0, 1.5)
+    assert all(isinstance(goal, RoverPoint) for goal in DEFAULT.goals.values())
+    assert all(isinstance(t.goal_rover_m, RoverPoint) for t in DEFAULT.tests if t.goal_rover_m is not None)
+    points = [
+        action.params[key]
+        for t in DEFAULT.tests
+        for action in (*t.setup, *t.during, *t.teardown)
+        for key in ("at", "to")
+        if key in action.params
+    ]
+    assert points and all(isinstance(point, RoverPoint) for point in points), points
