@@ -7,12 +7,11 @@ what it breaks does not leak into the next test. With `jobs > 1` each worker has
 takes whole scenarios from a shared queue.
 
     result = run_campaign("procedures/matrices/default.toml", "out/campaign", plant="kinematic", jobs=2)
-    result.summary  # {"total": 72, "passed": 72, "failed": 0}
+    result.summary  # {"total": 73, "passed": 73, "failed": 0}
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import queue
 import threading
@@ -22,21 +21,20 @@ from typing import Any
 
 from firmware_model.geometry import wrap_angle
 from gateway.stack import Stack, StackError
+from procedures.actions import perform, walk_anchor
 from procedures.api import (
     ENDINGS,
-    Conductor,
     MotionAssertionError,
     Pose,
     ProcedureFailure,
-    TestBuddies,
 )
-from procedures.client import GroundClient
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.expectations import Check, Observation, evaluate
-from procedures.frames import RoverPoint, SitePoint, rover_to_site
-from procedures.matrix import DEFAULT_MATRIX, Action, Matrix, Scenario, TestCase, load_matrix
+from procedures.frames import SitePoint, rover_to_site
+from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, TestCase, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
+from procedures.session import GATEWAY_ARGS, StackSession
 
 TOP_SPEED_M_S = 0.042
 """VSTB top speed (paper section 6), for sizing sim-time timeouts only."""
@@ -48,10 +46,6 @@ LATCH_PROBE = ("ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
 """The command a conductor tries while the panic latch is set (it must be rejected)."""
 LOST_EVENT_S = 5.0
 """Sim seconds a command may be absent from telemetry before its missing ending event counts as lost."""
-GATEWAY_ARGS = ("--silence", "5", "--pace")
-"""The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
-CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
-dead emulator."""
 
 
 def timeout_sim_s(test: TestCase) -> float:
@@ -62,46 +56,6 @@ def timeout_sim_s(test: TestCase) -> float:
     length = abs(float(length)) if isinstance(length, int | float) and not isinstance(length, bool) else 0.0
     turn_s = math.pi / TURN_IN_PLACE_RATE_RAD_S  # ARC_TO with zero distance turns up to half a turn
     return 120.0 + 3.0 * length / TOP_SPEED_M_S + 1.5 * turn_s
-
-
-# ---- one stack: conductor, buddies ------------------------------------------------------------------
-
-
-class StackSession:
-    """A running stack with a conductor holding authority and the test buddies on their own client."""
-
-    def __init__(self, stack: Stack, client_id: str) -> None:
-        self.stack = stack
-        self.log_path = str(stack.log_path)
-        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path)
-        self.buddy_client = GroundClient(stack.zenoh_port, f"{client_id}-buddies")
-        self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
-        self.cable_length_m = self._cable_length()
-
-    def _cable_length(self) -> float:
-        state = self.buddy_client.sim_control("state")
-        umbilical = state.get("umbilical") or {}
-        length = umbilical.get("length_m")
-        if not isinstance(length, int | float):
-            raise ProcedureFailure(
-                "read the cable length",
-                "umbilical.length_m in the emulator state",
-                str(state)[:300],
-                self.log_path,
-            )
-        return float(length)
-
-    def alive(self) -> bool:
-        return all(self.stack.alive().values())
-
-    def close(self) -> float:
-        """Close the clients and stop the stack; the sim time it reached."""
-        sim_s = self.conductor.sim_time_s or 0.0
-        for closer in (self.conductor.close, self.buddy_client.close):
-            with contextlib.suppress(Exception):  # the stack may be dead already: stopping it matters
-                closer()
-        self.stack.stop()
-        return sim_s
 
 
 # ---- one test ---------------------------------------------------------------------------------------
@@ -117,68 +71,6 @@ class TestRunner:
         self.tc = session.conductor
         self.buddies = session.buddies
 
-    # -- actions --------------------------------------------------------------------------------------
-
-    def _perform(self, action: Action, start_truth: Pose, obs_notes: list[str]) -> None:
-        tc, p = self.tc, action.params
-        if action.action == "command":
-            reply = tc.send_and_assert(p["command"], p.get("args", {}), outcome=p.get("outcome", "accepted"))
-            if reply.accepted and reply.command_id is not None:
-                tc.await_completion(reply.command_id, timeout_sim_s=30.0, expect="completed")
-        elif action.action == "add_obstacle":
-            at = rover_to_site(p["at"], start_truth)
-            answer = self.session.buddy_client.sim_control(
-                "add_obstacle", x=at.x, y=at.y, radius=float(p["radius_m"])
-            )
-            if answer.get("status") != "ok":
-                raise ProcedureFailure("add an obstacle", "ok", str(answer), tc.log_path)
-            tc.wait_sim_s(0.5)  # let the hazard reach the model
-        elif action.action == "inject_fault":
-            request: dict[str, Any] = {"kind": p["fault"]}
-            if p.get("node"):
-                request["node"] = p["node"]
-            if p.get("duration_s") is not None:
-                request["duration_s"] = float(p["duration_s"])
-            answer = self.session.buddy_client.sim_control("inject_fault", **request)
-            if answer.get("status") != "ok":
-                raise ProcedureFailure(f"inject fault {request}", "ok", str(answer), tc.log_path)
-            obs_notes.append(f"fault {p['fault']} injected at sim {tc.sim_time_s}")
-        elif action.action == "walk_umbilical":
-            self._walk_umbilical(p, start_truth)
-            obs_notes.append(f"anchor walked ({p or 'to the rover'}) at sim {tc.sim_time_s}")
-        elif action.action == "press_panic":
-            answer = self.buddies.press_panic()
-            obs_notes.append(f"panic pressed by a test buddy, latched at sim {answer.get('time_s')}")
-        elif action.action == "reset":
-            tc.reset()
-        elif action.action == "wait":
-            tc.wait_sim_s(float(p["duration_s"]))
-        else:  # the loader only lets known actions through
-            raise KeyError(action.action)
-
-    def _walk_umbilical(self, p: dict[str, Any], start_truth: Pose) -> None:
-        now = self.tc.truth_pose()
-        length = self.session.cable_length_m
-        if "slack_m" in p:
-            anchor = rover_to_site(RoverPoint(-(length - float(p["slack_m"])), 0.0), now)
-        elif "behind_m" in p:
-            anchor = rover_to_site(RoverPoint(-float(p["behind_m"]), 0.0), now)
-        elif "to" in p:
-            anchor = rover_to_site(p["to"], start_truth)
-        elif "away_m" in p:
-            state = self.session.buddy_client.sim_control("state")
-            ax, ay = state.get("anchor") or (now.x, now.y)
-            dx, dy = ax - now.x, ay - now.y
-            norm = math.hypot(dx, dy)
-            ux, uy = (
-                (dx / norm, dy / norm) if norm > 1e-6 else (-math.cos(now.heading), -math.sin(now.heading))
-            )
-            anchor = SitePoint(ax + ux * float(p["away_m"]), ay + uy * float(p["away_m"]))
-        else:
-            anchor = now.position
-        self.buddies.walk_umbilical_to(anchor)
-        self.tc.wait_sim_s(0.5)  # the anchor moves at the next tick; let the umbilical status follow
-
     # -- between legs ---------------------------------------------------------------------------------
 
     def prepare_leg(self) -> list[str]:
@@ -193,7 +85,7 @@ class TestRunner:
             )
             tc.reset()
         tc.await_idle(timeout_sim_s=60.0)
-        self._walk_umbilical({}, tc.truth_pose())
+        walk_anchor(self.session, {}, tc.truth_pose())
         return notes
 
     # -- the test -------------------------------------------------------------------------------------
@@ -222,7 +114,7 @@ class TestRunner:
         finally:
             for action in test.teardown:
                 try:
-                    self._perform(action, tc.truth_pose(), notes)
+                    perform(action, self.session, tc.truth_pose(), notes)
                 except Exception as exc:  # noqa: BLE001 - teardown is best effort, recorded in the notes
                     notes.append(f"teardown {action.action} failed: {exc}")
         passed = bool(checks) and all(c.passed for c in checks) and not reason
@@ -307,7 +199,7 @@ class TestRunner:
             assert reply.command_id is not None
             tc.await_completion(reply.command_id, timeout_sim_s=30.0)
         for action in test.setup:
-            self._perform(action, start_truth, notes)
+            perform(action, self.session, start_truth, notes)
         mark = tc.mark()
         reply = tc.send(test.command, test.args)
         ending: dict[str, Any] | None = None
@@ -334,7 +226,7 @@ class TestRunner:
                 if ended():
                     notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
                     break
-                self._perform(action, start_truth, notes)
+                perform(action, self.session, start_truth, notes)
             assert reply.command_id is not None
             ending = self._await_ending(reply.command_id, mark, budget)
             if "stops_within_s" in test.expect:

@@ -20,24 +20,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from firmware_model.commands import COMMAND_SPECS
+from procedures.actions import ACTIONS
+from procedures.cases import Action, TestCase
 from procedures.errors import ProcedureError
+from procedures.expectations import EXPECTATIONS
 from procedures.frames import RoverPoint
 
 DEFAULT_MATRIX = Path(__file__).with_name("matrices") / "default.toml"
-
-COMMANDS: tuple[str, ...] = (
-    "ARC",
-    "ARC_UNTIL",
-    "TURN",
-    "TURN_TO",
-    "GO_TO",
-    "ARC_TO",
-    "ARC_UNTIL_TO",
-    "NAV_GOAL",
-    "GUARDED",
-    "VO",
-)
-"""Command names of DESIGN.md "Commands"; arguments are not checked here (invalid ones are test cases)."""
 
 TOLERANCE_KEYS: dict[str, float] = {
     "position_tol_m": 0.10,
@@ -49,44 +39,6 @@ TOLERANCE_KEYS: dict[str, float] = {
 """Tolerances and their built-in values: position on goal/waydisc/goal line/standoff, pointing at the
 goal, distance driven against the commanded length, the translation that still counts as not moving,
 and the odometry drift (fraction of the path) the truth-side checks allow on top."""
-
-OUTCOMES = ("completed", "faulted", "rejected", "refused")
-"""`refused`: rejected at once, or accepted and then faulted before any motion (GUARDED, umbilical)."""
-
-EXPECT_KEYS: dict[str, type | tuple[type, ...]] = {
-    "outcome": str,
-    "reason_contains": (str, list),
-    "end_reason": str,
-    "moved": bool,
-    "turned_in_place": bool,
-    "points": str,
-    "at_goal": bool,
-    "on_waydisc": bool,
-    "outside_waydisc": bool,
-    "on_goal_line": bool,
-    "not_past_goal_line": bool,
-    "short_by_standoff": bool,
-    "less_distance": bool,
-    "full_distance": bool,
-    "stops_within_s": (int, float),
-    "no_motion_s": (int, float),
-    "rejected_while_latched": bool,
-    "vo_fixes": bool,
-    "estimate_matches_truth_m": (int, float),
-}
-"""Every predicate a test may expect; `procedures.expectations` evaluates them."""
-
-ACTIONS: dict[str, tuple[set[str], set[str]]] = {
-    "command": ({"command"}, {"args", "outcome"}),
-    "add_obstacle": ({"at", "radius_m"}, set()),
-    "inject_fault": ({"fault"}, {"node", "duration_s", "params"}),
-    "walk_umbilical": (set(), {"slack_m", "to", "behind_m", "away_m"}),
-    "press_panic": (set(), set()),
-    "reset": (set(), set()),
-    "wait": ({"duration_s"}, set()),
-}
-"""Actions of `setup`, `during` and `teardown`: required and optional fields. `during` entries add `at_s`
-(sim seconds after the command was accepted). Points (`at`, `to`) are in the rover frame at the start."""
 
 MATRIX_KEYS = {"name", "description", "terrain", "cable_length_m"}
 SCENARIO_KEYS = {"id", "table", "number", "title", "verification", "command", "own_stack", "test"}
@@ -106,42 +58,6 @@ TEST_KEYS = {
 
 class MatrixError(ProcedureError, ValueError):
     """A matrix that cannot be run; the message names the file, scenario, test and field."""
-
-
-@dataclass(frozen=True)
-class Action:
-    """One conductor or test-buddy step around a test's command."""
-
-    action: str
-    params: dict[str, Any]
-    at_s: float | None = None
-
-
-@dataclass(frozen=True)
-class TestCase:
-    """One test: a goal, a command with its arguments, steps around it, and the expected behaviour."""
-
-    __test__ = False  # not a pytest class
-
-    scenario_id: str
-    table: int
-    scenario: int
-    name: str
-    command: str
-    args: dict[str, Any]
-    goal_name: str | None
-    goal_rover_m: RoverPoint | None
-    """Goal in the rover frame at the start of the test (x forward, y right), m; None for no NAV_GOAL."""
-    setup: tuple[Action, ...]
-    during: tuple[Action, ...]
-    teardown: tuple[Action, ...]
-    expect: dict[str, Any]
-    tolerances: dict[str, float]
-    timeout_sim_s: float | None
-
-    @property
-    def test_id(self) -> str:
-        return f"{self.scenario_id}/{self.name}"
 
 
 @dataclass(frozen=True)
@@ -248,15 +164,16 @@ def _actions(raw: Any, where: str, name: str, timed: bool) -> tuple[Action, ...]
         kind = entry["action"]
         if kind not in ACTIONS:
             raise MatrixError(f"{here}: unknown action {kind!r}; known: {', '.join(ACTIONS)}")
-        required, optional = ACTIONS[kind]
+        spec = ACTIONS[kind]
         params = {k: v for k, v in entry.items() if k not in ("action", "at_s")}
-        missing = sorted(required - set(params))
+        missing = sorted(spec.required - set(params))
         if missing:
             raise MatrixError(f"{here}: action {kind} needs field {', '.join(missing)}")
-        _unknown(params, required | optional, here, f"action {kind}")
-        if kind == "command" and params["command"] not in COMMANDS:
-            raise MatrixError(f"{here}: unknown command {params['command']!r}; known: {', '.join(COMMANDS)}")
-        for point in ("at", "to"):
+        _unknown(params, spec.required | spec.optional, here, f"action {kind}")
+        problem = spec.check(params) if spec.check is not None else None
+        if problem is not None:
+            raise MatrixError(f"{here}: {problem}")
+        for point in spec.points:
             if point in params:
                 params[point] = _point(params[point], here, point)
         at_s = entry.get("at_s")
@@ -275,26 +192,32 @@ def _actions(raw: Any, where: str, name: str, timed: bool) -> tuple[Action, ...]
 def _expect(raw: Any, where: str) -> dict[str, Any]:
     if not isinstance(raw, dict) or not raw:
         raise MatrixError(f"{where}: field expect: expected a table of predicates, got {raw!r}")
-    _unknown(raw, set(EXPECT_KEYS), where, "expect")
+    _unknown(raw, set(EXPECTATIONS), where, "expect")
     for key, value in raw.items():
-        kind = EXPECT_KEYS[key]
+        kind = EXPECTATIONS[key].kind
         if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
             raise MatrixError(f"{where}: field expect.{key}: expected {_type_name(kind)}, got {value!r}")
-    if "outcome" not in raw:
-        raise MatrixError(f"{where}: field expect.outcome: required (one of {', '.join(OUTCOMES)})")
-    if raw["outcome"] not in OUTCOMES:
-        raise MatrixError(
-            f"{where}: field expect.outcome: {raw['outcome']!r} is not one of {', '.join(OUTCOMES)}"
-        )
-    if "points" in raw and raw["points"] not in ("front", "rear"):
-        raise MatrixError(f"{where}: field expect.points: {raw['points']!r} is not 'front' or 'rear'")
-    reasons = raw.get("reason_contains")
-    if isinstance(reasons, list) and not all(isinstance(r, str) for r in reasons):
-        raise MatrixError(f"{where}: field expect.reason_contains: expected strings, got {reasons!r}")
-    for key in ("stops_within_s", "no_motion_s", "estimate_matches_truth_m"):
-        if key in raw and raw[key] <= 0:
-            raise MatrixError(f"{where}: field expect.{key}: must be > 0, got {raw[key]!r}")
+    for key, spec in EXPECTATIONS.items():
+        field_name = f"{where}: field expect.{key}"
+        if key not in raw:
+            if spec.required:
+                raise MatrixError(f"{field_name}: required ({_choices_text(spec.choices)})")
+            continue
+        value = raw[key]
+        if spec.choices and value not in spec.choices:
+            raise MatrixError(f"{field_name}: {value!r} is not {_choices_text(spec.choices)}")
+        items = spec.items
+        if items is not None and isinstance(value, list) and not all(isinstance(v, items) for v in value):
+            raise MatrixError(f"{field_name}: expected every item to be {_type_name(items)}, got {value!r}")
+        if spec.positive and value <= 0:
+            raise MatrixError(f"{field_name}: must be > 0, got {value!r}")
     return dict(raw)
+
+
+def _choices_text(choices: tuple[str, ...]) -> str:
+    if len(choices) == 2:
+        return " or ".join(map(repr, choices))
+    return "one of " + ", ".join(choices)
 
 
 def _type_name(kind: type | tuple[type, ...]) -> str:
@@ -339,8 +262,8 @@ def _test(
     where = _where(path, sid, name)
     _unknown(raw, TEST_KEYS, where, "test")
     command = raw.get("command", scenario["command"])
-    if command not in COMMANDS:
-        raise MatrixError(f"{where}: field command: {command!r} is not one of {', '.join(COMMANDS)}")
+    if command not in COMMAND_SPECS:
+        raise MatrixError(f"{where}: field command: {command!r} is not one of {', '.join(COMMAND_SPECS)}")
     args = raw.get("args", {})
     if not isinstance(args, dict):
         raise MatrixError(f"{where}: field args: expected a table of command arguments, got {args!r}")
@@ -359,20 +282,13 @@ def _test(
     ):
         raise MatrixError(f"{where}: field timeout_sim_s: expected sim seconds > 0, got {timeout!r}")
     expect = _expect(raw.get("expect"), where)
-    for key in (
-        "points",
-        "at_goal",
-        "on_waydisc",
-        "outside_waydisc",
-        "on_goal_line",
-        "not_past_goal_line",
-        "short_by_standoff",
-    ):
-        if key in expect and goal_xy is None:
+    length = args.get("arc_length_m")
+    numeric_length = isinstance(length, int | float) and not isinstance(length, bool)
+    for key in expect:
+        spec = EXPECTATIONS[key]
+        if spec.needs_goal and goal_xy is None:
             raise MatrixError(f"{where}: field expect.{key}: needs a goal")
-    for key in ("less_distance", "full_distance"):
-        length = args.get("arc_length_m")
-        if key in expect and (not isinstance(length, int | float) or isinstance(length, bool)):
+        if spec.needs_arc_length and not numeric_length:
             raise MatrixError(f"{where}: field expect.{key}: needs a numeric args.arc_length_m")
     return TestCase(
         scenario_id=sid,
@@ -427,9 +343,9 @@ def parse_matrix(data: dict[str, Any], path: Path) -> Matrix:
         for key, kind in (("table", int), ("number", int), ("title", str), ("command", str)):
             if not isinstance(raw.get(key), kind) or isinstance(raw.get(key), bool):
                 raise MatrixError(f"{where}: field {key}: expected {_type_name(kind)}, got {raw.get(key)!r}")
-        if raw["command"] not in COMMANDS:
+        if raw["command"] not in COMMAND_SPECS:
             raise MatrixError(
-                f"{where}: field command: {raw['command']!r} is not one of {', '.join(COMMANDS)}"
+                f"{where}: field command: {raw['command']!r} is not one of {', '.join(COMMAND_SPECS)}"
             )
         tests_raw = raw.get("test")
         if not isinstance(tests_raw, list) or not tests_raw:

@@ -29,9 +29,9 @@ from typing import Any
 from gateway.stack import Stack
 from logs.review import read_log, summarize, wheel_tracks
 from procedures.api import Conductor
-from procedures.campaign import GATEWAY_ARGS
 from procedures.errors import ProcedureError
 from procedures.frames import RoverPoint, rover_to_site
+from procedures.session import GATEWAY_ARGS
 
 STEER_LIMIT_NOTE = "steer = sum over the 4 corner actuators, wheel = sum over the 6 wheels (degrees)"
 

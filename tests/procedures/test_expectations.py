@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from procedures.cases import TestCase
 from procedures.expectations import Observation, evaluate
 from procedures.frames import Pose, RoverPoint, SitePoint
-from procedures.matrix import TOLERANCE_KEYS, TestCase
+from procedures.matrix import TOLERANCE_KEYS
 
 ORIGIN = Pose(0.0, 0.0, 0.0)
 

@@ -17,9 +17,12 @@ import pytest
 
 from firmware_model import kinematics
 from firmware_model.errors import VstbError
+from procedures.actions import ACTIONS
+from procedures.cases import TestCase
 from procedures.errors import ProcedureError
+from procedures.expectations import EXPECTATIONS
 from procedures.frames import RoverPoint
-from procedures.matrix import DEFAULT_MATRIX, MatrixError, TestCase, load_matrix, parse_matrix
+from procedures.matrix import DEFAULT_MATRIX, MatrixError, load_matrix, parse_matrix
 from tests.procedures import oracle
 
 DEFAULT = load_matrix()
@@ -235,3 +238,18 @@ def test_every_point_of_the_matrix_enters_as_a_rover_point() -> None:
         if key in action.params
     ]
     assert points and all(isinstance(point, RoverPoint) for point in points), points
+
+
+def test_the_schema_reads_the_predicate_and_action_registries() -> None:
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].update(points_at="front"))
+    assert message.endswith(f"allowed: {', '.join(sorted(EXPECTATIONS))}"), message
+    message = _broken(lambda d: _test_of(d, "T3.1")["during"][0].update(action="teleport"))
+    assert message.endswith(f"known: {', '.join(ACTIONS)}"), message
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].update(reason_contains=["a", 3]))
+    assert "field expect.reason_contains: expected every item to be a string, got ['a', 3]" in message
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].update(no_motion_s=0))
+    assert "field expect.no_motion_s: must be > 0, got 0" in message
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].pop("outcome"))
+    assert "field expect.outcome: required (one of completed, faulted, rejected, refused)" in message
+    message = _broken(lambda d: _test_of(d, "T3.4").pop("goal"))
+    assert "test 'front': field expect." in message and ": needs a goal" in message, message
