@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from firmware_model.geometry import wrap_angle
+from firmware_model.geometry import STEERED, TOP_SPEED_M_S, WHEEL_POSITION_M, wrap_angle
 from gateway.stack import Stack, StackError
 from procedures.actions import perform, walk_anchor
 from procedures.api import (
@@ -36,16 +36,29 @@ from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
 from procedures.session import GATEWAY_ARGS, StackSession
 
-TOP_SPEED_M_S = 0.042
-"""VSTB top speed (paper section 6), for sizing sim-time timeouts only."""
-TURN_IN_PLACE_RATE_RAD_S = TOP_SPEED_M_S / 1.6
-"""Yaw rate of a turn in place with the corner wheels (about 1.6 m from the centre) at top speed."""
+CORNER_RADIUS_M = max(math.hypot(*WHEEL_POSITION_M[wheel]) for wheel in STEERED)
+"""The corner wheels' distance from the turn-in-place axis (m): the farthest wheels, so at top speed
+they set the fastest turn in place."""
+TURN_IN_PLACE_RATE_RAD_S = TOP_SPEED_M_S / CORNER_RADIUS_M
+"""Yaw rate of a turn in place with the corner wheels at top speed."""
+BUDGET_MARGIN_SIM_S = 120.0
+"""Fixed part of a command's default sim-time budget: steering into the arc or turn configuration,
+re-planning and stopping, with room to spare. The budget only has to catch a command that never ends,
+so it errs long: a slow pass says more than a timeout."""
+BUDGET_DRIVE_FACTOR = 3.0
+"""A drive is budgeted three times its length at top speed: slip, steering stops and re-plans slow it."""
+BUDGET_TURN_FACTOR = 1.5
+"""ARC_TO with zero distance may turn in place up to half a turn; that turn is budgeted 1.5 times over."""
 SETTLE_S = 1.0
 """Sim time to watch after a command ends (or is rejected) before the final pose is taken."""
 LATCH_PROBE = ("ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
 """The command a conductor tries while the panic latch is set (it must be rejected)."""
 LOST_EVENT_S = 5.0
 """Sim seconds a command may be absent from telemetry before its missing ending event counts as lost."""
+STEP_TIMEOUT_SIM_S = 30.0
+"""Sim-time budget of a step that takes a few ticks: NAV_GOAL completing, the wheels stopping."""
+IDLE_TIMEOUT_SIM_S = 60.0
+"""Sim-time budget between legs for the rover to be idle (a command left running ends by then)."""
 
 
 def timeout_sim_s(test: TestCase) -> float:
@@ -54,8 +67,9 @@ def timeout_sim_s(test: TestCase) -> float:
         return test.timeout_sim_s
     length = test.args.get("arc_length_m", 0.0)
     length = abs(float(length)) if isinstance(length, int | float) and not isinstance(length, bool) else 0.0
-    turn_s = math.pi / TURN_IN_PLACE_RATE_RAD_S  # ARC_TO with zero distance turns up to half a turn
-    return 120.0 + 3.0 * length / TOP_SPEED_M_S + 1.5 * turn_s
+    half_turn_s = math.pi / TURN_IN_PLACE_RATE_RAD_S
+    drive_s = length / TOP_SPEED_M_S
+    return BUDGET_MARGIN_SIM_S + BUDGET_DRIVE_FACTOR * drive_s + BUDGET_TURN_FACTOR * half_turn_s
 
 
 # ---- one test ---------------------------------------------------------------------------------------
@@ -84,7 +98,7 @@ class TestRunner:
                 f"faults {telemetry.get('faults')})"
             )
             tc.reset()
-        tc.await_idle(timeout_sim_s=60.0)
+        tc.await_idle(timeout_sim_s=IDLE_TIMEOUT_SIM_S)
         walk_anchor(self.session, {}, tc.truth_pose())
         return notes
 
@@ -187,75 +201,26 @@ class TestRunner:
         )
 
     def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, SitePoint | None]:
+        """Place the goal, run the setup, send the command, follow it to its end and watch the rover
+        settle; what was seen, and the NAV_GOAL sent (None without a goal)."""
         tc = self.tc
         start_truth, start_estimate = tc.synced_poses()
         start_odometer = _odometer(tc.telemetry)
         trace_start = len(tc.truth_trace)
-        goal_truth = goal_site = None
-        if test.goal_rover_m is not None:
-            goal_site = rover_to_site(test.goal_rover_m, start_estimate)
-            goal_truth = rover_to_site(test.goal_rover_m, start_truth)
-            reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal_site.x, "y_m": goal_site.y})
-            assert reply.command_id is not None
-            tc.await_completion(reply.command_id, timeout_sim_s=30.0)
+        goal_site, goal_truth = self._place_goal(test, start_estimate, start_truth)
         for action in test.setup:
             perform(action, self.session, start_truth, notes)
         mark = tc.mark()
         reply = tc.send(test.command, test.args)
         ending: dict[str, Any] | None = None
-        stop_latency = None
-        no_motion_error = None
-        latched_probe = None
+        stop_latency: float | None = None
+        latched_probe: str | None = None
         if reply.accepted:
-            accepted_at = tc.sim_time_s or 0.0
-            budget = timeout_sim_s(test)
-
-            def ended() -> dict[str, Any] | None:
-                for event in tc.events[mark:]:
-                    if event.get("kind") in ENDINGS and event.get("command_id") == reply.command_id:
-                        return event
-                return None
-
-            for action in sorted(test.during, key=lambda a: a.at_s or 0.0):
-                due = accepted_at + (action.at_s or 0.0)
-                tc.wait_until(
-                    f"wait for sim {due:.1f} s to {action.action}",
-                    lambda due=due: ended() or (tc.sim_time_s is not None and tc.sim_time_s >= due),
-                    budget,
-                )
-                if ended():
-                    notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
-                    break
-                perform(action, self.session, start_truth, notes)
             assert reply.command_id is not None
-            ending = self._await_ending(reply.command_id, mark, budget)
-            if "stops_within_s" in test.expect:
-                interrupted_at = float(ending.get("time_s") or tc.sim_time_s or 0.0)
-                stopped_at = tc.await_stopped(timeout_sim_s=30.0, since_s=interrupted_at)
-                stop_latency = max(0.0, stopped_at - interrupted_at)
-            if test.expect.get("rejected_while_latched") is not None:
-                probe = tc.send(*LATCH_PROBE)
-                latched_probe = f"{probe.status}: {probe.reason}" if not probe.accepted else "accepted"
-            if "no_motion_s" in test.expect:
-                try:
-                    tc.assert_no_motion(
-                        float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"]
-                    )
-                except MotionAssertionError as exc:
-                    no_motion_error = exc.seen
-            else:
-                tc.await_stopped(timeout_sim_s=30.0)
-                tc.wait_sim_s(SETTLE_S)
-        else:
-            if "no_motion_s" in test.expect:
-                try:
-                    tc.assert_no_motion(
-                        float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"]
-                    )
-                except MotionAssertionError as exc:
-                    no_motion_error = exc.seen
-            else:
-                tc.wait_sim_s(SETTLE_S)
+            ending = self._follow(test, reply.command_id, mark, start_truth, notes)
+            stop_latency = self._stop_latency(test, ending)
+            latched_probe = self._probe_latch(test)
+        no_motion_error = self._settle(test, moving=reply.accepted)
         end_truth, end_estimate = tc.synced_poses()
         trace = tc.truth_trace[trace_start:]
         path_m, max_translation, max_turn = _track_metrics(start_truth, trace)
@@ -284,6 +249,77 @@ class TestRunner:
             ),
         )
         return observation, goal_site
+
+    def _place_goal(
+        self, test: TestCase, start_estimate: Pose, start_truth: Pose
+    ) -> tuple[SitePoint | None, SitePoint | None]:
+        """NAV_GOAL at the test's rover-frame goal placed on the onboard estimate, and the same goal
+        placed on the truth: (NAV_GOAL sent, truth goal), both None for a test without a goal."""
+        if test.goal_rover_m is None:
+            return None, None
+        goal_site = rover_to_site(test.goal_rover_m, start_estimate)
+        goal_truth = rover_to_site(test.goal_rover_m, start_truth)
+        reply = self.tc.send_and_assert("NAV_GOAL", {"x_m": goal_site.x, "y_m": goal_site.y})
+        assert reply.command_id is not None
+        self.tc.await_completion(reply.command_id, timeout_sim_s=STEP_TIMEOUT_SIM_S)
+        return goal_site, goal_truth
+
+    def _follow(
+        self, test: TestCase, command_id: int, mark: int, start_truth: Pose, notes: list[str]
+    ) -> dict[str, Any]:
+        """Perform the `during` actions at their times unless the command ended first; its ending event."""
+        tc = self.tc
+        accepted_at = tc.sim_time_s or 0.0
+        budget = timeout_sim_s(test)
+
+        def ended() -> dict[str, Any] | None:
+            for event in tc.events[mark:]:
+                if event.get("kind") in ENDINGS and event.get("command_id") == command_id:
+                    return event
+            return None
+
+        for action in sorted(test.during, key=lambda a: a.at_s or 0.0):
+            due = accepted_at + (action.at_s or 0.0)
+            tc.wait_until(
+                f"wait for sim {due:.1f} s to {action.action}",
+                lambda due=due: ended() or (tc.sim_time_s is not None and tc.sim_time_s >= due),
+                budget,
+            )
+            if ended():
+                notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
+                break
+            perform(action, self.session, start_truth, notes)
+        return self._await_ending(command_id, mark, budget)
+
+    def _stop_latency(self, test: TestCase, ending: dict[str, Any]) -> float | None:
+        """Sim time from the ending (the interruption) to every wheel stopped, if the test asks for it."""
+        if "stops_within_s" not in test.expect:
+            return None
+        interrupted_at = float(ending.get("time_s") or self.tc.sim_time_s or 0.0)
+        stopped_at = self.tc.await_stopped(timeout_sim_s=STEP_TIMEOUT_SIM_S, since_s=interrupted_at)
+        return max(0.0, stopped_at - interrupted_at)
+
+    def _probe_latch(self, test: TestCase) -> str | None:
+        """The reply to LATCH_PROBE ('status: reason' or 'accepted'), if the test asks for it."""
+        if test.expect.get("rejected_while_latched") is None:
+            return None
+        probe = self.tc.send(*LATCH_PROBE)
+        return f"{probe.status}: {probe.reason}" if not probe.accepted else "accepted"
+
+    def _settle(self, test: TestCase, moving: bool) -> str | None:
+        """After the command: the no-motion watch if the test asks for one (why it failed, or None), else
+        wait for the wheels to stop (when the command was accepted) and SETTLE_S more."""
+        tc = self.tc
+        if "no_motion_s" in test.expect:
+            try:
+                tc.assert_no_motion(float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"])
+            except MotionAssertionError as exc:
+                return exc.seen
+            return None
+        if moving:
+            tc.await_stopped(timeout_sim_s=STEP_TIMEOUT_SIM_S)
+        tc.wait_sim_s(SETTLE_S)
+        return None
 
 
 def _odometer(telemetry: dict[str, Any] | None) -> float | None:
