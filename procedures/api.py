@@ -43,7 +43,8 @@ PACE_IDLE_WALL_S = 0.1
 """Under pace: wall seconds without sim-time progress after which a wait asks whether the gateway holds."""
 PACE_ADVANCE_TICKS = 1
 """Under pace: ticks a wait releases at a time from a held (idle) testbed. One, so the wait's condition
-sees every tick's state, as it would unpaced (8 at a time made a stop time read 1 s late)."""
+sees every tick's state, as it would unpaced: released several at a time, a wait sees only the last of
+them, and a time it reads (a stop, an ending) comes out late by the ticks it skipped."""
 PACE_CATCH_UP_WALL_S = 1.0
 """Under pace: wall bound on waiting for the held tick's telemetry and truth before advancing anyway."""
 STOPPED_RATE_RAD_S = 0.005

@@ -24,7 +24,7 @@ def test_every_mobility_command_is_known_with_its_arguments() -> None:
         assert [a.name for a in COMMANDS[name].args] == [a.name for a in spec.args]
 
 
-def test_parse_the_issue_example() -> None:
+def test_parse_a_typical_arc_to_line() -> None:
     assert parse_command_line("ARC_TO arc_length_m=3 waydisc_m=0.5", COMMANDS) == (
         "ARC_TO",
         {"arc_length_m": 3.0, "waydisc_m": 0.5},
