@@ -22,16 +22,12 @@ from typing import Any
 from firmware_model.geometry import STEERED, TOP_SPEED_M_S, WHEEL_POSITION_M, wrap_angle
 from gateway.stack import Stack, StackError
 from procedures.actions import perform, walk_anchor
-from procedures.api import (
-    ENDINGS,
-    MotionAssertionError,
-    Pose,
-    ProcedureFailure,
-)
+from procedures.api import ENDINGS, MotionAssertionError, ProcedureFailure
+from procedures.cases import TestCase
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.expectations import Check, Observation, evaluate
-from procedures.frames import SitePoint, rover_to_site
-from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, TestCase, load_matrix
+from procedures.frames import Pose, SitePoint, rover_to_site
+from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
 from procedures.session import GATEWAY_ARGS, StackSession
@@ -83,7 +79,6 @@ class TestRunner:
     def __init__(self, session: StackSession) -> None:
         self.session = session
         self.tc = session.conductor
-        self.buddies = session.buddies
 
     # -- between legs ---------------------------------------------------------------------------------
 

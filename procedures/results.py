@@ -11,9 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from procedures.cases import TestCase
 from procedures.expectations import Check, Observation
 from procedures.frames import SitePoint
-from procedures.matrix import Matrix, TestCase
+from procedures.matrix import Matrix
 
 
 @dataclass
