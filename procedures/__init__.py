@@ -1,1 +1,1 @@
-"""The test conductor's side: procedure API, test matrix, campaign, wear study, console."""
+"""The test conductor's side: procedure API, test matrix, campaign, wear study (the console is `console/`)."""
