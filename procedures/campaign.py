@@ -7,137 +7,54 @@ what it breaks does not leak into the next test. With `jobs > 1` each worker has
 takes whole scenarios from a shared queue.
 
     result = run_campaign("procedures/matrices/default.toml", "out/campaign", plant="kinematic", jobs=2)
-    result.summary  # {"total": 72, "passed": 72, "failed": 0}
+    result.summary  # {"total": 73, "passed": 73, "failed": 0}
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import queue
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_model.geometry import wrap_angle
+from firmware_model.geometry import STEERED, TOP_SPEED_M_S, WHEEL_POSITION_M, wrap_angle
 from gateway.stack import Stack, StackError
-from procedures.api import (
-    ENDINGS,
-    Conductor,
-    MotionAssertionError,
-    Pose,
-    ProcedureFailure,
-    TestBuddies,
-)
-from procedures.client import GroundClient, GroundClientError
+from procedures.actions import perform, walk_anchor
+from procedures.api import ENDINGS, MotionAssertionError, ProcedureFailure
+from procedures.cases import TestCase
+from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.expectations import Check, Observation, evaluate
-from procedures.matrix import DEFAULT_MATRIX, Action, Matrix, Scenario, TestCase, load_matrix
+from procedures.frames import Pose, SitePoint, rover_to_site
+from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
+from procedures.report import write_reports
+from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
+from procedures.session import GATEWAY_ARGS, StackSession
 
-TOP_SPEED_M_S = 0.042
-"""VSTB top speed (paper section 6), for sizing sim-time timeouts only."""
-TURN_IN_PLACE_RATE_RAD_S = TOP_SPEED_M_S / 1.6
-"""Yaw rate of a turn in place with the corner wheels (about 1.6 m from the centre) at top speed."""
+CORNER_RADIUS_M = max(math.hypot(*WHEEL_POSITION_M[wheel]) for wheel in STEERED)
+"""The corner wheels' distance from the turn-in-place axis (m): the farthest wheels, so at top speed
+they set the fastest turn in place."""
+TURN_IN_PLACE_RATE_RAD_S = TOP_SPEED_M_S / CORNER_RADIUS_M
+"""Yaw rate of a turn in place with the corner wheels at top speed."""
+BUDGET_MARGIN_SIM_S = 120.0
+"""Fixed part of a command's default sim-time budget: steering into the arc or turn configuration,
+re-planning and stopping, with room to spare. The budget only has to catch a command that never ends,
+so it errs long: a slow pass says more than a timeout."""
+BUDGET_DRIVE_FACTOR = 3.0
+"""A drive is budgeted three times its length at top speed: slip, steering stops and re-plans slow it."""
+BUDGET_TURN_FACTOR = 1.5
+"""ARC_TO with zero distance may turn in place up to half a turn; that turn is budgeted 1.5 times over."""
 SETTLE_S = 1.0
 """Sim time to watch after a command ends (or is rejected) before the final pose is taken."""
 LATCH_PROBE = ("ARC", {"arc_length_m": 0.5, "delta_heading_rad": 0.0})
 """The command a conductor tries while the panic latch is set (it must be rejected)."""
 LOST_EVENT_S = 5.0
 """Sim seconds a command may be absent from telemetry before its missing ending event counts as lost."""
-GATEWAY_ARGS = ("--silence", "5", "--pace")
-"""The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
-CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
-dead emulator."""
-
-
-@dataclass
-class TestResult:
-    """One test's verdict with everything the report shows."""
-
-    __test__ = False  # not a pytest class
-
-    test: TestCase
-    scenario_title: str
-    passed: bool
-    reason: str
-    checks: list[Check]
-    observation: Observation | None
-    goal_site: tuple[float, float] | None
-    log: str
-    sim_s: float
-    wall_s: float
-
-    @property
-    def truth_pose(self) -> dict[str, float] | None:
-        return self.observation.end_truth.as_dict() if self.observation else None
-
-    def as_dict(self) -> dict[str, Any]:
-        t = self.test
-        return {
-            "id": t.test_id,
-            "table": t.table,
-            "scenario": t.scenario,
-            "scenario_id": t.scenario_id,
-            "scenario_title": self.scenario_title,
-            "name": t.name,
-            "command": t.command,
-            "args": t.args,
-            "goal": {
-                "name": t.goal_name,
-                "rover": list(t.goal_rover_m) if t.goal_rover_m else None,
-                "site": list(self.goal_site) if self.goal_site else None,
-            },
-            "expected": t.expect,
-            "tolerances": t.tolerances,
-            "observed": self.observation.as_dict() if self.observation else None,
-            "checks": [c.as_dict() for c in self.checks],
-            "passed": self.passed,
-            "reason": self.reason,
-            "truth_pose": self.truth_pose,
-            "log": self.log,
-            "sim_s": self.sim_s,
-            "wall_s": self.wall_s,
-        }
-
-
-@dataclass
-class CampaignResult:
-    """Every test's result plus what it took (wall and sim time) and where the logs are."""
-
-    matrix: Matrix
-    plant: str
-    seed: int
-    jobs: int
-    out_dir: Path
-    results: list[TestResult] = field(default_factory=list)
-    logs: list[str] = field(default_factory=list)
-    wall_s: float = 0.0
-    sim_s: float = 0.0
-    reports: dict[str, str] = field(default_factory=dict)
-
-    @property
-    def summary(self) -> dict[str, int]:
-        passed = sum(r.passed for r in self.results)
-        return {"total": len(self.results), "passed": passed, "failed": len(self.results) - passed}
-
-    @property
-    def passed(self) -> bool:
-        return bool(self.results) and all(r.passed for r in self.results)
-
-
-@dataclass(frozen=True)
-class ProgressUpdate:
-    """Sent to the progress callback when a test starts (`result` None) and when it ends."""
-
-    done: int
-    total: int
-    test_id: str
-    result: TestResult | None = None
-
-
-ProgressCallback = Callable[[ProgressUpdate], None]
+STEP_TIMEOUT_SIM_S = 30.0
+"""Sim-time budget of a step that takes a few ticks: NAV_GOAL completing, the wheels stopping."""
+IDLE_TIMEOUT_SIM_S = 60.0
+"""Sim-time budget between legs for the rover to be idle (a command left running ends by then)."""
 
 
 def timeout_sim_s(test: TestCase) -> float:
@@ -146,48 +63,9 @@ def timeout_sim_s(test: TestCase) -> float:
         return test.timeout_sim_s
     length = test.args.get("arc_length_m", 0.0)
     length = abs(float(length)) if isinstance(length, int | float) and not isinstance(length, bool) else 0.0
-    turn_s = math.pi / TURN_IN_PLACE_RATE_RAD_S  # ARC_TO with zero distance turns up to half a turn
-    return 120.0 + 3.0 * length / TOP_SPEED_M_S + 1.5 * turn_s
-
-
-# ---- one stack: conductor, buddies ------------------------------------------------------------------
-
-
-class StackSession:
-    """A running stack with a conductor holding authority and the test buddies on their own client."""
-
-    def __init__(self, stack: Stack, client_id: str) -> None:
-        self.stack = stack
-        self.log_path = str(stack.log_path)
-        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path)
-        self.buddy_client = GroundClient(stack.zenoh_port, f"{client_id}-buddies")
-        self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
-        self.cable_length_m = self._cable_length()
-
-    def _cable_length(self) -> float:
-        state = self.buddy_client.sim_control("state")
-        umbilical = state.get("umbilical") or {}
-        length = umbilical.get("length_m")
-        if not isinstance(length, int | float):
-            raise ProcedureFailure(
-                "read the cable length",
-                "umbilical.length_m in the emulator state",
-                str(state)[:300],
-                self.log_path,
-            )
-        return float(length)
-
-    def alive(self) -> bool:
-        return all(self.stack.alive().values())
-
-    def close(self) -> float:
-        """Close the clients and stop the stack; the sim time it reached."""
-        sim_s = self.conductor.sim_time_s or 0.0
-        for closer in (self.conductor.close, self.buddy_client.close):
-            with contextlib.suppress(Exception):  # the stack may be dead already: stopping it matters
-                closer()
-        self.stack.stop()
-        return sim_s
+    half_turn_s = math.pi / TURN_IN_PLACE_RATE_RAD_S
+    drive_s = length / TOP_SPEED_M_S
+    return BUDGET_MARGIN_SIM_S + BUDGET_DRIVE_FACTOR * drive_s + BUDGET_TURN_FACTOR * half_turn_s
 
 
 # ---- one test ---------------------------------------------------------------------------------------
@@ -201,69 +79,6 @@ class TestRunner:
     def __init__(self, session: StackSession) -> None:
         self.session = session
         self.tc = session.conductor
-        self.buddies = session.buddies
-
-    # -- actions --------------------------------------------------------------------------------------
-
-    def _perform(self, action: Action, start_truth: Pose, obs_notes: list[str]) -> None:
-        tc, p = self.tc, action.params
-        if action.action == "command":
-            reply = tc.send_and_assert(p["command"], p.get("args", {}), outcome=p.get("outcome", "accepted"))
-            if reply.accepted and reply.command_id is not None:
-                tc.await_completion(reply.command_id, timeout_sim_s=30.0, expect="completed")
-        elif action.action == "add_obstacle":
-            x, y = start_truth.to_site(p["at"])
-            answer = self.session.buddy_client.sim_control(
-                "add_obstacle", x=x, y=y, radius=float(p["radius_m"])
-            )
-            if answer.get("status") != "ok":
-                raise ProcedureFailure("add an obstacle", "ok", str(answer), tc.log_path)
-            tc.wait_sim_s(0.5)  # let the hazard reach the model
-        elif action.action == "inject_fault":
-            request: dict[str, Any] = {"kind": p["fault"]}
-            if p.get("node"):
-                request["node"] = p["node"]
-            if p.get("duration_s") is not None:
-                request["duration_s"] = float(p["duration_s"])
-            answer = self.session.buddy_client.sim_control("inject_fault", **request)
-            if answer.get("status") != "ok":
-                raise ProcedureFailure(f"inject fault {request}", "ok", str(answer), tc.log_path)
-            obs_notes.append(f"fault {p['fault']} injected at sim {tc.sim_time_s}")
-        elif action.action == "walk_umbilical":
-            self._walk_umbilical(p, start_truth)
-            obs_notes.append(f"anchor walked ({p or 'to the rover'}) at sim {tc.sim_time_s}")
-        elif action.action == "press_panic":
-            answer = self.buddies.press_panic()
-            obs_notes.append(f"panic pressed by a test buddy, latched at sim {answer.get('time_s')}")
-        elif action.action == "reset":
-            tc.reset()
-        elif action.action == "wait":
-            tc.wait_sim_s(float(p["duration_s"]))
-        else:  # the loader only lets known actions through
-            raise KeyError(action.action)
-
-    def _walk_umbilical(self, p: dict[str, Any], start_truth: Pose) -> None:
-        now = self.tc.truth_pose()
-        length = self.session.cable_length_m
-        if "slack_m" in p:
-            x, y = now.to_site((-(length - float(p["slack_m"])), 0.0))
-        elif "behind_m" in p:
-            x, y = now.to_site((-float(p["behind_m"]), 0.0))
-        elif "to" in p:
-            x, y = start_truth.to_site(p["to"])
-        elif "away_m" in p:
-            state = self.session.buddy_client.sim_control("state")
-            ax, ay = state.get("anchor") or (now.x, now.y)
-            dx, dy = ax - now.x, ay - now.y
-            norm = math.hypot(dx, dy)
-            ux, uy = (
-                (dx / norm, dy / norm) if norm > 1e-6 else (-math.cos(now.heading), -math.sin(now.heading))
-            )
-            x, y = ax + ux * float(p["away_m"]), ay + uy * float(p["away_m"])
-        else:
-            x, y = now.x, now.y
-        self.buddies.walk_umbilical_to(x, y)
-        self.tc.wait_sim_s(0.5)  # the anchor moves at the next tick; let the umbilical status follow
 
     # -- between legs ---------------------------------------------------------------------------------
 
@@ -278,8 +93,8 @@ class TestRunner:
                 f"faults {telemetry.get('faults')})"
             )
             tc.reset()
-        tc.await_idle(timeout_sim_s=60.0)
-        self._walk_umbilical({}, tc.truth_pose())
+        tc.await_idle(timeout_sim_s=IDLE_TIMEOUT_SIM_S)
+        walk_anchor(self.session, {}, tc.truth_pose())
         return notes
 
     # -- the test -------------------------------------------------------------------------------------
@@ -290,7 +105,7 @@ class TestRunner:
         sim_start = tc.sim_time_s or 0.0
         notes: list[str] = []
         observation: Observation | None = None
-        goal_site: tuple[float, float] | None = None
+        goal_site: SitePoint | None = None
         reason = ""
         checks: list[Check] = []
         try:
@@ -301,14 +116,14 @@ class TestRunner:
             reason = "; ".join(str(c) for c in failed)
             if failed:
                 reason += f"; log: {self.session.log_path}"
-        except (ProcedureFailure, GroundClientError) as exc:
+        except ProcedureError as exc:
             reason = f"procedure step failed: {exc}"
         except Exception as exc:  # a bug or a dead stack must fail this test, not the campaign
             reason = f"procedure step failed: {type(exc).__name__}: {exc}; log: {self.session.log_path}"
         finally:
             for action in test.teardown:
                 try:
-                    self._perform(action, tc.truth_pose(), notes)
+                    perform(action, self.session, tc.truth_pose(), notes)
                 except Exception as exc:  # noqa: BLE001 - teardown is best effort, recorded in the notes
                     notes.append(f"teardown {action.action} failed: {exc}")
         passed = bool(checks) and all(c.passed for c in checks) and not reason
@@ -380,76 +195,27 @@ class TestRunner:
             tc.log_path,
         )
 
-    def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, tuple[float, float] | None]:
+    def _drive(self, test: TestCase, notes: list[str]) -> tuple[Observation, SitePoint | None]:
+        """Place the goal, run the setup, send the command, follow it to its end and watch the rover
+        settle; what was seen, and the NAV_GOAL sent (None without a goal)."""
         tc = self.tc
         start_truth, start_estimate = tc.synced_poses()
         start_odometer = _odometer(tc.telemetry)
         trace_start = len(tc.truth_trace)
-        goal_truth = goal_site = None
-        if test.goal_rover_m is not None:
-            goal_site = start_estimate.to_site(test.goal_rover_m)
-            goal_truth = start_truth.to_site(test.goal_rover_m)
-            reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal_site[0], "y_m": goal_site[1]})
-            assert reply.command_id is not None
-            tc.await_completion(reply.command_id, timeout_sim_s=30.0)
+        goal_site, goal_truth = self._place_goal(test, start_estimate, start_truth)
         for action in test.setup:
-            self._perform(action, start_truth, notes)
+            perform(action, self.session, start_truth, notes)
         mark = tc.mark()
         reply = tc.send(test.command, test.args)
         ending: dict[str, Any] | None = None
-        stop_latency = None
-        no_motion_error = None
-        latched_probe = None
+        stop_latency: float | None = None
+        latched_probe: str | None = None
         if reply.accepted:
-            accepted_at = tc.sim_time_s or 0.0
-            budget = timeout_sim_s(test)
-
-            def ended() -> dict[str, Any] | None:
-                for event in tc.events[mark:]:
-                    if event.get("kind") in ENDINGS and event.get("command_id") == reply.command_id:
-                        return event
-                return None
-
-            for action in sorted(test.during, key=lambda a: a.at_s or 0.0):
-                due = accepted_at + (action.at_s or 0.0)
-                tc.wait_until(
-                    f"wait for sim {due:.1f} s to {action.action}",
-                    lambda due=due: ended() or (tc.sim_time_s is not None and tc.sim_time_s >= due),
-                    budget,
-                )
-                if ended():
-                    notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
-                    break
-                self._perform(action, start_truth, notes)
             assert reply.command_id is not None
-            ending = self._await_ending(reply.command_id, mark, budget)
-            if "stops_within_s" in test.expect:
-                interrupted_at = float(ending.get("time_s") or tc.sim_time_s or 0.0)
-                stopped_at = tc.await_stopped(timeout_sim_s=30.0, since_s=interrupted_at)
-                stop_latency = max(0.0, stopped_at - interrupted_at)
-            if test.expect.get("rejected_while_latched") is not None:
-                probe = tc.send(*LATCH_PROBE)
-                latched_probe = f"{probe.status}: {probe.reason}" if not probe.accepted else "accepted"
-            if "no_motion_s" in test.expect:
-                try:
-                    tc.assert_no_motion(
-                        float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"]
-                    )
-                except MotionAssertionError as exc:
-                    no_motion_error = exc.seen
-            else:
-                tc.await_stopped(timeout_sim_s=30.0)
-                tc.wait_sim_s(SETTLE_S)
-        else:
-            if "no_motion_s" in test.expect:
-                try:
-                    tc.assert_no_motion(
-                        float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"]
-                    )
-                except MotionAssertionError as exc:
-                    no_motion_error = exc.seen
-            else:
-                tc.wait_sim_s(SETTLE_S)
+            ending = self._follow(test, reply.command_id, mark, start_truth, notes)
+            stop_latency = self._stop_latency(test, ending)
+            latched_probe = self._probe_latch(test)
+        no_motion_error = self._settle(test, moving=reply.accepted)
         end_truth, end_estimate = tc.synced_poses()
         trace = tc.truth_trace[trace_start:]
         path_m, max_translation, max_turn = _track_metrics(start_truth, trace)
@@ -478,6 +244,77 @@ class TestRunner:
             ),
         )
         return observation, goal_site
+
+    def _place_goal(
+        self, test: TestCase, start_estimate: Pose, start_truth: Pose
+    ) -> tuple[SitePoint | None, SitePoint | None]:
+        """NAV_GOAL at the test's rover-frame goal placed on the onboard estimate, and the same goal
+        placed on the truth: (NAV_GOAL sent, truth goal), both None for a test without a goal."""
+        if test.goal_rover_m is None:
+            return None, None
+        goal_site = rover_to_site(test.goal_rover_m, start_estimate)
+        goal_truth = rover_to_site(test.goal_rover_m, start_truth)
+        reply = self.tc.send_and_assert("NAV_GOAL", {"x_m": goal_site.x, "y_m": goal_site.y})
+        assert reply.command_id is not None
+        self.tc.await_completion(reply.command_id, timeout_sim_s=STEP_TIMEOUT_SIM_S)
+        return goal_site, goal_truth
+
+    def _follow(
+        self, test: TestCase, command_id: int, mark: int, start_truth: Pose, notes: list[str]
+    ) -> dict[str, Any]:
+        """Perform the `during` actions at their times unless the command ended first; its ending event."""
+        tc = self.tc
+        accepted_at = tc.sim_time_s or 0.0
+        budget = timeout_sim_s(test)
+
+        def ended() -> dict[str, Any] | None:
+            for event in tc.events[mark:]:
+                if event.get("kind") in ENDINGS and event.get("command_id") == command_id:
+                    return event
+            return None
+
+        for action in sorted(test.during, key=lambda a: a.at_s or 0.0):
+            due = accepted_at + (action.at_s or 0.0)
+            tc.wait_until(
+                f"wait for sim {due:.1f} s to {action.action}",
+                lambda due=due: ended() or (tc.sim_time_s is not None and tc.sim_time_s >= due),
+                budget,
+            )
+            if ended():
+                notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
+                break
+            perform(action, self.session, start_truth, notes)
+        return self._await_ending(command_id, mark, budget)
+
+    def _stop_latency(self, test: TestCase, ending: dict[str, Any]) -> float | None:
+        """Sim time from the ending (the interruption) to every wheel stopped, if the test asks for it."""
+        if "stops_within_s" not in test.expect:
+            return None
+        interrupted_at = float(ending.get("time_s") or self.tc.sim_time_s or 0.0)
+        stopped_at = self.tc.await_stopped(timeout_sim_s=STEP_TIMEOUT_SIM_S, since_s=interrupted_at)
+        return max(0.0, stopped_at - interrupted_at)
+
+    def _probe_latch(self, test: TestCase) -> str | None:
+        """The reply to LATCH_PROBE ('status: reason' or 'accepted'), if the test asks for it."""
+        if test.expect.get("rejected_while_latched") is None:
+            return None
+        probe = self.tc.send(*LATCH_PROBE)
+        return f"{probe.status}: {probe.reason}" if not probe.accepted else "accepted"
+
+    def _settle(self, test: TestCase, moving: bool) -> str | None:
+        """After the command: the no-motion watch if the test asks for one (why it failed, or None), else
+        wait for the wheels to stop (when the command was accepted) and SETTLE_S more."""
+        tc = self.tc
+        if "no_motion_s" in test.expect:
+            try:
+                tc.assert_no_motion(float(test.expect["no_motion_s"]), tol_m=test.tolerances["motion_tol_m"])
+            except MotionAssertionError as exc:
+                return exc.seen
+            return None
+        if moving:
+            tc.await_stopped(timeout_sim_s=STEP_TIMEOUT_SIM_S)
+        tc.wait_sim_s(SETTLE_S)
+        return None
 
 
 def _odometer(telemetry: dict[str, Any] | None) -> float | None:
@@ -570,20 +407,20 @@ class _Worker:
         A stack that fails to come up (a StackError, or no telemetry) is retried once: that is the
         testbed failing to boot, not the rover failing a test; the second failure is reported.
         """
-        for attempt in (1, 2):
-            try:
-                if scenario.own_stack:
-                    return self._open()
-                if self.shared is not None and not self.shared.alive():
-                    self._close(self.shared)
-                    self.shared = None
-                if self.shared is None:
-                    self.shared = self._open()
-                return self.shared
-            except (StackError, ProcedureFailure, GroundClientError, OSError):
-                if attempt == 2:
-                    raise
-        raise AssertionError("unreachable")
+        try:
+            return self._open_session_for(scenario)
+        except (StackError, ProcedureError, OSError):
+            return self._open_session_for(scenario)
+
+    def _open_session_for(self, scenario: Scenario) -> StackSession:
+        if scenario.own_stack:
+            return self._open()
+        if self.shared is not None and not self.shared.alive():
+            self._close(self.shared)
+            self.shared = None
+        if self.shared is None:
+            self.shared = self._open()
+        return self.shared
 
     def _run_scenario(self, scenario: Scenario) -> None:
         for test in scenario.tests:
@@ -592,7 +429,7 @@ class _Worker:
             try:
                 session = self._session_for(scenario)
                 result = TestRunner(session).run(test, scenario.title)
-            except (StackError, ProcedureFailure, GroundClientError, OSError) as exc:
+            except (StackError, ProcedureError, OSError) as exc:
                 log = session.log_path if session is not None else "no stack"
                 result = _failed(test, scenario.title, f"could not run the test: {exc}", log)
                 if session is not None and session is self.shared:
@@ -658,10 +495,8 @@ def run_campaign(
     `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
     MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
     """
-    from procedures.report import write_reports
-
     if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
+        raise ProcedureArgumentError(f"jobs must be >= 1, got {jobs}")
     matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,9 @@
 """The matrix loader's rejections, and the default matrix checked against the commands' definitions.
 
 The second part re-derives each ARC_TO / ARC_UNTIL_TO expectation of the default matrix from
-procedures.oracle (an independent brute-force reading of paper sections 4-5 and the issue 3
-policies), so a matrix entry that does not follow from the definitions fails here, before any run.
+tests/procedures/oracle.py (an independent brute-force reading of paper sections 4-5 and the
+policies of docs/firmware_model.md), so a matrix entry that does not follow from the definitions
+fails here, before any run.
 """
 
 from __future__ import annotations
@@ -15,8 +16,14 @@ from pathlib import Path
 import pytest
 
 from firmware_model import kinematics
-from procedures import oracle
-from procedures.matrix import DEFAULT_MATRIX, MatrixError, TestCase, load_matrix, parse_matrix
+from firmware_model.errors import VstbError
+from procedures.actions import ACTIONS
+from procedures.cases import TestCase
+from procedures.errors import ProcedureError
+from procedures.expectations import EXPECTATIONS
+from procedures.frames import RoverPoint
+from procedures.matrix import DEFAULT_MATRIX, MatrixError, load_matrix, parse_matrix
+from tests.procedures import oracle
 
 DEFAULT = load_matrix()
 RAW = tomllib.loads(DEFAULT_MATRIX.read_text())
@@ -167,7 +174,7 @@ def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
     expect = test.expect
     derived: dict[str, object] = {}
     if test.command == "ARC_TO":
-        plan = oracle.arc_to(goal, length, float(args["waydisc_m"]))
+        plan = oracle.arc_to((goal.x, goal.y), length, float(args["waydisc_m"]))
         driven = abs(plan.arc_length_m)
         derived["moved"] = plan.moves
         derived["turned_in_place"] = plan.turn_in_place
@@ -178,7 +185,7 @@ def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
         heading, arc = plan.delta_heading_rad, plan.arc_length_m
     else:
         stop = oracle.arc_until_to(
-            goal,
+            (goal.x, goal.y),
             length,
             float(args["delta_heading_rad"]),
             float(args["waydisc_m"]),
@@ -210,3 +217,39 @@ def test_expectations_follow_from_the_definitions(test: TestCase) -> None:
             f"heading change {math.degrees(heading):.1f} deg) "
             "cannot be steered, so the test would exercise a refusal instead"
         )
+
+
+def test_matrix_errors_are_procedure_errors_and_value_errors(tmp_path: Path) -> None:
+    with pytest.raises(MatrixError) as failure:
+        load_matrix(tmp_path / "missing.toml")
+    assert isinstance(failure.value, ProcedureError) and isinstance(failure.value, VstbError)
+    assert isinstance(failure.value, ValueError), "callers that caught ValueError still do"
+
+
+def test_every_point_of_the_matrix_enters_as_a_rover_point() -> None:
+    assert DEFAULT.goals["front_right"] == RoverPoint(3.0, 1.5)
+    assert all(isinstance(goal, RoverPoint) for goal in DEFAULT.goals.values())
+    assert all(isinstance(t.goal_rover_m, RoverPoint) for t in DEFAULT.tests if t.goal_rover_m is not None)
+    points = [
+        action.params[key]
+        for t in DEFAULT.tests
+        for action in (*t.setup, *t.during, *t.teardown)
+        for key in ("at", "to")
+        if key in action.params
+    ]
+    assert points and all(isinstance(point, RoverPoint) for point in points), points
+
+
+def test_the_schema_reads_the_predicate_and_action_registries() -> None:
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].update(points_at="front"))
+    assert message.endswith(f"allowed: {', '.join(sorted(EXPECTATIONS))}"), message
+    message = _broken(lambda d: _test_of(d, "T3.1")["during"][0].update(action="teleport"))
+    assert message.endswith(f"known: {', '.join(ACTIONS)}"), message
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].update(reason_contains=["a", 3]))
+    assert "field expect.reason_contains: expected every item to be a string, got ['a', 3]" in message
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].update(no_motion_s=0))
+    assert "field expect.no_motion_s: must be > 0, got 0" in message
+    message = _broken(lambda d: _test_of(d, "T3.4")["expect"].pop("outcome"))
+    assert "field expect.outcome: required (one of completed, faulted, rejected, refused)" in message
+    message = _broken(lambda d: _test_of(d, "T3.4").pop("goal"))
+    assert "test 'front': field expect." in message and ": needs a goal" in message, message
