@@ -1,4 +1,5 @@
-"""`vstb review LOG.mcap [--json] [--plot DIR]`: summarise one run's log (see logs/review.py)."""
+"""`vstb review LOG.mcap [--json] [--plot DIR] [--export-can FILE]`: summarise one run's log (see
+logs/review.py), or export its raw CAN frames for the CAN tools (logs/export.py)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import argparse
 import json
 import sys
 
+from logs.errors import LogError
+from logs.export import CAN_LOG_FORMATS, export_can
 from logs.review import ReviewError, format_text, review
 
 
@@ -18,10 +21,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("log", help="the run's .mcap file")
     parser.add_argument("--json", action="store_true", help="print the review as JSON")
     parser.add_argument("--plot", metavar="DIR", help="write tracks.png and heading_steer.png into DIR")
+    parser.add_argument(
+        "--export-can", metavar="FILE",
+        help="instead of the summary, write the raw CAN frames (rx and tx, log times) to FILE: "
+        f"{', '.join(f'{ext} {name}' for ext, name in CAN_LOG_FORMATS.items())}, chosen by the extension",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.export_can:
+        return _export(args.log, args.export_can)
     try:
         report = review(args.log, plot_dir=args.plot)
     except ReviewError as exc:
@@ -33,4 +43,16 @@ def run(args: argparse.Namespace) -> int:
         print(format_text(report))
         for path in report.get("plots", []):
             print(f"plot           {path}")
+    return 0
+
+
+def _export(log: str, out: str) -> int:
+    try:
+        result = export_can(log, out)
+    except LogError as exc:
+        print(f"vstb review: {exc}", file=sys.stderr)
+        return 2
+    note = " (the log was cut short: frames of its complete chunks)" if result.truncated else ""
+    print(f"exported {result.frames} CAN frames (rx {result.rx}, tx {result.tx}) to {result.path} "
+          f"as {result.format}{note}")
     return 0
