@@ -375,6 +375,7 @@ class _Worker:
             run_dir=c.out_dir / "runs" / name,
             log_dir=c.out_dir / "logs",
             gateway_args=GATEWAY_ARGS,
+            can=c.can,
         )
         stack.start()
         try:
@@ -445,10 +446,12 @@ class _Campaign:
     """Shared state of the workers: the scenario queue, results, logs, progress (all under one lock)."""
 
     def __init__(
-        self, matrix: Matrix, out_dir: Path, plant: str, seed: int, progress: ProgressCallback | None
+        self, matrix: Matrix, out_dir: Path, plant: str, seed: int, progress: ProgressCallback | None,
+        can: str | None = None,
     ):
         self.matrix, self.out_dir, self.plant, self.seed = matrix, out_dir, plant, seed
         self.progress = progress
+        self.can = can
         self.scenarios: queue.Queue[Scenario] = queue.Queue()
         for scenario in matrix.scenarios:
             self.scenarios.put(scenario)
@@ -488,10 +491,12 @@ def run_campaign(
     seed: int = 0,
     progress: ProgressCallback | None = None,
     only: list[str] | None = None,
+    can: str | None = None,
 ) -> CampaignResult:
     """Run a matrix (default: the paper's Tables 3 and 4 plus section 6) and write its reports.
 
-    Starts its own stacks (`jobs` workers, each with its own), writes `out_dir/report.json`,
+    Starts its own stacks (`jobs` workers, each with its own; `can` a bus spec such as
+    "socketcan:can0" for all of them, default the Stack's choice), writes `out_dir/report.json`,
     `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
     MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
     """
@@ -500,7 +505,7 @@ def run_campaign(
     matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    campaign = _Campaign(matrix, out, plant, seed, progress)
+    campaign = _Campaign(matrix, out, plant, seed, progress, can=can)
     wall_start = time.monotonic()
     workers = [_Worker(i + 1, campaign) for i in range(min(jobs, len(matrix.scenarios)) or 1)]
     threads = [threading.Thread(target=w.run, name=f"campaign-worker-{w.index}") for w in workers]

@@ -64,6 +64,7 @@ def _campaign(args: argparse.Namespace, out_dir: Path) -> CampaignResult:
         seed=args.seed,
         progress=Progress(),
         only=args.only,
+        can=getattr(args, "can", None),
     )
 
 
@@ -159,6 +160,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="+",
         metavar="SCENARIO",
         help="scenario ids (T3.4) or single tests (T3.4/front) to run",
+    )
+    campaign.add_argument(
+        "--can",
+        metavar="SPEC",
+        default=None,
+        help="CAN bus spec for every stack, e.g. socketcan:can0 or socketcan:vcan0 "
+        "(default: vcan0 if present, else a private namespace)",
     )
     campaign.set_defaults(func=run_campaign_command)
 
