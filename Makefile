@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint vcan clean
+.PHONY: demo test bench lint vcan test-vcan clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ lint: $(STAMP)
 
 vcan: $(STAMP)
 	$(VENV)/bin/vstb vcan
+
+# The socketcan tests on a real vcan0, in a User-Mode Linux guest (installs it; skips where it cannot).
+test-vcan: $(STAMP)
+	bash ci/vcan_vm.sh
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

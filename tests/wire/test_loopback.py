@@ -1,6 +1,7 @@
 """The loopback exchange (the heart of CI): two real processes on the `auto` transport.
 
-Asserts on decoded values, counts, tick continuity and zero loss at a sustained 8,000 frames/s.
+Asserts on decoded values, counts, tick continuity and zero loss at a sustained 8,000 frames/s (the
+private namespace), and at SOCKETCAN_RATE_FPS on a real vcan0 (`make test-vcan`).
 """
 
 from __future__ import annotations
@@ -28,12 +29,21 @@ from wire.netns import PrivateNamespace
 from wire.standin import Standin, imu_sample_for_tick
 from wire.transport import vcan0_present
 
+SOCKETCAN_RATE_FPS = 100.0
+SOCKETCAN_SECONDS = 10.0
+"""The vcan0 exchange runs where `make test-vcan` puts it: the one CPU of a User-Mode Linux guest on a
+shared 2-core host. Measured there (`vstb loopback --can socketcan:vcan0 --seconds 5 --rate R`): at a
+host load average of 12, 200 frames/s offered carried 204 with 0 loss and 400 carried 368; at a load of
+20, 200 still carried all (p99 latency 3.4 s) but 400 lost 327 of 1001 frames to the node, whose
+default-sized socket buffer (about 270 frames) overflowed while the guest was starved. Half of what the
+loaded guest carried keeps a margin."""
 
-def _assert_clean_exchange(summary, transport_prefix: str) -> None:
+
+def _assert_clean_exchange(summary, transport_prefix: str, min_ticks: int) -> None:
     print(summary.text())
     assert summary.transport.startswith(transport_prefix)
     assert summary.problems == []
-    assert summary.ticks >= 700  # 2 s at 8000 frames/s = 727 ticks of 22 frames
+    assert summary.ticks >= min_ticks
     assert summary.frames_to_node == summary.ticks * FRAMES_PER_TICK // 2
     assert summary.frames_received_by_node == summary.frames_to_node
     assert summary.frames_expected_from_node == summary.ticks * FRAMES_PER_TICK // 2
@@ -53,9 +63,11 @@ def test_loopback_udp_multicast_in_private_namespace(private_netns: PrivateNames
     if vcan0_present():
         pytest.skip("vcan0 exists, so `auto` means socketcan here; see the socketcan test")
     summary = run_loopback("auto", rate_fps=8000, seconds=2.0, netns=private_netns.name)
-    _assert_clean_exchange(summary, f"udp_multicast:239.74.163.2@{private_netns.name}")
+    # 2 s at 8000 frames/s = 727 ticks of 22 frames
+    _assert_clean_exchange(summary, f"udp_multicast:239.74.163.2@{private_netns.name}", min_ticks=700)
 
 
+@pytest.mark.socketcan
 def test_loopback_socketcan_vcan0() -> None:
     if not vcan0_present():
         reason = (
@@ -64,8 +76,9 @@ def test_loopback_socketcan_vcan0() -> None:
         )
         print(reason)
         pytest.skip(reason)
-    summary = run_loopback("socketcan:vcan0", rate_fps=8000, seconds=2.0)
-    _assert_clean_exchange(summary, "socketcan:vcan0")
+    summary = run_loopback("socketcan:vcan0", rate_fps=SOCKETCAN_RATE_FPS, seconds=SOCKETCAN_SECONDS)
+    _assert_clean_exchange(summary, "socketcan:vcan0",
+                           min_ticks=int(SOCKETCAN_RATE_FPS * SOCKETCAN_SECONDS / FRAMES_PER_TICK))
 
 
 def test_loopback_refuses_a_one_process_transport() -> None:
