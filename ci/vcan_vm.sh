@@ -16,6 +16,10 @@ OUT=${VSTB_VCAN_OUT:-$REPO/out/vcan}
 PY=$REPO/.venv/bin/python
 GUEST_TIMEOUT_S=${VSTB_VCAN_TIMEOUT_S:-1500}
 GUEST_MEM=${VSTB_VCAN_MEM:-2G}
+# The guest is one CPU whose every system call is a few host context switches, so on a loaded host it
+# stalls for seconds (a 5 s stall loses the conductor's command authority); a higher priority keeps
+# it near one host core. It makes no difference on an idle CI machine.
+GUEST_NICE=${VSTB_VCAN_NICE:--10}
 START=$(date +%s)
 
 skip() { echo "test-vcan: SKIPPED: $*; the socketcan tests did not run"; exit 0; }
@@ -45,9 +49,10 @@ rm -rf "$OUT" && mkdir -p "$OUT"
 "$PY" -m compileall -q -x '/\.venv/' "$REPO" >/dev/null
 UML_DIR=$(mktemp -d /tmp/vstb-uml-XXXXXX)
 
-echo "test-vcan: booting User-Mode Linux $RELEASE ($KERNEL, mem $GUEST_MEM); console: $OUT/console.log"
+echo "test-vcan: booting User-Mode Linux $RELEASE ($KERNEL, mem $GUEST_MEM, nice $GUEST_NICE);" \
+     "console: $OUT/console.log"
 # Unknown NAME=VALUE boot parameters reach init as its environment.
-timeout --kill-after=15 "$GUEST_TIMEOUT_S" "$KERNEL" \
+nice -n "$GUEST_NICE" timeout --kill-after=15 "$GUEST_TIMEOUT_S" "$KERNEL" \
     mem="$GUEST_MEM" root=/dev/root rootfstype=hostfs rootflags=/ ro quiet \
     init="$REPO/ci/vcan_guest.sh" uml_dir="$UML_DIR" umid="vstb-vcan-$$" con=null con0=null,fd:1 \
     VSTB_REPO="$REPO" VSTB_VCAN_OUT="$OUT" VSTB_UML_MODULES="$MODULES" \

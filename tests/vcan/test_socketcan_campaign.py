@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -35,8 +36,10 @@ DBC = REPO / "wire" / "vstb.dbc"
 CAMPAIGN_TESTS = ("T3.3/front-right", "T4.4/front-right", "S6.1/panic mid-drive", "T3.1/drive stall mid-arc")
 """ARC_TO and ARC_UNTIL_TO to a goal, a panic stop (ESTOP, then ESTOP_RESET) and an injected fault."""
 CAMPAIGN_TIMEOUT_S = 900
-CANDUMP_RCVBUF_BYTES = 8 << 20
-"""candump's socket receive buffer: the guest has one CPU, shared with the whole stack."""
+RCVBUF_BYTES = 8 << 20
+"""Receive buffer of the recording sockets (candump -r, the replay listener): the guest has one CPU,
+shared with the whole stack."""
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 REPLAY_FRAMES = 2000
 """Frames of the exported log replayed by canplayer (timestamps kept, gaps over 1 s skipped)."""
 
@@ -69,7 +72,7 @@ def _start_candump(path: Path) -> subprocess.Popen:
     """`candump -L vcan0 > path`, returned once its socket is on vcan0's receive list."""
     before = _raw_receivers()
     with open(path, "wb") as out:
-        proc = subprocess.Popen(["candump", "-L", "-r", str(CANDUMP_RCVBUF_BYTES), "vcan0"], stdout=out,
+        proc = subprocess.Popen(["candump", "-L", "-r", str(RCVBUF_BYTES), "vcan0"], stdout=out,
                                 stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60.0
     while _raw_receivers() <= before:
@@ -80,8 +83,16 @@ def _start_candump(path: Path) -> subprocess.Popen:
     return proc
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    """SIGINT by PID (candump and canplayer flush and exit), SIGKILL if it does not."""
+def _stop_candump(proc: subprocess.Popen) -> None:
+    """Stop candump once it has read everything the bus carried, i.e. it sleeps in select() (with a frame
+    queued it would be runnable): SIGINT by PID (it flushes its log and exits), SIGKILL if it does not."""
+    stat = Path(f"/proc/{proc.pid}/stat")
+    deadline = time.monotonic() + 60.0
+    asleep = 0
+    while asleep < 3 and time.monotonic() < deadline and proc.poll() is None:
+        state = stat.read_text().rsplit(")", 1)[1].split()[0]
+        asleep = asleep + 1 if state == "S" else 0
+        time.sleep(0.1)
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -89,6 +100,31 @@ def _stop(proc: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def _replay(log: Path) -> list[tuple[int, bytes]]:
+    """`canplayer -I log` onto vcan0 (timestamps kept, gaps over 1 s skipped); the (id, data) of every
+    frame a SocketCAN socket opened before it heard, until the player ended and the bus went quiet."""
+    heard = []
+    with can.Bus(interface="socketcan", channel="vcan0") as bus:
+        bus.socket.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RCVBUF_BYTES)
+        player = subprocess.Popen(["canplayer", "-I", str(log), "-s", "1", "vcan0=vcan0"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            deadline = time.monotonic() + 600.0
+            while time.monotonic() < deadline:
+                msg = bus.recv(timeout=2.0)
+                if msg is not None:
+                    heard.append((msg.arbitration_id, bytes(msg.data)))
+                elif player.poll() is not None:
+                    break
+            assert player.wait(timeout=60) == 0, player.stderr.read().decode(errors="replace")
+        finally:
+            if player.poll() is None:
+                player.kill()
+                player.wait()
+            player.stderr.close()
+    return heard
 
 
 def _vstb(*args: str, timeout_s: float) -> subprocess.CompletedProcess:
@@ -117,7 +153,7 @@ def campaign_run(tmp_path_factory: pytest.TempPathFactory) -> CampaignRun:
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=CAMPAIGN_TIMEOUT_S,
         )
     finally:
-        _stop(candump)
+        _stop_candump(candump)
     (out / "campaign.txt").write_text(result.stdout)
     run = CampaignRun(out, result.returncode, result.stdout, candump_log,
                       sorted((out / "campaign" / "logs").glob("*.mcap")))
@@ -207,15 +243,7 @@ def test_exported_log_replays_onto_vcan0_with_canplayer(campaign_run: CampaignRu
     replay.write_text("\n".join(lines[:REPLAY_FRAMES]) + "\n")
     sent = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(replay)]
 
-    heard_log = campaign_run.out / "replay-heard.log"
-    candump = _start_candump(heard_log)
-    try:
-        player = subprocess.run(["canplayer", "-I", str(replay), "-s", "1", "vcan0=vcan0"],
-                                capture_output=True, text=True, timeout=600)
-    finally:
-        _stop(candump)
-    assert player.returncode == 0, player.stderr
-    heard = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(heard_log)]
+    heard = _replay(replay)
     _summary(campaign_run, "replayed_frames", len(heard))
     assert len(heard) == REPLAY_FRAMES
     assert heard == sent
