@@ -621,6 +621,8 @@ class Gateway:
     def _testbed_back(self, restarted: bool, detail: dict[str, Any] | None = None) -> None:
         """The testbed speaks again: refuse resets until every motion node reported; after a restart,
         start the tick count and the encoder series again and latch the stop."""
+        if restarted:
+            self._send_estop(ESTOP_SOURCE_SILENCE)
         with self._model_lock:
             self._testbed = "back"
             self._heard_since_back = set()
@@ -631,8 +633,6 @@ class Gateway:
             self._unwrap.reset()
             self._inputs.drive = [None] * len(WHEELS)  # unwrapped against the old series: not trusted
             self._restarted = True
-        self._send_estop(ESTOP_SOURCE_SILENCE)
-        with self._model_lock:
             events = self.model.abort(TESTBED_RESTARTED, detail or {}, estop=True)
         self._emit(events)
 
@@ -771,13 +771,12 @@ class Gateway:
             return
         self._silenced_after = last  # once per silence: the next one needs the testbed to speak first
         self.stats.silences += 1
-        with self._model_lock:
-            self._testbed = "silent"
         self._send_estop(ESTOP_SOURCE_SILENCE)
         self._send_setpoints(Setpoints(estop=True), self._tick, heartbeat_state=HEARTBEAT_ESTOP)
         with self._model_lock:
-            # The model faults the active command and drops the queue; the latch holds until a reset,
-            # so a testbed that comes back does not resume a command nobody is watching.
+            # One step under the lock: whoever sees "silent" sees the latch too. The model faults the
+            # active command and drops the queue; a reset is refused while silent.
+            self._testbed = "silent"
             events = self.model.abort(TESTBED_SILENT, {"silent_for_s": round(now - last, 3)}, estop=True)
         self._emit(events)
 

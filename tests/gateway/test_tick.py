@@ -203,14 +203,18 @@ def _restart(testbed) -> None:
     testbed.wheel_rate_rad_s = [0.0] * 6
 
 
+SILENCE_S = 1.5
+"""Wall-clock silence bound of the silence tests: generous, so a loaded machine's pause between two
+scripted ticks is not taken for a silence; each test waits for the silence it provokes."""
+
+
 def test_a_reset_is_refused_while_the_testbed_is_silent(make_rig):
-    rig = make_rig(silence_s=0.3)
-    rig.testbed.step()
+    rig = make_rig(silence_s=SILENCE_S)
     rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
     for _ in range(5):
         rig.testbed.step()
     rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)  # the silence ESTOP
-    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
+    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 10.0)
     reply = rig.gateway.reset("tc")
     assert reply["status"] == "rejected" and reply["reason"].startswith("testbed silent"), reply
     assert rig.gateway.model.telemetry()["estop"] is True
@@ -220,15 +224,14 @@ def test_a_reset_is_refused_while_the_testbed_is_silent(make_rig):
 
 
 def test_a_command_accepted_before_a_silence_never_runs_on_a_restarted_testbed(make_rig):
-    rig = make_rig(silence_s=0.3)
-    rig.testbed.step()
+    rig = make_rig(silence_s=SILENCE_S)
     before = rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
     queued = rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
     assert before["status"] == queued["status"] == "accepted"
     for _ in range(5):
         rig.testbed.step()
     rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)
-    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
+    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 10.0)
     _restart(rig.testbed)
     for _ in range(20):
         rig.testbed.step()
@@ -269,11 +272,11 @@ def test_a_testbed_restarted_within_the_silence_bound_latches_the_stop(make_rig)
 
 
 def test_a_reset_after_a_return_waits_for_every_motion_node(make_rig):
-    rig = make_rig(silence_s=0.3)
+    rig = make_rig(silence_s=SILENCE_S)
     for _ in range(3):
         rig.testbed.step()
     rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)
-    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 2.0)
+    assert wait_for(lambda: rig.gateway.testbed_state == "silent", 10.0)
     rig.testbed.silent = {"DRIVE_LM", "STEER_RR"}
     for _ in range(3):
         rig.testbed.step()
