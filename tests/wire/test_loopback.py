@@ -29,14 +29,15 @@ from wire.netns import PrivateNamespace
 from wire.standin import Standin, imu_sample_for_tick
 from wire.transport import vcan0_present
 
-SOCKETCAN_RATE_FPS = 200.0
-SOCKETCAN_SECONDS = 5.0
+SOCKETCAN_RATE_FPS = 100.0
+SOCKETCAN_SECONDS = 10.0
 """The vcan0 exchange runs where `make test-vcan` puts it: the one CPU of a User-Mode Linux guest (nice
 -10) on a shared 2-core host. Measured there with `vstb loopback --can socketcan:vcan0 --seconds 5`:
-400 frames/s offered carried 378 with 0 loss each way (p99 294 ms); 800 carried 450-580 and lost 590-740
-frames node -> gateway, 1,500 carried 600-835 and lost more both ways (the Python sides fall behind and
-their default-sized socket buffers, about 270 frames each, overflow). Half the clean rate keeps a margin;
-without the priority, at a host load of 20, 200 frames/s still passed (p99 3.4 s) and 400 lost frames."""
+at a host load average of 5-10, 400 frames/s offered carried 378 with 0 loss each way (p99 294 ms); 800
+carried 450-580 and lost 590-740 frames node -> gateway, 1,500 carried 600-835 and lost more both ways.
+At a load of 22, 200 frames/s carried only 150 and lost 2 frames node -> gateway (p99 latency 5.2 s):
+the Python side fell behind by more than its default-sized socket buffer holds (about 270 frames).
+100 frames/s rides out a 2.7 s stall with that buffer: a quarter of the clean rate, for a shared host."""
 
 
 def _assert_clean_exchange(summary, transport_prefix: str, min_ticks: int) -> None:
