@@ -43,6 +43,9 @@ class ModelConfig:
     """...and while the goal is farther than this beyond the waydisc (m): close to the goal the ARC_TO
     solution is ill-conditioned (its heading change swings with centimetres of position), and a steer that
     jumps while driving binds the wheels, which the drives report as a stall."""
+    arc_to_resteer_m: float = 0.02
+    """ARC_TO re-steers to its re-planned arc only when the arc the corners hold would end more than this
+    (m) from it: a fifth of the 10 cm position tolerance its ends are held to (docs/firmware_model.md)."""
     pointing_swing_min_rad: float = math.radians(0.5)
     """ARC_TO's early stop on the goal bearing crossing the axis applies only to plans that turn at least
     this much: a nearly straight plan already points, and estimator noise would 'cross' at once."""
@@ -53,6 +56,10 @@ class ModelConfig:
     min_turn_rate_rad_s: float = 0.002
     go_to_step_m: float = 1.0
     go_to_max_steps: int = 40
+    steer_wear_backlash_rad: float = 0.0
+    """The steer wear counter ignores a corner reading that moves back by no more than this (rad) from
+    where it last counted: quantisation dither of the steer encoder, not rotation. 0 counts every change;
+    the gateway sets it from the wire's steer encoder resolution (see docs/firmware_model.md)."""
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Initial site pose (x m, y m, heading rad)."""
 
@@ -65,8 +72,10 @@ class ModelConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"ModelConfig.{name} must be a positive finite number, got {value!r}")
-        if self.umbilical_margin_m < 0 or not math.isfinite(self.umbilical_margin_m):
-            raise ConfigError(f"ModelConfig.umbilical_margin_m must be >= 0, got {self.umbilical_margin_m!r}")
+        for name in ("umbilical_margin_m", "arc_to_resteer_m", "steer_wear_backlash_rad"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"ModelConfig.{name} must be >= 0, got {value!r}")
         if self.go_to_max_steps < 1:
             raise ConfigError(f"ModelConfig.go_to_max_steps must be >= 1, got {self.go_to_max_steps!r}")
         if len(self.start_pose) != 3 or not all(math.isfinite(v) for v in self.start_pose):

@@ -4,7 +4,8 @@ Heading: integrated body z gyro rate (+z down, so a positive rate increases head
 times, as MSL integrates delta gyro at 8 Hz. Position: wheel odometry (the least-squares body motion of
 kinematics.body_motion_from_wheels) along the mid-tick heading, with no knowledge of slip. In VO mode a
 visual-odometry fix replaces the pose. Wear: cumulative |wheel rotation| over six drives and |steer
-rotation| over four corners, in degrees, from the encoder deltas (paper Tables 1-2).
+rotation| over four corners, in degrees, from the encoder deltas (paper Tables 1-2); steer through a
+backlash of `steer_backlash_rad`, so a reading dithering by a count while the corner holds is not counted.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ MAX_IMU_GAP_S = 1.0
 
 @dataclass
 class WearCounters:
-    """Cumulative actuator rotation (deg) since the model started."""
+    """Cumulative actuator rotation (deg) since the model started, from the encoders."""
 
     wheel_deg: float = 0.0
     steer_deg: float = 0.0
@@ -47,8 +48,14 @@ class PoseEstimator:
     wheel_rate_rad_s: list[float | None] = field(default_factory=lambda: [None] * len(geometry.WHEELS))
     """Per-wheel rate (rad/s) from this tick's encoder delta, None when unknown."""
     last_tick_s: float | None = None
+    steer_backlash_rad: float = 0.0
+    """A steer reading that moves back by no more than this (rad) from where the wear counter last
+    counted is encoder dither, not rotation (ModelConfig.steer_wear_backlash_rad)."""
     _drive_angle: list[float | None] = field(default_factory=lambda: [None] * len(geometry.WHEELS))
     _steer_angle: list[float | None] = field(default_factory=lambda: [None] * len(geometry.STEERED))
+    _steer_counted: list[float | None] = field(default_factory=lambda: [None] * len(geometry.STEERED))
+    """Per corner, where the steer wear counter stands (rad): the reading less the backlash it has yet to
+    take up (a play operator, so dither within the backlash is not counted)."""
 
     @property
     def steer_angles(self) -> tuple[float | None, ...]:
@@ -74,8 +81,7 @@ class PoseEstimator:
         for i, status in enumerate(sensors.steer):
             if status is None:
                 continue
-            if self._steer_angle[i] is not None:
-                self.wear.steer_deg += math.degrees(abs(status.angle_rad - self._steer_angle[i]))
+            self._count_steer(i, status.angle_rad)
             self._steer_angle[i] = status.angle_rad
 
         dt_tick = None if self.last_tick_s is None else sensors.time_s - self.last_tick_s
@@ -118,10 +124,26 @@ class PoseEstimator:
                 applied.append(fix)
         return applied
 
+    def _count_steer(self, corner: int, angle_rad: float) -> None:
+        """Add a corner's steer rotation to the wear counter, past the backlash (a play operator)."""
+        counted = self._steer_counted[corner]
+        if counted is None:
+            self._steer_counted[corner] = angle_rad
+            return
+        band = self.steer_backlash_rad
+        if angle_rad > counted + band:
+            moved, self._steer_counted[corner] = angle_rad - band - counted, angle_rad - band
+        elif angle_rad < counted - band:
+            moved, self._steer_counted[corner] = counted - band - angle_rad, angle_rad + band
+        else:
+            return
+        self.wear.steer_deg += math.degrees(moved)
+
     def rebaseline(self) -> None:
         """Forget the previous encoder, steer and IMU readings: the next ones start new series."""
         self._drive_angle = [None] * len(geometry.WHEELS)
         self._steer_angle = [None] * len(geometry.STEERED)
+        self._steer_counted = [None] * len(geometry.STEERED)
         self.wheel_rate_rad_s = [None] * len(geometry.WHEELS)
         self.last_imu_time_s = None
         self.last_tick_s = None

@@ -49,7 +49,8 @@ class MobilityModel:
     def __init__(self, config: ModelConfig | None = None) -> None:
         self.config = config or ModelConfig()
         x, y, h = self.config.start_pose
-        self._rover = Rover(self.config, PoseEstimator(x_m=x, y_m=y, heading_rad=h))
+        self._rover = Rover(self.config, PoseEstimator(x_m=x, y_m=y, heading_rad=h,
+                                                       steer_backlash_rad=self.config.steer_wear_backlash_rad))
         self._first_tick_s: float | None = None
         self._next_id = 1
         self._queue: list[Runner] = []
@@ -62,6 +63,8 @@ class MobilityModel:
         self._stall_s = [0.0] * len(geometry.WHEELS)
         self._last_rates: tuple[float, ...] = _STOPPED_RATES
         self._last_steer_target: tuple[float, ...] = (0.0,) * len(geometry.STEERED)
+        self._steer_cmd_deg = 0.0
+        """Steer wear from the commands: sum over the corners of |change of the commanded angle| (deg)."""
 
     # ------------------------------------------------------------------ public API
 
@@ -140,7 +143,8 @@ class MobilityModel:
             "time_s": rover.time_s,
             "pose": self._pose_dict(),
             "goal": None if rover.goal is None else [rover.goal[0], rover.goal[1]],
-            "wear": {"wheel_deg": rover.est.wear.wheel_deg, "steer_deg": rover.est.wear.steer_deg},
+            "wear": {"wheel_deg": rover.est.wear.wheel_deg, "steer_deg": rover.est.wear.steer_deg,
+                     "steer_cmd_deg": self._steer_cmd_deg},
             "mode": {"guarded": rover.guarded, "vo": rover.vo},
             "faults": list(self._faults),
             "estop": self._estop,
@@ -219,7 +223,7 @@ class MobilityModel:
     def _completed(self, active: Runner) -> Event:
         self._active = None
         return Event("completed", self._rover.time_s, active.command_id, active.command.name,
-                     reason=active.finish(), detail={"pose": self._pose_dict()})
+                     reason=active.finish(), detail={"pose": self._pose_dict(), **active.finish_detail()})
 
     def _refuse_start(self, reason: str) -> list[Event]:
         a = self._active
@@ -238,6 +242,8 @@ class MobilityModel:
             self._last_rates = _STOPPED_RATES
             return Setpoints(steer_angle_rad=self._last_steer_target)
         seg = self._active.segment
+        self._steer_cmd_deg += math.degrees(sum(
+            abs(new - old) for new, old in zip(wheels.steer_rad, self._last_steer_target, strict=True)))
         self._last_steer_target = wheels.steer_rad
         if not seg.steered:
             cfg = self.config

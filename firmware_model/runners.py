@@ -9,6 +9,7 @@ completion reason. `RUNNERS` maps each command name to its runner class.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import ClassVar
 
 from firmware_model import arcs, geometry, kinematics
@@ -25,6 +26,7 @@ from firmware_model.commands import (
     TurnTo,
     Vo,
 )
+from firmware_model.errors import FirmwareError
 from firmware_model.interface import Event
 from firmware_model.motion import (
     MotionFault,
@@ -54,6 +56,36 @@ _NO_MOTION_REASON = {
     "zero_distance": "complete",
 }
 """How a re-plan's no-motion reason reads once the rover is already moving."""
+
+
+@dataclass(frozen=True)
+class IdealMotion:
+    """A command's ideal execution from a pose: no slip, no re-steer, stopped exactly where it plans."""
+
+    steer_rad: tuple[tuple[float, ...], ...] = ()
+    """The corner angle sets (rad, geometry.STEERED order) it drives on, in order; none: it does not move
+    (the corners stay where they are)."""
+    end_pose: Pose = (0.0, 0.0, 0.0)
+    """Where it ends, in the rover frame at its start (m, m, rad)."""
+
+
+class NoIdealMotion(FirmwareError, ValueError):
+    """A command whose ideal execution cannot be told in advance (GO_TO: its steps follow the estimate)."""
+
+
+def _ideal_arc(length_m: float, delta_heading_rad: float, fraction: float = 1.0) -> IdealMotion:
+    """The ideal arc (signed length m, heading change rad) driven for `fraction` of its length."""
+    if length_m == 0.0 or fraction == 0.0:
+        return IdealMotion()
+    return IdealMotion((kinematics.arc_steer_angles(delta_heading_rad / length_m),),
+                       arcs.arc_pose(length_m, delta_heading_rad, fraction))
+
+
+def _ideal_turn(delta_rad: float) -> IdealMotion:
+    """The ideal turn in place by delta_rad (rad)."""
+    if delta_rad == 0.0:
+        return IdealMotion()
+    return IdealMotion((kinematics.turn_in_place_steer_angles(),), (0.0, 0.0, delta_rad))
 
 
 class Runner:
@@ -87,6 +119,11 @@ class Runner:
         """
         return [], False
 
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        """Its ideal execution from the current estimate toward `goal` (site frame): what steering it
+        needs at the least (firmware_model.wear sums it). The base does not move."""
+        return IdealMotion()
+
     def start(self, rover: Rover, events: list[Event]) -> None:
         """Set up the first segment, or end at once (done_reason); raise StartRefused to refuse."""
 
@@ -97,6 +134,10 @@ class Runner:
     def finish(self) -> str:
         """The completion reason."""
         return self.done_reason
+
+    def finish_detail(self) -> dict:
+        """What the completed event reports beside the pose (JSON-ready); the base nothing."""
+        return {}
 
     def _turn_tick(self, rover: Rover, reached_reason: str) -> kinematics.WheelCommand | None:
         """Run the turn-in-place segment; end with reached_reason at the heading."""
@@ -181,6 +222,9 @@ class ArcRunner(Runner):
     def preview(self, rover: Rover, goal: Goal) -> tuple[list[Pose], bool]:
         return arc_path(self.command.arc_length_m, self.command.delta_heading_rad), False
 
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        return _ideal_arc(self.command.arc_length_m, self.command.delta_heading_rad)
+
     def start(self, rover: Rover, events: list[Event]) -> None:
         c = self.command
         if c.arc_length_m == 0.0:
@@ -211,6 +255,9 @@ class TurnRunner(Runner):
     def preview(self, rover: Rover, goal: Goal) -> tuple[list[Pose], bool]:
         return turn_in_place_path(), True
 
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        return _ideal_turn(self.command.delta_heading_rad)
+
     def start(self, rover: Rover, events: list[Event]) -> None:
         if self.command.delta_heading_rad == 0.0:
             self.done_reason = "heading_reached"
@@ -231,19 +278,23 @@ class TurnToRunner(TurnRunner):
     def needs_goal(self) -> bool:
         return self.command.heading_rad is None and self.command.goal is None
 
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        delta = self._delta(rover, goal)
+        return IdealMotion() if abs(delta) <= self.command.deadband_rad else _ideal_turn(delta)
+
     def start(self, rover: Rover, events: list[Event]) -> None:
-        delta = self._delta(rover)
+        delta = self._delta(rover, rover.goal)
         if abs(delta) <= self.command.deadband_rad:
             self.done_reason = "within_deadband"
         else:
             self.segment = rover.new_turn(delta)
 
-    def _delta(self, rover: Rover) -> float:
-        """Heading change (rad) to the commanded heading or to face the point."""
+    def _delta(self, rover: Rover, goal: Goal) -> float:
+        """Heading change (rad) to the commanded heading or to face the point (or the navigation goal)."""
         c = self.command
         if c.heading_rad is not None:
             return geometry.wrap_angle(c.heading_rad - rover.est.heading_rad)
-        target = c.goal if c.goal is not None else rover.goal
+        target = c.goal if c.goal is not None else goal
         assert target is not None
         gx, gy = rover.rover_frame(target)
         if math.hypot(gx, gy) < NO_DIRECTION_M:
@@ -268,6 +319,28 @@ def _check_plan(plan: arcs.ArcToPlan) -> None:
                 f"{math.degrees(geometry.STEER_LIMIT_RAD):.1f} deg limit")
 
 
+def held_end_miss(goal: tuple[float, float], curvature_per_m: float, length_m: float,
+                  plan: arcs.ArcToPlan) -> float:
+    """How far (m) the arc the corners hold now would end from what the re-planned arc achieves.
+
+    From the current pose (rover frame, goal in m) the held arc is `length_m` (signed) at
+    `curvature_per_m`. A waydisc plan ends at a point (on the waydisc, pointing at the goal): the miss is
+    the distance between the held arc's end and that point. A pointing plan ends with the goal on the
+    rover's axis (front, or rear backward): the miss is the goal's distance from the axis at the held
+    arc's end, or from the end itself when the goal would be behind it. A length, not an angle: near a
+    small waydisc the angles swing with millimetres of position, and what the next command needs is the
+    goal close to where it starts driving.
+    """
+    x, y, heading = arcs.arc_pose(length_m, curvature_per_m * length_m)
+    if plan.reason == "waydisc":
+        px, py, _ = arcs.arc_pose(plan.arc_length, plan.delta_heading)
+        return math.hypot(x - px, y - py)
+    lateral, along = arcs.pointing_terms(goal, length_m, heading, 1.0)
+    if math.copysign(1.0, length_m) * along > 0.0:
+        return abs(lateral)
+    return math.hypot(goal[0] - x, goal[1] - y)
+
+
 class ArcToRunner(Runner):
     """ARC_TO: the arc that ends pointing at the navigation goal or meeting its waydisc (paper section 4).
 
@@ -286,6 +359,8 @@ class ArcToRunner(Runner):
         """The last plan's reason: "pointing" or "waydisc"."""
         self.last_goal_y_m: float | None = None
         """The goal's lateral offset (rover frame, m) at the previous tick, to detect pointing."""
+        self.resteers = 0
+        """How often the corners were moved to a re-planned arc after the first steer."""
 
     @property
     def needs_goal(self) -> bool:
@@ -298,6 +373,16 @@ class ArcToRunner(Runner):
         if plan.arc_length == 0.0:
             return turn_in_place_path(), plan.delta_heading != 0.0
         return arc_path(plan.arc_length, plan.delta_heading), False
+
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        """The arc planned from here (a turn in place to face the goal for zero length)."""
+        assert goal is not None
+        plan = arcs.arc_to(rover.rover_frame(goal), self.command.arc_length_m, self.command.waydisc_m)
+        if plan.reason in ("inside_waydisc", "no_solution"):
+            return IdealMotion()
+        if plan.arc_length == 0.0:
+            return _ideal_turn(plan.delta_heading)
+        return _ideal_arc(plan.arc_length, plan.delta_heading)
 
     def start(self, rover: Rover, events: list[Event]) -> None:
         c = self.command
@@ -335,12 +420,15 @@ class ArcToRunner(Runner):
         return rover.arc_wheels(seg, remaining)
 
     def _replan(self, rover: Rover, seg: Segment, travelled_m: float, budget_m: float) -> None:
-        """Re-plan the arc from the onboard estimate, which the open-loop arc cannot correct for slip.
+        """Re-plan the arc from the onboard estimate, which the open-loop arc cannot correct for slip, and
+        re-steer only when holding the corners would miss.
 
         Once steered, while more than `arc_to_replan_min_m` remains and the goal is more than
         `arc_to_replan_clearance_m` beyond the waydisc: solve ARC_TO again from where the estimate says the
-        rover is, over what is left of the commanded distance (`budget_m`), and keep the new curvature if
-        it can be steered. Without slip the new plan is the old one.
+        rover is, over what is left of the commanded distance (`budget_m`). The corners keep their angles
+        while the arc they steer now would end within `arc_to_resteer_m` of where the re-planned arc
+        ends (`held_end_miss`); past that, the re-planned curvature and length are taken, if they can be
+        steered. Without slip the new plan is the old one and the corners never move.
         """
         cfg = rover.config
         if not seg.steered or abs(seg.length_m) - travelled_m < cfg.arc_to_replan_min_m:
@@ -352,12 +440,20 @@ class ArcToRunner(Runner):
         plan = arcs.arc_to(goal, sign * budget_m, self.disc_m)
         if plan.arc_length == 0.0 or plan.reason not in ("pointing", "waydisc"):
             return
+        held_m = seg.length_m - sign * travelled_m
+        if held_end_miss(goal, seg.curvature_per_m, held_m, plan) <= cfg.arc_to_resteer_m:
+            return
         curvature = plan.delta_heading / plan.arc_length
         if not kinematics.curvature_feasible(curvature):
             return
         seg.curvature_per_m = curvature
         seg.length_m = sign * (travelled_m + abs(plan.arc_length))
         self.planned_reason = plan.reason
+        self.resteers += 1
+
+    def finish_detail(self) -> dict:
+        """How often it re-steered to a re-planned arc (0: the corners stayed at the first plan's angles)."""
+        return {"resteers": self.resteers}
 
     def _arrived(self, rover: Rover, seg: Segment) -> bool:
         """Checked each tick on the estimate: inside the waydisc, or the front (rear) swept past the goal.
@@ -428,6 +524,15 @@ class ArcUntilRunner(Runner):
         stop = arcs.arc_until_to(rover.rover_frame(goal), c.arc_length_m, c.delta_heading_rad, disc,
                                  c.goal_line, self.deadband_rad, pointing=self.pointing)
         return arc_path(stop.fraction * c.arc_length_m, stop.fraction * c.delta_heading_rad), False
+
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        """The commanded arc to its first stop from here."""
+        assert goal is not None
+        c = self.command
+        disc, _ = self._disc()
+        stop = arcs.arc_until_to(rover.rover_frame(goal), c.arc_length_m, c.delta_heading_rad, disc,
+                                 c.goal_line, self.deadband_rad, pointing=self.pointing)
+        return _ideal_arc(c.arc_length_m, c.delta_heading_rad, stop.fraction)
 
     def start(self, rover: Rover, events: list[Event]) -> None:
         c = self.command
@@ -517,6 +622,10 @@ class GoToRunner(Runner):
         """Conservatively, the straight line to the goal, swept as by a turn in place."""
         gx, gy = rover.rover_frame(self.command.goal)
         return arc_path(math.hypot(gx, gy), 0.0, math.atan2(gy, gx)), True
+
+    def ideal(self, rover: Rover, goal: Goal) -> IdealMotion:
+        raise NoIdealMotion("GO_TO has no ideal motion told in advance: each step is planned from the "
+                            "estimate the previous one left")
 
     def start(self, rover: Rover, events: list[Event]) -> None:
         self.initial_distance_m = max(rover.distance_to(self.command.goal), 1e-9)

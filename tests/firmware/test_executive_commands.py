@@ -121,7 +121,7 @@ def test_arc_to_inside_the_waydisc_does_not_move(plant, run):
     submit(model, "NAV_GOAL", x_m=1.0, y_m=0.5)
     submit(model, "ARC_TO", arc_length_m=3.0, waydisc_m=2.0)
     assert outcomes(run(model, plant))[-1] == ("completed", "ARC_TO", "inside_waydisc")
-    assert model.telemetry()["wear"] == {"wheel_deg": 0.0, "steer_deg": 0.0}
+    assert model.telemetry()["wear"] == {"wheel_deg": 0.0, "steer_deg": 0.0, "steer_cmd_deg": 0.0}
 
 
 @pytest.mark.parametrize(
@@ -139,7 +139,7 @@ def test_arc_until_to_no_motion_cases(args, reason, plant, run):
     submit(model, "NAV_GOAL", x_m=5.0, y_m=0.5)  # 5.7 deg right of the front
     submit(model, "ARC_UNTIL_TO", **args)
     assert outcomes(run(model, plant))[-1] == ("completed", "ARC_UNTIL_TO", reason)
-    assert model.telemetry()["wear"] == {"wheel_deg": 0.0, "steer_deg": 0.0}
+    assert model.telemetry()["wear"] == {"wheel_deg": 0.0, "steer_deg": 0.0, "steer_cmd_deg": 0.0}
 
 
 def test_arc_until_to_backward_deadband_uses_the_rear(plant, run):
