@@ -67,8 +67,9 @@ def parse_start(text: str) -> tuple[float, float, float]:
 def make_model(start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Any:
     """The mobility model, starting its estimate at `start_pose` (site frame, m, m, rad)."""
     from firmware_model.executive import MobilityModel, ModelConfig
+    from wire.codec import STEER_WEAR_BACKLASH_RAD
 
-    return MobilityModel(ModelConfig(start_pose=start_pose))
+    return MobilityModel(ModelConfig(start_pose=start_pose, steer_wear_backlash_rad=STEER_WEAR_BACKLASH_RAD))
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -5,6 +5,9 @@ one), so a log cut short by `kill -9` is read up to its last complete chunk and 
 how many bytes at the tail could not be read. Wheel and steer rotation come from the encoder
 frames on /can/rx (decoded with the same DBC as the gateway, DRIVE_STATUS angles unwrapped),
 not from anything the gateway computed: the review checks the gateway, it does not trust it.
+Steer rotation is counted through a backlash of `wire.codec.STEER_WEAR_BACKLASH_RAD` (a reading
+dithering by one count while the corner holds is not rotation); the plain sum of |change| is kept
+beside it as `steer_raw_deg`.
 """
 
 from __future__ import annotations
@@ -26,7 +29,15 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from firmware_model.geometry import STEERED, WHEEL_POSITION_M, WHEELS
 from logs import schemas
 from logs.errors import LogError
-from wire.codec import DRIVE_STATUS, FAULT_BIT, STEER_STATUS, AngleUnwrapper, Codec, frame_id
+from wire.codec import (
+    DRIVE_STATUS,
+    FAULT_BIT,
+    STEER_STATUS,
+    STEER_WEAR_BACKLASH_RAD,
+    AngleUnwrapper,
+    Codec,
+    frame_id,
+)
 
 _WHEEL_OF_STATUS = {name: wheel for wheel, name in DRIVE_STATUS.items()}
 _CORNER_OF_STATUS = {name: corner for corner, name in STEER_STATUS.items()}
@@ -72,6 +83,9 @@ class LogData:
     frames_tx: Counter = field(default_factory=Counter)
     wheel_rad: dict[str, float] = field(default_factory=lambda: dict.fromkeys(WHEELS, 0.0))
     steer_rad: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEERED, 0.0))
+    """Steer rotation per corner (rad), counted through the backlash (`count_steer`)."""
+    steer_raw_rad: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEERED, 0.0))
+    """Sum of |change| of the steer readings per corner (rad), dither included."""
     steer_series: dict[str, list[tuple[float, float]]] = field(
         default_factory=lambda: {corner: [] for corner in STEERED})
     """Per corner (testbed time s, angle rad); read as (log ns, angle), resolved by resolve_times."""
@@ -104,6 +118,7 @@ class _Reader:
         self.topics: dict[int, str] = {}
         self.last_drive: dict[str, float] = {}
         self.last_steer: dict[str, float] = {}
+        self.counted_steer: dict[str, float] = {}
         self.last_fault: dict[int, int] = {}
 
     def message(self, msg: Message) -> None:
@@ -155,7 +170,11 @@ class _Reader:
             corner = _CORNER_OF_STATUS[decoded.name]
             angle = float(s["ANGLE"])
             if corner in self.last_steer:
-                d.steer_rad[corner] += abs(angle - self.last_steer[corner])
+                d.steer_raw_rad[corner] += abs(angle - self.last_steer[corner])
+                moved, self.counted_steer[corner] = count_steer(self.counted_steer[corner], angle)
+                d.steer_rad[corner] += moved
+            else:
+                self.counted_steer[corner] = angle
             self.last_steer[corner] = angle
             d.steer_series[corner].append((msg.log_time, angle))  # time resolved by resolve_times
             self._fault(rec.arbitration_id, decoded.name, int(s["FAULT"]), msg.log_time)
@@ -225,6 +244,20 @@ class _Reader:
             if obj.get("reason"):
                 entry["reason"] = obj["reason"]
             entry[f"{kind}_s"] = obj.get("time_s")
+
+
+def count_steer(counted_rad: float, angle_rad: float,
+                backlash_rad: float = STEER_WEAR_BACKLASH_RAD) -> tuple[float, float]:
+    """One steer reading through the backlash (a play operator): (rotation counted, new counted angle).
+
+    The counted angle follows the reading only once it is more than the backlash away, so a reading that
+    dithers by a count about a held angle adds nothing, and a real move counts all but the backlash.
+    """
+    if angle_rad > counted_rad + backlash_rad:
+        return angle_rad - backlash_rad - counted_rad, angle_rad - backlash_rad
+    if angle_rad < counted_rad - backlash_rad:
+        return counted_rad - backlash_rad - angle_rad, angle_rad + backlash_rad
+    return 0.0, counted_rad
 
 
 def resolve_times(data: LogData) -> None:
@@ -365,6 +398,7 @@ def summarize(data: LogData) -> dict:
         "wheel_deg_by_wheel": {w: round(math.degrees(v), 2) for w, v in data.wheel_rad.items()},
         "steer_deg": round(math.degrees(sum(data.steer_rad.values())), 2),
         "steer_deg_by_corner": {c: round(math.degrees(v), 2) for c, v in data.steer_rad.items()},
+        "steer_raw_deg": round(math.degrees(sum(data.steer_raw_rad.values())), 2),
         "frames_by_id": frames_by_id,
         "frame_names": frame_names,
         "frames_rx": sum(data.frames_rx.values()),
@@ -396,7 +430,8 @@ def format_text(report: dict) -> str:
                  f"wall {report['wall_duration_s']:.3f} s")
     lines.append(f"distance       {report['distance_m']:.3f} m ({report['distance_source']})")
     lines.append(f"wheel rotation {report['wheel_deg']:.1f} deg (sum of 6)   "
-                 f"steer rotation {report['steer_deg']:.1f} deg (sum of 4)")
+                 f"steer rotation {report['steer_deg']:.1f} deg (sum of 4; "
+                 f"{report['steer_raw_deg']:.1f} counting encoder dither)")
     um = report["umbilical_max_m"]
     lines.append(f"umbilical max  {'n/a' if um is None else f'{um:.3f} m'}")
     lines.append(f"panic stops    {report['panic_stops']} (ESTOP frames sent: {report['estop_frames']})")

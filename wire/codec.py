@@ -141,6 +141,11 @@ DRIVE_RATE_LIMIT_RAD_S: float = float(_signal("DRIVE_CMD_LF", "RATE_CMD").maximu
 """Largest |DRIVE_CMD.RATE_CMD| the wire carries (rad/s)."""
 STEER_ANGLE_LIMIT_RAD: float = float(_signal("STEER_CMD_LF", "ANGLE_CMD").maximum)
 """Largest |STEER_CMD.ANGLE_CMD| the wire carries (rad)."""
+STEER_ANGLE_SCALE_RAD: float = float(_signal("STEER_STATUS_LF", "ANGLE").scale)
+"""STEER_STATUS.ANGLE resolution (rad per count)."""
+STEER_WEAR_BACKLASH_RAD: float = 1.5 * STEER_ANGLE_SCALE_RAD
+"""Steer rotation is counted through this backlash (rad): a reading that comes back by one count while
+the corner holds is quantisation dither, not rotation (`vstb review` and the model's wear counter)."""
 DRIVE_ANGLE_SCALE_RAD: float = float(_signal("DRIVE_STATUS_LF", "ANGLE").scale)
 """DRIVE_STATUS.ANGLE resolution (rad per count)."""
 DRIVE_ANGLE_BITS: int = _signal("DRIVE_STATUS_LF", "ANGLE").length

@@ -15,7 +15,7 @@ import pytest
 
 from firmware_model.geometry import STEERED, WHEELS
 from logs.recorder import Recorder
-from logs.review import PoseSample, read_log, review, wheel_tracks
+from logs.review import PoseSample, count_steer, read_log, review, wheel_tracks
 from vstb.cli import main as vstb_main
 from wire.codec import (
     COUNTER_MODULO,
@@ -23,6 +23,7 @@ from wire.codec import (
     FAULT_BIT,
     GATEWAY_STATE,
     IMU_COUNT_MODULO,
+    STEER_WEAR_BACKLASH_RAD,
     Codec,
     frame_id,
     wrap_drive_angle,
@@ -95,7 +96,9 @@ def test_review_computes_rotation_from_encoder_frames_and_lists_outcomes(tmp_pat
     r = review(log)
     assert r["truncated"] is False
     assert r["wheel_deg"] == pytest.approx(6 * 360.0, abs=0.05)
-    assert r["steer_deg"] == pytest.approx(4 * math.degrees(1.0), abs=0.05)
+    # each corner goes 0 -> 0.5 -> 0 rad; the count takes up the backlash at the start and at the turn
+    assert r["steer_deg"] == pytest.approx(4 * math.degrees(1.0 - 3 * STEER_WEAR_BACKLASH_RAD), abs=0.01)
+    assert r["steer_raw_deg"] == pytest.approx(4 * math.degrees(1.0), abs=0.05)
     assert r["duration_s"] == pytest.approx(5.0)
     assert r["distance_m"] == pytest.approx(2.0, abs=1e-9) and r["distance_source"] == "truth"
     assert r["umbilical_max_m"] == pytest.approx(5.0, abs=1e-3)
@@ -181,3 +184,18 @@ def test_wheel_tracks_follow_the_rover_geometry():
     # heading +90 deg (east): the left-front wheel (x 1.184, y -1.063) is at north +1.063, east +1.184
     x, y = tracks["LF"][0]
     assert x == pytest.approx(1.0 + 1.063) and y == pytest.approx(2.0 + 1.184)
+
+
+def test_steer_counted_through_the_backlash_ignores_dither_and_counts_moves():
+    """A reading that dithers by one count about a held angle is not rotation; a move counts all but the
+    backlash it takes up."""
+    scale = STEER_WEAR_BACKLASH_RAD / 1.5  # one count of STEER_STATUS.ANGLE
+    counted, total = 0.2, 0.0
+    for k in range(200):  # held at 0.2 rad, the encoder toggling between two counts
+        moved, counted = count_steer(counted, 0.2 + scale * (k % 2))
+        total += moved
+    assert total == 0.0
+    for k in range(1, 101):  # a real move of 0.1 rad
+        moved, counted = count_steer(counted, 0.2 + 0.001 * k)
+        total += moved
+    assert total == pytest.approx(0.1 - STEER_WEAR_BACKLASH_RAD, abs=1e-12)
