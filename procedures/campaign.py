@@ -25,7 +25,7 @@ from procedures.actions import perform, walk_anchor
 from procedures.api import ENDINGS, MotionAssertionError, ProcedureFailure
 from procedures.cases import TestCase
 from procedures.errors import ProcedureArgumentError, ProcedureError
-from procedures.expectations import Check, Observation, evaluate
+from procedures.expectations import Check, Observation, SteerUse, evaluate
 from procedures.frames import Pose, SitePoint, rover_to_site
 from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
@@ -201,6 +201,7 @@ class TestRunner:
         tc = self.tc
         start_truth, start_estimate = tc.synced_poses()
         start_odometer = _odometer(tc.telemetry)
+        start_telemetry = tc.telemetry
         trace_start = len(tc.truth_trace)
         goal_site, goal_truth = self._place_goal(test, start_estimate, start_truth)
         for action in test.setup:
@@ -242,6 +243,7 @@ class TestRunner:
                 if (end_odometer := _odometer(tc.telemetry)) is not None and start_odometer is not None
                 else None
             ),
+            steer=SteerUse.between(start_telemetry, tc.telemetry),
         )
         return observation, goal_site
 

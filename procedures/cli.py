@@ -19,7 +19,7 @@ from procedures.errors import ProcedureError
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import report_dict, summary_line
 from procedures.results import CampaignResult, ProgressUpdate
-from procedures.wear import run_wear_study, wear_table
+from procedures.wear import DEFAULT_TERRAINS, percent_table, run_wear_study, wear_table
 
 BAR_WIDTH = 30
 
@@ -88,12 +88,18 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 def run_wear_command(args: argparse.Namespace) -> int:
     try:
         study = run_wear_study(
-            out_dir=args.out, plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
+            out_dir=args.out,
+            plant=args.plant,
+            seed=args.seed,
+            terrains=args.terrain,
+            progress=print,
+            jobs=args.jobs,
         )
     except (ProcedureError, StackError) as exc:
         print(f"vstb wear-study: {exc}", file=sys.stderr)
         return 1
     print(wear_table(study))
+    print(percent_table(study))
     for kind, path in study.files.items():
         print(f"  {kind}: {path}")
     return 0
@@ -170,6 +176,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _common(wear, "out/wear")
     wear.add_argument("--jobs", type=_jobs, default=1, help="methods run at once, one stack each")
+    wear.add_argument(
+        "--terrain",
+        nargs="+",
+        default=list(DEFAULT_TERRAINS),
+        metavar="TERRAIN",
+        help="terrains to run Tables 1 and 2 on, each in turn: flat, sand, slope:DEG, marsyard, rocks "
+        f"(default {' '.join(DEFAULT_TERRAINS)})",
+    )
     wear.set_defaults(func=run_wear_command)
 
     demo = subparsers.add_parser("demo", help="the whole default campaign, then the wear study")

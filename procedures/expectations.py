@@ -18,9 +18,44 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from firmware_model.geometry import wrap_angle
+from firmware_model.geometry import STEERED, wrap_angle
 from procedures.cases import TestCase
 from procedures.frames import Pose, SitePoint, pointing_error_rad
+
+
+@dataclass(frozen=True)
+class SteerUse:
+    """The steering one test spent, from the model's wear counters in telemetry (deg, 4 corners)."""
+
+    measured_deg: float | None
+    """From the steer encoders (telemetry wear.steer_deg, counted through the backlash)."""
+    commanded_deg: float | None
+    """From the model's steer commands (telemetry wear.steer_cmd_deg)."""
+    start_steer_rad: tuple[float, ...] | None
+    """The corners' measured angles (rad, geometry.STEERED order) when the test began, None if silent."""
+
+    @classmethod
+    def between(cls, start: dict[str, Any] | None, end: dict[str, Any] | None) -> SteerUse:
+        """What the counters moved between two telemetry objects, and the corners at the first."""
+
+        def counter(telemetry: dict[str, Any] | None, key: str) -> float | None:
+            value = ((telemetry or {}).get("wear") or {}).get(key)
+            return float(value) if isinstance(value, int | float) else None
+
+        def moved(key: str) -> float | None:
+            a, b = counter(start, key), counter(end, key)
+            return None if a is None or b is None else b - a
+
+        by_name = {c.get("name"): c.get("angle_rad") for c in (start or {}).get("steer") or []
+                   if isinstance(c, dict)}
+        angles = [by_name.get(corner) for corner in STEERED]
+        start_steer = (tuple(float(a) for a in angles)
+                       if all(isinstance(a, int | float) for a in angles) else None)
+        return cls(moved("steer_deg"), moved("steer_cmd_deg"), start_steer)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"measured_deg": self.measured_deg, "commanded_deg": self.commanded_deg,
+                "start_steer_rad": None if self.start_steer_rad is None else list(self.start_steer_rad)}
 
 
 @dataclass
@@ -54,6 +89,8 @@ class Observation:
     vo_fixes: int = 0
     odometer_m: float | None = None
     """Distance driven by the onboard odometry (telemetry `odometer_m`), None where telemetry has none."""
+    steer: SteerUse | None = None
+    """The steering the test spent, None where telemetry has no wear counters."""
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
@@ -84,6 +121,7 @@ class Observation:
             ),
             "path_m": self.path_m,
             "odometer_m": self.odometer_m,
+            "steer": None if self.steer is None else self.steer.as_dict(),
             "max_translation_m": self.max_translation_m,
             "max_turn_rad": self.max_turn_rad,
             "stop_latency_s": self.stop_latency_s,

@@ -6,7 +6,9 @@ report.json (site frame, m and rad):
      "summary": {"total", "passed", "failed", "by_table": {"3": {...}, "4": {...}, "6": {...}}},
      "tests": [{"id", "table", "scenario", "scenario_title", "name", "command", "args",
                 "goal": {"name", "rover", "site"}, "expected", "tolerances", "observed", "checks",
-                "passed", "reason", "truth_pose": {"x", "y", "heading"}, "log", "sim_s", "wall_s"}],
+                "passed", "reason", "truth_pose": {"x", "y", "heading"},
+                "steer": {"measured_deg", "commanded_deg", "minimum_deg", "over_minimum"} | null,
+                "log", "sim_s", "wall_s"}],
      "logs": [MCAP paths]}
 """
 
@@ -61,6 +63,33 @@ def _fmt_goal(goal: dict[str, Any]) -> str:
     return f"{name}({rover[0]:.2f}, {rover[1]:.2f})"
 
 
+def _fmt_steer(steer: dict[str, Any] | None) -> str:
+    """Measured steer / geometric minimum (ratio), deg; "-" for tests without one."""
+    if not steer or steer.get("measured_deg") is None:
+        return "-"
+    if steer.get("minimum_deg") is None:
+        return f"{steer['measured_deg']:.1f} / -"
+    ratio = steer.get("over_minimum")
+    return f"{steer['measured_deg']:.1f} / {steer['minimum_deg']:.1f}" + (
+        f" ({ratio:.2f})" if ratio is not None else "")
+
+
+def steer_summary(report: dict[str, Any]) -> str:
+    """One line on the steer of the ARC_TO / ARC_UNTIL_TO tests against their geometric minimum."""
+    rows = [t for t in report["tests"] if (t.get("steer") or {}).get("over_minimum") is not None]
+    if not rows:
+        return "No ARC_TO or ARC_UNTIL_TO test completed with a steer to set beside its minimum."
+    ratios = sorted(t["steer"]["over_minimum"] for t in rows)
+    worst = max(rows, key=lambda t: t["steer"]["over_minimum"])
+    measured = sum(t["steer"]["measured_deg"] for t in rows)
+    minimum = sum(t["steer"]["minimum_deg"] for t in rows)
+    return (
+        f"Steer of the {len(rows)} ARC_TO / ARC_UNTIL_TO tests that steered: {measured:.1f} deg measured "
+        f"against a geometric minimum of {minimum:.1f} deg ({measured / minimum:.3f}); per test median "
+        f"{ratios[len(ratios) // 2]:.3f}, worst {worst['steer']['over_minimum']:.3f} ({worst['id']})."
+    )
+
+
 def _md_escape(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
@@ -77,7 +106,11 @@ def report_markdown(report: dict[str, Any]) -> str:
         f"**{s['passed']} of {s['total']} tests passed, {s['failed']} failed.**",
         "",
         "Goals are in the rover frame at the start of each test (x forward, y right, m); poses are the "
-        "emulator's truth in the site frame at the end of the test.",
+        "emulator's truth in the site frame at the end of the test. Steer: what the test's ARC_TO or "
+        "ARC_UNTIL_TO spent on the four steer actuators (encoders, deg) / the geometric minimum of its "
+        "arc from the corners' start angles (ratio).",
+        "",
+        steer_summary(report),
     ]
     tables = sorted({t["table"] for t in report["tests"]})
     for table in tables:
@@ -88,8 +121,8 @@ def report_markdown(report: dict[str, Any]) -> str:
             f"## {TABLE_TITLES.get(table, f'Table {table}')} "
             f"({counts.get('passed', 0)}/{counts.get('total', 0)})",
             "",
-            "| N | scenario | test | goal | expected | result | truth pose | reason |",
-            "|---|---|---|---|---|---|---|---|",
+            "| N | scenario | test | goal | expected | result | truth pose | steer / min [deg] | reason |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for t in rows:
             expected = ", ".join(f"{k}={v}" for k, v in t["expected"].items())
@@ -98,7 +131,7 @@ def report_markdown(report: dict[str, Any]) -> str:
             lines.append(
                 f"| {t['scenario']} | {_md_escape(t['scenario_title'])} | {_md_escape(t['name'])} | "
                 f"{_fmt_goal(t['goal'])} | {_md_escape(expected)} | {verdict} | "
-                f"{_fmt_pose(t['truth_pose'])} | "
+                f"{_fmt_pose(t['truth_pose'])} | {_fmt_steer(t.get('steer'))} | "
                 f"{reason} |"
             )
     failures = [t for t in report["tests"] if not t["passed"]]

@@ -11,10 +11,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from firmware_model.commands import CommandRejected, parse_command
+from firmware_model.wear import command_steer_minimum_deg
 from procedures.cases import TestCase
 from procedures.expectations import Check, Observation
 from procedures.frames import SitePoint
 from procedures.matrix import Matrix
+
+STEER_COMMANDS: tuple[str, ...] = ("ARC_TO", "ARC_UNTIL_TO")
+"""The commands whose steer the report sets beside its geometric minimum."""
+RATIO_MIN_STEER_DEG = 1.0
+"""Below this geometric minimum (deg) no ratio is given: the corners were already (within a few encoder
+counts) where the command needs them, and a ratio of two near-zero figures says nothing."""
 
 
 @dataclass
@@ -37,6 +45,38 @@ class TestResult:
     @property
     def truth_pose(self) -> dict[str, float] | None:
         return self.observation.end_truth.as_dict() if self.observation else None
+
+    @property
+    def steer(self) -> dict[str, float | None] | None:
+        """For an ARC_TO / ARC_UNTIL_TO test: the steer it measured and commanded (deg), the geometric
+        minimum of its command from the corners' start angles toward its goal (ideal execution; the
+        corners stay at the command's angles afterwards), and measured over minimum. None otherwise.
+
+        The minimum is given only for a command that completed (a refused one has none to compare).
+        """
+        t, obs = self.test, self.observation
+        if t.command not in STEER_COMMANDS or obs is None or obs.steer is None:
+            return None
+        use = obs.steer
+        minimum = None
+        completed = obs.reply_status == "accepted" and (obs.ending or {}).get("kind") == "completed"
+        if completed and use.start_steer_rad is not None and t.goal_rover_m is not None:
+            try:
+                command = parse_command(t.command, t.args)
+            except CommandRejected:
+                command = None
+            if command is not None:
+                goal = (t.goal_rover_m.x, t.goal_rover_m.y)
+                minimum = command_steer_minimum_deg(command, goal=goal, start_steer_rad=use.start_steer_rad)
+        measured = use.measured_deg
+        ratio = (measured / minimum if measured is not None and minimum is not None
+                 and minimum >= RATIO_MIN_STEER_DEG else None)
+        return {
+            "measured_deg": None if measured is None else round(measured, 2),
+            "commanded_deg": None if use.commanded_deg is None else round(use.commanded_deg, 2),
+            "minimum_deg": None if minimum is None else round(minimum, 2),
+            "over_minimum": None if ratio is None else round(ratio, 3),
+        }
 
     def as_dict(self) -> dict[str, Any]:
         t = self.test
@@ -61,6 +101,7 @@ class TestResult:
             "passed": self.passed,
             "reason": self.reason,
             "truth_pose": self.truth_pose,
+            "steer": self.steer,
             "log": self.log,
             "sim_s": self.sim_s,
             "wall_s": self.wall_s,
