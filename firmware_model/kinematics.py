@@ -78,6 +78,17 @@ def curvature_feasible(curvature_per_m: float) -> bool:
     return max_steer_for_curvature(curvature_per_m) <= geometry.STEER_LIMIT_RAD + STEER_LIMIT_SLACK_RAD
 
 
+def steers_continuously(from_curvature_per_m: float, to_curvature_per_m: float) -> bool:
+    """True when going from one arc's curvature to another's (1/m) moves every corner's steer continuously.
+
+    A corner's angle folds through +-90 deg when the turn centre (0, 1/curvature) crosses the corner's
+    line y = y_corner: both sides can be within the steer limit, but going from one to the other swings
+    the corner by nearly 180 deg.
+    """
+    return all((1.0 - from_curvature_per_m * y) * (1.0 - to_curvature_per_m * y) > 0.0
+               for _, y in (geometry.WHEEL_POSITION_M[name] for name in geometry.STEERED))
+
+
 def _scaled(vx: float, yaw_rate: float, steer: tuple[float, ...]) -> WheelCommand:
     rates = []
     for name in geometry.WHEELS:

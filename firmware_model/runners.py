@@ -428,7 +428,9 @@ class ArcToRunner(Runner):
         rover is, over what is left of the commanded distance (`budget_m`). The corners keep their angles
         while the arc they steer now would end within `arc_to_resteer_m` of where the re-planned arc
         ends (`held_end_miss`); past that, the re-planned curvature and length are taken, if they can be
-        steered. Without slip the new plan is the old one and the corners never move.
+        steered and without moving the turn centre across a wheel (`kinematics.steers_continuously`: a
+        corner would swing through its fold, nearly 180 deg, while driving). Without slip the new plan is
+        the old one and the corners never move.
         """
         cfg = rover.config
         if not seg.steered or abs(seg.length_m) - travelled_m < cfg.arc_to_replan_min_m:
@@ -446,6 +448,8 @@ class ArcToRunner(Runner):
         curvature = plan.delta_heading / plan.arc_length
         if not kinematics.curvature_feasible(curvature):
             return
+        if not kinematics.steers_continuously(seg.curvature_per_m, curvature):
+            return  # the turn centre would jump across a wheel: a corner would swing through its fold
         seg.curvature_per_m = curvature
         seg.length_m = sign * (travelled_m + abs(plan.arc_length))
         self.planned_reason = plan.reason

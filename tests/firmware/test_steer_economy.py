@@ -9,13 +9,14 @@ import random
 
 import pytest
 
-from firmware_model import arcs, geometry
+from firmware_model import arcs, geometry, kinematics
 from firmware_model.commands import parse_command
 from firmware_model.config import ModelConfig
 from firmware_model.estimation import PoseEstimator
 from firmware_model.executive import MobilityModel
 from firmware_model.interface import DriveStatus, Sensors, SteerStatus
-from firmware_model.runners import NoIdealMotion, held_end_miss
+from firmware_model.motion import Rover
+from firmware_model.runners import ArcToRunner, NoIdealMotion, held_end_miss
 from firmware_model.wear import (
     STRAIGHT,
     command_steer_minimum_deg,
@@ -210,3 +211,35 @@ def test_a_command_that_does_not_move_needs_no_steer_and_go_to_has_no_ideal():
     assert command_steer_minimum_deg(pointing, goal=(3.0, 0.1)) == 0.0  # already pointing
     with pytest.raises(NoIdealMotion, match="GO_TO"):
         ideal_motion(parse_command("GO_TO", {"goal": [2.0, 1.0]}))
+
+
+def test_a_re_plan_that_moves_the_turn_centre_across_a_wheel_is_not_steered():
+    """Both sides of a corner's fold can be steered (the turn centre just inside or just outside the wheel's
+    line), but going from one to the other swings that corner through about 170 deg while driving: the
+    re-plan holds the arc instead. On the same side it re-steers."""
+    outside, inside = -1.0 / 1.25, -1.0 / 0.9  # left turns, centre beyond / within the left wheels' line
+    assert kinematics.curvature_feasible(outside) and kinematics.curvature_feasible(inside)
+    lf = geometry.STEERED.index("LF")
+    swing = abs(kinematics.arc_steer_angles(outside)[lf] - kinematics.arc_steer_angles(inside)[lf])
+    assert math.degrees(swing) > 160.0
+    assert not kinematics.steers_continuously(outside, inside)
+    assert kinematics.steers_continuously(outside, -1.0 / 1.4) and kinematics.steers_continuously(0.2, -0.2)
+
+    def replanned(held: float, wanted: float) -> tuple[float, int]:
+        """Hold `held`, with the goal where the ARC_TO of 1.5 m at `wanted` would end pointing at it."""
+        length = 1.5
+        x, y, heading = arcs.arc_pose(length, wanted * length)
+        goal = (x + 1.5 * math.cos(heading), y + 1.5 * math.sin(heading))
+        plan = arcs.arc_to(goal, length, 0.0)
+        assert plan.reason == "pointing"
+        assert plan.delta_heading / plan.arc_length == pytest.approx(wanted, rel=1e-6)
+        rover = Rover(ModelConfig(), PoseEstimator())
+        runner = ArcToRunner(1, parse_command("ARC_TO", {"arc_length_m": length, "waydisc_m": 0.0}))
+        runner.goal_site = goal
+        seg = rover.new_arc(length, held * length)
+        seg.steered = True
+        runner._replan(rover, seg, 0.0, length)
+        return seg.curvature_per_m, runner.resteers
+
+    assert replanned(outside, inside) == (pytest.approx(outside), 0)
+    assert replanned(outside, -1.0 / 1.4) == (pytest.approx(-1.0 / 1.4), 1)
