@@ -44,8 +44,12 @@ class ModelConfig:
     solution is ill-conditioned (its heading change swings with centimetres of position), and a steer that
     jumps while driving binds the wheels, which the drives report as a stall."""
     arc_to_resteer_m: float = 0.02
-    """ARC_TO re-steers to its re-planned arc only when the arc the corners hold would end more than this
-    (m) from it: a fifth of the 10 cm position tolerance its ends are held to (docs/firmware_model.md)."""
+    """ARC_TO holding its corners (docs/firmware_model.md, "Steer economy"): a plan that ends on the goal or
+    on a waydisc no larger than this (m) re-steers only when the held arc would end farther than this
+    from the plan's end: a fifth of the 10 cm position tolerance its ends are held to..."""
+    arc_to_resteer_rad: float = math.radians(0.5)
+    """...and any other plan (it ends pointing at the goal) only when the held arc would end pointing more
+    than this (rad) off the goal: a sixth of the 3 deg pointing tolerance."""
     pointing_swing_min_rad: float = math.radians(0.5)
     """ARC_TO's early stop on the goal bearing crossing the axis applies only to plans that turn at least
     this much: a nearly straight plan already points, and estimator noise would 'cross' at once."""
@@ -72,7 +76,8 @@ class ModelConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"ModelConfig.{name} must be a positive finite number, got {value!r}")
-        for name in ("umbilical_margin_m", "arc_to_resteer_m", "steer_wear_backlash_rad"):
+        for name in ("umbilical_margin_m", "arc_to_resteer_m", "arc_to_resteer_rad",
+                     "steer_wear_backlash_rad"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"ModelConfig.{name} must be >= 0, got {value!r}")

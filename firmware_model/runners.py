@@ -319,26 +319,19 @@ def _check_plan(plan: arcs.ArcToPlan) -> None:
                 f"{math.degrees(geometry.STEER_LIMIT_RAD):.1f} deg limit")
 
 
-def held_end_miss(goal: tuple[float, float], curvature_per_m: float, length_m: float,
-                  plan: arcs.ArcToPlan) -> float:
-    """How far (m) the arc the corners hold now would end from what the re-planned arc achieves.
+def held_end_error(goal: tuple[float, float], curvature_per_m: float, length_m: float,
+                   plan: arcs.ArcToPlan) -> tuple[float, float]:
+    """Where the arc the corners hold now would end, against what the re-planned arc promises.
 
     From the current pose (rover frame, goal in m) the held arc is `length_m` (signed) at
-    `curvature_per_m`. A waydisc plan ends at a point (on the waydisc, pointing at the goal): the miss is
-    the distance between the held arc's end and that point. A pointing plan ends with the goal on the
-    rover's axis (front, or rear backward): the miss is the goal's distance from the axis at the held
-    arc's end, or from the end itself when the goal would be behind it. A length, not an angle: near a
-    small waydisc the angles swing with millimetres of position, and what the next command needs is the
-    goal close to where it starts driving.
+    `curvature_per_m`. Returns (miss m, pointing error rad): the distance between the held arc's end and
+    the re-planned arc's end, and the angle between the rover's axis at the held arc's end (front, or rear
+    backward) and the direction to the goal.
     """
     x, y, heading = arcs.arc_pose(length_m, curvature_per_m * length_m)
-    if plan.reason == "waydisc":
-        px, py, _ = arcs.arc_pose(plan.arc_length, plan.delta_heading)
-        return math.hypot(x - px, y - py)
+    px, py, _ = arcs.arc_pose(plan.arc_length, plan.delta_heading)
     lateral, along = arcs.pointing_terms(goal, length_m, heading, 1.0)
-    if math.copysign(1.0, length_m) * along > 0.0:
-        return abs(lateral)
-    return math.hypot(goal[0] - x, goal[1] - y)
+    return math.hypot(x - px, y - py), math.atan2(abs(lateral), math.copysign(1.0, length_m) * along)
 
 
 class ArcToRunner(Runner):
@@ -426,8 +419,11 @@ class ArcToRunner(Runner):
         Once steered, while more than `arc_to_replan_min_m` remains and the goal is more than
         `arc_to_replan_clearance_m` beyond the waydisc: solve ARC_TO again from where the estimate says the
         rover is, over what is left of the commanded distance (`budget_m`). The corners keep their angles
-        while the arc they steer now would end within `arc_to_resteer_m` of where the re-planned arc
-        ends (`held_end_miss`); past that, the re-planned curvature and length are taken, if they can be
+        while the arc they steer now would keep the plan's promise closely enough (`held_end_error`): a
+        plan that ends on the goal, or on a waydisc no larger than `arc_to_resteer_m`, promises a position,
+        held while the end misses it by at most `arc_to_resteer_m`; any other plan promises pointing at
+        the goal, held while the end points within `arc_to_resteer_rad`. Past that, the re-planned
+        curvature and length are taken, if they can be
         steered and without moving the turn centre across a wheel (`kinematics.steers_continuously`: a
         corner would swing through its fold, nearly 180 deg, while driving). Without slip the new plan is
         the old one and the corners never move.
@@ -443,8 +439,12 @@ class ArcToRunner(Runner):
         if plan.arc_length == 0.0 or plan.reason not in ("pointing", "waydisc"):
             return
         held_m = seg.length_m - sign * travelled_m
-        if held_end_miss(goal, seg.curvature_per_m, held_m, plan) <= cfg.arc_to_resteer_m:
-            return
+        miss_m, pointing_rad = held_end_error(goal, seg.curvature_per_m, held_m, plan)
+        if plan.reason == "waydisc" and self.disc_m <= cfg.arc_to_resteer_m:
+            if miss_m <= cfg.arc_to_resteer_m:
+                return  # it promises a position (on the goal, or a disc within the band): held close enough
+        elif pointing_rad <= cfg.arc_to_resteer_rad:
+            return  # it promises pointing at the goal: held close enough
         curvature = plan.delta_heading / plan.arc_length
         if not kinematics.curvature_feasible(curvature):
             return

@@ -16,7 +16,7 @@ from firmware_model.estimation import PoseEstimator
 from firmware_model.executive import MobilityModel
 from firmware_model.interface import DriveStatus, Sensors, SteerStatus
 from firmware_model.motion import Rover
-from firmware_model.runners import ArcToRunner, NoIdealMotion, held_end_miss
+from firmware_model.runners import ArcToRunner, NoIdealMotion, held_end_error
 from firmware_model.wear import (
     STRAIGHT,
     command_steer_minimum_deg,
@@ -63,25 +63,29 @@ class NoisyGyroPlant(KinematicPlant):
 # ---- the re-steer rule ------------------------------------------------------------------------------
 
 
-def test_held_end_miss_is_zero_on_the_plan_and_the_lateral_offset_off_it():
+def test_held_end_error_is_zero_on_the_plan_and_measures_the_miss_off_it():
     goal = (4.0, 2.0)
     way = arcs.arc_to(goal, 8.0, 0.5)
     point = arcs.arc_to(goal, 3.0, 0.0)
     assert (way.reason, point.reason) == ("waydisc", "pointing")
     for plan in (way, point):
-        assert held_end_miss(goal, plan.delta_heading / plan.arc_length, plan.arc_length, plan) < 1e-9
-    # Held 0.01 1/m tighter than the pointing plan: where the goal then sits off the axis, by plain trig.
+        miss, pointing = held_end_error(goal, plan.delta_heading / plan.arc_length, plan.arc_length, plan)
+        assert miss < 1e-9 and pointing < 1e-9
+    # Held 0.01 1/m tighter than the pointing plan: where it ends and where the goal then lies, by plain trig.
     kappa = point.delta_heading / point.arc_length + 0.01
     r, phi = 1.0 / kappa, kappa * point.arc_length
     x, y = r * math.sin(phi), r * (1.0 - math.cos(phi))
-    offset = math.cos(phi) * (goal[1] - y) - math.sin(phi) * (goal[0] - x)
-    assert held_end_miss(goal, kappa, point.arc_length, point) == pytest.approx(abs(offset), rel=1e-9)
-    assert abs(offset) > 0.02  # a miss the rule would correct
-    # Held off the waydisc plan: the distance between the two arcs' ends.
-    kappa = way.delta_heading / way.arc_length - 0.01
-    x1, y1, _ = arcs.arc_pose(way.arc_length, kappa * way.arc_length)
-    x0, y0, _ = arcs.arc_pose(way.arc_length, way.delta_heading)
-    assert held_end_miss(goal, kappa, way.arc_length, way) == pytest.approx(math.hypot(x1 - x0, y1 - y0))
+    x0, y0, _ = arcs.arc_pose(point.arc_length, point.delta_heading)
+    off_axis = math.cos(phi) * (goal[1] - y) - math.sin(phi) * (goal[0] - x)
+    ahead = math.cos(phi) * (goal[0] - x) + math.sin(phi) * (goal[1] - y)
+    miss, pointing = held_end_error(goal, kappa, point.arc_length, point)
+    assert miss == pytest.approx(math.hypot(x - x0, y - y0), rel=1e-9)
+    assert pointing == pytest.approx(math.atan2(abs(off_axis), ahead), rel=1e-9)
+    assert pointing > math.radians(0.5)  # off by more than the rule holds
+    # Backward: the rear must point at the goal behind.
+    back = arcs.arc_to((-4.0, 2.0), -3.0, 0.0)
+    kappa = back.delta_heading / back.arc_length
+    assert held_end_error((-4.0, 2.0), kappa, back.arc_length, back)[1] < 1e-9
 
 
 def test_without_slip_arc_to_never_re_steers_and_steers_its_minimum(plant, run):
@@ -99,11 +103,12 @@ def test_without_slip_arc_to_never_re_steers_and_steers_its_minimum(plant, run):
 
 def test_noise_does_not_make_arc_to_re_steer_and_slip_makes_it_re_steer_in_steps(run):
     """Re-planned from a noisy estimate every tick, the curvature wanders: re-steering on every change
-    moves the corners nearly every tick; the rule holds them until the held arc would miss by 2 cm, so
-    noise alone never moves them and 20 % slip moves them in a few dozen steps the same way."""
+    moves the corners nearly every tick; the rule holds them until the held arc would end pointing more
+    than 0.5 deg off, so noise alone never moves them and 20 % slip moves them in steps the same way."""
     goal, args = (4.0, 2.0), {"arc_length_m": 3.0, "waydisc_m": 0.0}
     counts, steer = {}, {}
-    for name, config in (("every change", ModelConfig(arc_to_resteer_m=0.0)), ("rule", ModelConfig())):
+    every_change = ModelConfig(arc_to_resteer_m=0.0, arc_to_resteer_rad=0.0)
+    for name, config in (("every change", every_change), ("rule", ModelConfig())):
         for slip in (0.0, 0.2):
             plant = NoisyGyroPlant(noise_rad_s=2e-4, slip=slip)
             model = MobilityModel(config)
