@@ -254,8 +254,7 @@ def test_a_command_accepted_before_a_silence_never_runs_on_a_restarted_testbed(m
 
 
 def test_a_testbed_restarted_within_the_silence_bound_latches_the_stop(make_rig):
-    rig = make_rig()
-    rig.testbed.step()
+    rig = make_rig(silence_s=30.0)  # no silence in this test: only the tick going back
     rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
     for _ in range(30):
         rig.testbed.step()
