@@ -27,9 +27,9 @@ BAR_WIDTH = 30
 class Progress:
     """Prints campaign progress: a redrawn bar on a TTY, one line per finished test otherwise."""
 
-    def __init__(self, stream: TextIO = sys.stdout) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.stream = stream if stream is not None else sys.stdout
+        self.tty = self.stream.isatty()
         self.failed = 0
 
     def __call__(self, update: ProgressUpdate) -> None:
