@@ -48,16 +48,23 @@ class MobilityModel:
 
     def __init__(self, config: ModelConfig | None = None) -> None:
         self.config = config or ModelConfig()
-        x, y, h = self.config.start_pose
-        self._rover = Rover(self.config, PoseEstimator(x_m=x, y_m=y, heading_rad=h,
-                                                       steer_backlash_rad=self.config.steer_wear_backlash_rad))
-        self._first_tick_s: float | None = None
         self._next_id = 1
         self._queue: list[Runner] = []
         self._active: Runner | None = None
         self._pending: list[Event] = []
         self._estop = False
         self._faults: list[str] = []
+        self._begin_run()
+
+    def _begin_run(self) -> None:
+        """The rover's state at the start of a run: at the configured start pose, nothing heard, no wear.
+        Also on a restarted testbed (tick and sim time from zero: the emulator began a new run at its
+        start pose), so what ran before cannot change what runs next. The latch, the faults and the
+        command ids are not part of it: they carry over (a restart is latched until a reset)."""
+        x, y, h = self.config.start_pose
+        self._rover = Rover(self.config, PoseEstimator(x_m=x, y_m=y, heading_rad=h,
+                                                       steer_backlash_rad=self.config.steer_wear_backlash_rad))
+        self._first_tick_s: float | None = None
         self._heard_drive: list[float | None] = [None] * len(geometry.WHEELS)
         self._heard_steer: list[float | None] = [None] * len(geometry.STEERED)
         self._stall_s = [0.0] * len(geometry.WHEELS)
@@ -85,6 +92,8 @@ class MobilityModel:
     def tick(self, sensors: Sensors) -> tuple[Setpoints, list[Event]]:
         """Advance one control tick: estimate, check faults, run the active command, return setpoints."""
         sensors = _sanitized(sensors)
+        if sensors.testbed_restarted:
+            self._begin_run()
         rover = self._rover
         rover.time_s = sensors.time_s
         if self._first_tick_s is None:

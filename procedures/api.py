@@ -45,8 +45,10 @@ PACE_ADVANCE_TICKS = 1
 """Under pace: ticks a wait releases at a time from a held (idle) testbed. One, so the wait's condition
 sees every tick's state, as it would unpaced: released several at a time, a wait sees only the last of
 them, and a time it reads (a stop, an ending) comes out late by the ticks it skipped."""
-PACE_CATCH_UP_WALL_S = 1.0
-"""Under pace: wall bound on waiting for the held tick's telemetry and truth before advancing anyway."""
+PACE_CATCH_UP_WALL_S = STALL_WALL_S
+"""Under pace: wall bound on waiting for the held tick's telemetry and truth. Never advance without
+them: a wait that advanced past a tick it had not seen would read a different state in each run (the
+same seed must give the same run), so a stream that stays behind this long fails the wait instead."""
 STOPPED_RATE_RAD_S = 0.005
 """A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
@@ -271,11 +273,17 @@ class Conductor:
                         held = self._unlocked(self._held_after)
                         continue
                     # checked under the lock right after condition(): it has seen what we wait for
-                    if held is not None and (self._caught_up(held[0])
-                                             or now_wall - held[1] > PACE_CATCH_UP_WALL_S):
+                    if held is not None and self._caught_up(held[0]):
                         held = self._unlocked(self._advance_one)
                         last_pace_wall = time.monotonic()
                         continue
+                    if held is not None and now_wall - held[1] > PACE_CATCH_UP_WALL_S:
+                        raise WallClockTimeout(
+                            description,
+                            f"the telemetry of tick {held[0]} and the truth of tick {held[0] + 1}",
+                            f"not in after {now_wall - held[1]:.1f} s of wall time; {describe()}",
+                            self.log_path,
+                        )
                 self._cond.wait(POLL_WALL_S)
 
     def _unlocked(self, query: Callable[[], T]) -> T:
@@ -336,8 +344,31 @@ class Conductor:
         assert self.telemetry is not None
         return self.telemetry
 
+    def settle(self) -> None:
+        """Under pace with the clock held: wait until the held tick's telemetry and truth are in, so what
+        is read next (the sim time, a pose) is the same in every run, not whichever message came first.
+        Elsewhere (unpaced, or a rover driving) nothing to wait for."""
+        if not self.paced:
+            return
+        held = self._held_after()
+        if held is None:
+            return
+        deadline = time.monotonic() + PACE_CATCH_UP_WALL_S
+        with self._cond:
+            while not self._caught_up(held[0]):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise WallClockTimeout(
+                        "settle on the held tick",
+                        f"the telemetry of tick {held[0]} and the truth of tick {held[0] + 1}",
+                        f"not in after {PACE_CATCH_UP_WALL_S:.0f} s of wall time; {self._describe_state()}",
+                        self.log_path,
+                    )
+                self._cond.wait(min(remaining, POLL_WALL_S))
+
     def wait_sim_s(self, duration_sim_s: float) -> None:
-        """Let `duration_sim_s` of testbed time pass."""
+        """Let `duration_sim_s` of testbed time pass (from the held tick, under pace)."""
+        self.settle()
         with self._cond:
             start = self.sim_time_s
         self.wait_until(
@@ -646,7 +677,9 @@ class Conductor:
 
     def synced_poses(self) -> tuple[Pose, Pose]:
         """(truth, estimate) at the same sim time, now: waits until both streams have reached the
-        latest sim time seen, so neither is a stale sample from before the rover stopped."""
+        latest sim time seen, so neither is a stale sample from before the rover stopped. Under pace on
+        a held clock that is the held tick's, whichever message came first."""
+        self.settle()
         with self._cond:
             now = self.sim_time_s if self.sim_time_s is not None else 0.0
 
@@ -706,6 +739,33 @@ class Conductor:
         if answer.get("status") != "latched":
             raise CommandOutcomeError("panic stop", "latched", str(answer), self.log_path)
         return answer
+
+    def restart_clock(self) -> None:
+        """Forget the testbed clock and the latest telemetry, truth and traces: the testbed is about to
+        begin a new run at tick 0 (an emulator reset), and sim time will go back. Call it once what was
+        published before is in (`caught_up`), so nothing of the old run arrives after it. Events stay:
+        marks index them."""
+        with self._cond:
+            self.sim_time_s = None
+            self.telemetry = None
+            self.truth = None
+            self.truth_trace.clear()
+            self.rate_trace.clear()
+            self.wheel_trace.clear()
+
+    def resync_clock(self) -> None:
+        """The testbed clock from the latest telemetry and truth alone, after a `restart_clock`: an event
+        of the old run (the gateway's "testbed restarted" fault carries its last time) may have come in
+        since, and must not hold the new run's clock up."""
+        with self._cond:
+            times = [float(m["time_s"]) for m in (self.telemetry, self.truth)
+                     if m is not None and isinstance(m.get("time_s"), int | float)]
+            self.sim_time_s = max(times) if times else None
+
+    def caught_up(self, last_tick: int) -> bool:
+        """The telemetry of `last_tick` and the truth of the tick after it (the held one) are in."""
+        with self._cond:
+            return self._caught_up(last_tick)
 
     def reset(self) -> dict[str, Any]:
         """Clear the panic latch and faults (needs authority); assert it was reset."""

@@ -83,26 +83,20 @@ class TestRunner:
     # -- between legs ---------------------------------------------------------------------------------
 
     def prepare_leg(self) -> list[str]:
-        """Between legs: clear a latch or fault left behind, wait for idle, walk the anchor to the rover."""
-        notes = []
+        """Between legs: let a command left running end, reset the testbed to its start state (the
+        same whatever ran before: see StackSession.reset_testbed), walk the anchor to the rover."""
         tc = self.tc
-        telemetry = tc.telemetry or {}
-        if telemetry.get("estop") or telemetry.get("faults"):
-            notes.append(
-                f"conductor reset before the leg (estop {telemetry.get('estop')}, "
-                f"faults {telemetry.get('faults')})"
-            )
-            tc.reset()
         tc.await_idle(timeout_sim_s=IDLE_TIMEOUT_SIM_S)
+        self.session.reset_testbed()
         walk_anchor(self.session, {}, tc.truth_pose())
-        return notes
+        return []
 
     # -- the test -------------------------------------------------------------------------------------
 
     def run(self, test: TestCase, scenario_title: str) -> TestResult:
         tc = self.tc
         wall_start = time.monotonic()
-        sim_start = tc.sim_time_s or 0.0
+        sim_start = 0.0  # the testbed reset starts every test's run at sim time 0
         notes: list[str] = []
         observation: Observation | None = None
         goal_site: SitePoint | None = None
@@ -390,7 +384,7 @@ class _Worker:
 
     def _close(self, session: StackSession | None) -> None:
         if session is not None:
-            self.campaign.add_sim_s(session.close())
+            session.close()  # its sim time is counted per test: each test's run starts at 0
 
     def run(self) -> None:
         try:
@@ -441,6 +435,7 @@ class _Worker:
             finally:
                 if scenario.own_stack:
                     self._close(session)
+            self.campaign.add_sim_s(result.sim_s)
             self.campaign.finished(result)
 
 

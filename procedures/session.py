@@ -4,15 +4,19 @@ client, started the way every campaign and wear-study stack is started."""
 from __future__ import annotations
 
 import contextlib
+from typing import Any
 
-from gateway.stack import Stack
+from gateway.stack import Stack, wait_for
 from procedures.api import Conductor, ProcedureFailure, TestBuddies
-from procedures.client import GroundClient
+from procedures.client import GroundClient, GroundClientError
 
 GATEWAY_ARGS = ("--silence", "5", "--pace")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
 CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
 dead emulator."""
+RESET_STEP_WALL_S = 30.0
+"""Wall bound on each step of a testbed reset. The paced clock does not move while we wait, so this
+only decides how long a dead or starved stack takes to fail; it never decides a tick."""
 
 
 class StackSession:
@@ -38,6 +42,59 @@ class StackSession:
                 self.log_path,
             )
         return float(length)
+
+    def reset_testbed(self) -> None:
+        """Begin a new run from the testbed's defined start state, at the same tick every time.
+
+        The emulator resets (start pose, fresh plant and nodes, sensors reseeded, tick 0); the gateway
+        hears the tick go back, latches "testbed restarted" and re-baselines (the model begins a new
+        run at its start pose); we reset the latch once every node has reported. Every step is a
+        paced request on a held clock, so the new run starts at tick 2 with nothing moving and with
+        the same state whatever ran before it (another test, another worker, wall time). Needs an
+        idle rover (the gateway holds only then) and pace; ProcedureFailure when a step fails.
+        """
+        tc = self.conductor
+        client = tc.client
+        held = self._await_held("hold the clock before the reset", lambda s: True)
+        restarts = held["gateway"]["restarts"]
+        self._await("see everything published before the reset", lambda: tc.caught_up(held["tick"]))
+        tc.restart_clock()
+        answer = client.sim_control("reset")
+        if answer.get("status") != "ok":
+            raise ProcedureFailure("reset the emulator", "ok", str(answer)[:300], self.log_path)
+        with contextlib.suppress(GroundClientError):  # the held tick runs; the reset applies after it
+            client.advance(1)
+        self._await_held("see the gateway take the testbed restart",
+                         lambda s: s["gateway"]["restarts"] > restarts and s.get("testbed") == "back")
+        ran = client.advance(1)  # tick 0, latched: every node reports in tick 1's burst
+        if ran.get("status") != "ok" or ran.get("tick") != 0:
+            raise ProcedureFailure("run tick 0 of the new run", "ok at tick 0", str(ran)[:300], self.log_path)
+        tc.reset()  # releases tick 1; the clock holds at tick 2
+        self._await("see the new run's first ticks", lambda: tc.caught_up(1))
+        tc.resync_clock()
+
+    def _await(self, step: str, predicate) -> None:
+        if not wait_for(predicate, RESET_STEP_WALL_S):
+            raise ProcedureFailure(step, f"within {RESET_STEP_WALL_S:.0f} s (wall)", "not yet", self.log_path)
+
+    def _await_held(self, step: str, also) -> dict[str, Any]:
+        """The gateway's status once it holds the clock and `also(status)` holds."""
+        seen: list[dict[str, Any]] = []
+
+        def held() -> bool:
+            try:
+                status = self.conductor.client.status()
+            except GroundClientError:
+                return False
+            seen[:] = [status]
+            return bool(status.get("held")) and bool(also(status))
+
+        if not wait_for(held, RESET_STEP_WALL_S, interval_s=0.05):
+            last = seen[0] if seen else {}
+            raise ProcedureFailure(step, "the gateway holding the clock",
+                                   f"held {last.get('held')}, testbed {last.get('testbed')}, "
+                                   f"tick {last.get('tick')}", self.log_path)
+        return seen[0]
 
     def alive(self) -> bool:
         return all(self.stack.alive().values())

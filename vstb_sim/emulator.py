@@ -14,6 +14,12 @@ Truth goes to `truth_sink` (zenoh `vstb/sim/truth`), never onto the bus or the I
 
 Requests from `control()` (the `vstb/sim/control` queryable, any thread) are validated at once and
 applied at the start of the next tick, so a lockstep run stays repeatable.
+
+`reset` (a conductor's, between tests) starts the run again from a defined state: a fresh plant at
+the start pose (truth, odometry, wheel and steer states, umbilical, terrain from the seed), fresh
+controller nodes, sensors reseeded, the faults and obstacles the emulator started with, and tick 0.
+The gateway hears the tick go back and takes its "testbed restarted" path (latched, re-baselined), so
+nothing moves until someone resets and commands it.
 """
 
 from __future__ import annotations
@@ -74,6 +80,12 @@ _PAID_OUT_RANGE_M = limits("UMBILICAL_STATUS", "PAID_OUT")
 _LENGTH_MAX_M = limits("UMBILICAL_STATUS", "LENGTH")[1]
 _TENSION_RANGE_N = limits("UMBILICAL_STATUS", "TENSION")
 CLOCKS = ("lockstep", "realtime")
+
+
+PlantFactory = Callable[[tuple[float, float, float], int], Plant]
+"""plant_factory(start (x m, y m, heading rad), seed): a fresh plant for a reset, with the umbilical
+and terrain the emulator started with (the terrain drawn from `seed`). Raises ValueError for a start
+it cannot take (e.g. beyond the cable)."""
 
 
 class ImuLink(Protocol):
@@ -152,14 +164,21 @@ class Emulator:
         obstacles: list[tuple[float, float, float]] | None = None,
         truth_sink: Callable[[dict], None] | None = None,
         crash: Callable[[int], None] = os._exit,
+        plant_factory: PlantFactory | None = None,
     ) -> None:
         self.plant = plant
+        self._plant_factory = plant_factory
+        self.resets = 0
+        """Resets applied (each began a new run at tick 0)."""
         self.bus = bus
         self.config = config or EmulatorConfig()
         self.codec = codec or Codec()
         self.imu_link = imu_link
         self.faults = faults or FaultSchedule()
         self.obstacles: list[tuple[float, float, float]] = list(obstacles or [])
+        self._start_faults = list(self.faults.faults)
+        self._start_obstacles = list(self.obstacles)
+        """What a reset restores: the faults and obstacles the emulator started with."""
         self.truth_sink = truth_sink
         self._crash = crash
         self.stats = EmulatorStats()
@@ -188,8 +207,8 @@ class Emulator:
     # -- one tick -----------------------------------------------------------------------------------
     def begin_tick(self) -> None:
         """Steps 1-3: apply queued requests and due faults, then the sensor burst closed by SYNC."""
+        self._apply_requests()  # first: a reset starts this tick at tick 0
         t = self.time_s
-        self._apply_requests()
         if self.faults.any_active("crash", t):
             self._crash(CRASH_EXIT_CODE)
         self._apply_stalls(t)
@@ -312,6 +331,7 @@ class Emulator:
                 "faults": [f.as_dict() for f in self.faults.active(snap.get("time_s", 0.0))],
                 "obstacles": [list(o) for o in self.obstacles],
                 "stats": asdict(self.stats),
+                "resets": self.resets,
                 "codec": self.codec.stats.as_dict(),
             }
         if action == "move_anchor":
@@ -336,8 +356,29 @@ class Emulator:
                 raise SimInputError(f"obstacle radius must be > 0 m, got {r!r}")
             self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
             return {"status": "ok", "obstacle": [x, y, r]}
+        if action == "reset":
+            return self._control_reset(request)
         raise SimInputError(
-            f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
+            f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle, reset or state")
+
+    def _control_reset(self, request: dict) -> dict:
+        """Validate a reset and build its plant now (this thread); the tick thread swaps it in."""
+        if self._plant_factory is None:
+            raise SimInputError("reset: this emulator was started without a plant factory")
+        start = request.get("start", self._start_pose())
+        if not isinstance(start, list | tuple) or len(start) != 3:
+            raise SimInputError(f"reset: 'start' must be [x_m, y_m, heading_rad], got {str(start)[:40]}")
+        pose = tuple(_number({"action": "reset", "start": v}, "start") for v in start)
+        seed = request.get("seed", self.config.seed)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+            raise SimInputError(f"reset: 'seed' must be an integer in 0..2**32-1, got {str(seed)[:40]}")
+        plant = self._plant_factory(pose, seed)  # type: ignore[arg-type]  # a ValueError rejects the reset
+        self._requests.put({"action": "reset", "plant": plant, "seed": seed})
+        return {"status": "ok", "applies_after_tick": self.tick, "start": list(pose), "seed": seed}
+
+    def _start_pose(self) -> list[float]:
+        start = getattr(self._plant_factory, "start", (0.0, 0.0, 0.0))
+        return [float(v) for v in start]
 
     def _apply_requests(self) -> None:
         while True:
@@ -351,6 +392,27 @@ class Emulator:
                 self.faults.add(req["fault"])
             elif req["action"] == "add_obstacle":
                 self.add_obstacle(*req["obstacle"])
+            elif req["action"] == "reset":
+                self._apply_reset(req["plant"], req["seed"])
+
+    def _apply_reset(self, plant: Plant, seed: int) -> None:
+        """Begin a new run at tick 0 from the state the emulator started in (see the module docstring).
+        Requests queued after the reset still apply; those before it were applied to the old run."""
+        old, self.plant = self.plant, plant
+        old.close()
+        self.config.seed = seed
+        self.tick = 0
+        self._wall_start = None
+        self.drives = make_drive_nodes(self.config.nodes)
+        self.steers = make_steer_nodes(self.config.nodes, self.config.limits)
+        self._drive_by_msg = {DRIVE_CMD[n.wheel]: n for n in self.drives}
+        self._steer_by_msg = {STEER_CMD[n.corner]: n for n in self.steers}
+        self._imu = ImuModel(self.config.imu, seed, self.config.tick_s)
+        self._vo = VoModel(self.config.vo, seed)
+        self._heartbeat_counter = dict.fromkeys(NODE_HEARTBEAT, 0)
+        self.faults = FaultSchedule(list(self._start_faults))
+        self.obstacles = list(self._start_obstacles)  # the fresh plant has the terrain's own bodies
+        self.resets += 1
 
     def add_obstacle(self, x_m: float, y_m: float, radius_m: float) -> None:
         """An obstacle the hazcams see (and, on the physics plant, a body the rover can hit)."""
