@@ -118,7 +118,8 @@ class GatewayCore(Protocol):
     def panic(self, client: str, source: str) -> dict[str, Any]: ...
     def reset(self, client: str) -> dict[str, Any]: ...
     def advance(self, ticks: int) -> dict[str, Any]: ...
-    def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None) -> bool: ...
+    def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None,
+                 hold_busy: bool = False) -> bool: ...
     @property
     def pace(self) -> bool: ...
     def status(self) -> dict[str, Any]: ...
@@ -227,11 +228,14 @@ class GroundServer:
         pace = request.get("pace", False)
         if not isinstance(pace, bool):
             raise GatewayInputError(f"'pace' must be true or false, got {pace!r}")
+        hold_busy = request.get("hold_busy", False)
+        if not isinstance(hold_busy, bool):
+            raise GatewayInputError(f"'hold_busy' must be true or false, got {str(hold_busy)[:80]!r}")
         if action == "pace":
             reason = self.authority.check(client)
             if reason is not None:
                 return {"status": "refused", "holder": self.authority.holder, "reason": reason, "pace": False}
-            return self._pace_reply({"status": "ok", "holder": client, "reason": ""}, client, pace)
+            return self._pace_reply({"status": "ok", "holder": client, "reason": ""}, client, pace, hold_busy)
         reply = self.authority.request(client, action)
         if action == "take" and reply["status"] == "granted":
             return self._pace_reply(reply, client, pace)
@@ -240,9 +244,10 @@ class GroundServer:
         reply["pace"] = self.gateway.pace if self.authority.holder == client else False
         return reply
 
-    def _pace_reply(self, reply: dict[str, Any], client: str, pace: bool) -> dict[str, Any]:
+    def _pace_reply(self, reply: dict[str, Any], client: str, pace: bool,
+                    hold_busy: bool = False) -> dict[str, Any]:
         """Set pace for the holder `client` (it ends when `client` no longer holds authority)."""
-        on = self.gateway.set_pace(pace, lambda: self.authority.holder == client)
+        on = self.gateway.set_pace(pace, lambda: self.authority.holder == client, hold_busy)
         reply = {**reply, "pace": on}
         if pace and not on:
             reply["reason"] = "pace needs the lockstep clock"

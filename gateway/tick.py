@@ -26,7 +26,9 @@ gateway HOLDS at SYNC(k) instead of running tick k, and sends GATEWAY_HEARTBEAT(
 every `HOLD_HEARTBEAT_S` so the emulator keeps waiting. Tick k runs only when a ground request
 releases it: an accepted command, a reset or a panic releases that one tick (and its reply is
 sent after it ran), `advance(n)` releases n ticks. So a sequential conductor's requests land on
-repeatable ticks, whatever the wall-clock speed of the machine.
+repeatable ticks, whatever the wall-clock speed of the machine. With `hold_busy` the gateway holds
+while a command runs too, so a conductor can act mid-command (a test buddy's panic, a fault) on a
+repeatable tick; it advances the clock itself meanwhile.
 """
 
 from __future__ import annotations
@@ -264,6 +266,8 @@ class Gateway:
         self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
         self._pace = self.config.pace and self.config.clock == "lockstep"
         self._pace_valid: Callable[[], bool] | None = None
+        self._hold_busy = False
+        """Under pace, hold also while a command runs (see the module docstring)."""
         self._held: tuple[int, float] | None = None
         """(tick, time_s) of the SYNC the gateway holds, or None."""
         self._run_until = -1
@@ -392,11 +396,14 @@ class Gateway:
                 self._ticked.wait(min(remaining, 0.05))
             return self._held is not None
 
-    def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None) -> bool:
-        """Turn pace on or off; `still_valid()` False (authority lost) turns it off. Lockstep only."""
+    def set_pace(self, on: bool, still_valid: Callable[[], bool] | None = None,
+                 hold_busy: bool = False) -> bool:
+        """Turn pace on or off (`hold_busy`: hold while a command runs too); `still_valid()` False
+        (authority lost) turns it off. Lockstep only."""
         with self._model_lock:
             self._pace = bool(on) and self.config.clock == "lockstep"
             self._pace_valid = still_valid if self._pace else None
+            self._hold_busy = bool(hold_busy) and self._pace
             return self._pace
 
     @property
@@ -438,6 +445,7 @@ class Gateway:
         telemetry.setdefault("tick", self._tick)
         telemetry["held"] = self._held is not None
         telemetry["pace"] = self._pace
+        telemetry["hold_busy"] = self._hold_busy
         telemetry["testbed"] = self._testbed
         telemetry["gateway"] = self.stats.as_dict()
         if self.recorder is not None:
@@ -645,7 +653,7 @@ class Gateway:
         self._wait_imu(int(sync.signals["IMU_COUNT"]), tick)
         time_s = float(sync.signals["SIM_TIME_MS"]) / 1000.0
         with self._model_lock:
-            hold = self._pace and tick > self._run_until and self._model_idle()
+            hold = self._pace and tick > self._run_until and (self._hold_busy or self._model_idle())
             if hold:
                 self._held = (tick, time_s)
                 self._ticked.notify_all()
@@ -668,7 +676,8 @@ class Gateway:
         if self._pace and valid is not None and not valid():
             self.set_pace(False)
         with self._model_lock:
-            release = not self._pace or tick <= self._run_until or not self._model_idle()
+            release = (not self._pace or tick <= self._run_until
+                       or (not self._hold_busy and not self._model_idle()))
             if release:
                 self._held = None
         if release:

@@ -350,10 +350,21 @@ class Conductor:
         Elsewhere (unpaced, or a rover driving) nothing to wait for."""
         if not self.paced:
             return
-        held = self._held_after()
-        if held is None:
-            return
         deadline = time.monotonic() + PACE_CATCH_UP_WALL_S
+        while True:  # an idle rover's clock holds at the next SYNC, which may be on its way
+            try:
+                status = self.client.status()
+            except GroundClientError:
+                status = {}
+            if status.get("held") and isinstance(status.get("tick"), int):
+                held = (int(status["tick"]), time.monotonic())
+                break
+            if (status.get("active") or status.get("queue")) and not status.get("hold_busy"):
+                return  # driving, unheld: nothing repeatable to settle on
+            if time.monotonic() > deadline:
+                raise WallClockTimeout("settle on the held tick", "the gateway to hold an idle rover's clock",
+                                       f"status {str(status)[:200]}", self.log_path)
+            time.sleep(POLL_WALL_S)
         with self._cond:
             while not self._caught_up(held[0]):
                 remaining = deadline - time.monotonic()
@@ -417,6 +428,16 @@ class Conductor:
                 self.log_path,
             )
         self.paced = pace
+
+    def hold_while_busy(self, on: bool) -> None:
+        """Under pace: hold the clock while a command runs too (on), or only while idle (off). Turn it
+        on before a command whose mid-command steps must land on repeatable ticks; waits then advance
+        the clock themselves, a tick at a time."""
+        if not self.paced:
+            raise ProcedureArgumentError("hold_while_busy needs pace (take authority with pace=True)")
+        answer = self.client.set_pace(True, hold_busy=on)
+        if answer.get("status") != "ok" or answer.get("pace") is not True:
+            raise CommandOutcomeError(f"set pace with hold_busy={on}", "ok", str(answer)[:300], self.log_path)
 
     def release_authority(self) -> None:
         self.paced = False

@@ -30,7 +30,7 @@ from procedures.frames import Pose, SitePoint, rover_to_site
 from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
-from procedures.session import GATEWAY_ARGS, StackSession
+from procedures.session import GATEWAY_ARGS, SIM_ARGS, StackSession
 
 CORNER_RADIUS_M = max(math.hypot(*WHEEL_POSITION_M[wheel]) for wheel in STEERED)
 """The corner wheels' distance from the turn-in-place axis (m): the farthest wheels, so at top speed
@@ -201,13 +201,22 @@ class TestRunner:
         for action in test.setup:
             perform(action, self.session, start_truth, notes)
         mark = tc.mark()
-        reply = tc.send(test.command, test.args)
+        if test.during:  # the clock holds mid-command too, so each step lands on a repeatable tick
+            tc.hold_while_busy(True)
+        try:
+            reply = tc.send(test.command, test.args)
+            if reply.accepted:
+                assert reply.command_id is not None
+                self._during(test, reply.command_id, mark, start_truth, notes)
+        finally:
+            if test.during:
+                tc.hold_while_busy(False)
         ending: dict[str, Any] | None = None
         stop_latency: float | None = None
         latched_probe: str | None = None
         if reply.accepted:
             assert reply.command_id is not None
-            ending = self._follow(test, reply.command_id, mark, start_truth, notes)
+            ending = self._await_ending(reply.command_id, mark, timeout_sim_s(test))
             stop_latency = self._stop_latency(test, ending)
             latched_probe = self._probe_latch(test)
         no_motion_error = self._settle(test, moving=reply.accepted)
@@ -255,13 +264,18 @@ class TestRunner:
         self.tc.await_completion(reply.command_id, timeout_sim_s=STEP_TIMEOUT_SIM_S)
         return goal_site, goal_truth
 
-    def _follow(
+    def _during(
         self, test: TestCase, command_id: int, mark: int, start_truth: Pose, notes: list[str]
-    ) -> dict[str, Any]:
-        """Perform the `during` actions at their times unless the command ended first; its ending event."""
+    ) -> None:
+        """Perform the `during` actions at their times (sim s after the command was accepted, on the
+        clock held by `hold_while_busy`) unless the command ended first."""
+        if not test.during:
+            return
         tc = self.tc
-        accepted_at = tc.sim_time_s or 0.0
         budget = timeout_sim_s(test)
+        accepted = tc.await_event(kind="accepted", command_id=command_id, start=mark,
+                                  timeout_sim_s=STEP_TIMEOUT_SIM_S)
+        accepted_at = float(accepted.get("time_s") or 0.0)
 
         def ended() -> dict[str, Any] | None:
             for event in tc.events[mark:]:
@@ -280,7 +294,6 @@ class TestRunner:
                 notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
                 break
             perform(action, self.session, start_truth, notes)
-        return self._await_ending(command_id, mark, budget)
 
     def _stop_latency(self, test: TestCase, ending: dict[str, Any]) -> float | None:
         """Sim time from the ending (the interruption) to every wheel stopped, if the test asks for it."""
@@ -371,6 +384,7 @@ class _Worker:
             run_dir=c.out_dir / "runs" / name,
             log_dir=c.out_dir / "logs",
             gateway_args=GATEWAY_ARGS,
+            sim_args=SIM_ARGS,
             can=c.can,
         )
         stack.start()

@@ -161,6 +161,12 @@ class GroundClient:
             self._start_keepalive()
         return reply
 
+    def set_pace(self, pace: bool, hold_busy: bool = False) -> dict[str, Any]:
+        """As the authority holder, turn pace on or off; `hold_busy` holds the clock while a command runs
+        too (the holder then advances it), so a step mid-command lands on a repeatable tick."""
+        return self._query(KEY_AUTHORITY, {"client": self.client_id, "action": "pace", "pace": bool(pace),
+                                           "hold_busy": bool(hold_busy)})
+
     def release_authority(self) -> AuthorityReply:
         """Stop the keepalives and give command authority back."""
         self._stop_keepalive()

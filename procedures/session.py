@@ -10,10 +10,16 @@ from gateway.stack import Stack, wait_for
 from procedures.api import Conductor, ProcedureFailure, TestBuddies
 from procedures.client import GroundClient, GroundClientError
 
-GATEWAY_ARGS = ("--silence", "5", "--pace")
+GATEWAY_ARGS = ("--silence", "5", "--pace", "--imu-wait", "5")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
 CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
-dead emulator."""
+dead emulator. The IMU wait is as long: an IMU packet given up on counts in the next tick, and that
+run then differs from every other run of its seed (gateway stats `imu_late`)."""
+SIM_ARGS = ("--lockstep-timeout", "5")
+"""The emulator steps on without the gateway's answer after this much wall time (a missed tick: the
+controllers keep their last setpoint). On a loaded machine the gateway's hold heartbeats can come
+later than the 0.5 s default, and a tick the gateway never ran makes that run differ from every other
+run of its seed (emulator stats `missed_ticks`); 5 s, as the gateway's silence bound."""
 RESET_STEP_WALL_S = 30.0
 """Wall bound on each step of a testbed reset. The paced clock does not move while we wait, so this
 only decides how long a dead or starved stack takes to fail; it never decides a tick."""
@@ -56,9 +62,7 @@ class StackSession:
         tc = self.conductor
         client = tc.client
         held = self._await_held("hold the clock before the reset", lambda s: True)
-        restarts = held["gateway"]["restarts"]
-        self._await("see everything published before the reset", lambda: tc.caught_up(held["tick"]))
-        tc.restart_clock()
+        restarts, last_old_tick = held["gateway"]["restarts"], held["tick"] + 1
         answer = client.sim_control("reset")
         if answer.get("status") != "ok":
             raise ProcedureFailure("reset the emulator", "ok", str(answer)[:300], self.log_path)
@@ -66,6 +70,11 @@ class StackSession:
             client.advance(1)
         self._await_held("see the gateway take the testbed restart",
                          lambda s: s["gateway"]["restarts"] > restarts and s.get("testbed") == "back")
+        # the old run's last telemetry was published before the restart: once it is in, nothing of the
+        # old run is still on its way, and the clock and traces can start again
+        self._await("see the old run's last telemetry",
+                    lambda: (tc.telemetry or {}).get("tick") == last_old_tick)
+        tc.restart_clock()
         ran = client.advance(1)  # tick 0, latched: every node reports in tick 1's burst
         if ran.get("status") != "ok" or ran.get("tick") != 0:
             raise ProcedureFailure("run tick 0 of the new run", "ok at tick 0", str(ran)[:300], self.log_path)
