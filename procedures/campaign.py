@@ -104,11 +104,12 @@ class TestRunner:
         checks: list[Check] = []
         try:
             notes += self.prepare_leg()
+            counters = self.session.repeatability_counters()
             observation, goal_site = self._drive(test, notes)
             checks = evaluate(test, observation)
             failed = [c for c in checks if not c.passed]
-            reason = "; ".join(str(c) for c in failed)
-            if failed:
+            reason = "; ".join([str(c) for c in failed] + self._not_repeatable(counters))
+            if reason:
                 reason += f"; log: {self.session.log_path}"
         except ProcedureError as exc:
             reason = f"procedure step failed: {exc}"
@@ -150,6 +151,15 @@ class TestRunner:
         except Exception as exc:  # a verdict that cannot be published is still in report.json
             notes.append(f"verdict not published: {exc}")
         return result
+
+    def _not_repeatable(self, before: dict[str, int]) -> list[str]:
+        """Why this test's run cannot be the same as another run of its seed, if it cannot: a late
+        IMU packet or a missed lockstep tick (the loaded machine's, not the rover's). Counted as a
+        failure, so the soak sees it, rather than a pass that would not repeat."""
+        after = self.session.repeatability_counters()
+        slips = {k: after[k] - before[k] for k in before if after[k] > before[k]}
+        return [f"not repeatable: {', '.join(f'{k} +{v}' for k, v in slips.items())} during the test "
+                "(wall-clock waits ran out on a loaded machine)"] if slips else []
 
     def _await_ending(self, command_id: int, mark: int, budget_s: float) -> dict[str, Any]:
         """The command's ending event; fail early, saying so, when telemetry shows it over but no event came.

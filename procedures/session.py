@@ -82,6 +82,14 @@ class StackSession:
         self._await("see the new run's first ticks", lambda: tc.caught_up(1))
         tc.resync_clock()
 
+    def repeatability_counters(self) -> dict[str, int]:
+        """The testbed counters of a run that can no longer repeat: IMU packets the gateway gave up on
+        (`imu_late`) and lockstep ticks the emulator stepped without the gateway (`missed_ticks`)."""
+        gateway = self.conductor.client.status().get("gateway") or {}
+        stats = self.buddy_client.sim_control("state").get("stats") or {}
+        return {"imu_late": int(gateway.get("imu_late", 0)),
+                "missed_ticks": int(stats.get("missed_ticks", 0))}
+
     def _await(self, step: str, predicate) -> None:
         if not wait_for(predicate, RESET_STEP_WALL_S):
             raise ProcedureFailure(step, f"within {RESET_STEP_WALL_S:.0f} s (wall)", "not yet", self.log_path)
