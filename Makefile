@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint vcan test-vcan clean
+.PHONY: demo test bench lint vcan test-vcan soak clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,13 @@ vcan: $(STAMP)
 # The socketcan tests on a real vcan0, in a User-Mode Linux guest (installs it; skips where it cannot).
 test-vcan: $(STAMP)
 	bash ci/vcan_vm.sh
+
+# Flakiness, measured: the kinematic campaign SOAK_KIN times and the physics one SOAK_PHYS times (--jobs 2,
+# same seed); lists every test whose verdict (or end truth pose) differs between runs. out/soak/soak.md.
+SOAK_KIN ?= 20
+SOAK_PHYS ?= 5
+soak: $(STAMP)
+	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

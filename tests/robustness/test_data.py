@@ -33,10 +33,17 @@ DETERMINISM_TEST = "T3.4/front-right"
 """One ARC_TO test of the default matrix (a goal to the front right, waydisc)."""
 CLOCK_FIELDS = ("time_s", "tick", "held")
 """Telemetry fields about the testbed clock, not the rover: `held` says whether the paced gateway was
-holding the clock when it published, which depends on when (wall) the command arrived."""
-QUIET = ["--vo-interval", "0", "--gyro-noise", "0", "--accel-noise", "0"]
+holding the clock when it published, which depends on when (wall) the command arrived. An unpaced
+drive starts on a different tick in each run, so its tick and time differ too."""
+PACED_CLOCK_FIELDS = ("held",)
+"""In a paced campaign every test's run starts at tick 0 of a reset testbed: tick and time repeat."""
+QUIET = ["--vo-interval", "0", "--gyro-noise", "0", "--accel-noise", "0", "--lockstep-timeout", "5"]
 """Emulator options with no gyro or accelerometer noise and no VO. The attitude noise (ImuConfig) has
-no option in `vstb sim`, so the telemetry's `tilt` still differs and is left out of that comparison."""
+no option in `vstb sim`, so the telemetry's `tilt` still differs and is left out of that comparison.
+The lockstep wait is long (5 s) so a loaded machine does not make the emulator step without the gateway."""
+REPEATABLE_GATEWAY = ["--silence", "10", "--imu-wait", "5"]
+"""A gateway whose wall-clock waits a loaded machine does not run out: 10 s of silence, and 5 s for an
+IMU packet (given up on, it would count in the next tick and the run would differ)."""
 
 
 def _summary_matches(path: str | Path) -> int:
@@ -55,14 +62,15 @@ def _telemetry(path: str | Path) -> list[dict]:
         return [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/telemetry"])]
 
 
-def _from_start(telemetry: list[dict], command: str = "ARC_TO") -> list[dict]:
+def _from_start(telemetry: list[dict], command: str = "ARC_TO",
+                clock_fields: tuple[str, ...] = CLOCK_FIELDS) -> list[dict]:
     """Telemetry of the ticks `command` is active (plus the one after it ended), without the clock fields."""
     def active(t: dict) -> bool:
         return (t.get("active") or {}).get("command") == command
 
     first = next(i for i, t in enumerate(telemetry) if active(t))
     last = next((i for i in range(first, len(telemetry)) if not active(telemetry[i])), len(telemetry) - 1)
-    return [{k: v for k, v in t.items() if k not in CLOCK_FIELDS} for t in telemetry[first:last + 1]]
+    return [{k: v for k, v in t.items() if k not in clock_fields} for t in telemetry[first:last + 1]]
 
 
 def _deadman_stop_sim_s(frames: list, killed_at: float) -> float | None:
@@ -122,7 +130,8 @@ def test_the_same_seed_gives_the_same_verdicts_and_the_same_decoded_telemetry(tm
         assert all(_summary_matches(log) for log in run.logs)
     verdicts = [[(v["test"], v["passed"], v["reason"]) for v in read_log(r.logs[0]).verdicts] for r in runs]
     assert verdicts[0] == verdicts[1] == [(DETERMINISM_TEST, True, "")]
-    a, b = (_from_start(_telemetry(r.logs[0])) for r in runs)
+    assert runs[0].results[0].truth_pose == runs[1].results[0].truth_pose  # bit for bit
+    a, b = (_from_start(_telemetry(r.logs[0]), clock_fields=PACED_CLOCK_FIELDS) for r in runs)
     differing = [i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y]
     assert len(a) == len(b) and not differing, (
         f"{len(differing)} of {min(len(a), len(b))} telemetry messages differ between two runs of seed 7 "
@@ -131,14 +140,14 @@ def test_the_same_seed_gives_the_same_verdicts_and_the_same_decoded_telemetry(tm
 
 
 @pytest.mark.parametrize("quiet", [QUIET])
-def test_without_sensor_noise_two_runs_agree_tick_for_tick_unless_an_imu_packet_came_late(fresh_live,
-                                                                                        quiet) -> None:
-    """What holds today: with nothing drawn from the seed, the drive repeats tick for tick from its
-    start, except when the gateway's bounded wait for a tick's IMU packet ran out (a loaded machine):
-    then that packet counts for the next tick and the estimate, hence the stop, moves a little."""
-    outcomes, logs, late = [], [], []
+def test_without_sensor_noise_two_unpaced_runs_agree_tick_for_tick_from_the_start_of_the_drive(
+        fresh_live, quiet) -> None:
+    """With nothing drawn from the seed, an unpaced drive repeats tick for tick from its start. It
+    never relaxes: a late IMU packet (the gateway's wait ran out, so the packet counted in the next
+    tick) or a tick the emulator stepped without the gateway fails the test, as a broken repeat."""
+    outcomes, logs, late, missed = [], [], [], []
     for _ in range(2):
-        live = fresh_live(seed=7, sim_args=quiet, gateway_args=["--silence", "10"])
+        live = fresh_live(seed=7, sim_args=quiet, gateway_args=REPEATABLE_GATEWAY)
         since = live.event_count()
         assert live.client.command("NAV_GOAL", {"x_m": 3.0, "y_m": 0.8}).accepted
         reply = live.client.command("ARC_TO", {"arc_length_m": 4.0, "waydisc_m": 0.5})
@@ -147,6 +156,7 @@ def test_without_sensor_noise_two_runs_agree_tick_for_tick_unless_an_imu_packet_
         assert done["kind"] == "completed", (done["reason"], done["detail"])
         live.wait_sim(1.0)
         late.append(live.client.status()["gateway"]["imu_late"])
+        missed.append(live.client.sim_control("state")["stats"]["missed_ticks"])
         outcomes.append({k: v for k, v in done.items() if k != "time_s"})
         live.close()
         assert live.stack.stop() == {"sim": 0, "gateway": 0}
@@ -155,12 +165,10 @@ def test_without_sensor_noise_two_runs_agree_tick_for_tick_unless_an_imu_packet_
     a, b = ([{k: v for k, v in t.items() if k != "tilt"} for t in _from_start(_telemetry(p))] for p in logs)
     assert len(a) > 100 and len(b) > 100
     assert math.hypot(a[-1]["pose"]["x"], a[-1]["pose"]["y"]) > 1.0  # it drove the arc
-    if late == [0, 0]:
-        assert a == b and outcomes[0] == outcomes[1]
-    else:  # the one allowed difference: same outcome, the stop within a millimetre
-        assert outcomes[0]["reason"] == outcomes[1]["reason"] == "waydisc", (outcomes, late)
-        pa, pb = outcomes[0]["detail"]["pose"], outcomes[1]["detail"]["pose"]
-        assert math.hypot(pa["x"] - pb["x"], pa["y"] - pb["y"]) < 1e-3, (pa, pb, late)
+    assert late == [0, 0] and missed == [0, 0], f"a run that cannot repeat: imu_late {late}, missed {missed}"
+    differing = [i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y]
+    assert len(a) == len(b) and not differing, f"{len(differing)} ticks differ, the first {differing[:1]}"
+    assert outcomes[0] == outcomes[1]
 
 
 def test_a_stack_given_a_relative_run_folder_puts_the_log_where_its_log_path_says(netns_ok, tmp_path,

@@ -1,0 +1,43 @@
+"""The soak's report: a verdict that differs between runs is flaky, one that fails every time is not,
+and an end truth pose that differs is a run that did not repeat (no stacks: results are made here)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+
+from procedures.soak import PlantSoak, main, markdown
+
+
+def _run(verdicts: dict[str, tuple[bool, str, float]]) -> SimpleNamespace:
+    """A campaign result with just what the soak reads: per test, (passed, reason, end x)."""
+    results = [SimpleNamespace(test=SimpleNamespace(test_id=test_id), passed=passed, reason=reason,
+                               truth_pose={"x": x, "y": 0.0, "heading": 0.0})
+               for test_id, (passed, reason, x) in verdicts.items()]
+    return SimpleNamespace(results=results, wall_s=12.34)
+
+
+def test_the_soak_report_names_each_flaky_test_with_its_failures_and_counts_the_rest() -> None:
+    soak = PlantSoak("kinematic")
+    soak.add(_run({"T1/a": (True, "", 1.0), "T1/b": (False, "timeout; log: x.mcap", 2.0),
+                   "T2/c": (True, "", 3.0)}))
+    soak.add(_run({"T1/a": (False, "late; log: y.mcap", 1.0), "T1/b": (False, "timeout; log: z", 2.0),
+                   "T2/c": (True, "", 3.5)}))
+    soak.add(_run({"T1/a": (True, "", 1.0), "T1/b": (False, "timeout", 2.0), "T2/c": (True, "", 3.0)}))
+    s = soak.summary()
+    assert (s["runs"], s["tests"], s["verdicts"], s["passed"]) == (3, 3, 9, 5)
+    assert s["flaky"] == [{"test": "T1/a", "passed": 2, "of": 3, "failures": ["late"]}]
+    assert s["always_failed"] == [{"test": "T1/b", "reason": "timeout"}]
+    assert s["truth_pose_varies"] == ["T2/c"]
+    text = markdown([s], "make soak")
+    assert "flaky verdicts (differ between runs): 1" in text and "flaky T1/a: passed 2 of 3" in text
+
+
+@pytest.mark.parametrize("argv", [["--kinematic", "0", "--physics", "0"], ["--kinematic", "-1"],
+                                  ["--jobs", "0"]])
+def test_a_soak_with_nothing_to_run_or_a_bad_count_exits_2(argv, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "must be" in capsys.readouterr().err
