@@ -344,9 +344,12 @@ class Gateway:
                 return {"status": "rejected", "reason": refusal}
             self._testbed = "up"
             events = self.model.reset()
-            target = self._release(1)
+        # ESTOP_RESET goes on the bus before the tick it releases: the controllers clear their latch
+        # in that tick under pace, every time, not in the next one when the tick loop is quicker
         self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_RESET_SOURCE_REQUEST,
                                                   "COUNTER": self._next_estop_counter()})])
+        with self._model_lock:
+            target = self._release(1)
         self._emit(events)
         if target is not None:
             self._await_tick(target)

@@ -122,6 +122,10 @@ class TestRunner:
                 except Exception as exc:  # noqa: BLE001 - teardown is best effort, recorded in the notes
                     notes.append(f"teardown {action.action} failed: {exc}")
         passed = bool(checks) and all(c.passed for c in checks) and not reason
+        try:
+            tc.settle()  # the end is read on the held tick, the same in every run of the seed
+        except ProcedureError as exc:
+            notes.append(f"end not settled: {exc}")
         result = TestResult(
             test=test,
             scenario_title=scenario_title,

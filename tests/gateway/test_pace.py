@@ -111,3 +111,28 @@ def test_pace_ends_when_its_holder_loses_authority_and_the_held_tick_runs(make_r
     _finish(rig.testbed)
     assert rig.gateway.pace is False and rig.model.seen[-1].tick == 0
     assert rig.testbed.step() and rig.gateway.stats.held_ticks == 1  # no more holds
+
+
+def test_hold_busy_holds_a_running_command_until_the_holder_advances(make_rig):
+    """A conductor acting mid-command (a 'during' step) needs the clock held while the rover drives."""
+    rig = make_rig()
+    assert rig.gateway.set_pace(True, hold_busy=True) is True
+    _sync_and_see_held(rig.testbed)
+    assert rig.gateway.submit("tc", "ARC", ARC)["status"] == "accepted"  # releases tick 0 only
+    _finish(rig.testbed)
+    frames = _sync_and_see_held(rig.testbed)  # tick 1: the command is active, and the tick is held
+    assert all(f.arbitration_id == HEARTBEAT_ID for f in frames)
+    assert rig.gateway.status()["held"] is True and rig.model.telemetry()["active"] is not None
+    replies: list[dict] = []
+    advancing = threading.Thread(target=lambda: replies.append(rig.gateway.advance(2)))
+    advancing.start()
+    _finish(rig.testbed)
+    assert rig.testbed.step()
+    _sync_and_see_held(rig.testbed)  # tick 3 held again, still driving
+    advancing.join(timeout=10.0)
+    assert replies and replies[0]["status"] == "ok" and replies[0]["tick"] == 2, replies
+    assert rig.gateway.set_pace(True) is True  # hold_busy off: the running command's ticks run free
+    _finish(rig.testbed)
+    for _ in range(3):
+        assert rig.testbed.step() and rig.testbed.missed_heartbeats == 0
+    assert [s.tick for s in rig.model.seen] == list(range(7))

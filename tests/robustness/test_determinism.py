@@ -151,12 +151,16 @@ def _masked(message: dict) -> dict:
     return out
 
 
-def runs_by_test(logs: list[str]) -> dict[str, dict[str, list[str]]]:
-    """Per test id, its run as logged: truth, telemetry and events from its testbed reset (a gateway
-    `reset` event at sim time 0) up to its verdict, from FIRST_TICK on, each as canonical JSON."""
+def runs_by_test(logs: list[str], end_tick: dict[str, int]) -> dict[str, dict[str, list[str]]]:
+    """Per test id, its run as logged, each message as canonical JSON: from its testbed reset (a gateway
+    `reset` event at sim time 0) and FIRST_TICK on, the events up to its verdict, the telemetry up to
+    `end_tick - 1` and the truth up to `end_tick` (the tick held when the verdict was taken: the truth
+    of that tick may be logged after the verdict, until the next test's reset)."""
     found: dict[str, dict[str, list[str]]] = {}
     for path in logs:
-        current: dict[str, list[str]] | None = None
+        current: dict[str, list[str]] = defaultdict(list)
+        test_id: str | None = None
+        started = False
         with open(path, "rb") as f:
             for _schema, channel, message in make_reader(f).iter_messages(
                     topics=["/events", "/telemetry", "/truth", "/verdicts"], log_time_order=True):
@@ -164,17 +168,22 @@ def runs_by_test(logs: list[str]) -> dict[str, dict[str, list[str]]]:
                 if channel.topic == "/events":
                     obj = obj["event"]
                     if obj.get("kind") == "reset" and obj.get("time_s") == 0.0:
-                        current = defaultdict(list)
+                        current, test_id, started = defaultdict(list), None, True
                         continue
-                if current is None:
+                if not started:
                     continue
                 if channel.topic == "/verdicts":
-                    found[obj["test"]] = dict(current)
-                    current = None
+                    test_id = obj["test"]
+                    found[test_id] = current
                 elif channel.topic == "/events":
-                    current["events"].append(json.dumps(_masked(obj), sort_keys=True))
+                    if test_id is None:
+                        current["events"].append(json.dumps(_masked(obj), sort_keys=True))
                 elif int(obj.get("tick", -1)) >= FIRST_TICK:
                     current[channel.topic.strip("/")].append(json.dumps(_masked(obj), sort_keys=True))
+    for test_id, run in found.items():
+        last = end_tick[test_id]
+        run["telemetry"] = [m for m in run["telemetry"] if json.loads(m)["tick"] < last]
+        run["truth"] = [m for m in run["truth"] if json.loads(m)["tick"] <= last]
     return found
 
 
@@ -185,7 +194,10 @@ def assert_same_runs(a, b, what: str) -> None:
     assert all(r.passed for r in a.results), [r.reason for r in a.results if not r.passed]
     poses = [(r.test.test_id, r.truth_pose, s.truth_pose) for r, s in zip(a.results, b.results, strict=True)]
     assert all(p == q for _, p, q in poses), f"{what}: truth poses differ: {poses}"
-    runs_a, runs_b = runs_by_test(a.logs), runs_by_test(b.logs)
+    ends = [(r.test.test_id, r.sim_s, s.sim_s) for r, s in zip(a.results, b.results, strict=True)]
+    assert all(p == q for _, p, q in ends), f"{what}: the verdicts were taken at other sim times: {ends}"
+    end_tick = {test_id: round(sim_s / geometry.CONTROL_TICK_S) for test_id, sim_s, _ in ends}
+    runs_a, runs_b = runs_by_test(a.logs, end_tick), runs_by_test(b.logs, end_tick)
     assert sorted(runs_a) == sorted(runs_b) == sorted(r.test.test_id for r in a.results), (sorted(runs_a),
                                                                                             sorted(runs_b))
     for test_id, run in runs_a.items():
