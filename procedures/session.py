@@ -20,6 +20,9 @@ SIM_ARGS = ("--lockstep-timeout", "5")
 controllers keep their last setpoint). On a loaded machine the gateway's hold heartbeats can come
 later than the 0.5 s default, and a tick the gateway never ran makes that run differ from every other
 run of its seed (emulator stats `missed_ticks`); 5 s, as the gateway's silence bound."""
+TESTBED_RESTARTED = "testbed restarted"
+"""The reason of the gateway's fault event on a restarted testbed (gateway.tick.TESTBED_RESTARTED, which
+procedures may not import: it reaches the gateway over zenoh only)."""
 RESET_STEP_WALL_S = 30.0
 """Wall bound on each step of a testbed reset. The paced clock does not move while we wait, so this
 only decides how long a dead or starved stack takes to fail; it never decides a tick."""
@@ -63,6 +66,7 @@ class StackSession:
         client = tc.client
         held = self._await_held("hold the clock before the reset", lambda s: True)
         restarts, last_old_tick = held["gateway"]["restarts"], held["tick"] + 1
+        mark = tc.mark()
         answer = client.sim_control("reset")
         if answer.get("status") != "ok":
             raise ProcedureFailure("reset the emulator", "ok", str(answer)[:300], self.log_path)
@@ -70,14 +74,17 @@ class StackSession:
             client.advance(1)
         self._await_held("see the gateway take the testbed restart",
                          lambda s: s["gateway"]["restarts"] > restarts and s.get("testbed") == "back")
-        # the old run's last telemetry was published before the restart: once it is in, nothing of the
-        # old run is still on its way, and the clock and traces can start again
-        self._await("see the old run's last telemetry",
-                    lambda: (tc.telemetry or {}).get("tick") == last_old_tick)
+        # the old run's last telemetry, and the restart's fault event (it carries the old run's time),
+        # were published before the gateway held: once both are in, nothing of the old run is still on
+        # its way, and the clock and traces can start again
+        self._await("see the old run's last telemetry and the restart's event",
+                    lambda: (tc.telemetry or {}).get("tick") == last_old_tick and any(
+                        e.get("kind") == "faulted" and e.get("reason") == TESTBED_RESTARTED
+                        for e in tc.events[mark:]))
         tc.restart_clock()
-        ran = client.advance(1)  # tick 0, latched: every node reports in tick 1's burst
-        if ran.get("status") != "ok" or ran.get("tick") != 0:
-            raise ProcedureFailure("run tick 0 of the new run", "ok at tick 0", str(ran)[:300], self.log_path)
+        with contextlib.suppress(GroundClientError):
+            client.advance(1)  # tick 0, latched: every node reports in tick 1's burst
+        self._await_held("run tick 0 of the new run", lambda s: s.get("tick") == 0)
         tc.reset()  # releases tick 1; the clock holds at tick 2
         self._await("see the new run's first ticks", lambda: tc.caught_up(1))
         tc.resync_clock()

@@ -92,9 +92,11 @@ def soak(
     seed: int = 0,
     only: list[str] | None = None,
     say: Callable[[str], None] = print,
+    after_run: Callable[[list[PlantSoak]], None] | None = None,
 ) -> list[PlantSoak]:
-    """Run the campaign `runs[plant]` times per plant (same seed, `jobs` workers); what they say."""
-    soaks = []
+    """Run the campaign `runs[plant]` times per plant (same seed, `jobs` workers); what they say.
+    `after_run(soaks so far)` after every campaign, so an interrupted soak still leaves its figures."""
+    soaks: list[PlantSoak] = []
     for plant in PLANTS:
         plant_soak = PlantSoak(plant)
         for i in range(1, runs.get(plant, 0) + 1):
@@ -105,6 +107,8 @@ def soak(
             s = result.summary
             say(f"soak {plant} run {i}/{runs[plant]}: {s['passed']}/{s['total']} passed "
                 f"(wall {time.monotonic() - started:.0f} s)")
+            if after_run is not None:
+                after_run([*soaks, plant_soak])
         if plant_soak.runs:
             soaks.append(plant_soak)
     return soaks
@@ -148,14 +152,18 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python -m procedures.soak", *(argv if argv is not None else sys.argv[1:])])
+
+    def write(soaks: list[PlantSoak]) -> str:
+        summaries = [s.summary() for s in soaks]
+        (out / "soak.json").write_text(json.dumps({"command": command, "plants": summaries}, indent=2))
+        text = markdown(summaries, command)
+        (out / "soak.md").write_text(text)
+        return text
+
     soaks = soak({"kinematic": args.kinematic, "physics": args.physics}, out, jobs=args.jobs, seed=args.seed,
-                 only=args.only)
-    summaries = [s.summary() for s in soaks]
-    (out / "soak.json").write_text(json.dumps({"command": command, "plants": summaries}, indent=2))
-    text = markdown(summaries, command)
-    (out / "soak.md").write_text(text)
-    print(text)
-    return 1 if any(s["flaky"] for s in summaries) else 0
+                 only=args.only, after_run=write)
+    print(write(soaks))
+    return 1 if any(s.summary()["flaky"] for s in soaks) else 0
 
 
 if __name__ == "__main__":
