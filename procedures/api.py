@@ -359,6 +359,8 @@ class Conductor:
             if status.get("held") and isinstance(status.get("tick"), int):
                 held = (int(status["tick"]), time.monotonic())
                 break
+            if status.get("pace") is not True:
+                return  # a gateway not pacing (realtime, or pace turned off): nothing will hold
             if (status.get("active") or status.get("queue")) and not status.get("hold_busy"):
                 return  # driving, unheld: nothing repeatable to settle on
             if time.monotonic() > deadline:
