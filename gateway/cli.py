@@ -23,6 +23,7 @@ from gateway.errors import GatewayError
 from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
 from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
 from logs.recorder import Recorder
+from wire.transport import SPEC_HELP
 
 READY_PREFIX = "vstb gateway ready"
 
@@ -78,8 +79,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the gateway: CAN and MAVLink to the testbed, zenoh to the ground, MCAP log",
         description="Run the gateway process (see docs/gateway.md).",
     )
-    parser.add_argument("--can", default="auto", metavar="SPEC",
-                        help="bus spec: socketcan:vcan0, udp_multicast:GROUP@NETNS, virtual:NAME or auto")
+    parser.add_argument("--can", default="auto", metavar="SPEC", help=f"{SPEC_HELP} (default auto)")
     parser.add_argument("--netns", default=None, help="namespace for --can auto (else $VSTB_NETNS)")
     parser.add_argument("--imu", required=True, metavar="udp:127.0.0.1:PORT", help="IMU link to listen on")
     parser.add_argument("--zenoh", required=True, type=int, metavar="PORT",

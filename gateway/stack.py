@@ -204,11 +204,15 @@ class Stack:
 
     def _choose_transport(self) -> None:
         from wire.netns import PrivateNamespace, namespaces_supported
-        from wire.transport import DEFAULT_GROUP, vcan0_present
+        from wire.transport import DEFAULT_GROUP, BusSpecError, parse_spec, vcan0_present
 
         if self._can_request:
             self.can_spec = self._can_request
-            if self.can_spec.startswith("virtual"):
+            try:
+                interface = "auto" if self.can_spec == "auto" else parse_spec(self.can_spec).interface
+            except BusSpecError as exc:
+                raise StackError(f"--can {self.can_spec}: {exc}") from exc
+            if interface == "virtual":
                 raise StackError(f"--can {self.can_spec}: a virtual bus does not cross processes; "
                                  "use socketcan:vcan0 or udp_multicast in a namespace")
             return

@@ -18,6 +18,7 @@ import threading
 from firmware_model import geometry
 from vstb_sim.errors import SimError
 from vstb_sim.umbilical import DEFAULT_CABLE_LENGTH_M
+from wire.transport import SPEC_HELP
 
 READY_PREFIX = "vstb sim ready"
 PLANTS = ("physics", "kinematic")
@@ -60,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
-        "--can", default="auto", metavar="SPEC", help="bus spec (DESIGN.md): auto, virtual:NAME, ..."
+        "--can", default="auto", metavar="SPEC", help=f"{SPEC_HELP} (default auto)"
     )
     p.add_argument("--netns", default=None, help="namespace for --can auto (else $VSTB_NETNS)")
     p.add_argument("--imu", required=True, metavar="udp:127.0.0.1:PORT", help="the gateway's IMU link")

@@ -13,7 +13,7 @@ from wire.codec import DbcError
 from wire.imu_link import ImuLinkError
 from wire.loopback import LoopbackError, run_loopback
 from wire.netns import NetnsError, PrivateNamespace, namespaces_supported
-from wire.transport import NETNS_ENV, BusSpecError, resolve_spec, vcan0_present
+from wire.transport import NETNS_ENV, SPEC_HELP, BusSpecError, resolve_spec, vcan0_present
 
 NO_SOCKETCAN = "this kernel has no SocketCAN (AF_CAN)"
 FALLBACK = (
@@ -32,7 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "each way, loss, latency p50/p99 and the transport; exit 1 if any check failed.",
     )
     loopback.add_argument(
-        "--can", default="auto", help="bus spec (default auto: vcan0, else a private namespace)"
+        "--can", default="auto", metavar="SPEC",
+        help=f"{SPEC_HELP} (default auto: vcan0, else a private namespace)",
     )
     loopback.add_argument(
         "--rate", type=float, default=8000.0, help="offered frames/s, both ways (default 8000)"

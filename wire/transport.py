@@ -6,6 +6,9 @@ Specs:
                                     created inside private namespace NETNS, or in the calling thread's
                                     namespace when that one is private (loopback only); refused otherwise
   virtual:NAME                      python-can virtual channel NAME (one process only)
+  can:INTERFACE:CHANNEL[:BITRATE]   any other python-can interface, handed to
+                                    can.Bus(interface=INTERFACE, channel=CHANNEL[, bitrate=BITRATE]) as it
+                                    is, e.g. can:pcan:PCAN_USBBUS1:500000, can:slcan:/dev/ttyACM0
   auto                              socketcan:vcan0 if /sys/class/net/vcan0 exists; else udp_multicast in
                                     the namespace `netns` or $VSTB_NETNS; else virtual:vstb
 
@@ -39,7 +42,26 @@ SYS_CLASS_NET = "/sys/class/net"
 NETNS_ENV = "VSTB_NETNS"
 AUTO_VIRTUAL_CHANNEL = "vstb"
 
-_USAGE = "use one of socketcan:vcan0, udp_multicast:239.74.163.2@NETNS, virtual:NAME, auto (see docs/wire.md)"
+_USAGE = (
+    "use one of socketcan:vcan0, udp_multicast:239.74.163.2@NETNS, virtual:NAME, "
+    "can:INTERFACE:CHANNEL[:BITRATE], auto (see docs/wire.md)"
+)
+
+SPEC_HELP = (
+    "bus spec: auto, socketcan:vcan0, udp_multicast:GROUP@NETNS, virtual:NAME, or any python-can adapter "
+    "as can:INTERFACE:CHANNEL[:BITRATE] (can:pcan:PCAN_USBBUS1:500000, can:slcan:/dev/ttyACM0)"
+)
+"""The --can help of every command that takes a bus spec."""
+
+ADAPTER_PREFIX = "can"
+"""`can:INTERFACE:CHANNEL[:BITRATE]`: any python-can interface (PEAK, Kvaser, Vector, slcan, gs_usb...)."""
+
+NETWORK_INTERFACES = {
+    "udp_multicast": "use the udp_multicast:GROUP@NETNS spec, which keeps its socket in a private namespace",
+    "socketcand": "socketcand carries CAN over TCP to a remote host; expose the adapter locally instead",
+}
+"""python-can interfaces that send CAN frames over IP: refused behind `can:`, where nothing would keep the
+frames on this machine (see udp_multicast's namespace check)."""
 
 
 class BusSpecError(WireError, ValueError):
@@ -51,12 +73,19 @@ class BusSpec:
     """A parsed bus spec."""
 
     interface: str
-    """python-can interface: socketcan, udp_multicast or virtual."""
+    """python-can interface: socketcan, udp_multicast, virtual, or any other behind can:."""
     channel: str
     netns: str | None = None
     """For udp_multicast: the namespace to create the socket in (None: the calling thread's)."""
+    bitrate: int | None = None
+    """For a can: spec: the bit rate handed to can.Bus (bit/s); None leaves the adapter's own."""
+    adapter: bool = False
+    """True for a can:INTERFACE:CHANNEL spec, opened with can.Bus as it is."""
 
     def __str__(self) -> str:
+        if self.adapter:
+            text = f"{ADAPTER_PREFIX}:{self.interface}:{self.channel}"
+            return f"{text}:{self.bitrate}" if self.bitrate is not None else text
         text = f"{self.interface}:{self.channel}"
         return f"{text}@{self.netns}" if self.netns else text
 
@@ -97,6 +126,8 @@ def parse_spec(spec: str) -> BusSpec:
     if not text:
         raise BusSpecError(f"empty bus spec; {_USAGE}")
     interface, _, rest = text.partition(":")
+    if interface == ADAPTER_PREFIX:
+        return _parse_adapter_spec(spec, rest)
     if interface.startswith("udp_multicast"):
         interface, _, netns_part = interface.partition("@")
         if netns_part:
@@ -132,6 +163,43 @@ def parse_spec(spec: str) -> BusSpec:
     raise BusSpecError(f"bus spec {spec!r}: unknown transport {interface!r}; {_USAGE}")
 
 
+def _parse_adapter_spec(spec: str, rest: str) -> BusSpec:
+    """`INTERFACE:CHANNEL[:BITRATE]` of a can: spec; a last field of digits is the bit rate (bit/s)."""
+    usage = ("expected can:INTERFACE:CHANNEL[:BITRATE], e.g. can:pcan:PCAN_USBBUS1:500000 or "
+             "can:slcan:/dev/ttyACM0")
+    interface, _, channel = rest.partition(":")
+    if not interface:
+        raise BusSpecError(f"bus spec {spec!r}: no python-can interface after 'can:'; {usage}")
+    if interface in NETWORK_INTERFACES:
+        raise BusSpecError(f"bus spec {spec!r}: refusing python-can interface {interface!r} behind can:, "
+                           f"it sends CAN over IP; {NETWORK_INTERFACES[interface]}")
+    bitrate = None
+    head, _, last = channel.rpartition(":")
+    if head and (not last or (last[0].isdigit() and not last.isdigit())):
+        raise BusSpecError(f"bus spec {spec!r}: bit rate {last!r} is not a whole number of bit/s; {usage}")
+    if head and last.isdigit():
+        channel, bitrate = head, int(last)
+        if bitrate <= 0:
+            raise BusSpecError(f"bus spec {spec!r}: bit rate {bitrate} must be > 0 bit/s; {usage}")
+    if not channel:
+        raise BusSpecError(f"bus spec {spec!r}: no channel for interface {interface!r}; {usage}")
+    return BusSpec(interface, channel, bitrate=bitrate, adapter=True)
+
+
+def _open_adapter(parsed: BusSpec, spec: str) -> can.BusABC:
+    """can.Bus(interface, channel[, bitrate]) as the spec says; any failure names the spec."""
+    options: dict[str, object] = {"interface": parsed.interface, "channel": parsed.channel}
+    if parsed.bitrate is not None:
+        options["bitrate"] = parsed.bitrate
+    try:
+        return can.Bus(**options)
+    except Exception as exc:  # drivers raise CanError, OSError, ImportError, usb errors...: name them all
+        raise BusSpecError(
+            f"bus spec {spec!r}: python-can could not open interface {parsed.interface!r} channel "
+            f"{parsed.channel!r}: {type(exc).__name__}: {exc}"
+        ) from exc
+
+
 def _open_udp_multicast(parsed: BusSpec, spec: str) -> can.BusABC:
     if parsed.netns is not None and not netns_exists(parsed.netns):
         raise BusSpecError(
@@ -163,6 +231,8 @@ def open_bus(spec: str, netns: str | None = None) -> can.BusABC:
     """
     concrete = resolve_spec(spec, netns=netns)
     parsed = parse_spec(concrete)
+    if parsed.adapter:
+        return _open_adapter(parsed, concrete)
     if parsed.interface == "virtual":
         return can.Bus(interface="virtual", channel=parsed.channel, receive_own_messages=False)
     if parsed.interface == "socketcan":
