@@ -18,7 +18,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest
+	$(PY) -m pytest --junitxml=out/test-results.xml
 
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md

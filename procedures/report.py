@@ -155,6 +155,12 @@ def report_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def junit_classname(scenario_id: str, title: str) -> str:
+    """`T3_4 Forward, achieve heading`: Jenkins splits a classname at its last '.' into package and
+    class ("T3.4 title" showed as package "T3", class "4 title"), so every '.' becomes '_'."""
+    return f"{scenario_id} {title}".replace(".", "_")
+
+
 def report_junit(report: dict[str, Any]) -> str:
     """junit.xml: one testsuite per table, one testcase per test, failures with their reason."""
     suites = ET.Element(
@@ -178,7 +184,7 @@ def report_junit(report: dict[str, Any]) -> str:
             case = ET.SubElement(
                 suite,
                 "testcase",
-                classname=f"{t['scenario_id']} {t['scenario_title']}",
+                classname=junit_classname(t["scenario_id"], t["scenario_title"]),
                 name=t["name"],
                 time=f"{t['wall_s']:.3f}",
             )
