@@ -8,72 +8,149 @@ otherwise (CI logs).
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import sys
 from pathlib import Path
 from typing import TextIO
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.progress import Progress as RichProgress
+from rich.table import Column
 
 from gateway.stack import StackError
 from procedures.campaign import run_campaign
 from procedures.errors import ProcedureError
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
-from procedures.report import report_dict, summary_line
+from procedures.report import TABLE_TITLES, report_dict, summary_line
 from procedures.results import CampaignResult, ProgressUpdate
-from procedures.wear import DEFAULT_TERRAINS, percent_table, run_wear_study, wear_table
-
-BAR_WIDTH = 30
+from procedures.wear import DEFAULT_TERRAINS, WearStudyResult, percent_table, run_wear_study, wear_table
+from wire.transport import SPEC_HELP
 
 
 class Progress:
-    """Prints campaign progress: a redrawn bar on a TTY, one line per finished test otherwise."""
+    """Campaign progress: a rich.progress bar on a terminal, one line per finished test otherwise.
 
-    def __init__(self, stream: TextIO | None = None) -> None:
+    On a terminal the bar fits its width and shows done/total, the failures, the elapsed time and
+    the ETA, with each failure printed above it as it happens; `close()` ends the bar (the campaign
+    calls it, also when it stops early). Not on a terminal (CI logs, a pipe) each finished test
+    prints `[done/total] PASS|FAIL ID (sim S s)[: reason]`, flushed. `width` fixes the terminal width
+    (columns), else rich reads it from the terminal.
+    """
+
+    def __init__(self, stream: TextIO | None = None, width: int | None = None) -> None:
         self.stream = stream if stream is not None else sys.stdout
         self.tty = self.stream.isatty()
         self.failed = 0
+        self._bar: RichProgress | None = None
+        self._task: TaskID | None = None
+        self._width = width
+
+    def _start(self, total: int) -> tuple[RichProgress, TaskID]:
+        if self._bar is None or self._task is None:
+            console = Console(file=self.stream, width=self._width, force_terminal=True)
+            fixed = Column(no_wrap=True)  # counts and times never shrink; the bar and test id share the rest
+            self._bar = RichProgress(
+                TextColumn("[bold]campaign", table_column=fixed),
+                BarColumn(bar_width=None, table_column=Column(ratio=1, min_width=10)),
+                MofNCompleteColumn(table_column=fixed),
+                TextColumn("{task.fields[failed]}", table_column=fixed),
+                TimeElapsedColumn(table_column=fixed),
+                TextColumn("ETA", table_column=fixed),
+                TimeRemainingColumn(table_column=fixed),
+                TextColumn("{task.fields[current]}", markup=False,
+                           table_column=Column(ratio=1, no_wrap=True, overflow="ellipsis")),
+                console=console,
+                expand=True,
+            )
+            self._task = self._bar.add_task("campaign", total=total, failed="failed 0", current="")
+            self._bar.start()
+        return self._bar, self._task
 
     def __call__(self, update: ProgressUpdate) -> None:
         result = update.result
         if result is not None and not result.passed:
             self.failed += 1
         if self.tty:
-            filled = BAR_WIDTH * update.done // max(update.total, 1)
-            bar = "#" * filled + "." * (BAR_WIDTH - filled)
-            state = "running" if result is None else ("PASS" if result.passed else "FAIL")
-            line = f"\r[{bar}] {update.done}/{update.total} failed {self.failed} {state} {update.test_id}"
-            self.stream.write(line[:120].ljust(120))
+            bar, task = self._start(update.total)
+            state = "" if result is None else ("PASS " if result.passed else "FAIL ")
+            bar.update(task, completed=update.done, total=update.total, failed=f"failed {self.failed}",
+                       current=f"{state}{update.test_id}")
             if result is not None and not result.passed:
-                self.stream.write(f"\n  FAIL {update.test_id}: {result.reason}\n")
+                bar.console.print(f"  FAIL {update.test_id}: {result.reason}", markup=False, highlight=False)
             if update.done == update.total and result is not None:
-                self.stream.write("\n")
-        elif result is not None:
+                self.close()
+            return
+        if result is not None:
             verdict = "PASS" if result.passed else "FAIL"
             text = f"[{update.done}/{update.total}] {verdict} {update.test_id} (sim {result.sim_s:.1f} s)"
             if not result.passed:
                 text += f": {result.reason}"
             self.stream.write(text + "\n")
-        self.stream.flush()
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar on a terminal (it stays on screen as drawn last); nothing otherwise."""
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None
+            self._task = None
 
 
 def _campaign(args: argparse.Namespace, out_dir: Path) -> CampaignResult:
-    return run_campaign(
-        matrix_path=args.matrix,
-        out_dir=out_dir,
-        plant=args.plant,
-        jobs=args.jobs,
-        seed=args.seed,
-        progress=Progress(),
-        only=args.only,
-        can=getattr(args, "can", None),
-    )
+    progress = Progress()
+    try:
+        return run_campaign(
+            matrix_path=args.matrix,
+            out_dir=out_dir,
+            plant=args.plant,
+            jobs=args.jobs,
+            seed=args.seed,
+            progress=progress,
+            only=args.only,
+            can=getattr(args, "can", None),
+        )
+    finally:
+        progress.close()
 
 
-def _print_campaign(result: CampaignResult) -> None:
+def _folder_of(paths: list[str]) -> str:
+    """The one folder that holds every path (its common parent), with a trailing '/'; 'none' for none."""
+    if not paths:
+        return "none"
+    return os.path.join(os.path.commonpath([os.path.dirname(os.path.abspath(p)) for p in paths]), "")
+
+
+def campaign_summary(result: CampaignResult) -> str:
+    """A few readable lines: the counts (all and per table), each failure, where the reports and logs are."""
     report = report_dict(result)
-    print(summary_line(report))
-    for kind, path in result.reports.items():
-        print(f"  {kind}: {path}")
-    print(f"  MCAP logs: {', '.join(result.logs) or 'none'}")
+    lines = [summary_line(report)]
+    tables = report["summary"]["by_table"]
+    lines.append("  " + ", ".join(f"{TABLE_TITLES.get(int(t), f'Table {t}')} {row['passed']}/{row['total']}"
+                                  for t, row in sorted(tables.items(), key=lambda kv: int(kv[0]))))
+    for r in result.results:
+        if not r.passed:
+            lines.append(f"  FAIL {r.test.test_id}: {r.reason}")
+    if result.reports:
+        names = ", ".join(Path(path).name for path in result.reports.values())
+        lines.append(f"  reports: {_folder_of(list(result.reports.values()))} ({names})")
+    lines.append(f"  logs:    {_folder_of(result.logs)} ({len(result.logs)} MCAP)")
+    return "\n".join(lines)
+
+
+def wear_summary(study: WearStudyResult) -> str:
+    """The wear table (Tables 1 and 2) and the folder of the study's files and logs."""
+    files = list(study.files.values())
+    names = ", ".join(Path(path).name for path in files)
+    folder = _folder_of(files)
+    return f"{wear_table(study)}\n  reports: {folder} ({names})\n  logs:    {folder}logs/"
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
@@ -82,7 +159,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     except MatrixError as exc:
         print(f"vstb campaign: {exc}", file=sys.stderr)
         return 2
-    _print_campaign(result)
+    print(campaign_summary(result))
     return 0 if result.passed else 1
 
 
@@ -121,15 +198,11 @@ def run_demo(args: argparse.Namespace) -> int:
         wear_ok = False
     print()
     print("== V&V campaign ==")
-    _print_campaign(result)
-    for r in result.results:
-        if not r.passed:
-            print(f"  FAIL {r.test.test_id}: {r.reason}")
+    print(campaign_summary(result))
     if wear_ok:
         print()
         print("== Wear study (Tables 1 and 2) ==")
-        print(wear_table(study))
-        print(json.dumps({"wear": study.files}, indent=1))
+        print(wear_summary(study))
     return 0 if result.passed and wear_ok else 1
 
 
@@ -171,7 +244,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--can",
         metavar="SPEC",
         default=None,
-        help="CAN bus spec for every stack, e.g. socketcan:can0 or socketcan:vcan0 "
+        help=f"the {SPEC_HELP}, for every stack the campaign starts "
         "(default: vcan0 if present, else a private namespace)",
     )
     campaign.set_defaults(func=run_campaign_command)
