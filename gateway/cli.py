@@ -3,7 +3,9 @@
 Prints one flushed line `vstb gateway ready can=... imu=... zenoh=... log=... clock=...` once the
 bus, the IMU socket and zenoh are up; SIGINT or SIGTERM stops it cleanly (stop setpoints on the
 bus, the MCAP closed with its summary) and exit status 0. A startup error prints
-`vstb gateway: error: ...` naming what was wrong and exits 2.
+`vstb gateway: error: ...` naming what was wrong and exits 2 for a bad option (usage) or 1 for
+anything the machine refused (a taken port, an adapter that cannot be opened), like a tick loop that
+ends unexpectedly.
 """
 
 from __future__ import annotations
@@ -116,9 +118,12 @@ def run(args: argparse.Namespace) -> int:
         with contextlib.ExitStack() as cleanup:
             try:
                 gateway, ready = _start(args, cleanup)
-            except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
+            except GatewayArgError as exc:  # a bad option: usage, exit 2
                 print(f"vstb gateway: error: {exc}", file=sys.stderr, flush=True)
                 return 2
+            except Exception as exc:  # every other startup failure: name it, exit 1, close what was opened
+                print(f"vstb gateway: error: {exc}", file=sys.stderr, flush=True)
+                return 1
             print(ready, flush=True)
             while not stop.wait(0.2):
                 if not gateway.running:
@@ -133,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
     from wire.imu_link import ImuReceiver
-    from wire.transport import open_bus, resolve_spec
+    from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
     from wire.zenoh_config import open_session
 
     if args.authority_timeout <= 0:
@@ -143,6 +148,10 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
                            pace=args.pace)
     can_spec = resolve_spec(args.can, netns=args.netns)
+    try:
+        parse_spec(can_spec)
+    except BusSpecError as exc:
+        raise GatewayArgError(f"--can: {exc}") from exc
     log_path = log_file_for(args.log)
 
     recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),

@@ -1,4 +1,4 @@
-"""`vstb gateway` startup errors: named, exit status 2, nothing left behind."""
+"""`vstb gateway` startup errors: named; exit status 2 for a bad option, 1 for what the machine refused."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from wire.ports import free_port
 from wire.zenoh_config import open_session
 
 
-def test_a_second_gateway_on_a_taken_port_exits_2_naming_it(tmp_path, capsys):
+def test_a_second_gateway_on_a_taken_port_exits_1_naming_it(tmp_path, capsys):
     port = free_port()
     holder = open_session(listen_port=port)
     try:
@@ -15,8 +15,21 @@ def test_a_second_gateway_on_a_taken_port_exits_2_naming_it(tmp_path, capsys):
                           "--zenoh", str(port), "--log", str(tmp_path)])
     finally:
         holder.close()
-    assert code == 2
+    assert code == 1
     err = capsys.readouterr().err
     assert f"127.0.0.1:{port}" in err and "choose another --zenoh port" in err
     assert vstb_main(["gateway", "--imu", "tcp:1.2.3.4:5", "--zenoh", "1", "--log", str(tmp_path)]) == 2
     assert "expected udp:127.0.0.1:PORT" in capsys.readouterr().err
+
+
+def test_an_adapter_that_cannot_be_opened_exits_1_and_a_malformed_spec_2(tmp_path, capsys):
+    def gateway(can: str, log: str) -> int:
+        (tmp_path / log).mkdir()
+        return vstb_main(["gateway", "--can", can, "--imu", f"udp:127.0.0.1:{free_port()}",
+                          "--zenoh", str(free_port()), "--log", str(tmp_path / log)])
+
+    assert gateway("can:nosuchadapter:0", "missing") == 1
+    assert "bus spec 'can:nosuchadapter:0': python-can could not open" in capsys.readouterr().err
+    assert gateway("can:pcan", "malformed") == 2
+    assert "--can: bus spec 'can:pcan': no channel" in capsys.readouterr().err
+    assert not list((tmp_path / "malformed").iterdir()), "a malformed spec is refused before the log opens"
