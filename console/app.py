@@ -101,6 +101,48 @@ class FeedSnapshot:
     """The waydisc of the current goal: the active command's, or the last one seen with this goal."""
 
 
+class AnswerEcho:
+    """Keeps a command's answer and the gateway's event about it to one line in the event log.
+
+    The gateway answers a command at once (accepted #ID, or rejected: REASON) and also publishes
+    events: an `accepted` event for every command its model accepts, a `rejected` event for each
+    command the model itself refuses (a refusal by the request parser or the authority check has
+    none). Writing both the answer and the event showed every acceptance twice. So the log is
+    the gateway's events: an accepted answer is never logged (its event comes with the sim time),
+    and a rejected answer is logged only if the same rejection (command, reason) has not come as
+    an event, which is then not logged when it comes after. UI thread only.
+    """
+
+    KEEP = 64
+    """Unmatched rejections remembered each way (the oldest are forgotten)."""
+
+    def __init__(self) -> None:
+        self._answered: deque[tuple[str, str]] = deque(maxlen=self.KEEP)
+        self._published: deque[tuple[str, str]] = deque(maxlen=self.KEEP)
+
+    def log_answer(self, status: str, command: str, reason: str) -> bool:
+        """Whether the event log should show this answer to `command`."""
+        if status == "accepted":
+            return False
+        key = (command, reason)
+        if key in self._published:
+            self._published.remove(key)
+            return False
+        self._answered.append(key)
+        return True
+
+    def log_event(self, event: Mapping[str, Any]) -> bool:
+        """Whether the event log should show this gateway event."""
+        if event.get("kind") != "rejected":
+            return True
+        key = (str(event.get("command") or ""), str(event.get("reason") or ""))
+        if key in self._answered:
+            self._answered.remove(key)
+            return False
+        self._published.append(key)
+        return True
+
+
 class FeedBuffer:
     """Telemetry and events as the zenoh threads deliver them, waiting for the next redraw.
 
@@ -253,6 +295,7 @@ class ConsoleApp(App[int]):
         self.campaign_out = campaign_out or Path("runs") / "console-campaign"
         self.conductor_factory = conductor_factory
         self.feed = FeedBuffer()
+        self.echo = AnswerEcho()
         self.authority = "not held"
         self.last_reply = ""
         self.panic_note = ""
@@ -328,7 +371,8 @@ class ConsoleApp(App[int]):
         """Draw the panels from the latest telemetry and append the events that came since."""
         feed = self.feed.snapshot()
         for event in feed.events:
-            self.event_log.write(panels.event_line(event))
+            if self.echo.log_event(event):
+                self.event_log.write(panels.event_line(event))
             if event.get("kind") == "panic":
                 self.panic_note = ""
         telemetry = feed.telemetry
@@ -412,11 +456,15 @@ class ConsoleApp(App[int]):
                 self.show_reply, f"[b red]no answer[/] to {escape(line)}: {escape(str(exc))}"
             )
             return
+        self.call_from_thread(self.show_answer, name, line, reply)
+
+    def show_answer(self, name: str, line: str, reply: Any) -> None:
+        """The gateway's answer to `line` on the reply line; in the event log only if no event says it."""
         if reply.status == "accepted":
             text = f"[b green]accepted[/] #{reply.command_id} {escape(line)}"
         else:
             text = f"[b red]{escape(reply.status or 'rejected')}[/] {escape(line)}: {escape(reply.reason)}"
-        self.call_from_thread(self.show_reply, text)
+        self.show_reply(text, log=self.echo.log_answer(reply.status, name, reply.reason or ""))
 
     def show_reply(self, text: str, log: bool = True) -> None:
         """The answer line under the command line; `log` also writes it to the event log."""
