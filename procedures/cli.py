@@ -128,6 +128,16 @@ def _folder_of(paths: list[str]) -> str:
     return os.path.join(os.path.commonpath([os.path.dirname(os.path.abspath(p)) for p in paths]), "")
 
 
+SUMMARY_REASON_CHARS = 160
+"""A failure's reason in the summary: its first line, cut to this many characters (report.md has it all)."""
+
+
+def _first_line(reason: str) -> str:
+    line = reason.strip().splitlines()[0] if reason.strip() else ""
+    more = len(line) > SUMMARY_REASON_CHARS or line != reason.strip()
+    return line[:SUMMARY_REASON_CHARS] + (" ... (report.md)" if more else "")
+
+
 def campaign_summary(result: CampaignResult) -> str:
     """A few readable lines: the counts (all and per table), each failure, where the reports and logs are."""
     report = report_dict(result)
@@ -137,7 +147,7 @@ def campaign_summary(result: CampaignResult) -> str:
                                   for t, row in sorted(tables.items(), key=lambda kv: int(kv[0]))))
     for r in result.results:
         if not r.passed:
-            lines.append(f"  FAIL {r.test.test_id}: {r.reason}")
+            lines.append(f"  FAIL {r.test.test_id}: {_first_line(r.reason)}")
     if result.reports:
         names = ", ".join(Path(path).name for path in result.reports.values())
         lines.append(f"  reports: {_folder_of(list(result.reports.values()))} ({names})")

@@ -93,3 +93,14 @@ def test_summary_gives_counts_failures_and_the_folders_not_every_file(tmp_path: 
     assert f"  logs:    {tmp_path / 'logs'}/ (3 MCAP)" in lines
     assert not any(".mcap" in line for line in lines)
     assert len(lines) == 5
+
+
+def test_summary_cuts_a_long_failure_reason_to_one_line(tmp_path: Path) -> None:
+    (result,) = _results(tmp_path, [False])
+    result.reason = "could not run the test: " + "x" * 300 + "\n--- stderr tail ---\nTraceback ..."
+    campaign = CampaignResult(matrix=load_matrix(), plant="kinematic", seed=0, jobs=1, out_dir=tmp_path,
+                              results=[result])
+    (fail,) = [line for line in campaign_summary(campaign).splitlines() if "FAIL" in line]
+    assert fail.startswith(f"  FAIL {result.test.test_id}: could not run the test: xxx")
+    assert fail.endswith(" ... (report.md)") and "stderr" not in fail
+    assert len(fail) == len(f"  FAIL {result.test.test_id}: ") + 160 + len(" ... (report.md)")
