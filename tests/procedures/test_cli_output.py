@@ -104,3 +104,20 @@ def test_summary_cuts_a_long_failure_reason_to_one_line(tmp_path: Path) -> None:
     assert fail.startswith(f"  FAIL {result.test.test_id}: could not run the test: xxx")
     assert fail.endswith(" ... (report.md)") and "stderr" not in fail
     assert len(fail) == len(f"  FAIL {result.test.test_id}: ") + 160 + len(" ... (report.md)")
+
+
+def test_the_wear_summary_is_the_table_and_its_folders_not_every_file(tmp_path: Path) -> None:
+    from procedures.cli import wear_summary
+    from procedures.wear import METHODS, MethodResult, WearStudyResult
+
+    results = [MethodResult(method=m, terrain="flat", wheel_deg=100.0 + n, steer_deg=10.0, steer_raw_deg=11.0,
+                            steer_cmd_deg=9.0, steer_min_deg=8.0, distance_m=2.0, sim_s=30.0, wall_s=2.0,
+                            log=str(tmp_path / "logs" / f"{n}.mcap"), endings=[])
+               for n, m in enumerate(METHODS)]
+    names = ("wear.json", "wear.md", "tracks_precision_approach_flat.png")
+    study = WearStudyResult(plant="kinematic", results=results, terrains=("flat",),
+                            files={name: str(tmp_path / name) for name in names})
+    lines = wear_summary(study).splitlines()
+    assert lines[0] == "### Terrain flat (kinematic plant): Tables 1 and 2"
+    assert sum(line.startswith("| ") and "100.0" in line for line in lines) == 1
+    assert lines[-2:] == [f"  reports: {tmp_path}/ ({', '.join(names)})", f"  logs:    {tmp_path}/logs/"]
