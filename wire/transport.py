@@ -160,6 +160,9 @@ def parse_spec(spec: str) -> BusSpec:
         return BusSpec("udp_multicast", group, netns or None)
     if interface == "auto":
         raise BusSpecError("bus spec 'auto' must be resolved first: call resolve_spec('auto')")
+    if interface in can.interfaces.VALID_INTERFACES:
+        raise BusSpecError(f"bus spec {spec!r}: for python-can's {interface!r} interface write "
+                           f"can:{text} (can:INTERFACE:CHANNEL[:BITRATE])")
     raise BusSpecError(f"bus spec {spec!r}: unknown transport {interface!r}; {_USAGE}")
 
 

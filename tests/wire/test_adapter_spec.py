@@ -44,6 +44,7 @@ def test_adapter_specs_parse_and_print_back(spec: str, parsed: BusSpec) -> None:
         ("can:pcan:PCAN_USBBUS1:0", "bit rate 0 must be > 0"),
         ("can:udp_multicast:239.74.163.2", "refusing python-can interface 'udp_multicast'.*namespace"),
         ("can:socketcand:can0", "refusing python-can interface 'socketcand'"),
+        ("pcan:PCAN_USBBUS1", "for python-can's 'pcan' interface write can:pcan:PCAN_USBBUS1"),
     ],
 )
 def test_malformed_adapter_specs_name_what_is_wrong(spec: str, needle: str) -> None:

@@ -49,7 +49,7 @@ def test_loopback_command_bad_spec_is_a_clear_error(capsys: pytest.CaptureFixtur
     assert "needs two processes" in capsys.readouterr().err
     args = _parse(["loopback", "--can", "serial:/dev/ttyS0"])
     assert args.func(args) == 2
-    assert "unknown transport 'serial'" in capsys.readouterr().err
+    assert "for python-can's 'serial' interface write can:serial:/dev/ttyS0" in capsys.readouterr().err
 
 
 def test_vcan_command_explains_the_fallback(capsys: pytest.CaptureFixture[str]) -> None:
