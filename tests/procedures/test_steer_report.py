@@ -38,7 +38,7 @@ command = "ARC_TO"
 id = "C2"
 table = 4
 number = 4
-title = "ARC_UNTIL_TO until pointing, from the corners ARC_TO left"
+title = "ARC_UNTIL_TO until pointing"
 command = "ARC_UNTIL_TO"
 
   [[scenario.test]]
@@ -63,8 +63,7 @@ def test_every_arc_to_and_arc_until_to_test_has_its_steer_beside_the_minimum(tmp
         assert s["minimum_deg"] > 5.0, seen
         assert s["over_minimum"] == pytest.approx(1.0, abs=0.01), seen
         assert s["commanded_deg"] == pytest.approx(s["measured_deg"], rel=0.02), seen
-    # ARC_UNTIL_TO starts with the corners where ARC_TO left them: its minimum steers from there
-    assert steer["until pointing"]["minimum_deg"] > steer["onto the goal"]["minimum_deg"], seen
+    # every test starts from the testbed's reset (straight corners), not where the previous test left them
     assert steer["refused"] == {"measured_deg": 0.0, "commanded_deg": 0.0, "minimum_deg": None,
                                 "over_minimum": None}, seen
     markdown = Path(result.reports["markdown"]).read_text()
