@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint vcan test-vcan soak clean
+.PHONY: demo test bench lint vcan test-vcan clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,14 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
 
+# Flakiness, measured: the kinematic campaign SOAK_KIN times and the physics one SOAK_PHYS times (--jobs 2,
+# same seed); lists every test whose verdict (or end truth pose) differs between runs. out/soak/soak.md.
+.PHONY: soak
+SOAK_KIN ?= 20
+SOAK_PHYS ?= 5
+soak: $(STAMP)
+	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
@@ -33,13 +41,6 @@ vcan: $(STAMP)
 # The socketcan tests on a real vcan0, in a User-Mode Linux guest (installs it; skips where it cannot).
 test-vcan: $(STAMP)
 	bash ci/vcan_vm.sh
-
-# Flakiness, measured: the kinematic campaign SOAK_KIN times and the physics one SOAK_PHYS times (--jobs 2,
-# same seed); lists every test whose verdict (or end truth pose) differs between runs. out/soak/soak.md.
-SOAK_KIN ?= 20
-SOAK_PHYS ?= 5
-soak: $(STAMP)
-	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

@@ -154,59 +154,49 @@ def build(args: argparse.Namespace):
     hazards = [(r.x_m, r.y_m, r.radius_m) for r in terrain.hazard_rocks()]
     if args.plant == "physics" and (args.slip or args.sand_slip):
         raise SimArgError("--slip/--sand-slip are for --plant kinematic; the physics plant slips by itself")
-    plant = PlantBuilder(args, start, terrain)(start, args.seed)
     if args.plant == "physics":
-        from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S
+        from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S, PhysicsPlant
 
         step = args.physics_step or DEFAULT_PHYSICS_STEP_S
+        try:
+            plant = PhysicsPlant(terrain, start=start, umbilical=umbilical, physics_step_s=step)  # type: ignore[arg-type]
+        except ValueError as exc:
+            raise SimArgError(f"--physics-step {args.physics_step}: {exc}") from None
         if abs(round(config.tick_s / step) * step - config.tick_s) > 1e-9:
             plant.close()
             raise SimArgError(
                 f"--physics-step {step}: must divide the {config.tick_s} s tick into whole steps"
             )
-    return plant, config, faults, hazards + obstacles, imu_port
-
-
-class PlantBuilder:
-    """Builds the plant the arguments ask for at a start pose: once at start, and again for each
-    `reset` of the emulator (its plant factory). The terrain is the one drawn from --seed at start, so
-    its hazards (the emulator's start obstacles) stay true; a reset's seed reseeds the sensors only."""
-
-    def __init__(self, args: argparse.Namespace, start: tuple[float, ...], terrain) -> None:
-        self.args = args
-        self.start = start
-        """The start pose a reset returns to when it names none (m, m, rad)."""
-        self.terrain = terrain
-
-    def __call__(self, start: tuple[float, ...], seed: int):
-        from vstb_sim.umbilical import Umbilical
-
-        args, terrain = self.args, self.terrain
-        anchor = _floats(args.anchor, 2, "--anchor", "X,Y (m)")
-        umbilical = Umbilical(anchor_x_m=anchor[0], anchor_y_m=anchor[1], length_m=args.cable_length)
-        if umbilical.distance_m(start[0], start[1]) > umbilical.length_m:
-            raise SimArgError(f"start {tuple(start)} is beyond the cable ({args.cable_length} m) from "
-                              f"the anchor {anchor}")
-        if args.plant == "physics":
-            from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S, PhysicsPlant
-
-            step = args.physics_step or DEFAULT_PHYSICS_STEP_S
-            try:
-                return PhysicsPlant(terrain, start=start, umbilical=umbilical, physics_step_s=step)  # type: ignore[arg-type]
-            except ValueError as exc:
-                raise SimArgError(f"--physics-step {args.physics_step}: {exc}") from None
+    else:
         from vstb_sim.kinematic import KinematicPlant
 
         try:
-            return KinematicPlant(
+            plant = KinematicPlant(
                 terrain,
-                start=start,  # type: ignore[arg-type]
+                start=start,
                 umbilical=umbilical,
                 slip=args.slip,
                 sand_slip=args.sand_slip,  # type: ignore[arg-type]
             )
         except ValueError as exc:
             raise SimArgError(str(exc)) from None
+    return plant, config, faults, hazards + obstacles, imu_port
+
+
+class PlantBuilder:
+    """The emulator's plant factory for a `reset`: the plant `build` makes from the same arguments, at
+    another start pose. The terrain is the one drawn from --seed (its hazards are the emulator's start
+    obstacles, so they stay true); a reset's seed reseeds the sensors, in the emulator."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.start = _floats(args.start, 3, "--start", "X,Y,HEADING (m, m, rad)")
+        """The start pose a reset returns to when it names none (m, m, rad)."""
+
+    def __call__(self, start: tuple[float, float, float], seed: int):
+        args = argparse.Namespace(**vars(self.args))
+        args.start = ",".join(repr(float(v)) for v in start)  # repr: the exact float back
+        return build(args)[0]  # SimArgError (a ValueError) for a start it cannot take
 
 
 def _crash(code: int) -> None:
@@ -225,7 +215,6 @@ def run(args: argparse.Namespace) -> int:
         with contextlib.ExitStack() as cleanup:
             try:
                 plant, config, faults, obstacles, imu_port = build(args)
-                builder = PlantBuilder(args, _floats(args.start, 3, "--start", "X,Y,HEADING"), plant.terrain)
                 cleanup.callback(plant.close)
                 can_spec = resolve_spec(args.can, netns=args.netns)
                 bus = open_bus(can_spec)
@@ -234,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
                 cleanup.callback(imu.close)
                 emulator = Emulator(
                     plant, bus, config=config, imu_link=imu, faults=faults, obstacles=obstacles, crash=_crash,
-                    plant_factory=builder,
+                    plant_factory=PlantBuilder(args),
                 )
                 if args.zenoh is not None:
                     from vstb_sim.zenoh_io import SimZenoh
