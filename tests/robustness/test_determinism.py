@@ -19,6 +19,9 @@ import pytest
 from mcap.reader import make_reader
 
 from firmware_model import geometry
+from firmware_model.config import ModelConfig
+from firmware_model.executive import MobilityModel
+from firmware_model.interface import DriveStatus, Sensors, SteerStatus
 from procedures.campaign import run_campaign
 from vstb_sim.emulator import Emulator, EmulatorConfig
 from vstb_sim.errors import SimInputError
@@ -135,6 +138,36 @@ def test_a_reset_that_cannot_be_done_is_rejected_and_changes_nothing(rig) -> Non
     reply = bare.control({"action": "reset"})
     assert reply["status"] == "rejected" and "plant factory" in reply["reason"]
     bare.plant.close()
+
+
+# ---- in process: the model on a restarted testbed -----------------------------------------------------
+
+
+def _sensors(tick: int, wheel_angle_rad: float, restarted: bool = False) -> Sensors:
+    """Every wheel at `wheel_angle_rad` (straight corners), at tick `tick`."""
+    drive = tuple(DriveStatus(angle_rad=wheel_angle_rad, rate_rad_s=0.0, current_a=0.0)
+                  for _ in geometry.WHEELS)
+    steer = tuple(SteerStatus(angle_rad=0.0, current_a=0.0) for _ in geometry.STEERED)
+    return Sensors(time_s=tick * geometry.CONTROL_TICK_S, tick=tick, drive=drive, steer=steer,
+                   testbed_restarted=restarted)
+
+
+def test_a_restarted_testbed_is_a_new_run_for_the_model_at_its_start_pose_and_stays_latched() -> None:
+    start = (1.0, -2.0, 0.5)
+    model = MobilityModel(ModelConfig(start_pose=start))
+    for tick in range(20):  # the encoders say every wheel rolled 0.1 rad a tick: the estimate moves on
+        model.tick(_sensors(tick, 0.1 * tick))
+    moved = model.telemetry()
+    assert moved["odometer_m"] > 0.3 and moved["wear"]["wheel_deg"] > 100.0, moved
+    model.abort("testbed restarted", estop=True)  # what the gateway does when the tick goes back
+    model.tick(_sensors(0, 0.0, restarted=True))
+    fresh = model.telemetry()
+    assert (fresh["pose"]["x"], fresh["pose"]["y"], fresh["pose"]["heading"]) == start
+    assert fresh["odometer_m"] == 0.0 and fresh["wear"] == {"wheel_deg": 0.0, "steer_deg": 0.0,
+                                                            "steer_cmd_deg": 0.0}
+    assert fresh["estop"] is True and "testbed restarted" in fresh["faults"]  # nothing moves until a reset
+    setpoints, _ = model.tick(_sensors(1, 0.0))
+    assert not any(setpoints.drive_enable) and not any(setpoints.drive_rate_rad_s)
 
 
 # ---- live: the campaign ------------------------------------------------------------------------------
