@@ -273,7 +273,7 @@ class Conductor:
                         held = self._unlocked(self._held_after)
                         continue
                     # checked under the lock right after condition(): it has seen what we wait for
-                    if held is not None and self._caught_up(held[0]):
+                    if held is not None and self._caught_up(held[0], unheard_ok=True):
                         held = self._unlocked(self._advance_one)
                         last_pace_wall = time.monotonic()
                         continue
@@ -312,13 +312,16 @@ class Conductor:
         ok = reply.get("status") == "ok" and reply.get("held") and isinstance(reply.get("tick"), int)
         return (reply["tick"], time.monotonic()) if ok else None
 
-    def _caught_up(self, last_tick: int) -> bool:
+    def _caught_up(self, last_tick: int, unheard_ok: bool = False) -> bool:
         """(Lock held) the telemetry of `last_tick` and the truth of the held tick after it are in, so
-        the wait's condition saw them before we advance: the same advances in every run of a seed."""
+        the wait's condition saw them before we advance: the same advances in every run of a seed.
+        `unheard_ok`: a stream not heard at all yet is not waited for (what it published before we
+        subscribed is gone for good: a conductor that connects to a stack that already ticked)."""
         seen_tel = (self.telemetry or {}).get("tick")
         seen_truth = (self.truth or {}).get("tick")
-        telemetry_ok = seen_tel >= last_tick if isinstance(seen_tel, int) else last_tick < 0
-        truth_ok = seen_truth >= last_tick + 1 if isinstance(seen_truth, int) else last_tick < 0
+        unheard = unheard_ok or last_tick < 0
+        telemetry_ok = seen_tel >= last_tick if isinstance(seen_tel, int) else unheard
+        truth_ok = seen_truth >= last_tick + 1 if isinstance(seen_truth, int) else unheard
         return telemetry_ok and truth_ok
 
     def _describe_state(self) -> str:
