@@ -11,10 +11,17 @@ a private namespace (the given `netns`, or one the Stack creates and deletes), e
 (it is the zenoh router and binds the IMU port), then the emulator; each must print its ready line
 (`vstb gateway ready ...`, `vstb sim ready ...`) within `start_timeout_s`, otherwise StackError names
 the process and shows the tail of its stderr. Output goes to files in `run_dir`.
+
+No orphans: every child is started from one long-lived spawner thread with PARENT_PID_ENV set, and
+`vstb.lifeline` in the child asks the kernel for SIGTERM when that thread (so this process) dies
+(PR_SET_PDEATHSIG follows the creating thread, hence the one spawner) and watches its parent PID as
+well. `stop_all_stacks()` stops every Stack still running in this process and refuses new ones: the
+conductor's commands call it on SIGINT/SIGTERM (procedures.interrupt).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -23,7 +30,8 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO
 
@@ -33,6 +41,8 @@ GATEWAY_READY = "vstb gateway ready"
 SIM_READY = "vstb sim ready"
 DEFAULT_START_TIMEOUT_S = 60.0
 DEFAULT_STOP_TIMEOUT_S = 15.0
+PARENT_PID_ENV = "VSTB_PARENT_PID"
+"""Set in every child's environment to the PID that started it: the child ends when that PID is gone."""
 
 
 class StackError(GatewayError, RuntimeError):
@@ -46,6 +56,56 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return int(s.getsockname()[1])
 
 
+_spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stack-spawner")
+"""Every child is forked by this one thread, which lives as long as the process: a child's
+PR_SET_PDEATHSIG fires when the thread that forked it ends, so forking from a campaign worker or a
+thread pool would kill the child when that thread ends, not when the process does."""
+
+_registry_lock = threading.Lock()
+_live_stacks: set[Stack] = set()
+_refusing: str | None = None  # why no new process may start (set by stop_all_stacks)
+
+
+def _spawn(name: str, argv: list[str], **popen_kwargs: object) -> subprocess.Popen[bytes]:
+    """Popen on the spawner thread; StackError once stop_all_stacks() has run."""
+
+    def start() -> subprocess.Popen[bytes]:
+        with _registry_lock:
+            if _refusing is not None:
+                raise StackError(f"not starting vstb {name}: {_refusing}")
+            return subprocess.Popen(argv, **popen_kwargs)  # type: ignore[call-overload,no-any-return]
+
+    return _spawner.submit(start).result()
+
+
+def live_stacks() -> list[Stack]:
+    """The Stacks of this process that were started and not yet stopped."""
+    with _registry_lock:
+        return list(_live_stacks)
+
+
+def stop_all_stacks(reason: str = "every stack is being stopped") -> int:
+    """Refuse new processes from now on (StackError naming `reason`), then stop every live Stack at
+    once (each by PID, SIGKILL fallback, namespace deleted); how many there were."""
+    global _refusing
+    with _registry_lock:
+        _refusing = reason
+        stacks = list(_live_stacks)
+    threads = [threading.Thread(target=stack.stop, name="stop-all-stacks", daemon=True) for stack in stacks]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=2 * DEFAULT_STOP_TIMEOUT_S + 10.0)
+    return len(stacks)
+
+
+def allow_new_stacks() -> None:
+    """Undo stop_all_stacks()'s refusal (tests, or a process that goes on after an interrupt)."""
+    global _refusing
+    with _registry_lock:
+        _refusing = None
+
+
 class _Process:
     """One child process: stdout read line by line into a file (and watched for the ready line)."""
 
@@ -55,8 +115,12 @@ class _Process:
         self.stdout_path = run_dir / f"{name}.stdout.log"
         self.stderr_path = run_dir / f"{name}.stderr.log"
         self._stderr: IO[bytes] = open(self.stderr_path, "wb")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._stderr,
-                                     stdin=subprocess.DEVNULL, env=env, cwd=str(run_dir))
+        try:
+            self.proc = _spawn(name, argv, stdout=subprocess.PIPE, stderr=self._stderr,
+                               stdin=subprocess.DEVNULL, env=env, cwd=str(run_dir))
+        except BaseException:
+            self._stderr.close()
+            raise
         self.ready_line: str | None = None
         self._ready = threading.Event()
         self._reader = threading.Thread(target=self._read, name=f"stack-{name}-stdout", daemon=True)
@@ -199,6 +263,10 @@ class Stack:
         self.gateway: _Process | None = None
         self.sim: _Process | None = None
         self._namespace = None  # wire.netns.PrivateNamespace when this Stack created it
+        # stop() may come from a worker and from stop_all_stacks() at once; start's steps that create
+        # something (the namespace, a process) hold it too, so a stop in between cannot miss one
+        self._stop_lock = threading.Lock()
+        self._stopped = False
 
     # ---- start ----------------------------------------------------------------------------------
 
@@ -228,15 +296,21 @@ class Stack:
     def _env(self) -> dict[str, str]:
         env = dict(os.environ)
         env["PYTHONUNBUFFERED"] = "1"
+        env[PARENT_PID_ENV] = str(os.getpid())
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         return env
 
     def start(self) -> Stack:
         """Choose the transport, start the gateway, then the emulator; StackError on any failure."""
+        with _registry_lock:
+            if _refusing is not None:
+                raise StackError(f"not starting a stack: {_refusing}")
+            _live_stacks.add(self)  # before anything is created, so stop_all_stacks() sees it
         try:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            self._choose_transport()
+            with self._creating():
+                self._choose_transport()
             self.zenoh_port = free_port()
             self.imu_port = free_port(socket.SOCK_DGRAM)
             argv = [sys.executable, "-m", "vstb.cli", "gateway", "--can", self.can_spec,
@@ -244,7 +318,8 @@ class Stack:
                     "--log", str(self.log_dir), "--clock", self.clock]
             if self.authority_timeout_s is not None:
                 argv += ["--authority-timeout", str(self.authority_timeout_s)]
-            self.gateway = _Process("gateway", argv + self.gateway_args, self.run_dir, self._env())
+            with self._creating():
+                self.gateway = _Process("gateway", argv + self.gateway_args, self.run_dir, self._env())
             ready = self.gateway.wait_ready(self.start_timeout_s)
             fields = dict(part.split("=", 1) for part in ready.split() if "=" in part)
             if "log" not in fields:
@@ -266,8 +341,17 @@ class Stack:
                 "--clock", self.clock, "--plant", self.plant, "--seed", str(self.seed)]
         if self.terrain is not None:
             argv += ["--terrain", self.terrain]
-        self.sim = _Process("sim", argv + self.sim_args, self.run_dir, self._env())
+        with self._creating():
+            self.sim = _Process("sim", argv + self.sim_args, self.run_dir, self._env())
         self.sim.wait_ready(self.start_timeout_s)
+
+    @contextlib.contextmanager
+    def _creating(self) -> Iterator[None]:
+        """Hold the stop lock while creating a namespace or a process; StackError once stopped."""
+        with self._stop_lock:
+            if self._stopped:
+                raise StackError("the stack was stopped while it was starting")
+            yield
 
     # ---- control --------------------------------------------------------------------------------
 
@@ -304,16 +388,23 @@ class Stack:
         """Stop the emulator (SIGTERM), then the gateway (SIGINT: the MCAP closes with its summary),
         each by PID with a SIGKILL fallback; delete the namespace if this Stack made it."""
         codes: dict[str, int | None] = {}
-        for name, proc, sig in (("sim", self.sim, signal.SIGTERM), ("gateway", self.gateway, signal.SIGINT)):
-            if proc is None:
-                continue
+        with self._stop_lock:
+            self._stopped = True
             try:
-                codes[name] = proc.stop(sig, self.stop_timeout_s)
+                for name, proc, sig in (("sim", self.sim, signal.SIGTERM),
+                                        ("gateway", self.gateway, signal.SIGINT)):
+                    if proc is None:
+                        continue
+                    try:
+                        codes[name] = proc.stop(sig, self.stop_timeout_s)
+                    finally:
+                        proc.close()
+                if self._namespace is not None:
+                    self._namespace.delete()
+                    self._namespace = None
             finally:
-                proc.close()
-        if self._namespace is not None:
-            self._namespace.delete()
-            self._namespace = None
+                with _registry_lock:
+                    _live_stacks.discard(self)
         return codes
 
     def __enter__(self) -> Stack:

@@ -27,6 +27,7 @@ from procedures.cases import TestCase
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.expectations import Check, Observation, SteerUse, evaluate
 from procedures.frames import Pose, SitePoint, rover_to_site
+from procedures.interrupt import Interrupted, as_interrupted, stop_stacks
 from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
@@ -400,6 +401,8 @@ class _Worker:
                 except queue.Empty:
                     return
                 self._run_scenario(scenario)
+                if self.campaign.stopping.is_set():
+                    return
         finally:
             self._close(self.shared)
             self.shared = None
@@ -427,6 +430,8 @@ class _Worker:
 
     def _run_scenario(self, scenario: Scenario) -> None:
         for test in scenario.tests:
+            if self.campaign.stopping.is_set():
+                return
             self.campaign.started(test)
             session: StackSession | None = None
             try:
@@ -462,6 +467,19 @@ class _Campaign:
         self.logs: list[str] = []
         self.sim_s = 0.0
         self._lock = threading.Lock()
+        self.stopping = threading.Event()  # interrupted: take no scenario, keep no result from now on
+
+    def stop_taking(self) -> list[TestResult]:
+        """Interrupted: no worker takes another test, later results (the fallout of stopping the stacks)
+        are not kept; the results finished until now."""
+        with self._lock:
+            self.stopping.set()
+            kept = list(self.results)
+        while True:
+            try:
+                self.scenarios.get_nowait()
+            except queue.Empty:
+                return kept
 
     def add_log(self, path: str) -> None:
         with self._lock:
@@ -479,6 +497,8 @@ class _Campaign:
 
     def finished(self, result: TestResult) -> None:
         with self._lock:
+            if self.stopping.is_set():
+                return
             self.results.append(result)
             done = len(self.results)
         if self.progress is not None:
@@ -501,6 +521,9 @@ def run_campaign(
     "socketcan:can0" for all of them, default the Stack's choice), writes `out_dir/report.json`,
     `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
     MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
+    On SIGINT/SIGTERM (procedures.interrupt) or KeyboardInterrupt: every stack is stopped, the tests
+    finished until then are written as a report marked `interrupted`, and Interrupted is raised with
+    `report` set to report.json.
     """
     if jobs < 1:
         raise ProcedureArgumentError(f"jobs must be >= 1, got {jobs}")
@@ -510,22 +533,45 @@ def run_campaign(
     campaign = _Campaign(matrix, out, plant, seed, progress, can=can)
     wall_start = time.monotonic()
     workers = [_Worker(i + 1, campaign) for i in range(min(jobs, len(matrix.scenarios)) or 1)]
-    threads = [threading.Thread(target=w.run, name=f"campaign-worker-{w.index}") for w in workers]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    order = {t.test_id: i for i, t in enumerate(matrix.tests)}
+    # daemon: after an interrupt a worker may still be in a wait on its stopped stack; it must not hold
+    # the process open (its results are no longer kept)
+    threads = [threading.Thread(target=w.run, name=f"campaign-worker-{w.index}", daemon=True)
+               for w in workers]
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    except (Interrupted, KeyboardInterrupt) as exc:
+        interrupted = as_interrupted(exc)
+        done = campaign.stop_taking()
+        stop_stacks(interrupted)
+        result = _campaign_result(campaign, jobs, done, wall_start, interrupted=interrupted.signal_name)
+        interrupted.report = result.reports["json"]
+        raise interrupted from None
+    return _campaign_result(campaign, jobs, campaign.results, wall_start)
+
+
+def _campaign_result(
+    campaign: _Campaign,
+    jobs: int,
+    results: list[TestResult],
+    wall_start: float,
+    interrupted: str | None = None,
+) -> CampaignResult:
+    """The CampaignResult in matrix order, with its reports written."""
+    order = {t.test_id: i for i, t in enumerate(campaign.matrix.tests)}
     result = CampaignResult(
-        matrix=matrix,
-        plant=plant,
-        seed=seed,
+        matrix=campaign.matrix,
+        plant=campaign.plant,
+        seed=campaign.seed,
         jobs=jobs,
-        out_dir=out,
-        results=sorted(campaign.results, key=lambda r: order[r.test.test_id]),
+        out_dir=campaign.out_dir,
+        results=sorted(results, key=lambda r: order[r.test.test_id]),
         logs=list(campaign.logs),
         wall_s=time.monotonic() - wall_start,
         sim_s=campaign.sim_s,
+        interrupted=interrupted,
     )
     result.reports = write_reports(result)
     return result

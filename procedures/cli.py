@@ -1,8 +1,9 @@
 """`vstb campaign`, `vstb wear-study` and `vstb demo`: the test conductor's commands.
 
 Exit status: 0 when every test passed (and the wear study ran), 1 when a test failed or the wear
-study could not run, 2 for a bad matrix or argument. A progress bar on a terminal, plain lines
-otherwise (CI logs).
+study could not run, 2 for a bad matrix or argument, 130 / 143 after SIGINT / SIGTERM (every stack
+stopped, a partial report marked `interrupted`: procedures.interrupt). A progress bar on a terminal,
+plain lines otherwise (CI logs). `vstb clean` deletes the namespaces that dead vstb processes left.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from typing import TextIO
 from gateway.stack import StackError
 from procedures.campaign import run_campaign
 from procedures.errors import ProcedureError
+from procedures.interrupt import run_interruptible
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import report_dict, summary_line
 from procedures.results import CampaignResult, ProgressUpdate
 from procedures.wear import DEFAULT_TERRAINS, percent_table, run_wear_study, wear_table
+from wire.netns import sweep_stale_namespaces
 
 BAR_WIDTH = 30
 
@@ -77,6 +80,10 @@ def _print_campaign(result: CampaignResult) -> None:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
+    return run_interruptible("campaign", lambda: _campaign_command(args))
+
+
+def _campaign_command(args: argparse.Namespace) -> int:
     try:
         result = _campaign(args, Path(args.out))
     except MatrixError as exc:
@@ -87,6 +94,10 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 
 def run_wear_command(args: argparse.Namespace) -> int:
+    return run_interruptible("wear-study", lambda: _wear_command(args))
+
+
+def _wear_command(args: argparse.Namespace) -> int:
     try:
         study = run_wear_study(
             out_dir=args.out,
@@ -108,6 +119,10 @@ def run_wear_command(args: argparse.Namespace) -> int:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The whole default campaign, then the wear study; both summaries; non-zero if anything failed."""
+    return run_interruptible("demo", lambda: _demo(args))
+
+
+def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     args.matrix, args.only = None, None
     result = _campaign(args, out / "campaign")
@@ -198,3 +213,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _common(demo, "out/demo")
     demo.add_argument("--jobs", type=_jobs, default=2, help="parallel campaign workers (default 2)")
     demo.set_defaults(func=run_demo)
+
+    clean = subparsers.add_parser(
+        "clean",
+        help="delete the vstb-<pid>-* network namespaces that dead vstb processes left behind",
+        description="A campaign killed with SIGKILL cannot delete its namespace; this deletes every "
+        "vstb-<pid>-<n> namespace whose pid is no longer running (the campaign, wear-study and demo "
+        "commands do the same when they start).",
+    )
+    clean.set_defaults(func=run_clean)
+
+
+def run_clean(_args: argparse.Namespace) -> int:
+    """`vstb clean`: 0 when every stale namespace was deleted (or there was none), 1 otherwise."""
+    deleted, failed = sweep_stale_namespaces()
+    names = f": {' '.join(deleted)}" if deleted else ""
+    print(f"vstb clean: deleted {len(deleted)} stale namespace(s){names}")
+    for line in failed:
+        print(f"vstb clean: could not delete {line}", file=sys.stderr)
+    return 1 if failed else 0

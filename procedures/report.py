@@ -3,6 +3,7 @@
 report.json (site frame, m and rad):
 
     {"matrix": {"name", "path", "terrain"}, "plant", "seed", "jobs", "wall_s", "sim_s",
+     "interrupted": null | "SIGINT" | "SIGTERM", "not_run": [test ids without a result],
      "summary": {"total", "passed", "failed", "by_table": {"3": {...}, "4": {...}, "6": {...}}},
      "tests": [{"id", "table", "scenario", "scenario_title", "name", "command", "args",
                 "goal": {"name", "rover", "site"}, "expected", "tolerances", "observed", "checks",
@@ -43,6 +44,8 @@ def report_dict(result: CampaignResult) -> dict[str, Any]:
         "jobs": result.jobs,
         "wall_s": round(result.wall_s, 3),
         "sim_s": round(result.sim_s, 3),
+        "interrupted": result.interrupted,
+        "not_run": result.not_run,
         "summary": {**result.summary, "by_table": by_table},
         "tests": [r.as_dict() for r in result.results],
         "logs": result.logs,
@@ -105,6 +108,11 @@ def report_markdown(report: dict[str, Any]) -> str:
         "",
         f"**{s['passed']} of {s['total']} tests passed, {s['failed']} failed.**",
         "",
+    ]
+    if report.get("interrupted"):
+        lines += [f"**Interrupted by {report['interrupted']}: a partial report; "
+                  f"{len(report.get('not_run') or [])} test(s) not run.**", ""]
+    lines += [
         "Goals are in the rover frame at the start of each test (x forward, y right, m); poses are the "
         "emulator's truth in the site frame at the end of the test. Steer: what the test's ARC_TO or "
         "ARC_UNTIL_TO spent on the four steer actuators (encoders, deg) / the geometric minimum of its "
@@ -204,7 +212,10 @@ def write_reports(result: CampaignResult) -> dict[str, str]:
 
 def summary_line(report: dict[str, Any]) -> str:
     s = report["summary"]
-    return (
+    text = (
         f"campaign {report['matrix']['name']} on {report['plant']}: {s['passed']}/{s['total']} passed, "
         f"{s['failed']} failed (wall {report['wall_s']:.1f} s, sim {report['sim_s']:.1f} s)"
     )
+    if report.get("interrupted"):
+        text += f"; INTERRUPTED by {report['interrupted']}, {len(report.get('not_run') or [])} not run"
+    return text

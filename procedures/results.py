@@ -122,6 +122,14 @@ class CampaignResult:
     wall_s: float = 0.0
     sim_s: float = 0.0
     reports: dict[str, str] = field(default_factory=dict)
+    interrupted: str | None = None
+    """The signal that stopped the campaign early ("SIGTERM"), None when it ran to its end."""
+
+    @property
+    def not_run(self) -> list[str]:
+        """Ids of the matrix's tests that have no result (an interrupted campaign)."""
+        done = {r.test.test_id for r in self.results}
+        return [t.test_id for t in self.matrix.tests if t.test_id not in done]
 
     @property
     def summary(self) -> dict[str, int]:
@@ -130,7 +138,7 @@ class CampaignResult:
 
     @property
     def passed(self) -> bool:
-        return bool(self.results) and all(r.passed for r in self.results)
+        return self.interrupted is None and bool(self.results) and all(r.passed for r in self.results)
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@ from logs.review import read_log, summarize, wheel_tracks
 from procedures.api import Conductor
 from procedures.errors import ProcedureError
 from procedures.frames import RoverPoint, rover_to_site
+from procedures.interrupt import Interrupted, as_interrupted, stop_stacks
 from procedures.session import GATEWAY_ARGS
 
 STEER_LIMIT_NOTE = (
@@ -478,8 +479,19 @@ def run_wear_study(
         return run_method(method, out, plant, seed, terrain)
 
     jobs_list = [(terrain, method) for terrain in terrains for method in METHODS]
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        results = list(pool.map(one, jobs_list))
+    pool = ThreadPoolExecutor(max_workers=max(1, jobs))
+    futures = [pool.submit(one, job) for job in jobs_list]
+    try:
+        results = [future.result() for future in futures]
+    except (Interrupted, KeyboardInterrupt) as exc:
+        interrupted = as_interrupted(exc)
+        done = [f.result() for f in futures if f.done() and not f.cancelled() and f.exception() is None]
+        pool.shutdown(wait=False, cancel_futures=True)
+        stop_stacks(interrupted)
+        interrupted.report = _write_partial(out, plant, terrains, jobs_list, done, interrupted.signal_name,
+                                            time.monotonic() - wall_start)
+        raise interrupted from None
+    pool.shutdown()
     study = WearStudyResult(plant=plant, results=results, terrains=terrains,
                             wall_s=time.monotonic() - wall_start)
     (out / "wear.json").write_text(json.dumps(study.as_dict(), indent=1) + "\n")
@@ -491,3 +503,24 @@ def run_wear_study(
     for path in plot_tracks(study, out):
         study.files[path.stem] = str(path)
     return study
+
+
+def _write_partial(
+    out: Path, plant: str, terrains: tuple[str, ...], jobs: list[tuple[str, Method]],
+    done: list[MethodResult], signal_name: str, wall_s: float,
+) -> str:
+    """wear.json of an interrupted study: the methods that ran, those that did not, and the signal
+    (no comparisons: they need every method of a case); its path."""
+    ran = {(r.terrain, r.method.case, r.method.method) for r in done}
+    partial = {
+        "plant": plant,
+        "terrains": list(terrains),
+        "interrupted": signal_name,
+        "note": STEER_LIMIT_NOTE,
+        "wall_s": round(wall_s, 1),
+        "cases": [r.as_dict() for r in done],
+        "not_run": [f"{t}/{m.case}/{m.method}" for t, m in jobs if (t, m.case, m.method) not in ran],
+    }
+    path = out / "wear.json"
+    path.write_text(json.dumps(partial, indent=1) + "\n")
+    return str(path)

@@ -13,12 +13,14 @@ import argparse
 import importlib
 import sys
 
+from vstb.lifeline import bind_to_parent
+
 SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "wire.cli": ("loopback", "vcan"),
     "vstb_sim.cli": ("sim",),
     "gateway.cli": ("gateway",),
     "logs.cli": ("review",),
-    "procedures.cli": ("campaign", "wear-study", "demo"),
+    "procedures.cli": ("campaign", "wear-study", "demo", "clean"),
     "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
 }
@@ -44,6 +46,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    bind_to_parent()  # a process a Stack started ends with that Stack's process (no orphans)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

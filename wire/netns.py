@@ -106,6 +106,47 @@ def namespaces_supported() -> tuple[bool, str]:
     return True, ""
 
 
+NAME_PREFIX = "vstb-"
+"""A PrivateNamespace is named `vstb-<pid of the process that made it>-<n>`."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def stale_namespaces() -> list[str]:
+    """Names of `vstb-<pid>-<n>` namespaces whose pid is no longer running (their maker died)."""
+    try:
+        names = sorted(os.listdir(NETNS_DIR))
+    except OSError:  # no namespace was ever made here
+        return []
+    stale = []
+    for name in names:
+        pid_text, _, n_text = name.removeprefix(NAME_PREFIX).partition("-")
+        ours = name.startswith(NAME_PREFIX) and pid_text.isdigit() and n_text.isdigit()
+        if ours and int(pid_text) != os.getpid() and not _pid_alive(int(pid_text)):
+            stale.append(name)
+    return stale
+
+
+def sweep_stale_namespaces() -> tuple[list[str], list[str]]:
+    """Delete every stale `vstb-<pid>-<n>` namespace; (deleted, failed with the reason)."""
+    deleted, failed = [], []
+    for name in stale_namespaces():
+        result = _ip(["netns", "del", name])
+        if result.returncode == 0:
+            deleted.append(name)
+        else:
+            failed.append(f"{name}: {result.stderr.strip() or result.returncode}")
+    return deleted, failed
+
+
 class PrivateNamespace:
     """A loopback-only network namespace `vstb-<pid>-<n>` that is always deleted on exit.
 
@@ -114,7 +155,7 @@ class PrivateNamespace:
     """
 
     def __init__(self, name: str | None = None) -> None:
-        self.name = name or f"vstb-{os.getpid()}-{next(_counter)}"
+        self.name = name or f"{NAME_PREFIX}{os.getpid()}-{next(_counter)}"
         self.created = False
 
     def create(self) -> PrivateNamespace:

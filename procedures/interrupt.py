@@ -1,0 +1,107 @@
+"""SIGINT and SIGTERM for the conductor's long commands (campaign, wear-study, demo, and any later
+one): stop every stack, delete the namespaces, write what was done as a partial report marked
+`interrupted`, exit 130 (SIGINT) or 143 (SIGTERM) with one line and no traceback.
+
+    def run_campaign_command(args):
+        return run_interruptible("campaign", lambda: body(args))
+
+Inside the body a signal raises `Interrupted` in the main thread (where Python runs handlers); the
+runner that owns the results (run_campaign, run_wear_study) catches it, calls `stop_stacks()`, writes
+its partial report, sets `Interrupted.report`, and re-raises. `run_interruptible` then prints the line
+and ends the process with os._exit: the campaign's worker threads may still be inside zenoh's native
+code, and an ordinary interpreter exit with such threads aborts ("FATAL: exception not rethrown",
+status 134) — so once everything is stopped and written, nothing else is left to run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator
+
+from gateway.stack import stop_all_stacks
+from wire.netns import sweep_stale_namespaces
+
+HANDLED = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(BaseException):  # noqa: N818 - like KeyboardInterrupt: an ending, not an error
+    """A SIGINT or SIGTERM arrived; `report` is the partial report's path once one was written.
+
+    A BaseException, as KeyboardInterrupt is, so that no `except Exception` in a test step takes it
+    for a failed test and carries on.
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        self.report: str | None = None
+        super().__init__(f"interrupted by {self.signal_name}")
+
+    @property
+    def signal_name(self) -> str:
+        return signal.Signals(self.signum).name
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number, as a shell reports a process a signal ended: 130, 143."""
+        return 128 + self.signum
+
+
+def as_interrupted(exc: BaseException) -> Interrupted:
+    """An Interrupted for `exc` (a KeyboardInterrupt is a SIGINT)."""
+    return exc if isinstance(exc, Interrupted) else Interrupted(signal.SIGINT)
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[None]:
+    """SIGINT/SIGTERM raise Interrupted in the main thread while the body runs. The first signal also
+    ignores any further one, so the cleanup it starts runs to its end."""
+
+    def handler(signum: int, _frame: object) -> None:
+        for sig in HANDLED:
+            signal.signal(sig, signal.SIG_IGN)
+        raise Interrupted(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in HANDLED}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def stop_stacks(why: Interrupted) -> int:
+    """Stop every stack this process started (and refuse new ones); how many were running."""
+    return stop_all_stacks(f"vstb was {why}")
+
+
+def sweep_at_start(command: str) -> None:
+    """Delete the namespaces that dead vstb processes left behind (a SIGKILLed campaign), saying so."""
+    deleted, failed = sweep_stale_namespaces()
+    if deleted:
+        print(f"vstb {command}: deleted {len(deleted)} stale namespace(s): {' '.join(deleted)}",
+              file=sys.stderr)
+    for line in failed:
+        print(f"vstb {command}: could not delete stale namespace {line}", file=sys.stderr)
+
+
+def run_interruptible(
+    command: str, body: Callable[[], int], exit_now: Callable[[int], None] = os._exit
+) -> int:
+    """Sweep stale namespaces, run `body`; on SIGINT/SIGTERM stop every stack, print one line naming
+    the signal and the partial report, and end the process with 130/143 (see the module doc)."""
+    sweep_at_start(command)
+    try:
+        with interruptible():
+            return body()
+    except (Interrupted, KeyboardInterrupt) as exc:
+        interrupted = as_interrupted(exc)
+        stopped = stop_stacks(interrupted)  # a second time is harmless: the runner may not have got there
+        report = f"partial report: {interrupted.report}" if interrupted.report else "no report was written"
+        print(f"vstb {command}: {interrupted}: {stopped} stack(s) stopped; {report}", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        exit_now(interrupted.exit_code)
+        return interrupted.exit_code
