@@ -26,6 +26,8 @@ from procedures.cases import Action, TestCase
 from procedures.errors import ProcedureError
 from procedures.expectations import EXPECTATIONS
 from procedures.frames import RoverPoint
+from vstb_sim.errors import SimInputError
+from vstb_sim.terrain import make_terrain
 
 DEFAULT_MATRIX = Path(__file__).with_name("matrices") / "default.toml"
 
@@ -123,6 +125,11 @@ class Matrix:
         return [t for s in self.scenarios for t in s.tests]
 
 
+def _number(value: Any) -> bool:
+    """A finite TOML number (int or float, not a boolean, not nan or inf)."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _where(path: Path, scenario: str | None = None, test: str | None = None) -> str:
     where = str(path)
     if scenario is not None:
@@ -178,7 +185,7 @@ def _actions(raw: Any, where: str, name: str, timed: bool) -> tuple[Action, ...]
                 params[point] = _point(params[point], here, point)
         at_s = entry.get("at_s")
         if timed:
-            if not isinstance(at_s, int | float) or isinstance(at_s, bool) or at_s < 0:
+            if not _number(at_s) or at_s < 0:
                 raise MatrixError(
                     f"{here}: field at_s: expected sim seconds >= 0 after acceptance, got {at_s!r}"
                 )
@@ -197,6 +204,8 @@ def _expect(raw: Any, where: str) -> dict[str, Any]:
         kind = EXPECTATIONS[key].kind
         if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
             raise MatrixError(f"{where}: field expect.{key}: expected {_type_name(kind)}, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):  # nan would never end a wait
+            raise MatrixError(f"{where}: field expect.{key}: expected a finite number, got {value!r}")
     for key, spec in EXPECTATIONS.items():
         field_name = f"{where}: field expect.{key}"
         if key not in raw:
@@ -240,8 +249,8 @@ def _tolerances(raw: Any, where: str, base: dict[str, float]) -> dict[str, float
     _unknown(raw, set(TOLERANCE_KEYS), where, "tolerances")
     out = dict(base)
     for key, value in raw.items():
-        if not isinstance(value, int | float) or isinstance(value, bool) or not value > 0:
-            raise MatrixError(f"{where}: field tolerances.{key}: expected a number > 0, got {value!r}")
+        if not _number(value) or not value > 0:
+            raise MatrixError(f"{where}: field tolerances.{key}: expected a finite number > 0, got {value!r}")
         out[key] = float(value)
     return out
 
@@ -277,10 +286,8 @@ def _test(
     elif goal is not None:
         goal_xy = _point(goal, where, "goal")
     timeout = raw.get("timeout_sim_s")
-    if timeout is not None and (
-        not isinstance(timeout, int | float) or isinstance(timeout, bool) or timeout <= 0
-    ):
-        raise MatrixError(f"{where}: field timeout_sim_s: expected sim seconds > 0, got {timeout!r}")
+    if timeout is not None and (not _number(timeout) or timeout <= 0):
+        raise MatrixError(f"{where}: field timeout_sim_s: expected finite sim seconds > 0, got {timeout!r}")
     expect = _expect(raw.get("expect"), where)
     length = args.get("arc_length_m")
     numeric_length = isinstance(length, int | float) and not isinstance(length, bool)
@@ -318,9 +325,13 @@ def parse_matrix(data: dict[str, Any], path: Path) -> Matrix:
     terrain = header.get("terrain", "flat")
     if not isinstance(terrain, str) or not terrain:
         raise MatrixError(f"{path}: [matrix] field terrain: expected a terrain name, got {terrain!r}")
+    try:
+        make_terrain(terrain)  # the emulator's own check: its names and the slope's range
+    except SimInputError as exc:
+        raise MatrixError(f"{path}: [matrix] field terrain: {exc}") from None
     cable = header.get("cable_length_m")
-    if cable is not None and (not isinstance(cable, int | float) or isinstance(cable, bool) or cable <= 0):
-        raise MatrixError(f"{path}: [matrix] field cable_length_m: expected metres > 0, got {cable!r}")
+    if cable is not None and (not _number(cable) or cable <= 0):
+        raise MatrixError(f"{path}: [matrix] field cable_length_m: expected finite metres > 0, got {cable!r}")
     defaults = _tolerances(data.get("defaults"), f"{path}: [defaults]", TOLERANCE_KEYS)
     goals_raw = data.get("goals", {})
     if not isinstance(goals_raw, dict):
@@ -340,6 +351,10 @@ def parse_matrix(data: dict[str, Any], path: Path) -> Matrix:
             raise MatrixError(f"{where}: field id: duplicate scenario id")
         seen_ids.add(sid)
         _unknown(raw, SCENARIO_KEYS, where, "scenario")
+        own_stack = raw.get("own_stack", False)
+        if not isinstance(own_stack, bool):  # "no" is a non-empty string: bool("no") would be True
+            raise MatrixError(f"{where}: field own_stack: expected a TOML boolean (true or false), "
+                              f"got {own_stack!r}")
         for key, kind in (("table", int), ("number", int), ("title", str), ("command", str)):
             if not isinstance(raw.get(key), kind) or isinstance(raw.get(key), bool):
                 raise MatrixError(f"{where}: field {key}: expected {_type_name(kind)}, got {raw.get(key)!r}")
@@ -363,7 +378,7 @@ def parse_matrix(data: dict[str, Any], path: Path) -> Matrix:
                 title=raw["title"],
                 verification=str(raw.get("verification", "")),
                 command=raw["command"],
-                own_stack=bool(raw.get("own_stack", False)),
+                own_stack=own_stack,
                 tests=tests,
             )
         )
@@ -386,6 +401,12 @@ def load_matrix(path: str | Path = DEFAULT_MATRIX) -> Matrix:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise MatrixError(f"{path}: no such matrix file") from exc
+    except IsADirectoryError as exc:
+        raise MatrixError(f"{path}: is a directory, not a matrix file") from exc
+    except UnicodeDecodeError as exc:
+        raise MatrixError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from exc
+    except OSError as exc:
+        raise MatrixError(f"{path}: cannot read the matrix file: {exc.strerror or exc}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise MatrixError(f"{path}: not valid TOML: {exc}") from exc
     return parse_matrix(data, path)

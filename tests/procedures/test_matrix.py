@@ -8,7 +8,9 @@ fails here, before any run.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import math
 import tomllib
 from pathlib import Path
@@ -24,6 +26,7 @@ from procedures.expectations import EXPECTATIONS
 from procedures.frames import RoverPoint
 from procedures.matrix import DEFAULT_MATRIX, MatrixError, load_matrix, parse_matrix
 from tests.procedures import oracle
+from vstb.cli import main
 
 DEFAULT = load_matrix()
 RAW = tomllib.loads(DEFAULT_MATRIX.read_text())
@@ -108,7 +111,44 @@ def _test_of(data, sid: str, index: int = 0) -> dict:
         ),
         (
             lambda d: _test_of(d, "T3.3").update(tolerances={"position_tol_m": -1}),
-            "field tolerances.position_tol_m: expected a number > 0, got -1",
+            "field tolerances.position_tol_m: expected a finite number > 0, got -1",
+        ),
+        (
+            lambda d: _test_of(d, "T3.3").update(tolerances={"position_tol_m": math.inf}),
+            "field tolerances.position_tol_m: expected a finite number > 0, got inf",
+        ),
+        (
+            lambda d: d["defaults"].update(position_tol_m=math.inf),
+            "[defaults]: field tolerances.position_tol_m: expected a finite number > 0, got inf",
+        ),
+        (  # nan passed `value <= 0` and the campaign then waited 3021 s of sim for a 50 s test
+            lambda d: _test_of(d, "T3.1")["expect"].update(no_motion_s=math.nan),
+            "scenario T3.1, test 'drive stall mid-arc': field expect.no_motion_s: expected a finite number",
+        ),
+        (
+            lambda d: _test_of(d, "T3.1")["during"][0].update(at_s=math.nan),
+            "field during[0]: field at_s: expected sim seconds >= 0 after acceptance, got nan",
+        ),
+        (
+            lambda d: _test_of(d, "T3.3").update(timeout_sim_s=math.inf),
+            "field timeout_sim_s: expected finite sim seconds > 0, got inf",
+        ),
+        (
+            lambda d: d["matrix"].update(cable_length_m=math.nan),
+            "[matrix] field cable_length_m: expected finite metres > 0, got nan",
+        ),
+        (  # "no" is a non-empty string: it was read as true
+            lambda d: next(s for s in d["scenario"] if s["id"] == "T3.1").update(own_stack="no"),
+            "scenario T3.1: field own_stack: expected a TOML boolean (true or false), got 'no'",
+        ),
+        (
+            lambda d: d["matrix"].update(terrain="lava"),
+            "[matrix] field terrain: unknown terrain 'lava': choose one of flat, slope, rocks, sand, "
+            "marsyard",
+        ),
+        (
+            lambda d: d["matrix"].update(terrain="slope:90"),
+            "[matrix] field terrain: slope angle must be in (0, 20] deg, got 90",
         ),
         (
             lambda d: _test_of(d, "T3.3").pop("expect"),
@@ -134,6 +174,51 @@ def test_loader_rejects_a_bad_matrix_naming_scenario_and_field(mutate, expected)
     message = _broken(mutate)
     assert message.startswith("custom.toml"), message
     assert expected in message, f"expected the message to contain {expected!r}; seen {message!r}"
+
+
+@pytest.mark.parametrize(
+    ("make", "expected"),
+    [
+        (
+            lambda p: p.write_bytes(b'[matrix]\nname = "caf\xe9"\n'),
+            "not a UTF-8 text file (byte 20: invalid continuation byte)",
+        ),
+        (lambda p: p.mkdir(), "is a directory, not a matrix file"),
+    ],
+    ids=["latin-1", "directory"],
+)
+def test_loader_refuses_an_unreadable_matrix_file_with_a_matrix_error(tmp_path: Path, make, expected) -> None:
+    path = tmp_path / "custom.toml"
+    make(path)
+    with pytest.raises(MatrixError) as failure:
+        load_matrix(path)
+    assert str(failure.value) == f"{path}: {expected}"
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (None, "is a directory, not a matrix file"),
+        (b"\xff\xfe", "not a UTF-8 text file"),
+        (b'[matrix]\nterrain = "lava"\n', "unknown terrain 'lava': choose one of flat, slope"),
+    ],
+    ids=["directory", "non-utf8", "lava"],
+)
+def test_vstb_campaign_exits_2_with_a_message_for_an_unusable_matrix(
+    tmp_path: Path, content, expected
+) -> None:
+    path = tmp_path / "m.toml"
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(
+            ["campaign", "--matrix", str(path), "--out", str(tmp_path / "out"), "--plant", "kinematic"]
+        )
+    assert code == 2
+    assert expected in err.getvalue() and "Traceback" not in err.getvalue()
 
 
 def test_loader_names_the_file_for_bad_toml(tmp_path: Path) -> None:
