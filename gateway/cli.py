@@ -136,8 +136,10 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     from wire.transport import open_bus, resolve_spec
     from wire.zenoh_config import open_session
 
-    if args.authority_timeout <= 0:
-        raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
+    for option, value in (("--authority-timeout", args.authority_timeout), ("--silence", args.silence),
+                          ("--imu-wait", args.imu_wait)):
+        if not (math.isfinite(value) and value > 0):  # nan passed `<= 0`, and authority never expired
+            raise GatewayArgError(f"{option} {value}: must be a finite number of seconds > 0")
     imu_port = parse_imu_spec(args.imu)
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
@@ -145,15 +147,18 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     can_spec = resolve_spec(args.can, netns=args.netns)
     log_path = log_file_for(args.log)
 
-    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
-                                            "clock": args.clock, "pid": str(os.getpid())})
-    cleanup.callback(_close_recorder, recorder)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
     imu = ImuReceiver(imu_port)
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)
     cleanup.callback(session.close)
+    # The MCAP only once the bus, the IMU port and zenoh are open: a start-up error leaves no empty log;
+    # one after this point (the ground server, the tick thread) deletes it again.
+    up = threading.Event()
+    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
+                                            "clock": args.clock, "pid": str(os.getpid())})
+    cleanup.callback(_close_recorder, recorder, up)
     model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
     ground = GroundServer(session, gateway, Authority(args.authority_timeout))
@@ -161,12 +166,18 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     gateway.publisher = ground
     gateway.start()
     cleanup.callback(gateway.stop)
+    up.set()
     ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
              f"log={log_path} clock={args.clock} pid={os.getpid()}")
     return gateway, ready
 
 
-def _close_recorder(recorder: Recorder) -> None:
+def _close_recorder(recorder: Recorder, up: threading.Event) -> None:
     stats = recorder.close()
+    if not up.is_set():
+        recorder.path.unlink(missing_ok=True)
+        print(f"vstb gateway: log {recorder.path} deleted: the gateway did not come up", file=sys.stderr,
+              flush=True)
+        return
     print(f"vstb gateway: log {recorder.path} closed: {stats.written} records written, "
           f"{stats.dropped} dropped", file=sys.stderr, flush=True)
