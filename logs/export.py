@@ -25,6 +25,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from logs import schemas
 from logs.errors import LogError, LogInputError
+from logs.review import ReviewError, check_log_file
 
 CAN_LOG_FORMATS = {".log": "candump", ".asc": "Vector ASC", ".blf": "Vector BLF"}
 """Extension of the export file -> the format python-can writes for it."""
@@ -63,9 +64,10 @@ def can_log_format(path: str | os.PathLike[str]) -> str:
 def read_can_frames(mcap_path: str | os.PathLike[str]) -> tuple[list[can.Message], bool]:
     """Every raw frame of the MCAP as a `can.Message` (timestamp = log time, s), in log-time order,
     and whether the file was truncated (no footer)."""
-    p = Path(mcap_path)
-    if not p.is_file():
-        raise ExportError(f"no such log file: {p}")
+    try:
+        p = check_log_file(mcap_path)
+    except ReviewError as exc:  # the same checks as the review, in the export's error class
+        raise ExportError(str(exc)) from None
     topics: dict[int, str] = {}
     frames: list[tuple[int, int, can.Message]] = []
     footer_seen = False

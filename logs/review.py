@@ -50,6 +50,30 @@ class ReviewError(LogError, RuntimeError):
     """The file cannot be reviewed at all (missing, not an MCAP); the message says which and why."""
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""The 8 bytes every MCAP file starts with (MCAP specification, "Magic")."""
+
+
+def check_log_file(path: str | os.PathLike[str]) -> Path:
+    """The path, if it names a file that starts as an MCAP; ReviewError saying what it is otherwise
+    (missing, a directory, empty, or another kind of file)."""
+    p = Path(path)
+    if p.is_dir():
+        raise ReviewError(f"{p} is a directory, not an MCAP log file")
+    if not p.exists():
+        raise ReviewError(f"no such log file: {p}")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise ReviewError(f"cannot read {p}: {exc.strerror or exc}") from exc
+    if not head:
+        raise ReviewError(f"{p} is empty (0 bytes): not an MCAP log")
+    if head != MCAP_MAGIC:
+        raise ReviewError(f"{p} is not an MCAP file (it does not start with the MCAP magic bytes)")
+    return p
+
+
 @dataclass
 class PoseSample:
     """One rover pose in the site frame: testbed time (s), x, y (m), heading (rad)."""
@@ -289,9 +313,7 @@ def resolve_times(data: LogData) -> None:
 
 def read_log(path: str | os.PathLike[str]) -> LogData:
     """Read every recoverable record of an MCAP file into LogData (never raises on a bad tail)."""
-    p = Path(path)
-    if not p.is_file():
-        raise ReviewError(f"no such log file: {p}")
+    p = check_log_file(path)
     data = LogData(path=str(p), file_bytes=p.stat().st_size)
     reader = _Reader(data)
     footer_seen = False

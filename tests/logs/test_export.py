@@ -129,7 +129,7 @@ def test_export_refuses_an_unknown_extension_and_a_missing_log(tmp_path: Path, c
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap at all" * 10)
     assert vstb_main(["review", str(junk), "--export-can", str(tmp_path / "junk.asc")]) == 2
-    assert "not a readable MCAP" in capsys.readouterr().err
+    assert "is not an MCAP file" in capsys.readouterr().err
 
 
 def test_review_cli_exports_and_says_what_it_wrote(tmp_path: Path, capsys) -> None:

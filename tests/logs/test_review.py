@@ -179,6 +179,26 @@ def test_review_cli_names_a_missing_or_foreign_file(tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("make", "expected"),
+    [
+        (lambda p: p.write_bytes(b""), "is empty (0 bytes): not an MCAP log"),
+        (lambda p: p.mkdir(), "is a directory, not an MCAP log file"),
+        (lambda p: p.write_bytes(b"\x89MCAP"), "is not an MCAP file"),  # shorter than the magic
+        (lambda p: p.write_bytes(b"PK\x03\x04" + bytes(100)), "is not an MCAP file"),
+    ],
+    ids=["empty", "directory", "short", "zip"],
+)
+def test_review_cli_exits_2_for_an_empty_file_a_directory_or_another_format(tmp_path, capsys, make, expected):
+    target = tmp_path / "run.mcap"
+    make(target)
+    assert vstb_main(["review", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert f"vstb review: {target} {expected}" in err
+    assert vstb_main(["review", str(target), "--export-can", str(tmp_path / "frames.asc")]) == 2
+    assert expected in capsys.readouterr().err
+
+
 def test_wheel_tracks_follow_the_rover_geometry():
     tracks = wheel_tracks([PoseSample(0.0, 1.0, 2.0, math.pi / 2)])
     # heading +90 deg (east): the left-front wheel (x 1.184, y -1.063) is at north +1.063, east +1.184
