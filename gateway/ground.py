@@ -84,7 +84,7 @@ class Authority:
             if action == "take":
                 if holder is None or holder == client:
                     self._holder, self._last_seen = client, self._clock()
-                    return {"status": "granted", "holder": client, "reason": ""}
+                    return {"status": "granted", "holder": client, "reason": "", "timeout_s": self.timeout_s}
                 return {"status": "refused", "holder": holder, "reason": f"authority is held by {holder}"}
             if action == "release":
                 if holder == client:

@@ -140,6 +140,7 @@ class Conductor:
         client.on_event(self._on_event)
         client.on_telemetry(self._on_telemetry)
         client.on_truth(self._on_truth)
+        client.on_authority_lost(self._on_authority_lost)
 
     @classmethod
     def connect(
@@ -202,6 +203,15 @@ class Conductor:
             self._advance_time(truth)
             self._cond.notify_all()
 
+    def _on_authority_lost(self, _reason: str) -> None:
+        with self._cond:
+            self._cond.notify_all()  # a wait in progress raises AuthorityLostError at once
+
+    @property
+    def authority_lost(self) -> str | None:
+        """Why the authority this conductor held was lost (client.authority_lost), None while held."""
+        return self.client.authority_lost
+
     # ---- the one wait primitive ------------------------------------------------------
 
     def wait_until(
@@ -221,7 +231,7 @@ class Conductor:
         PACE_ADVANCE_TICKS at a time, each once the condition has seen the previous tick, instead of
         waiting on the wall clock.
         """
-        describe = seen or self._describe_state
+        describe = seen or self._describe_state  # AuthorityLostError once the held authority is lost
         wall_start = time.monotonic()
         wall_limit = wall_start + self.stall_wall_s + self.wall_per_sim * timeout_sim_s
         with self._cond:
@@ -234,6 +244,7 @@ class Conductor:
                 result = condition()
                 if result is not None and result is not False:
                     return result
+                self.client.check_authority()  # AuthorityLostError: no wait goes on without authority
                 now_sim = self.sim_time_s
                 now_wall = time.monotonic()
                 if now_sim is not None and now_sim != last_sim:

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -42,9 +44,21 @@ DEFAULT_QUERY_TIMEOUT_S = 5.0
 DEFAULT_KEEPALIVE_S = 0.5
 """Wall-clock interval of authority keepalives while authority is held."""
 
+FALLBACK_AUTHORITY_TIMEOUT_S = 5.0
+"""The gateway's authority timeout when its grant does not say (a grant carries `timeout_s`): after
+this much wall time without an answered keepalive, the client counts authority as lost."""
+
 
 class GroundClientError(ProcedureError, RuntimeError):
     """A query got no usable answer: the message names the key, the request and what came back."""
+
+
+class AuthorityLostError(GroundClientError):
+    """Command authority was lost while held: keepalives went unanswered for the authority timeout,
+    or the gateway refused one (expired, taken over). The message says which."""
+
+
+AuthorityLostCallback = Callable[[str], None]
 
 
 @dataclass(frozen=True)
@@ -82,6 +96,12 @@ class GroundClient:
     Connects to the gateway listening on `tcp/127.0.0.1:zenoh_port`. `client_id` names this
     participant in every request (command authority is held per client id). Callbacks run
     on zenoh's threads: keep them short and thread-safe.
+
+    While authority is held a keepalive thread refreshes it. When the gateway stops answering it
+    warns once; once no keepalive was answered for the authority timeout (the grant's `timeout_s`,
+    else FALLBACK_AUTHORITY_TIMEOUT_S), or the gateway refuses one, authority is lost:
+    `authority_lost` holds the reason, `check_authority()` raises AuthorityLostError, and every
+    `on_authority_lost` callback (also the constructor's) is called once with the reason.
     """
 
     def __init__(
@@ -90,11 +110,16 @@ class GroundClient:
         client_id: str,
         query_timeout_s: float = DEFAULT_QUERY_TIMEOUT_S,
         keepalive_s: float = DEFAULT_KEEPALIVE_S,
+        on_authority_lost: AuthorityLostCallback | None = None,
     ) -> None:
         self.zenoh_port = zenoh_port
         self.client_id = client_id
         self.query_timeout_s = query_timeout_s
         self.keepalive_s = keepalive_s
+        self.authority_timeout_s = FALLBACK_AUTHORITY_TIMEOUT_S
+        self.authority_lost: str | None = None
+        """Why authority held by this client was lost (None while held, or never taken)."""
+        self._lost_callbacks: list[AuthorityLostCallback] = [on_authority_lost] if on_authority_lost else []
         self._session = open_session(connect_port=zenoh_port)
         self._subscribers: list[Any] = []
         self._keepalive_stop = threading.Event()
@@ -144,6 +169,10 @@ class GroundClient:
         if pace is not None:
             request["pace"] = pace
         answer = self._query(KEY_AUTHORITY, request)
+        timeout_s = answer.get("timeout_s")
+        number = isinstance(timeout_s, int | float) and not isinstance(timeout_s, bool)
+        if number and math.isfinite(timeout_s) and timeout_s > 0:
+            self.authority_timeout_s = float(timeout_s)
         holder = answer.get("holder")
         return AuthorityReply(
             status=str(answer.get("status", "")),
@@ -158,6 +187,7 @@ class GroundClient:
         client's requests (`advance`), and an accepted command is answered one tick later."""
         reply = self._authority("take", pace)
         if reply.status == "granted":
+            self.authority_lost = None
             self._start_keepalive()
         return reply
 
@@ -184,22 +214,52 @@ class GroundClient:
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=self.query_timeout_s + 1.0)
 
+    def on_authority_lost(self, callback: AuthorityLostCallback) -> None:
+        """Call `callback(reason)` once when authority held by this client is lost (keepalive thread)."""
+        self._lost_callbacks.append(callback)
+
+    def check_authority(self) -> None:
+        """Raise AuthorityLostError if authority this client held was lost."""
+        if self.authority_lost is not None:
+            raise AuthorityLostError(f"{self.client_id}: command authority lost: {self.authority_lost}")
+
+    def _lose_authority(self, reason: str) -> None:
+        self.authority_lost = reason
+        log.warning("authority for %s lost: %s", self.client_id, reason)
+        for callback in list(self._lost_callbacks):
+            try:
+                callback(reason)
+            except Exception:  # a bad callback must not hide the loss from the others
+                log.exception("authority_lost callback raised")
+
     def _keepalive_loop(self) -> None:
+        """Refresh authority every keepalive_s; on a dead gateway warn once, and after the authority
+        timeout without an answer declare authority lost (as on a refused keepalive) and stop."""
+        last_answer = time.monotonic()
+        warned = False
         while not self._keepalive_stop.wait(self.keepalive_s):
             try:
                 reply = self._authority("keepalive")
             except GroundClientError as exc:
-                log.warning("authority keepalive for %s got no answer: %s", self.client_id, exc)
+                silent_s = time.monotonic() - last_answer
+                if silent_s >= self.authority_timeout_s:
+                    self._lose_authority(
+                        f"no keepalive answered for {silent_s:.1f} s (the authority timeout is "
+                        f"{self.authority_timeout_s:g} s): the gateway is gone or unreachable; last: {exc}"
+                    )
+                    return
+                if not warned:  # once: a dead gateway must not flood the log every keepalive_s
+                    log.warning("authority keepalive for %s got no answer (authority is lost after %g s "
+                                "without one): %s", self.client_id, self.authority_timeout_s, exc)
+                    warned = True
                 continue
             if not reply.held:
-                log.warning(
-                    "authority keepalive for %s: %s (holder %s) %s",
-                    self.client_id,
-                    reply.status,
-                    reply.holder,
-                    reply.reason,
-                )
+                self._lose_authority(f"keepalive {reply.status} (holder {reply.holder}): {reply.reason}")
                 return
+            if warned:
+                log.info("authority keepalive for %s answered again", self.client_id)
+                warned = False
+            last_answer = time.monotonic()
 
     def panic(self, source: str = "") -> dict[str, Any]:
         """Latch the panic stop (anyone may); returns {"status": "latched", "time_s"}."""

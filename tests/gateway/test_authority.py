@@ -17,7 +17,8 @@ class SteppedClock:
 
 def test_one_holder_at_a_time_and_release():
     auth = Authority(timeout_s=3.0, clock=SteppedClock())
-    assert auth.request("tc", "take") == {"status": "granted", "holder": "tc", "reason": ""}
+    assert auth.request("tc", "take") == {"status": "granted", "holder": "tc", "reason": "",
+                                          "timeout_s": auth.timeout_s}
     refused = auth.request("buddy", "take")
     assert refused["status"] == "refused" and refused["holder"] == "tc" and "held by tc" in refused["reason"]
     assert auth.check("buddy") == NO_AUTHORITY

@@ -30,6 +30,8 @@ class FakeGateway:
         self.next_command_id = 1
         self.reject_commands: dict[str, str] = {}
         self.latest_telemetry: dict[str, Any] = {}
+        self.grant_timeout_s: float | None = None  # the authority timeout a grant announces, if set
+        self._closed = False
         self._lock = threading.Lock()
         self._entities = [
             self.session.declare_queryable(key, self._handler(key, answer))
@@ -69,7 +71,8 @@ class FakeGateway:
         if action == "take":
             if self.holder in (None, client):
                 self.holder = client
-                return {"status": "granted", "holder": client}
+                grant = {"status": "granted", "holder": client}
+                return grant if self.grant_timeout_s is None else {**grant, "timeout_s": self.grant_timeout_s}
             return {"status": "refused", "holder": self.holder, "reason": f"held by {self.holder}"}
         if action == "release" and self.holder == client:
             self.holder = None
@@ -133,6 +136,10 @@ class FakeGateway:
         )
 
     def close(self) -> None:
+        """Undeclare everything and close the session (a dead gateway); safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
         for entity in self._entities:
             entity.undeclare()
         self.session.close()

@@ -7,6 +7,7 @@ against the real gateway and emulator.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections.abc import Callable, Iterator
@@ -22,7 +23,7 @@ from procedures.api import (
     TestBuddies,
     WallClockTimeout,
 )
-from procedures.client import GroundClient
+from procedures.client import AuthorityLostError, GroundClient
 from procedures.errors import ProcedureError
 from procedures.frames import (
     FrameError,
@@ -104,6 +105,48 @@ def test_command_needs_authority_and_keepalive_runs_while_held(fake_gateway) -> 
         )
         assert client.release_authority().status == "released"
         assert fake_gateway.holder is None
+
+
+def test_keepalive_on_a_dead_gateway_warns_once_then_reports_authority_lost(fake_gateway, caplog) -> None:
+    fake_gateway.grant_timeout_s = 1.0
+    lost: list[str] = []
+    called = threading.Event()
+
+    def on_lost(reason: str) -> None:
+        lost.append(reason)
+        called.set()
+
+    client = GroundClient(fake_gateway.port, "tc", keepalive_s=0.05, query_timeout_s=0.2,
+                          on_authority_lost=on_lost)
+    tc = Conductor(client)
+    try:
+        assert client.take_authority().status == "granted"
+        assert client.authority_timeout_s == 1.0, "the client takes the timeout its grant announces"
+        caplog.set_level(logging.WARNING, logger="procedures.client")
+        fake_gateway.close()  # the gateway dies: keepalives get no answer
+        assert called.wait(60.0), "authority_lost after the authority timeout without an answer"
+        assert len(lost) == 1 and lost[0].startswith("no keepalive answered for ")
+        assert "the authority timeout is 1 s" in lost[0]
+        assert client.authority_lost == lost[0] and tc.authority_lost == lost[0]
+        with pytest.raises(AuthorityLostError, match="tc: command authority lost: no keepalive answered"):
+            client.check_authority()
+        with pytest.raises(AuthorityLostError):  # every wait of the conductor fails at once, saying why
+            tc.wait_until("anything", lambda: None, timeout_sim_s=1.0)
+        no_answer = [r for r in caplog.records if "got no answer" in r.getMessage()]
+        assert len(no_answer) == 1, [r.getMessage() for r in no_answer]  # once, not every 0.05 s
+    finally:
+        tc.close()
+        client.close()
+
+
+def test_a_refused_keepalive_reports_authority_lost_once(fake_gateway) -> None:
+    lost: list[str] = []
+    with GroundClient(fake_gateway.port, "tc", keepalive_s=0.02, on_authority_lost=lost.append) as client:
+        assert client.take_authority().status == "granted"
+        fake_gateway.holder = "intruder"  # the gateway gave authority away (it expired, another took it)
+        _wait_for(lambda: bool(lost), "authority_lost after a refused keepalive")
+        assert lost == ["keepalive refused (holder intruder): not the holder"]
+        assert client.authority_lost == lost[0]
 
 
 def test_second_client_is_refused_while_one_holds_authority(fake_gateway) -> None:
