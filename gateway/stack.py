@@ -377,6 +377,17 @@ class Stack:
             raise StackError("no emulator was started")
         return self.sim.stop(sig, self.stop_timeout_s)
 
+    def restart_sim(self, sig: int = signal.SIGKILL) -> None:
+        """Stop the emulator (if it still runs) and start a new one with the same arguments: the
+        testbed rebooting under the gateway (tick and sim time from zero)."""
+        if self.sim is not None:
+            try:
+                self.sim.stop(sig, self.stop_timeout_s)
+            finally:
+                self.sim.close()
+            self.sim = None
+        self.start_sim()
+
     def alive(self) -> dict[str, bool]:
         """Which of the processes are still running."""
         return {name: p.proc.poll() is None for name, p in (("gateway", self.gateway), ("sim", self.sim))
