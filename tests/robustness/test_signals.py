@@ -93,9 +93,10 @@ def _poll(predicate, bound_s: float, interval_s: float = 0.1) -> bool:
 
 
 class RunningCampaign:
-    """`vstb campaign --plant kinematic` (the whole default matrix: minutes) as a subprocess."""
+    """`vstb campaign --plant kinematic` (the whole default matrix: minutes) as a subprocess, or another
+    conductor command given as `argv`."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, argv: tuple[str, ...] = ("campaign",)) -> None:
         self.out = out
         self.stdout_path = out.parent / "campaign.stdout"
         self.stderr_path = out.parent / "campaign.stderr"
@@ -103,20 +104,21 @@ class RunningCampaign:
         env.pop("VSTB_PARENT_PID", None)
         with open(self.stdout_path, "wb") as stdout, open(self.stderr_path, "wb") as stderr:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "vstb.cli", "campaign", "--plant", "kinematic", "--seed", "1",
+                [sys.executable, "-m", "vstb.cli", *argv, "--plant", "kinematic", "--seed", "1",
                  "--out", str(out)],
                 stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, cwd=str(REPO), env=env,
             )
         self.children: list[int] = []
 
-    def wait_first_test(self) -> None:
-        """Until one test has finished (so a partial report has a result) and both children run."""
+    def wait_first_test(self, marker: str = "[1/") -> None:
+        """Until `marker` is on stdout (one test finished, so a partial report has a result) and both
+        children run."""
 
         def ready() -> bool:
             if self.proc.poll() is not None:
                 return True
             self.children = _vstb_children(self.proc.pid)
-            return len(self.children) == 2 and "[1/" in self.stdout_path.read_text(errors="replace")
+            return len(self.children) == 2 and marker in self.stdout_path.read_text(errors="replace")
 
         assert _poll(ready, START_BOUND_S, 0.5), f"campaign did not finish a test: {self.stderr()}"
         assert self.proc.poll() is None, f"campaign ended early ({self.proc.returncode}): {self.stderr()}"
@@ -185,6 +187,29 @@ def test_a_sigkilled_campaign_leaves_no_process_and_vstb_clean_deletes_its_names
         campaign.kill()
         for name in _namespaces_of(campaign.proc.pid):
             subprocess.run(["ip", "netns", "del", name], check=False)
+
+
+@pytest.mark.netns
+def test_a_sigtermed_wear_study_stops_its_stacks_and_writes_a_partial_wear_json(tmp_path: Path) -> None:
+    need_namespaces()
+    study = RunningCampaign(tmp_path / "out", argv=("wear-study",))
+    try:
+        study.wait_first_test(marker="wear study: ")  # the first method's stack is up
+        children = list(study.children)
+        study.proc.send_signal(signal.SIGTERM)
+        study.proc.wait(timeout=STOP_BOUND_S)
+        assert study.proc.returncode == 143
+        assert _poll(lambda: not any(_alive(p) for p in children), STOP_BOUND_S)
+        assert _namespaces_of(study.proc.pid) == []
+        err = study.stderr()
+        assert "Traceback" not in err and "vstb wear-study: interrupted by SIGTERM" in err, err
+        partial = json.loads((tmp_path / "out" / "wear.json").read_text())
+        assert partial["interrupted"] == "SIGTERM"
+        assert partial["not_run"], "the methods that did not finish are listed"
+        ran = {f"{c['terrain']}/{c['case']}/{c['method']}" for c in partial["cases"]}
+        assert ran.isdisjoint(partial["not_run"])
+    finally:
+        study.kill()
 
 
 @pytest.mark.netns
