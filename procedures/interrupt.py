@@ -57,19 +57,28 @@ def as_interrupted(exc: BaseException) -> Interrupted:
 @contextlib.contextmanager
 def interruptible() -> Iterator[None]:
     """SIGINT/SIGTERM raise Interrupted in the main thread while the body runs. The first signal also
-    ignores any further one, so the cleanup it starts runs to its end."""
+    ignores any further one, and that stays so after the body (the cleanup it starts must run to its
+    end; `restore_signals` puts the old handlers back). Without a signal the old handlers come back."""
+    fired: list[int] = []
 
     def handler(signum: int, _frame: object) -> None:
         for sig in HANDLED:
             signal.signal(sig, signal.SIG_IGN)
+        fired.append(signum)
         raise Interrupted(signum)
 
     previous = {sig: signal.signal(sig, handler) for sig in HANDLED}
     try:
         yield
     finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
+        if not fired:
+            restore_signals(previous)
+
+
+def restore_signals(previous: dict[int, object]) -> None:
+    """Put back the handlers `previous` maps each signal to."""
+    for sig, old in previous.items():
+        signal.signal(sig, old)  # type: ignore[arg-type]
 
 
 def stop_stacks(why: Interrupted) -> int:
@@ -93,10 +102,13 @@ def run_interruptible(
     """Sweep stale namespaces, run `body`; on SIGINT/SIGTERM stop every stack, print one line naming
     the signal and the partial report, and end the process with 130/143 (see the module doc)."""
     sweep_at_start(command)
+    previous = {sig: signal.getsignal(sig) for sig in HANDLED}
     try:
         with interruptible():
             return body()
     except (Interrupted, KeyboardInterrupt) as exc:
+        for sig in HANDLED:  # a KeyboardInterrupt came without our handler: ignore further ones too
+            signal.signal(sig, signal.SIG_IGN)
         interrupted = as_interrupted(exc)
         stopped = stop_stacks(interrupted)  # a second time is harmless: the runner may not have got there
         report = f"partial report: {interrupted.report}" if interrupted.report else "no report was written"
@@ -104,4 +116,5 @@ def run_interruptible(
         sys.stdout.flush()
         sys.stderr.flush()
         exit_now(interrupted.exit_code)
+        restore_signals(previous)  # exit_now returned (a test): this process goes on
         return interrupted.exit_code

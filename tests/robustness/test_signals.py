@@ -279,3 +279,25 @@ def test_run_interruptible_leaves_a_normal_exit_code_alone() -> None:
     exits: list[int] = []
     assert run_interruptible("campaign", lambda: 1, exit_now=exits.append) == 1
     assert exits == []
+
+
+def test_a_second_signal_during_the_cleanup_is_ignored() -> None:
+    exits: list[int] = []
+
+    def body() -> int:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)  # interrupted here
+        return 0
+
+    def exit_now(code: int) -> None:  # runs at the end of the cleanup, where a second Ctrl-C may land
+        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGINT)
+        exits.append(code)
+
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        assert run_interruptible("campaign", body, exit_now=exit_now) == 130
+    finally:
+        allow_new_stacks()
+    assert exits == [130]
+    assert signal.getsignal(signal.SIGINT) is previous
