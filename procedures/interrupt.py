@@ -19,6 +19,7 @@ import contextlib
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator
 
 from gateway.stack import stop_all_stacks
@@ -59,6 +60,9 @@ def interruptible() -> Iterator[None]:
     """SIGINT/SIGTERM raise Interrupted in the main thread while the body runs. The first signal also
     ignores any further one, and that stays so after the body (the cleanup it starts must run to its
     end; `restore_signals` puts the old handlers back). Without a signal the old handlers come back."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # Python runs signal handlers in the main thread only; there they can be set
+        return
     fired: list[int] = []
 
     def handler(signum: int, _frame: object) -> None:
@@ -103,6 +107,8 @@ def run_interruptible(
     the signal and the partial report, and end the process with 130/143 (see the module doc)."""
     sweep_at_start(command)
     previous = {sig: signal.getsignal(sig) for sig in HANDLED}
+    if threading.current_thread() is not threading.main_thread():
+        return body()  # no handlers off the main thread: the caller's own signal handling applies
     try:
         with interruptible():
             return body()

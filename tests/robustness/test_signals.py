@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -301,3 +302,11 @@ def test_a_second_signal_during_the_cleanup_is_ignored() -> None:
         allow_new_stacks()
     assert exits == [130]
     assert signal.getsignal(signal.SIGINT) is previous
+
+
+def test_run_interruptible_off_the_main_thread_just_runs_the_body() -> None:
+    results: list[object] = []
+    thread = threading.Thread(target=lambda: results.append(run_interruptible("campaign", lambda: 7)))
+    thread.start()
+    thread.join(timeout=60)
+    assert results == [7]  # signal.signal there would raise ValueError: the body runs, no handlers
