@@ -150,7 +150,7 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     cleanup.callback(_close_recorder, recorder)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
-    imu = ImuReceiver(imu_port)
+    imu = ImuReceiver(imu_port, keep_raw=True)  # raw frames go to /mavlink/raw
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)
     cleanup.callback(session.close)

@@ -57,6 +57,7 @@ from firmware_model.interface import (
 )
 from gateway.errors import GatewayInputError
 from logs.recorder import Recorder
+from logs.schemas import mavlink_raw
 from wire.codec import (
     COUNTER_MODULO,
     DRIVE_CMD,
@@ -555,7 +556,13 @@ class Gateway:
     def _poll_imu(self) -> None:
         if self.imu is None:
             return
-        for item in self.imu.poll():
+        items = self.imu.poll()
+        if self.recorder is not None:  # the raw frames for MAVLink tools (vstb review --export-tlog)
+            wall_ns = time.time_ns()
+            for frame in self.imu.take_raw():
+                self.recorder.record("/mavlink/raw", mavlink_raw(frame, self._time_s, wall_ns),
+                                     log_time_ns=wall_ns)
+        for item in items:
             if isinstance(item, ImuSample):
                 self._imu_pending.append(item)
                 self.stats.imu_samples += 1

@@ -1,5 +1,6 @@
-"""`vstb review LOG.mcap [--json] [--plot DIR] [--export-can FILE]`: summarise one run's log (see
-logs/review.py), or export its raw CAN frames for the CAN tools (logs/export.py)."""
+"""`vstb review LOG.mcap [--json] [--plot DIR] [--export-can FILE] [--export-tlog FILE.tlog]`: summarise
+one run's log (see logs/review.py), or export its raw CAN frames for the CAN tools, or its raw MAVLink
+frames as a .tlog for the MAVLink tools (logs/export.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 import sys
 
 from logs.errors import LogError
-from logs.export import CAN_LOG_FORMATS, export_can
+from logs.export import CAN_LOG_FORMATS, export_can, export_tlog
 from logs.review import ReviewError, format_text, review
 
 
@@ -26,12 +27,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="instead of the summary, write the raw CAN frames (rx and tx, log times) to FILE: "
         f"{', '.join(f'{ext} {name}' for ext, name in CAN_LOG_FORMATS.items())}, chosen by the extension",
     )
+    parser.add_argument(
+        "--export-tlog", metavar="FILE",
+        help="instead of the summary, write the raw MAVLink frames of the IMU link to FILE (.tlog: MAVProxy, "
+        "QGroundControl, pymavlink's mavutil.mavlink_connection)",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.export_can and args.export_tlog:
+        print("vstb review: give one of --export-can and --export-tlog", file=sys.stderr)
+        return 2
     if args.export_can:
         return _export(args.log, args.export_can)
+    if args.export_tlog:
+        return _export_tlog(args.log, args.export_tlog)
     try:
         report = review(args.log, plot_dir=args.plot)
     except ReviewError as exc:
@@ -55,4 +66,20 @@ def _export(log: str, out: str) -> int:
     note = " (the log was cut short: frames of its complete chunks)" if result.truncated else ""
     print(f"exported {result.frames} CAN frames (rx {result.rx}, tx {result.tx}) to {result.path} "
           f"as {result.format}{note}")
+    return 0
+
+
+def _export_tlog(log: str, out: str) -> int:
+    try:
+        result = export_tlog(log, out)
+    except LogError as exc:
+        print(f"vstb review: {exc}", file=sys.stderr)
+        return 2
+    notes = []
+    if result.malformed:
+        notes.append(f"{result.malformed} malformed records skipped")
+    if result.truncated:
+        notes.append("the log was cut short: frames of its complete chunks")
+    note = f" ({'; '.join(notes)})" if notes else ""
+    print(f"exported {result.frames} MAVLink frames to {result.path} as a tlog{note}")
     return 0

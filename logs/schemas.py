@@ -11,6 +11,7 @@ JSON schema and ignored by Foxglove.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import struct
@@ -191,6 +192,21 @@ VSTB_VERDICT = _object_schema(
     "A procedure verdict as published on zenoh vstb/verdict.",
     {"test": {"type": "string"}, "passed": {"type": "boolean"}, "reason": {"type": "string"}},
 )
+VSTB_MAVLINK_RAW = _object_schema(
+    "vstb.MavlinkRaw",
+    "One MAVLink 2 frame exactly as received on the IMU link (good CRC; junk and bad frames are counted, "
+    "not kept). time_s: the testbed time (s) of the last tick the gateway ran when it arrived; "
+    "wall_time_ns: its receive time, ns since the Unix epoch (the .tlog export's timestamp).",
+    {
+        "time_s": {"type": "number"},
+        "wall_time_ns": {"type": "integer"},
+        "sysid": {"type": "integer"},
+        "compid": {"type": "integer"},
+        "msgid": {"type": "integer"},
+        "name": {"type": "string"},
+        "data": {"type": "string", "description": "the whole frame, header to CRC (and signature), hex"},
+    },
+)
 VSTB_TRUTH = _object_schema(
     "vstb.Truth",
     "Emulator ground truth as published on zenoh vstb/sim/truth (site frame, m, rad).",
@@ -213,6 +229,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/can/decoded", "vstb.CanDecoded", VSTB_CAN_DECODED),
     Topic("/imu", "vstb.Imu", VSTB_IMU),
     Topic("/vo", "vstb.VoFix", VSTB_VO),
+    Topic("/mavlink/raw", "vstb.MavlinkRaw", VSTB_MAVLINK_RAW),
     Topic("/commands", "vstb.Command", VSTB_COMMAND),
     Topic("/events", "foxglove.Log", FOXGLOVE_LOG),
     Topic("/pose/estimate", "foxglove.PoseInFrame", FOXGLOVE_POSE_IN_FRAME),
@@ -329,3 +346,20 @@ def event_log(time_ns: int, event: dict, name: str = "gateway") -> dict:
         "line": 0,
         "event": event,
     }
+
+
+@functools.cache
+def mavlink_names() -> dict[int, str]:
+    """MAVLink message id -> name, common dialect (the one the IMU link speaks); loaded on first use."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    return {msgid: cls.msgname for msgid, cls in mavlink2.mavlink_map.items()}
+
+
+def mavlink_raw(frame: bytes, time_s: float, wall_time_ns: int) -> dict:
+    """The /mavlink/raw message of one MAVLink 2 frame (header fields read from its bytes; the bytes
+    are hexed by the writer thread, off the tick)."""
+    msgid = int.from_bytes(frame[7:10], "little") if len(frame) >= 10 else -1
+    return {"time_s": time_s, "wall_time_ns": wall_time_ns, "sysid": frame[5] if len(frame) > 5 else -1,
+            "compid": frame[6] if len(frame) > 6 else -1, "msgid": msgid,
+            "name": mavlink_names().get(msgid, f"UNKNOWN_{msgid}"), "data": bytes(frame)}

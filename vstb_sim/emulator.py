@@ -83,6 +83,8 @@ class ImuLink(Protocol):
 
     def send_vo_fix(self, fix: Any) -> None: ...
 
+    def send_heartbeat(self) -> None: ...
+
 
 @dataclass
 class EmulatorConfig:
@@ -133,6 +135,7 @@ class EmulatorStats:
     """Well-formed frames the emulator does not act on (other nodes' traffic)."""
     imu_sent: int = 0
     vo_sent: int = 0
+    mavlink_heartbeats_sent: int = 0
     control_requests: int = 0
     control_rejected: int = 0
 
@@ -427,6 +430,9 @@ class Emulator:
             self.plant.set_steer_stalled(corner, f"STEER_{corner}" in stalled_steers)
 
     def _send_imu_and_vo(self, t: float, state: PlantState) -> None:
+        if self.tick % self._heartbeat_every == 0 and self.imu_link is not None:
+            self.imu_link.send_heartbeat()  # MAVLink HEARTBEAT, 1 Hz of sim time like the CAN heartbeats
+            self.stats.mavlink_heartbeats_sent += 1
         if self._imu.due(self.tick):
             if self.faults.any_active("imu_dropout", t):
                 self._imu.drop()
@@ -468,6 +474,7 @@ class Emulator:
             "roll": state.roll_rad,
             "pitch": state.pitch_rad,
             "wheel_slip": list(state.wheel_slip),
+            "anchor": [self.plant.umbilical.anchor_x_m, self.plant.umbilical.anchor_y_m],
         }
         with self._snapshot_lock:  # cheap references; the reply object is built only when asked
             self._snapshot = {

@@ -3,7 +3,11 @@
 Per IMU sample the sender sends two datagrams, ATTITUDE (roll, pitch, yaw; time_boot_ms) first,
 then HIGHRES_IMU (xgyro.. rad/s and xacc.. m/s^2 in the FRD body frame, which is RNAV;
 time_usec from the sim clock). A VO fix is VISION_POSITION_ESTIMATE (x, y, yaw in the site
-frame; usec). Standard messages, so MAVLink tools can read the stream.
+frame; usec). Standard messages, so MAVLink tools can read the stream. Once per second of sim time
+the sender also sends HEARTBEAT, from the testbed vehicle (component 1, MAV_COMP_ID_AUTOPILOT1:
+MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_GENERIC, which is what QGroundControl and MAVProxy need to
+show a vehicle) and from the IMU component (200, MAV_COMP_ID_IMU: MAV_AUTOPILOT_INVALID, as
+MAVLink asks of a component that is not an autopilot); system id 1 for both.
 
 The receiver parses each datagram on its own (a datagram boundary always resynchronises). Within
 a datagram it scans for the MAVLink 2 marker 0xFD and tries a frame there; when that fails it
@@ -36,6 +40,11 @@ MAX_DATAGRAM = 65535
 RECEIVE_BUFFER_BYTES = 1024 * 1024
 SYSTEM_ID = 1
 COMPONENT_ID = mavlink2.MAV_COMP_ID_IMU
+"""Sends ATTITUDE, HIGHRES_IMU, VISION_POSITION_ESTIMATE and its own HEARTBEAT."""
+VEHICLE_COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
+"""Sends only HEARTBEAT: the testbed as a vehicle for ground stations (QGroundControl makes a
+vehicle only from an autopilot component's heartbeat)."""
+MAV_TYPE = mavlink2.MAV_TYPE_GROUND_ROVER
 
 
 class ImuLinkError(WireError, OSError):
@@ -57,12 +66,23 @@ class ImuSender:
         # Bound before the first sendto, which would otherwise bind it to 0.0.0.0 (every interface).
         self._socket.bind((LOOPBACK, 0))
         self._mav = mavlink2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self._vehicle_mav = mavlink2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=VEHICLE_COMPONENT_ID)
         self.sent_imu = 0
         self.sent_vo = 0
+        self.sent_heartbeats = 0
 
-    def _send(self, message: mavlink2.MAVLink_message) -> None:
-        self._socket.sendto(message.pack(self._mav), self.address)
-        self._mav.seq = (self._mav.seq + 1) % 256
+    def _send(self, message: mavlink2.MAVLink_message, mav: mavlink2.MAVLink | None = None) -> None:
+        mav = mav or self._mav
+        self._socket.sendto(message.pack(mav), self.address)
+        mav.seq = (mav.seq + 1) % 256
+
+    def send_heartbeat(self) -> None:
+        """HEARTBEAT from the vehicle (component 1) and from the IMU component (200), a datagram each."""
+        self._send(self._vehicle_mav.heartbeat_encode(
+            MAV_TYPE, mavlink2.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink2.MAV_STATE_ACTIVE), self._vehicle_mav)
+        self._send(self._mav.heartbeat_encode(
+            MAV_TYPE, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE))
+        self.sent_heartbeats += 1
 
     def send_imu(self, sample: ImuSample, yaw_rad: float = 0.0) -> None:
         """Send ATTITUDE then HIGHRES_IMU for one sample (time from sample.time_s, s)."""
@@ -128,6 +148,8 @@ class ImuLinkStats:
     """HIGHRES_IMU packets turned into ImuSample."""
     attitude: int = 0
     vo: int = 0
+    heartbeat: int = 0
+    """HEARTBEAT packets (any component)."""
     junk_bytes: int = 0
     """Bytes that were not part of any accepted or CRC-failed frame."""
     bad_crc: int = 0
@@ -140,10 +162,19 @@ class ImuLinkStats:
 
 
 class ImuReceiver:
-    """Binds 127.0.0.1:port; `poll()` returns the ImuSample / VoFix objects received so far."""
+    """Binds 127.0.0.1:port; `poll()` returns the ImuSample / VoFix objects received so far.
 
-    def __init__(self, port: int) -> None:
+    With `keep_raw=True` every accepted frame's bytes (good CRC, known type: what a MAVLink tool
+    would parse; junk and bad-CRC candidates are counted and never kept) are appended to
+    `raw_frames`, oldest first, for the caller to take with `take_raw()` (the gateway logs them).
+    """
+
+    raw_frames: list[bytes] | None = None
+
+    def __init__(self, port: int, *, keep_raw: bool = False) -> None:
         self.port = _check_port(port)
+        if keep_raw:
+            self.raw_frames = []
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.bind((LOOPBACK, self.port))
@@ -170,6 +201,13 @@ class ImuReceiver:
     def count(self) -> int:
         """IMU packets received so far (SYNC.IMU_COUNT is compared to this mod 256)."""
         return self.stats.imu
+
+    def take_raw(self) -> list[bytes]:
+        """The raw frames kept since the last call (empty without keep_raw)."""
+        if not self.raw_frames:
+            return []
+        frames, self.raw_frames = self.raw_frames, []
+        return frames
 
     def fileno(self) -> int:
         """The socket's fd, for select()."""
@@ -220,6 +258,8 @@ class ImuReceiver:
                 i = j + 1
                 continue
             self.stats.packets += 1
+            if self.raw_frames is not None:
+                self.raw_frames.append(bytes(data[j : j + total]))
             i = j + total
             self._accept(message, msg_type, out)
 
@@ -254,6 +294,8 @@ class ImuReceiver:
                     heading_rad=float(message.yaw),
                 )
             )
+        elif msg_type == "HEARTBEAT":
+            self.stats.heartbeat += 1
         else:
             self.stats.ignored_types += 1
 

@@ -70,7 +70,7 @@ def make_rig(tmp_path):
         gw_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
         tb_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
         port = free_udp_port()
-        imu = ImuReceiver(port)
+        imu = ImuReceiver(port, keep_raw=True)
         model = SensorLog()
         published = Events()
         recorder = Recorder(tmp_path / f"{channel}.mcap")

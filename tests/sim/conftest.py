@@ -22,6 +22,10 @@ class FakeImuLink:
 
     imu: list = field(default_factory=list)
     vo: list = field(default_factory=list)
+    heartbeats: int = 0
+
+    def send_heartbeat(self) -> None:
+        self.heartbeats += 1
 
     def send_imu(self, sample, yaw_rad: float = 0.0) -> None:
         self.imu.append(sample)

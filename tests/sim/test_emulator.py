@@ -46,6 +46,13 @@ def test_tick_burst_order_and_heartbeats(make_rig):
     assert rig.emu.stats.commands_rx == 9 * 10
 
 
+def test_mavlink_heartbeat_once_a_second_of_sim_time_even_in_an_imu_dropout(make_rig):
+    rig = make_rig(faults=FaultSchedule([parse_fault("imu_dropout@0+3")]))
+    rig.run(17)  # ticks 0..16: t = 0, 1.0 and 2.0 s are on the 1 s boundary
+    assert rig.imu.heartbeats == 3 == rig.emu.stats.mavlink_heartbeats_sent
+    assert rig.imu.imu == []  # the IMU is out, the link still says the vehicle is there
+
+
 def test_sync_carries_imu_count_and_sim_time(make_rig):
     rig = make_rig()
     rig.run(5)
@@ -69,7 +76,8 @@ def test_drive_straight_encoders_and_truth(make_rig):
     travelled = lf["ANGLE"] * geometry.WHEEL_RADIUS_M
     assert truth[-1]["x"] == pytest.approx(travelled, abs=1e-3)
     assert truth[-1]["y"] == pytest.approx(0.0, abs=1e-9)
-    assert set(truth[-1]) == {"time_s", "tick", "x", "y", "z", "heading", "roll", "pitch", "wheel_slip"}
+    assert set(truth[-1]) == {"time_s", "tick", "x", "y", "z", "heading", "roll", "pitch", "wheel_slip",
+                              "anchor"}
     # the IMU sees gravity (specific force up = -z in RNAV) and no yaw rate
     assert rig.imu.imu[-1].accel_m_s2[2] == pytest.approx(-9.80665, abs=0.05)
     assert rig.imu.imu[-1].gyro_rad_s[2] == pytest.approx(0.0, abs=1e-3)

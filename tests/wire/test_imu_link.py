@@ -111,7 +111,7 @@ def test_bad_crc_dropped(link: tuple[ImuSender, ImuReceiver]) -> None:
     assert receiver.count == 1
 
 
-def test_other_and_unknown_types_ignored(link: tuple[ImuSender, ImuReceiver]) -> None:
+def test_other_and_unknown_types_ignored_and_a_heartbeat_counted(link: tuple[ImuSender, ImuReceiver]) -> None:
     sender, receiver = link
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     heartbeat = mav.heartbeat_encode(mavlink2.MAV_TYPE_GROUND_ROVER, 0, 0, 0, 0).pack(mav)
@@ -122,7 +122,8 @@ def test_other_and_unknown_types_ignored(link: tuple[ImuSender, ImuReceiver]) ->
     sender.send_imu(_packet(3))
     got = _drain(receiver, 4)
     assert len(got) == 1 and isinstance(got[0], ImuSample)
-    assert receiver.stats.ignored_types == 2
+    assert receiver.stats.ignored_types == 1
+    assert receiver.stats.heartbeat == 1
     assert receiver.count == 1
 
 
@@ -138,3 +139,41 @@ def test_poll_never_blocks_when_empty(link: tuple[ImuSender, ImuReceiver]) -> No
     _sender, receiver = link
     assert receiver.poll() == []
     assert receiver.stats.datagrams == 0
+
+
+def test_heartbeat_names_a_ground_rover_from_the_autopilot_and_the_imu_component(free_port) -> None:
+    port = free_port()
+    with ImuReceiver(port, keep_raw=True) as receiver, ImuSender(port) as sender:
+        sender.send_heartbeat()
+        sender.send_imu(_packet(1))
+        _drain(receiver, 4)
+        raw = receiver.take_raw()
+        assert receiver.take_raw() == []  # taken once
+    assert receiver.stats.heartbeat == 2 and receiver.count == 1
+    assert len(raw) == 4  # 2 heartbeats, ATTITUDE, HIGHRES_IMU: every accepted frame, byte for byte
+    parser = mavlink2.MAVLink(None)
+    decoded = [parser.decode(bytearray(frame)) for frame in raw]
+    assert [m.get_type() for m in decoded] == ["HEARTBEAT", "HEARTBEAT", "ATTITUDE", "HIGHRES_IMU"]
+    vehicle, imu = decoded[0], decoded[1]
+    assert (vehicle.get_srcSystem(), vehicle.get_srcComponent()) == (1, mavlink2.MAV_COMP_ID_AUTOPILOT1)
+    assert vehicle.type == mavlink2.MAV_TYPE_GROUND_ROVER
+    assert vehicle.autopilot == mavlink2.MAV_AUTOPILOT_GENERIC
+    assert vehicle.system_status == mavlink2.MAV_STATE_ACTIVE
+    assert (imu.get_srcSystem(), imu.get_srcComponent()) == (1, mavlink2.MAV_COMP_ID_IMU)
+    assert imu.autopilot == mavlink2.MAV_AUTOPILOT_INVALID
+
+
+def test_raw_frames_keep_only_accepted_packets(free_port) -> None:
+    port = free_port()
+    with ImuReceiver(port, keep_raw=True) as receiver, ImuSender(port) as sender:
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        bad = bytearray(mav.highres_imu_encode(1000, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F).pack(mav))
+        bad[-1] ^= 0xFF
+        sender.send_raw(b"\x00junk\xfd\x01")
+        sender.send_raw(bytes(bad))
+        sender.send_vo_fix(VoFix(time_s=1.0, x_m=1.0, y_m=2.0, heading_rad=0.5))
+        _drain(receiver, 3)
+        raw = receiver.take_raw()
+    assert receiver.stats.bad_crc >= 1 and receiver.stats.junk_bytes > 0
+    assert len(raw) == 1
+    assert mavlink2.MAVLink(None).decode(bytearray(raw[0])).get_type() == "VISION_POSITION_ESTIMATE"
