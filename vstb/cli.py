@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "vstb_sim.cli": ("sim",),
     "gateway.cli": ("gateway",),
     "logs.cli": ("review",),
+    "logs.foxglove_live": ("foxglove",),
     "procedures.cli": ("campaign", "wear-study", "demo"),
     "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
