@@ -96,6 +96,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
     parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
+    parser.add_argument("--foxglove-mcap", action="store_true",
+                        help="when the log closes, also write its Foxglove view LOG.foxglove.mcap (testbed "
+                             "time, scene, one channel per DBC message; docs/logs.md); costs time at exit")
     parser.add_argument("--pace", action="store_true",
                         help="lockstep: start paced, holding the first tick until the authority holder "
                              "advances the clock or turns pace off (repeatable campaigns)")
@@ -147,7 +150,11 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
 
     recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
                                             "clock": args.clock, "pid": str(os.getpid())})
-    cleanup.callback(_close_recorder, recorder)
+    from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
+
+    for name, media_type, data in contract_files():  # the DBC and the URDF, written at close
+        recorder.attach_at_close(name, media_type, data)
+    cleanup.callback(_close_recorder, recorder, args.foxglove_mcap)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
     imu = ImuReceiver(imu_port, keep_raw=True)  # raw frames go to /mavlink/raw
@@ -166,7 +173,17 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     return gateway, ready
 
 
-def _close_recorder(recorder: Recorder) -> None:
+def _close_recorder(recorder: Recorder, foxglove_mcap: bool = False) -> None:
     stats = recorder.close()
     print(f"vstb gateway: log {recorder.path} closed: {stats.written} records written, "
           f"{stats.dropped} dropped", file=sys.stderr, flush=True)
+    if foxglove_mcap:  # after the log is closed: nothing of this runs in the tick
+        from logs.foxglove_offline import derive_foxglove
+
+        try:
+            result = derive_foxglove(recorder.path)
+        except Exception as exc:  # the raw log is complete either way: say why there is no view
+            print(f"vstb gateway: no Foxglove view of {recorder.path}: {exc}", file=sys.stderr, flush=True)
+            return
+        print(f"vstb gateway: Foxglove view {result.path}: {sum(result.messages.values())} messages in "
+              f"{result.seconds:.1f} s", file=sys.stderr, flush=True)

@@ -32,13 +32,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="instead of the summary, write the raw MAVLink frames of the IMU link to FILE (.tlog: MAVProxy, "
         "QGroundControl, pymavlink's mavutil.mavlink_connection)",
     )
+    parser.add_argument(
+        "--foxglove", metavar="FILE", nargs="?", const="",
+        help="instead of the summary, write the log's Foxglove view (testbed time, the scene, one channel "
+        "per DBC message, the DBC and URDF attached) to FILE, default LOG.foxglove.mcap; open it with "
+        "docs/foxglove-layout.json",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.export_can and args.export_tlog:
-        print("vstb review: give one of --export-can and --export-tlog", file=sys.stderr)
+    if sum(x is not None for x in (args.export_can, args.export_tlog, args.foxglove)) > 1:
+        print("vstb review: give one of --export-can, --export-tlog and --foxglove", file=sys.stderr)
         return 2
+    if args.foxglove is not None:
+        return _foxglove(args.log, args.foxglove or None)
     if args.export_can:
         return _export(args.log, args.export_can)
     if args.export_tlog:
@@ -82,4 +90,19 @@ def _export_tlog(log: str, out: str) -> int:
         notes.append("the log was cut short: frames of its complete chunks")
     note = f" ({'; '.join(notes)})" if notes else ""
     print(f"exported {result.frames} MAVLink frames to {result.path} as a tlog{note}")
+    return 0
+
+
+def _foxglove(log: str, out: str | None) -> int:
+    from logs.foxglove_offline import derive_foxglove  # the SDK loads only for this
+
+    try:
+        result = derive_foxglove(log, out)
+    except LogError as exc:
+        print(f"vstb review: {exc}", file=sys.stderr)
+        return 2
+    note = " (the log was cut short: from its complete chunks)" if result.truncated else ""
+    print(f"wrote {result.path}: {sum(result.messages.values())} messages on {len(result.messages)} "
+          f"topics, {result.undecodable} undecodable CAN frames left out, attachments "
+          f"{', '.join(result.attachments)}, {result.seconds:.1f} s{note}")
     return 0

@@ -110,8 +110,14 @@ class Recorder:
         self._writer.add_message(self._channels["/tf"], now,
                                  json.dumps(schemas.world_to_site(now)).encode(), now)
         self._writer.flush()
+        self._attachments: list[tuple[str, str, bytes]] = []
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
+
+    def attach_at_close(self, name: str, media_type: str, data: bytes) -> None:
+        """Write `data` as an MCAP attachment when the log closes (the DBC, the URDF: an old log stays
+        decodable). A log cut short by kill -9 has none; its messages are unaffected."""
+        self._attachments.append((name, media_type, bytes(data)))
 
     # ---- producers (any thread; never block) ------------------------------------------------
 
@@ -213,6 +219,8 @@ class Recorder:
             self._stop.set()
             self._thread.join()
             self._drain()
+            for name, media_type, data in self._attachments:
+                self._writer.add_attachment(time.time_ns(), 0, name, media_type, data)
             self._writer.finish()
             self._file.close()
             return self.stats
