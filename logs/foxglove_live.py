@@ -12,6 +12,7 @@ own; it sends nothing to the gateway) and subscribes to `vstb/telemetry`, `vstb/
 | `/scene` | foxglove.SceneUpdate (rover model, goal, waydisc, goal line, umbilical) | telemetry + truth |
 | `/rover/drive`, `/rover/steer` | JSON (schema from geometry's wheel names), for the Plot panel | telemetry |
 | `/events` | foxglove.Log | events |
+| `/telemetry` | JSON (vstb.Telemetry), as published, for Raw Messages | telemetry |
 
 Log times are testbed time (ns from the testbed's time 0), so Foxglove's timeline is testbed time here as
 in the MCAP. A payload that is not a JSON object, or has no usable pose, is counted in `stats` and dropped;
@@ -34,6 +35,7 @@ import foxglove
 from foxglove.channels import FrameTransformsChannel, LogChannel, PoseInFrameChannel, SceneUpdateChannel
 
 from logs import foxglove_scene as scene
+from logs import schemas
 from logs.errors import LogError, LogInputError
 from wire.request import RequestError, parse_request
 from wire.zenoh_config import LOOPBACK, open_session
@@ -82,6 +84,7 @@ class FoxgloveRelay:
         self._tf = FrameTransformsChannel("/tf", context=ctx)
         self._scene_channel = SceneUpdateChannel("/scene", context=ctx)
         self._log = LogChannel("/events", context=ctx)
+        self._telemetry = foxglove.Channel("/telemetry", schema=schemas.VSTB_TELEMETRY, context=ctx)
         self._plots = {kind: foxglove.Channel(f"/rover/{kind}", schema=scene.actuator_schema(kind),
                                               context=ctx)
                        for kind in scene.ACTUATOR_FIELDS}
@@ -140,6 +143,7 @@ class FoxgloveRelay:
             plot = scene.actuator_plot(kind, telemetry)
             if plot is not None:
                 channel.log(plot, log_time=t)
+        self._telemetry.log(telemetry, log_time=t)
         self.stats.telemetry += 1
 
     def on_truth(self, truth: dict) -> None:

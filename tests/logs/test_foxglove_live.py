@@ -24,7 +24,8 @@ from wire.zenoh_config import open_session
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01
-TOPICS = ("/pose/estimate", "/pose/truth", "/tf", "/scene", "/rover/drive", "/rover/steer", "/events")
+TOPICS = ("/pose/estimate", "/pose/truth", "/tf", "/scene", "/rover/drive", "/rover/steer", "/events",
+          "/telemetry")
 
 TELEMETRY = {
     "time_s": 12.5, "tick": 100, "pose": {"x": 2.0, "y": 1.0, "heading": 0.5}, "goal": [6.0, 4.0],
@@ -182,6 +183,7 @@ def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -
     steer_schema = json.loads(channels["/rover/steer"]["schema"])
     assert set(steer_schema["properties"]["angle_cmd_rad"]["properties"]) == set(geometry.STEERED)
 
+    assert json.loads(got["/telemetry"][1]) == TELEMETRY  # as published, for Raw Messages
     log = decode("/events")
     assert channels["/events"]["schemaName"] == "foxglove.Log"
     assert log.level == 4 and log.message == "faulted ARC_UNTIL_TO #7 : stall" and log.name == "gateway"
