@@ -35,6 +35,7 @@ from typing import Any
 from benchmarks.errors import BenchError
 
 SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap")
+SECTIONS += ("foxglove",)  # benchmarks/foxglove.py: the Foxglove view derived when a log closes
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
@@ -604,11 +605,17 @@ def to_markdown(results: dict[str, Any]) -> str:
         "| figure | measured | limit (same run) | ratio |",
         "|---|---|---|---|",
     ]
-    for row in table_rows(results):
+    for row in table_rows(results) + _foxglove().table_rows(results):
         lines.append("| " + " | ".join(row) + " |")
     for name, error in meta.get("errors", {}).items():
         lines.append(f"| {name} | not measured: {error} | | |")
     return "\n".join(lines) + "\n"
+
+
+def _foxglove() -> Any:
+    import benchmarks.foxglove
+
+    return benchmarks.foxglove
 
 
 def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.PathLike[str], *,
@@ -639,6 +646,7 @@ def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.Pa
         "panic": lambda: bench_panic(work, samples=20 if quick else 100, stop_samples=3 if quick else 20),
         "gateway": lambda: bench_gateway(work, duration_s=3.0 if quick else 10.0),
         "campaign": lambda: bench_campaign(work, quick=quick),
+        "foxglove": lambda: _foxglove().bench_foxglove_view(work / "foxglove", ticks=200 if quick else 800),
     }
     for name in sections:
         print(f"vstb bench: {name} ...", flush=True)
