@@ -127,6 +127,10 @@ def can_schema(codec: Codec, name: str) -> dict:
             "properties": properties}
 
 
+_ENCODER = json.JSONEncoder(separators=(",", ":"), default=str)
+"""One encoder for every message (json.dumps with options builds one per call)."""
+
+
 class _Out:
     """Collects derived messages, then writes them sorted by testbed time."""
 
@@ -146,8 +150,7 @@ class _Out:
         self.items.append((sim_ns, wall_ns, len(self.items), topic, bytes(message.encode())))
 
     def json(self, topic: str, obj: dict, sim_ns: int, wall_ns: int) -> None:
-        self.items.append((sim_ns, wall_ns, len(self.items), topic,
-                           json.dumps(obj, separators=(",", ":"), default=str).encode()))
+        self.items.append((sim_ns, wall_ns, len(self.items), topic, _ENCODER.encode(obj).encode()))
 
 
 def _time_s(obj: Any) -> float | None:
@@ -269,16 +272,16 @@ def _can(o: _Out, codec: Codec, result: DeriveResult, topic: str, blob: bytes, w
     except ValueError:
         result.undecodable += 1
         return
-    frame = can.Message(arbitration_id=rec.arbitration_id, data=rec.data, dlc=rec.dlc,
-                        is_extended_id=bool(rec.flags & schemas.CAN_FLAG_EXTENDED),
-                        is_remote_frame=bool(rec.flags & schemas.CAN_FLAG_REMOTE),
-                        is_error_frame=bool(rec.flags & schemas.CAN_FLAG_ERROR))
-    d = codec.decode(frame)
+    if rec.flags:  # extended, remote or error frames are not the DBC's (classic 11-bit data frames)
+        result.undecodable += 1
+        return
+    d = codec.decode(can.Message(arbitration_id=rec.arbitration_id, data=rec.data, dlc=rec.dlc,
+                                 is_extended_id=False))
     if d is None:
         result.undecodable += 1
         return
     obj: dict[str, Any] = {"time_s": t_s, "wall_time_ns": wall_ns, "dir": _CAN_DIR[topic], "id": d.frame_id}
-    obj.update({k: float(v) for k, v in d.signals.items()})
+    obj.update(d.signals)
     o.json(f"/can/{d.name}", obj, scene.sim_ns(t_s), wall_ns)
 
 
