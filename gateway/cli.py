@@ -31,15 +31,15 @@ class GatewayArgError(GatewayError, ValueError):
     """A command-line value that cannot be used; the message names the option."""
 
 
-def parse_imu_spec(spec: str) -> int:
-    """The UDP port of `udp:127.0.0.1:PORT` (the IMU link is loopback only)."""
+def parse_imu_spec(spec: str, option: str = "--imu") -> int:
+    """The UDP port of `udp:127.0.0.1:PORT` (the MAVLink links are loopback only)."""
     scheme, _, rest = spec.partition(":")
     host, _, port_text = rest.rpartition(":")
     if scheme != "udp" or host != "127.0.0.1" or not port_text.isdigit():
-        raise GatewayArgError(f"--imu {spec!r}: expected udp:127.0.0.1:PORT (the IMU link is loopback only)")
+        raise GatewayArgError(f"{option} {spec!r}: expected udp:127.0.0.1:PORT (MAVLink stays on loopback)")
     port = int(port_text)
     if not 1 <= port <= 65535:
-        raise GatewayArgError(f"--imu {spec!r}: port {port} is not in 1..65535")
+        raise GatewayArgError(f"{option} {spec!r}: port {port} is not in 1..65535")
     return port
 
 
@@ -96,6 +96,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
     parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
+    parser.add_argument("--mavlink-forward", metavar="udp:127.0.0.1:PORT", default=None,
+                        help="forward every MAVLink frame of the IMU link to a ground station on this "
+                             "loopback port (QGroundControl and MAVProxy listen on 14550)")
     parser.add_argument("--foxglove-mcap", action="store_true",
                         help="when the log closes, also write its Foxglove view LOG.foxglove.mcap (testbed "
                              "time, scene, one channel per DBC message; docs/logs.md); costs time at exit")
@@ -142,6 +145,9 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     if args.authority_timeout <= 0:
         raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
     imu_port = parse_imu_spec(args.imu)
+    forward_port = parse_imu_spec(args.mavlink_forward, "--mavlink-forward") if args.mavlink_forward else None
+    if forward_port == imu_port:
+        raise GatewayArgError(f"--mavlink-forward {args.mavlink_forward}: that is the IMU link's own port")
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
                            pace=args.pace)
@@ -163,6 +169,12 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     cleanup.callback(session.close)
     model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
+    if forward_port is not None:
+        from wire.imu_link import MavlinkForward
+
+        forward = MavlinkForward(forward_port)
+        cleanup.callback(forward.close)
+        gateway.mavlink_forward = forward.send
     ground = GroundServer(session, gateway, Authority(args.authority_timeout))
     cleanup.callback(ground.close)
     gateway.publisher = ground

@@ -233,6 +233,8 @@ class Gateway:
         self.model = model
         self.recorder = recorder
         self.publisher = publisher
+        self.mavlink_forward: Callable[[bytes], None] | None = None
+        """Called with each accepted MAVLink frame of the IMU link (vstb gateway --mavlink-forward)."""
         self.config = config or GatewayConfig()
         self.codec = codec or Codec()
         self.stats = GatewayStats()
@@ -557,11 +559,14 @@ class Gateway:
         if self.imu is None:
             return
         items = self.imu.poll()
-        if self.recorder is not None:  # the raw frames for MAVLink tools (vstb review --export-tlog)
+        if self.recorder is not None or self.mavlink_forward is not None:  # raw frames for MAVLink tools
             wall_ns = time.time_ns()
             for frame in self.imu.take_raw():
-                self.recorder.record("/mavlink/raw", mavlink_raw(frame, self._time_s, wall_ns),
-                                     log_time_ns=wall_ns)
+                if self.recorder is not None:  # vstb review --export-tlog
+                    self.recorder.record("/mavlink/raw", mavlink_raw(frame, self._time_s, wall_ns),
+                                         log_time_ns=wall_ns)
+                if self.mavlink_forward is not None:  # a ground station watching live
+                    self.mavlink_forward(frame)
         for item in items:
             if isinstance(item, ImuSample):
                 self._imu_pending.append(item)

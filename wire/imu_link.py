@@ -307,3 +307,35 @@ class ImuReceiver:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+class MavlinkForward:
+    """Forwards MAVLink frames, byte for byte, to a ground station on 127.0.0.1:port (QGroundControl and
+    MAVProxy listen on UDP 14550 by default), so it sees the testbed live while the gateway owns the
+    IMU link's port. One datagram per frame; a send that fails (nobody listening, a full buffer) is
+    counted in `errors` and dropped: the ground station is an observer, never in the control loop."""
+
+    def __init__(self, port: int) -> None:
+        self.address = (LOOPBACK, _check_port(port))
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._socket.bind((LOOPBACK, 0))  # before the first sendto, which would bind 0.0.0.0
+        self._socket.setblocking(False)
+        self.sent = 0
+        self.errors = 0
+
+    def send(self, frame: bytes) -> None:
+        try:
+            self._socket.sendto(frame, self.address)
+            self.sent += 1
+        except OSError:
+            self.errors += 1
+
+    def close(self) -> None:
+        self._socket.close()
+
+    def __enter__(self) -> MavlinkForward:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+

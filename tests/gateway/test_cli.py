@@ -20,3 +20,13 @@ def test_a_second_gateway_on_a_taken_port_exits_2_naming_it(tmp_path, capsys):
     assert f"127.0.0.1:{port}" in err and "choose another --zenoh port" in err
     assert vstb_main(["gateway", "--imu", "tcp:1.2.3.4:5", "--zenoh", "1", "--log", str(tmp_path)]) == 2
     assert "expected udp:127.0.0.1:PORT" in capsys.readouterr().err
+
+
+def test_a_mavlink_forward_beyond_loopback_or_onto_the_imu_port_exits_2_naming_it(tmp_path, capsys):
+    imu = f"udp:127.0.0.1:{free_port()}"
+    base = ["gateway", "--can", "virtual:fwd", "--imu", imu, "--zenoh", str(free_port()),
+            "--log", str(tmp_path)]
+    assert vstb_main([*base, "--mavlink-forward", "udp:192.168.1.5:14550"]) == 2
+    assert "--mavlink-forward 'udp:192.168.1.5:14550': expected udp:127.0.0.1:PORT" in capsys.readouterr().err
+    assert vstb_main([*base, "--mavlink-forward", imu]) == 2
+    assert "that is the IMU link's own port" in capsys.readouterr().err

@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_model.interface import ImuSample, VoFix
-from wire.imu_link import ImuLinkError, ImuReceiver, ImuSender
+from wire.imu_link import ImuLinkError, ImuReceiver, ImuSender, MavlinkForward
 
 
 @pytest.fixture
@@ -177,3 +177,8 @@ def test_raw_frames_keep_only_accepted_packets(free_port) -> None:
     assert receiver.stats.bad_crc >= 1 and receiver.stats.junk_bytes > 0
     assert len(raw) == 1
     assert mavlink2.MAVLink(None).decode(bytearray(raw[0])).get_type() == "VISION_POSITION_ESTIMATE"
+
+
+def test_a_forward_port_must_be_a_port() -> None:
+    with pytest.raises(ImuLinkError, match="not a port number"):
+        MavlinkForward(70000)
