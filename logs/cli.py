@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from logs.errors import LogError
 from logs.export import CAN_LOG_FORMATS, export_can, export_tlog
@@ -35,8 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--foxglove", metavar="FILE", nargs="?", const="",
         help="instead of the summary, write the log's Foxglove view (testbed time, the scene, one channel "
-        "per DBC message, the DBC and URDF attached) to FILE, default LOG.foxglove.mcap; open it with "
-        "docs/foxglove-layout.json",
+        "per DBC message, the DBC and URDF attached) to FILE, default LOG.foxglove.mcap; LOG may be a folder "
+        "(a campaign's logs/): one view beside each log in it; open them with docs/foxglove-layout.json",
     )
     parser.set_defaults(func=run)
 
@@ -94,15 +95,31 @@ def _export_tlog(log: str, out: str) -> int:
 
 
 def _foxglove(log: str, out: str | None) -> int:
-    from logs.foxglove_offline import derive_foxglove  # the SDK loads only for this
+    """One log, or every raw log under a folder (a campaign's `logs/`): each view beside its log."""
+    from logs.foxglove_offline import SUFFIX, derive_foxglove  # the SDK loads only for this
 
-    try:
-        result = derive_foxglove(log, out)
-    except LogError as exc:
-        print(f"vstb review: {exc}", file=sys.stderr)
-        return 2
-    note = " (the log was cut short: from its complete chunks)" if result.truncated else ""
-    print(f"wrote {result.path}: {sum(result.messages.values())} messages on {len(result.messages)} "
-          f"topics, {result.undecodable} undecodable CAN frames left out, attachments "
-          f"{', '.join(result.attachments)}, {result.seconds:.1f} s{note}")
-    return 0
+    folder = Path(log)
+    if folder.is_dir():
+        if out:
+            print("vstb review: --foxglove takes no FILE for a folder: each view goes beside its log",
+                  file=sys.stderr)
+            return 2
+        logs = sorted(p for p in folder.rglob("*.mcap") if not p.name.endswith(SUFFIX))
+        if not logs:
+            print(f"vstb review: no .mcap logs under {folder}", file=sys.stderr)
+            return 2
+    else:
+        logs = [folder]
+    status = 0
+    for path in logs:
+        try:
+            result = derive_foxglove(path, out)
+        except LogError as exc:
+            print(f"vstb review: {exc}", file=sys.stderr)
+            status = 2
+            continue
+        note = " (the log was cut short: from its complete chunks)" if result.truncated else ""
+        print(f"wrote {result.path}: {sum(result.messages.values())} messages on {len(result.messages)} "
+              f"topics, {result.undecodable} undecodable CAN frames left out, attachments "
+              f"{', '.join(result.attachments)}, {result.seconds:.1f} s{note}")
+    return status

@@ -151,3 +151,19 @@ def test_a_log_that_is_not_an_mcap_is_a_clear_error(tmp_path, capsys) -> None:
     assert vstb_main(["review", str(junk), "--foxglove", str(tmp_path / "x.mcap")]) == 2
     assert "junk.mcap" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_folder_of_logs_gets_a_view_beside_each_log(run_log, tmp_path, capsys) -> None:
+    folder = tmp_path / "campaign" / "logs"
+    folder.mkdir(parents=True)
+    first, second = folder / "gateway-a.mcap", folder / "gateway-b.mcap"
+    first.write_bytes(run_log.read_bytes())
+    second.write_bytes(run_log.read_bytes())
+    assert vstb_main(["review", str(folder.parent), "--foxglove"]) == 0
+    assert derived_path(first).is_file() and derived_path(second).is_file()
+    assert capsys.readouterr().out.count("wrote ") == 2
+    assert vstb_main(["review", str(folder.parent), "--foxglove"]) == 0  # the views themselves are not logs
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "gateway-a.foxglove.mcap", "gateway-a.mcap", "gateway-b.foxglove.mcap", "gateway-b.mcap"]
+    assert vstb_main(["review", str(folder), "--foxglove", "x.mcap"]) == 2
+    assert "takes no FILE for a folder" in capsys.readouterr().err
