@@ -213,9 +213,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             relay = FoxgloveRelay(args.zenoh, args.port)
-        except Exception as exc:  # every startup failure: name it, exit 2
+        except LogInputError as exc:  # a bad option: usage, exit 2
             print(f"vstb foxglove: error: {exc}", file=sys.stderr, flush=True)
             return 2
+        except Exception as exc:  # the port taken, zenoh unreachable: name it, exit 1
+            print(f"vstb foxglove: error: {exc}", file=sys.stderr, flush=True)
+            return 1
         with relay:
             print(f"{READY_PREFIX} ws=ws://{LOOPBACK}:{relay.port} zenoh={args.zenoh} pid={os.getpid()}",
                   flush=True)

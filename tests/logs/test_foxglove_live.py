@@ -20,6 +20,7 @@ from websockets.sync.client import connect
 
 from firmware_model import geometry
 from logs.foxglove_live import FoxgloveRelay, FoxgloveRelayError
+from vstb.cli import main as vstb_main
 from wire.zenoh_config import open_session
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
@@ -230,5 +231,7 @@ def test_a_port_in_use_is_a_clear_startup_error(stand_in_gateway) -> None:
     try:
         with pytest.raises(FoxgloveRelayError, match="is another relay running"):
             FoxgloveRelay(zenoh_port, port=relay.port)
+        assert vstb_main(["foxglove", "--zenoh", str(zenoh_port), "--port", str(relay.port)]) == 1
     finally:
         relay.close()
+    assert vstb_main(["foxglove", "--zenoh", str(zenoh_port), "--port", "70000"]) == 2  # usage
