@@ -8,10 +8,10 @@ import json
 from pathlib import Path
 
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
 from logs.foxglove_offline import URDF_PATH, contract_files, derived_path
+from tests.logs.foxglove_client import message_class
 from vstb.cli import main as vstb_main
 from wire.codec import DEFAULT_DBC_PATH, Codec
 
@@ -20,27 +20,6 @@ TYPED = {"/pose/estimate": "foxglove.PoseInFrame", "/tf": "foxglove.FrameTransfo
 JSON = {"/rover/drive": "vstb.DrivePlot", "/rover/steer": "vstb.SteerPlot", "/telemetry": "vstb.Telemetry",
         "/commands": "vstb.Command", "/imu": "vstb.Imu", "/vo": "vstb.VoFix", "/verdicts": "vstb.Verdict"}
 WALL_2020_NS = 1_577_836_800 * 10**9
-
-
-def _message_class(schema):
-    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-    pool = descriptor_pool.DescriptorPool()
-    pending = list(fds.file)
-    while pending:
-        ready = [f for f in pending if all(_known(pool, d) for d in f.dependency)]
-        assert ready
-        for f in ready:
-            pool.Add(f)
-            pending.remove(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
-
-
-def _known(pool, name: str) -> bool:
-    try:
-        pool.FindFileByName(name)
-    except KeyError:
-        return False
-    return True
 
 
 @pytest.fixture
@@ -129,7 +108,7 @@ def test_the_foxglove_view_has_every_schema_testbed_time_and_the_attachments(run
     drive = json.loads(messages["/rover/drive"][-1].data)
     assert set(drive["rate_cmd_rad_s"]) == {"LF", "LM", "LR", "RF", "RM", "RR"} and drive["time_s"] == 1.875
 
-    scene_class = _message_class(schemas["/scene"])
+    scene_class = message_class(schemas["/scene"].name, schemas["/scene"].data)
     last = scene_class.FromString(messages["/scene"][-1].data)
     entities = {e.id: e for e in last.entities}
     assert {"rover", "goal", "umbilical"} <= set(entities)
@@ -140,7 +119,7 @@ def test_the_foxglove_view_has_every_schema_testbed_time_and_the_attachments(run
     assert waydiscs and waydiscs[0].cylinders[0].size.x == pytest.approx(1.0)  # 2 x waydisc_m
     u0, u1 = entities["umbilical"].lines[0].points
     assert (u0.x, u0.y, u1.x, u1.y) == pytest.approx((-2.0, 0.0, 0.2, 0.0))
-    log_class = _message_class(schemas["/events"])
+    log_class = message_class(schemas["/events"].name, schemas["/events"].data)
     events = [log_class.FromString(m.data).message for m in messages["/events"]]
     assert any(e.startswith("accepted ARC_TO") for e in events), events
 

@@ -14,16 +14,15 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from firmware_model import geometry
 from logs.foxglove_live import FoxgloveRelay, FoxgloveRelayError
+from tests.logs.foxglove_client import SUBPROTOCOLS, message_class
 from vstb.cli import main as vstb_main
 from wire.zenoh_config import open_session
 
-SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01
 TOPICS = ("/pose/estimate", "/pose/truth", "/tf", "/scene", "/rover/drive", "/rover/steer", "/events",
           "/telemetry")
@@ -41,28 +40,6 @@ TRUTH = {"time_s": 12.5, "tick": 100, "x": 2.1, "y": 0.9, "z": 0.0, "heading": 0
          "pitch": 0.0, "wheel_slip": [0.0] * 6, "anchor": [-1.0, 0.5]}
 EVENT = {"kind": "faulted", "time_s": 12.5, "command_id": 7, "command": "ARC_UNTIL_TO", "reason": "stall",
          "detail": {}}
-
-
-def _message_class(channel: dict):
-    """The protobuf class of an advertised channel, built from its FileDescriptorSet (dependencies first)."""
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
-    pool = descriptor_pool.DescriptorPool()
-    pending = list(fds.file)
-    while pending:
-        added = [f for f in pending if all(_has_file(pool, d) for d in f.dependency)]
-        assert added, f"unresolvable schema for {channel['topic']}"
-        for f in added:
-            pool.Add(f)
-            pending.remove(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
-
-
-def _has_file(pool, name: str) -> bool:
-    try:
-        pool.FindFileByName(name)
-    except KeyError:
-        return False
-    return True
 
 
 def _listening_addresses(port: int) -> set[str]:
@@ -137,7 +114,8 @@ def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -
     def decode(topic: str):
         channel = channels[topic]
         assert channel["encoding"] == "protobuf" and channel["schemaEncoding"] == "protobuf"
-        return _message_class(channel).FromString(got[topic][1])
+        cls = message_class(channel["schemaName"], base64.b64decode(channel["schema"]))
+        return cls.FromString(got[topic][1])
 
     estimate = decode("/pose/estimate")
     assert channels["/pose/estimate"]["schemaName"] == "foxglove.PoseInFrame"
