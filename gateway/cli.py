@@ -34,15 +34,15 @@ class GatewayArgError(GatewayError, ValueError):
     """A command-line value that cannot be used; the message names the option."""
 
 
-def parse_imu_spec(spec: str) -> int:
-    """The UDP port of `udp:127.0.0.1:PORT` (the IMU link is loopback only)."""
+def parse_imu_spec(spec: str, option: str = "--imu") -> int:
+    """The UDP port of `udp:127.0.0.1:PORT` (the MAVLink links are loopback only)."""
     scheme, _, rest = spec.partition(":")
     host, _, port_text = rest.rpartition(":")
     if scheme != "udp" or host != "127.0.0.1" or not port_text.isdigit():
-        raise GatewayArgError(f"--imu {spec!r}: expected udp:127.0.0.1:PORT (the IMU link is loopback only)")
+        raise GatewayArgError(f"{option} {spec!r}: expected udp:127.0.0.1:PORT (MAVLink stays on loopback)")
     port = int(port_text)
     if not 1 <= port <= 65535:
-        raise GatewayArgError(f"--imu {spec!r}: port {port} is not in 1..65535")
+        raise GatewayArgError(f"{option} {spec!r}: port {port} is not in 1..65535")
     return port
 
 
@@ -98,6 +98,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
     parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
+    parser.add_argument("--mavlink-forward", metavar="udp:127.0.0.1:PORT", default=None,
+                        help="forward every MAVLink frame of the IMU link to a ground station on this "
+                             "loopback port (QGroundControl and MAVProxy listen on 14550)")
+    parser.add_argument("--foxglove-mcap", action="store_true",
+                        help="when the log closes, also write its Foxglove view LOG.foxglove.mcap (testbed "
+                             "time, scene, one channel per DBC message; docs/logs.md); costs time at exit")
     parser.add_argument("--pace", action="store_true",
                         help="lockstep: start paced, holding the first tick until the authority holder "
                              "advances the clock or turns pace off (repeatable campaigns)")
@@ -146,6 +152,9 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         if not (math.isfinite(value) and value > 0):  # nan passed `<= 0`, and authority never expired
             raise GatewayArgError(f"{option} {value}: must be a finite number of seconds > 0")
     imu_port = parse_imu_spec(args.imu)
+    forward_port = parse_imu_spec(args.mavlink_forward, "--mavlink-forward") if args.mavlink_forward else None
+    if forward_port == imu_port:
+        raise GatewayArgError(f"--mavlink-forward {args.mavlink_forward}: that is the IMU link's own port")
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
                            pace=args.pace)
@@ -158,7 +167,7 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
 
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
-    imu = ImuReceiver(imu_port)
+    imu = ImuReceiver(imu_port, keep_raw=True)  # raw frames go to /mavlink/raw
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)
     cleanup.callback(session.close)
@@ -167,9 +176,19 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     up = threading.Event()
     recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
                                             "clock": args.clock, "pid": str(os.getpid())})
-    cleanup.callback(_close_recorder, recorder, up)
+    from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
+
+    for name, media_type, data in contract_files():  # the DBC and the URDF, written at close
+        recorder.attach_at_close(name, media_type, data)
+    cleanup.callback(_close_recorder, recorder, up, args.foxglove_mcap)
     model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
+    if forward_port is not None:
+        from wire.imu_link import MavlinkForward
+
+        forward = MavlinkForward(forward_port)
+        cleanup.callback(forward.close)
+        gateway.mavlink_forward = forward.send
     ground = GroundServer(session, gateway, Authority(args.authority_timeout))
     cleanup.callback(ground.close)
     gateway.publisher = ground
@@ -181,7 +200,7 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     return gateway, ready
 
 
-def _close_recorder(recorder: Recorder, up: threading.Event) -> None:
+def _close_recorder(recorder: Recorder, up: threading.Event, foxglove_mcap: bool = False) -> None:
     stats = recorder.close()
     if not up.is_set():
         recorder.path.unlink(missing_ok=True)
@@ -190,3 +209,13 @@ def _close_recorder(recorder: Recorder, up: threading.Event) -> None:
         return
     print(f"vstb gateway: log {recorder.path} closed: {stats.written} records written, "
           f"{stats.dropped} dropped", file=sys.stderr, flush=True)
+    if foxglove_mcap:  # after the log is closed: nothing of this runs in the tick
+        from logs.foxglove_offline import derive_foxglove
+
+        try:
+            result = derive_foxglove(recorder.path)
+        except Exception as exc:  # the raw log is complete either way: say why there is no view
+            print(f"vstb gateway: no Foxglove view of {recorder.path}: {exc}", file=sys.stderr, flush=True)
+            return
+        print(f"vstb gateway: Foxglove view {result.path}: {sum(result.messages.values())} messages in "
+              f"{result.seconds:.1f} s", file=sys.stderr, flush=True)

@@ -35,6 +35,16 @@ def test_a_non_finite_or_non_positive_time_option_exits_2_naming_it(tmp_path, ca
     assert list(tmp_path.rglob("*.mcap")) == []
 
 
+def test_a_mavlink_forward_beyond_loopback_or_onto_the_imu_port_exits_2_naming_it(tmp_path, capsys):
+    imu = f"udp:127.0.0.1:{free_port()}"
+    base = ["gateway", "--can", "virtual:fwd", "--imu", imu, "--zenoh", str(free_port()),
+            "--log", str(tmp_path)]
+    assert vstb_main([*base, "--mavlink-forward", "udp:192.168.1.5:14550"]) == 2
+    assert "--mavlink-forward 'udp:192.168.1.5:14550': expected udp:127.0.0.1:PORT" in capsys.readouterr().err
+    assert vstb_main([*base, "--mavlink-forward", imu]) == 2
+    assert "that is the IMU link's own port" in capsys.readouterr().err
+
+
 def test_an_adapter_that_cannot_be_opened_exits_1_and_a_malformed_spec_2(tmp_path, capsys):
     def gateway(can: str, log: str) -> int:
         (tmp_path / log).mkdir()
