@@ -91,11 +91,10 @@ def stop_stacks(why: Interrupted) -> int:
 
 
 def sweep_at_start(command: str) -> None:
-    """Delete the namespaces that dead vstb processes left behind (a SIGKILLed campaign), saying so."""
-    deleted, failed = sweep_stale_namespaces()
-    if deleted:
-        print(f"vstb {command}: deleted {len(deleted)} stale namespace(s): {' '.join(deleted)}",
-              file=sys.stderr)
+    """Delete the namespaces that dead vstb processes left behind (a SIGKILLed campaign). Quietly:
+    which ones there are depends on what else ran on the machine, and the command's own output must
+    not (`vstb clean` lists them); only a namespace that could not be deleted is named, on stderr."""
+    _deleted, failed = sweep_stale_namespaces()
     for line in failed:
         print(f"vstb {command}: could not delete stale namespace {line}", file=sys.stderr)
 
