@@ -214,6 +214,27 @@ def test_a_sigtermed_wear_study_stops_its_stacks_and_writes_a_partial_wear_json(
 
 
 @pytest.mark.netns
+def test_a_sigterm_during_vstb_demo_stops_its_stacks_and_writes_the_partial_campaign_report(
+    tmp_path: Path,
+) -> None:
+    need_namespaces()
+    demo = RunningCampaign(tmp_path / "out", argv=("demo", "--jobs", "1"))
+    try:
+        demo.wait_first_test()
+        demo.proc.send_signal(signal.SIGTERM)
+        demo.proc.wait(timeout=STOP_BOUND_S)
+        assert demo.proc.returncode == 143
+        assert _poll(lambda: not any(_alive(p) for p in demo.children), STOP_BOUND_S)
+        assert _namespaces_of(demo.proc.pid) == []
+        err = demo.stderr()
+        assert "Traceback" not in err and "vstb demo: interrupted by SIGTERM" in err, err
+        report = json.loads((tmp_path / "out" / "campaign" / "report.json").read_text())
+        assert report["interrupted"] == "SIGTERM" and report["tests"] and report["not_run"]
+    finally:
+        demo.kill()
+
+
+@pytest.mark.netns
 def test_the_sweep_deletes_only_namespaces_whose_maker_is_dead() -> None:
     need_namespaces()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
