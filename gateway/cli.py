@@ -34,15 +34,15 @@ class GatewayArgError(GatewayError, ValueError):
     """A command-line value that cannot be used; the message names the option."""
 
 
-def parse_imu_spec(spec: str) -> int:
-    """The UDP port of `udp:127.0.0.1:PORT` (the IMU link is loopback only)."""
+def parse_imu_spec(spec: str, option: str = "--imu") -> int:
+    """The UDP port of `udp:127.0.0.1:PORT` (the MAVLink links are loopback only)."""
     scheme, _, rest = spec.partition(":")
     host, _, port_text = rest.rpartition(":")
     if scheme != "udp" or host != "127.0.0.1" or not port_text.isdigit():
-        raise GatewayArgError(f"--imu {spec!r}: expected udp:127.0.0.1:PORT (the IMU link is loopback only)")
+        raise GatewayArgError(f"{option} {spec!r}: expected udp:127.0.0.1:PORT (MAVLink stays on loopback)")
     port = int(port_text)
     if not 1 <= port <= 65535:
-        raise GatewayArgError(f"--imu {spec!r}: port {port} is not in 1..65535")
+        raise GatewayArgError(f"{option} {spec!r}: port {port} is not in 1..65535")
     return port
 
 
@@ -98,6 +98,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
     parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
+    parser.add_argument("--mavlink-forward", metavar="udp:127.0.0.1:PORT", default=None,
+                        help="forward every MAVLink frame of the IMU link to a ground station on this "
+                             "loopback port (QGroundControl and MAVProxy listen on 14550)")
+    parser.add_argument("--foxglove-mcap", action="store_true",
+                        help="when the log closes, also write its Foxglove view LOG.foxglove.mcap (testbed "
+                             "time, scene, one channel per DBC message; docs/logs.md); costs time at exit")
     parser.add_argument("--pace", action="store_true",
                         help="lockstep: start paced, holding the first tick until the authority holder "
                              "advances the clock or turns pace off (repeatable campaigns)")
@@ -141,9 +147,14 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
     from wire.zenoh_config import open_session
 
-    if args.authority_timeout <= 0:
-        raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
+    for option, value in (("--authority-timeout", args.authority_timeout), ("--silence", args.silence),
+                          ("--imu-wait", args.imu_wait)):
+        if not (math.isfinite(value) and value > 0):  # nan passed `<= 0`, and authority never expired
+            raise GatewayArgError(f"{option} {value}: must be a finite number of seconds > 0")
     imu_port = parse_imu_spec(args.imu)
+    forward_port = parse_imu_spec(args.mavlink_forward, "--mavlink-forward") if args.mavlink_forward else None
+    if forward_port == imu_port:
+        raise GatewayArgError(f"--mavlink-forward {args.mavlink_forward}: that is the IMU link's own port")
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
                            pace=args.pace)
@@ -154,28 +165,57 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         raise GatewayArgError(f"--can: {exc}") from exc
     log_path = log_file_for(args.log)
 
-    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
-                                            "clock": args.clock, "pid": str(os.getpid())})
-    cleanup.callback(_close_recorder, recorder)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
-    imu = ImuReceiver(imu_port)
+    imu = ImuReceiver(imu_port, keep_raw=True)  # raw frames go to /mavlink/raw
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)
     cleanup.callback(session.close)
+    # The MCAP only once the bus, the IMU port and zenoh are open: a start-up error leaves no empty log;
+    # one after this point (the ground server, the tick thread) deletes it again.
+    up = threading.Event()
+    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
+                                            "clock": args.clock, "pid": str(os.getpid())})
+    from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
+
+    for name, media_type, data in contract_files():  # the DBC and the URDF, written at close
+        recorder.attach_at_close(name, media_type, data)
+    cleanup.callback(_close_recorder, recorder, up, args.foxglove_mcap)
     model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
+    if forward_port is not None:
+        from wire.imu_link import MavlinkForward
+
+        forward = MavlinkForward(forward_port)
+        cleanup.callback(forward.close)
+        gateway.mavlink_forward = forward.send
     ground = GroundServer(session, gateway, Authority(args.authority_timeout))
     cleanup.callback(ground.close)
     gateway.publisher = ground
     gateway.start()
     cleanup.callback(gateway.stop)
+    up.set()
     ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
              f"log={log_path} clock={args.clock} pid={os.getpid()}")
     return gateway, ready
 
 
-def _close_recorder(recorder: Recorder) -> None:
+def _close_recorder(recorder: Recorder, up: threading.Event, foxglove_mcap: bool = False) -> None:
     stats = recorder.close()
+    if not up.is_set():
+        recorder.path.unlink(missing_ok=True)
+        print(f"vstb gateway: log {recorder.path} deleted: the gateway did not come up", file=sys.stderr,
+              flush=True)
+        return
     print(f"vstb gateway: log {recorder.path} closed: {stats.written} records written, "
           f"{stats.dropped} dropped", file=sys.stderr, flush=True)
+    if foxglove_mcap:  # after the log is closed: nothing of this runs in the tick
+        from logs.foxglove_offline import derive_foxglove
+
+        try:
+            result = derive_foxglove(recorder.path)
+        except Exception as exc:  # the raw log is complete either way: say why there is no view
+            print(f"vstb gateway: no Foxglove view of {recorder.path}: {exc}", file=sys.stderr, flush=True)
+            return
+        print(f"vstb gateway: Foxglove view {result.path}: {sum(result.messages.values())} messages in "
+              f"{result.seconds:.1f} s", file=sys.stderr, flush=True)
