@@ -141,5 +141,7 @@ command was accepted)."""
 
 def perform(action: Action, session: StackSession, start_truth: Pose, notes: list[str]) -> None:
     """Do one action of a test on its stack (`start_truth`: the truth pose the test's points are
-    relative to); what the report should say is appended to `notes`."""
+    relative to); what the report should say is appended to `notes`. It starts on the settled held
+    tick, so a request to the emulator (a fault "now") lands on the same tick in every run."""
+    session.conductor.settle()
     ACTIONS[action.action].perform(session, action.params, start_truth, notes)
