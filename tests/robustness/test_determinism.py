@@ -186,37 +186,39 @@ def _masked(message: dict) -> dict:
 
 def runs_by_test(logs: list[str], end_tick: dict[str, int]) -> dict[str, dict[str, list[str]]]:
     """Per test id, its run as logged, each message as canonical JSON: from its testbed reset (a gateway
-    `reset` event at sim time 0) and FIRST_TICK on, the events up to its verdict, the telemetry up to
-    `end_tick - 1` and the truth up to `end_tick` (the tick held when the verdict was taken: the truth
-    of that tick may be logged after the verdict, until the next test's reset)."""
+    `reset` event at sim time 0) on, the events before `end_tick`, the telemetry up to `end_tick - 1` and
+    the truth from FIRST_TICK up to `end_tick` (the tick held when the verdict was taken). The runs of a
+    log are its test runs in the order of its verdicts: the gateway records a verdict when it hears it,
+    which under load can be after the next test's first messages."""
     found: dict[str, dict[str, list[str]]] = {}
     for path in logs:
-        current: dict[str, list[str]] = defaultdict(list)
-        test_id: str | None = None
-        started = False
+        runs: list[dict[str, list[str]]] = []
+        verdicts: list[str] = []
         with open(path, "rb") as f:
             for _schema, channel, message in make_reader(f).iter_messages(
                     topics=["/events", "/telemetry", "/truth", "/verdicts"], log_time_order=True):
                 obj = json.loads(message.data)
+                if channel.topic == "/verdicts":
+                    verdicts.append(obj["test"])
+                    continue
                 if channel.topic == "/events":
                     obj = obj["event"]
                     if obj.get("kind") == "reset" and obj.get("time_s") == 0.0:
-                        current, test_id, started = defaultdict(list), None, True
+                        runs.append(defaultdict(list))
                         continue
-                if not started:
+                if not runs:
                     continue
-                if channel.topic == "/verdicts":
-                    test_id = obj["test"]
-                    found[test_id] = current
-                elif channel.topic == "/events":
-                    if test_id is None:
-                        current["events"].append(json.dumps(_masked(obj), sort_keys=True))
-                elif int(obj.get("tick", -1)) >= FIRST_TICK:
-                    current[channel.topic.strip("/")].append(json.dumps(_masked(obj), sort_keys=True))
-    for test_id, run in found.items():
-        last = end_tick[test_id]
-        run["telemetry"] = [m for m in run["telemetry"] if json.loads(m)["tick"] < last]
-        run["truth"] = [m for m in run["truth"] if json.loads(m)["tick"] <= last]
+                stream = channel.topic.strip("/")
+                if stream == "events" or int(obj.get("tick", -1)) >= FIRST_TICK:
+                    runs[-1][stream].append(json.dumps(_masked(obj), sort_keys=True))
+        assert len(runs) == len(verdicts), (path, len(runs), verdicts)
+        for test_id, run in zip(verdicts, runs, strict=True):
+            last = end_tick[test_id]
+            end_s = last * geometry.CONTROL_TICK_S
+            run["events"] = [m for m in run["events"] if json.loads(m)["time_s"] < end_s]
+            run["telemetry"] = [m for m in run["telemetry"] if json.loads(m)["tick"] < last]
+            run["truth"] = [m for m in run["truth"] if json.loads(m)["tick"] <= last]
+            found[test_id] = run
     return found
 
 
