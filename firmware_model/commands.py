@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from firmware_model import geometry, kinematics
-from firmware_model.errors import FirmwareError
+from firmware_model.errors import QUOTE_MAX_CHARS, FirmwareError, quote
 
 
 class CommandRejected(FirmwareError, ValueError):
@@ -264,14 +264,14 @@ COMMAND_TYPES: dict[str, type] = {
 
 def _number(cmd: str, spec: ArgSpec, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise CommandRejected(f"{cmd} {spec.name}: expected a number in {spec.unit}, got {value!r}")
+        raise CommandRejected(f"{cmd} {spec.name}: expected a number in {spec.unit}, got {quote(value)}")
     try:
         x = float(value)
     except OverflowError:
-        raise CommandRejected(f"{cmd} {spec.name}: {value!r} is too large for a number in {spec.unit}"
+        raise CommandRejected(f"{cmd} {spec.name}: {quote(value)} is too large for a number in {spec.unit}"
                               ) from None
     if not math.isfinite(x):
-        raise CommandRejected(f"{cmd} {spec.name}: must be finite, got {value!r}")
+        raise CommandRejected(f"{cmd} {spec.name}: must be finite, got {quote(value)}")
     if spec.minimum is not None and x < spec.minimum:
         raise CommandRejected(f"{cmd} {spec.name}={x:g} {spec.unit}: below the limit {spec.minimum:g}")
     if spec.maximum is not None and x > spec.maximum:
@@ -282,11 +282,11 @@ def _number(cmd: str, spec: ArgSpec, value: Any) -> float:
 def _value(cmd: str, spec: ArgSpec, value: Any) -> Any:
     if spec.type == "bool":
         if not isinstance(value, bool):
-            raise CommandRejected(f"{cmd} {spec.name}: expected true or false, got {value!r}")
+            raise CommandRejected(f"{cmd} {spec.name}: expected true or false, got {quote(value)}")
         return value
     if spec.type == "point":
         if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != 2:
-            raise CommandRejected(f"{cmd} {spec.name}: expected [x, y] in m, got {value!r}")
+            raise CommandRejected(f"{cmd} {spec.name}: expected [x, y] in m, got {quote(value)}")
         return (_number(cmd, spec, value[0]), _number(cmd, spec, value[1]))
     return _number(cmd, spec, value)
 
@@ -307,14 +307,16 @@ def _check_arc_steerable(cmd: str, arc_length_m: float, delta_heading_rad: float
 def parse_command(name: str, args: Mapping[str, Any]) -> Command:
     """Validate a command name and its arguments; return the command or raise CommandRejected."""
     if not isinstance(name, str) or name not in COMMAND_SPECS:
-        raise CommandRejected(f"unknown command {name!r}; known: {', '.join(COMMAND_SPECS)}")
+        raise CommandRejected(f"unknown command {quote(name)}; known: {', '.join(COMMAND_SPECS)}")
     if not isinstance(args, Mapping):
         raise CommandRejected(f"{name}: args must be a mapping of argument names, got {type(args).__name__}")
     spec = COMMAND_SPECS[name]
     known = {a.name: a for a in spec.args}
     unknown = sorted(str(k) for k in args if k not in known)
     if unknown:
-        raise CommandRejected(f"{name}: unknown argument {', '.join(unknown)}; expected {', '.join(known)}")
+        listed = ", ".join(unknown)
+        shown = listed if len(listed) <= QUOTE_MAX_CHARS else quote(listed)
+        raise CommandRejected(f"{name}: unknown argument {shown}; expected {', '.join(known)}")
     values: dict[str, Any] = {}
     for a in spec.args:
         if a.name not in args or args[a.name] is None:

@@ -28,3 +28,20 @@ class VstbError(Exception):
 
 class FirmwareError(VstbError):
     """The mobility model refused something (a command, an argument)."""
+
+
+QUOTE_MAX_CHARS = 80
+"""A reason quotes at most this much of the input that caused it (issue 16: a 1 MB argument must not
+come back in a 1 MB reply)."""
+
+
+def quote(value: object, limit: int = QUOTE_MAX_CHARS) -> str:
+    """`repr(value)` cut to `limit` characters (then "...", and the full length), for error reasons.
+
+    Every layer that names bad input in a reason uses this one helper, so no reply echoes more than
+    `limit` characters of what it was sent.
+    """
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} chars)"

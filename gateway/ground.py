@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import zenoh
 
+from firmware_model.errors import quote
 from gateway.errors import GatewayError, GatewayInputError
 from wire.request import parse_request
 
@@ -99,7 +100,7 @@ class Authority:
                 why = ("authority expired or was never taken" if holder is None
                        else f"authority is held by {holder}")
                 return {"status": "refused", "holder": holder, "reason": why}
-        raise AuthorityError(f"unknown authority action {action!r}; use take, release or keepalive")
+        raise AuthorityError(f"unknown authority action {quote(action)}; use take, release or keepalive")
 
     def check(self, client: str | None) -> str | None:
         """None if `client` holds authority (and refresh it), else the rejection reason."""
@@ -195,7 +196,7 @@ class GroundServer:
             except Exception as exc:  # a request nobody foresaw still gets an answer, and the gateway goes on
                 self.stats.bad_requests += 1
                 reply = {"status": "rejected", "reason": f"{key}: cannot handle this request "
-                                                         f"({type(exc).__name__}: {exc})"}
+                                                         f"({type(exc).__name__}: {quote(str(exc))})"}
             try:
                 query.reply(key, json.dumps(reply, default=str))
             except Exception:  # the querier went away: nothing to answer
@@ -226,7 +227,7 @@ class GroundServer:
             raise GatewayInputError("missing 'action' (take, release, keepalive or pace)")
         pace = request.get("pace", False)
         if not isinstance(pace, bool):
-            raise GatewayInputError(f"'pace' must be true or false, got {pace!r}")
+            raise GatewayInputError(f"'pace' must be true or false, got {quote(pace)}")
         if action == "pace":
             reason = self.authority.check(client)
             if reason is not None:

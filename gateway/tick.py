@@ -43,6 +43,7 @@ from typing import Any, Protocol
 import can
 
 from firmware_model.commands import CommandRejected, parse_command
+from firmware_model.errors import quote
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from firmware_model.interface import (
     DriveStatus,
@@ -368,7 +369,7 @@ class Gateway:
     def advance(self, ticks: int) -> dict[str, Any]:
         """Run `ticks` more lockstep ticks (released from the hold under pace); reply after they ran."""
         if isinstance(ticks, bool) or not isinstance(ticks, int) or not 1 <= ticks <= 10_000:
-            raise GatewayInputError(f"'ticks' must be an integer from 1 to 10000, got {ticks!r}")
+            raise GatewayInputError(f"'ticks' must be an integer from 1 to 10000, got {quote(ticks)}")
         if self.config.clock != "lockstep":
             return {"status": "rejected", "reason": "advance needs the lockstep clock"}
         with self._model_lock:

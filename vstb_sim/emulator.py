@@ -31,6 +31,7 @@ from typing import Any, Protocol
 import can
 
 from firmware_model import geometry
+from firmware_model.errors import quote
 from vstb_sim.actuators import ActuatorLimits
 from vstb_sim.errors import SimInputError
 from vstb_sim.faults import FaultSchedule, make_fault
@@ -73,6 +74,8 @@ _STEER_RATE_MAX = limits(STEER_STATUS["LF"], "RATE")[1]
 _PAID_OUT_RANGE_M = limits("UMBILICAL_STATUS", "PAID_OUT")
 _LENGTH_MAX_M = limits("UMBILICAL_STATUS", "LENGTH")[1]
 _TENSION_RANGE_N = limits("UMBILICAL_STATUS", "TENSION")
+OBSTACLE_RADIUS_RANGE_M = limits("HAZARD", "RADIUS")
+"""An obstacle's radius must fit HAZARD.RADIUS: one out of range is refused, never clamped on the wire."""
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -290,7 +293,7 @@ class Emulator:
         try:
             reply = self._control(request)
         except (ValueError, TypeError, KeyError, ArithmeticError) as exc:
-            reply = {"status": "rejected", "reason": str(exc)[:300] or type(exc).__name__}
+            reply = {"status": "rejected", "reason": str(exc) or type(exc).__name__}
         if reply.get("status") != "ok":
             self.stats.control_rejected += 1
         return reply
@@ -332,12 +335,14 @@ class Emulator:
             return {"status": "ok", "fault": fault.as_dict()}
         if action == "add_obstacle":
             x, y, r = _number(request, "x"), _number(request, "y"), _number(request, "radius")
-            if r <= 0.0:
-                raise SimInputError(f"obstacle radius must be > 0 m, got {r!r}")
+            low, high = OBSTACLE_RADIUS_RANGE_M
+            if not low < r <= high:
+                raise SimInputError(
+                    f"add_obstacle: 'radius' must be in ({low:g}, {high:g}] m (HAZARD.RADIUS), got {quote(r)}")
             self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
             return {"status": "ok", "obstacle": [x, y, r]}
         raise SimInputError(
-            f"unknown action {action!r}: use move_anchor, inject_fault, add_obstacle or state")
+            f"unknown action {quote(action)}: use move_anchor, inject_fault, add_obstacle or state")
 
     def _apply_requests(self) -> None:
         while True:
@@ -491,8 +496,8 @@ def _number(request: dict, key: str) -> float:
     except OverflowError:  # an integer too large for a float
         ok = False
     if not ok:
-        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
         raise SimInputError(
-            f"{request.get('action')}: {key!r} must be a finite number of metres/seconds, got {shown}"
+            f"{quote(request.get('action'))}: {key!r} must be a finite number of metres/seconds, "
+            f"got {quote(value)}"
         )
     return float(value)

@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_model import geometry
+from firmware_model.errors import quote
 from vstb_sim.errors import SimInputError
 
 FAULT_KINDS: tuple[str, ...] = (
@@ -58,7 +59,7 @@ class FaultSpec:
 def _node_for(kind: str, node: str | None) -> str | None:
     if kind in ("imu_dropout", "crash"):
         if node:
-            raise SimInputError(f"fault {kind} takes no node, got {node!r}")
+            raise SimInputError(f"fault {kind} takes no node, got {quote(node)}")
         return None
     if not node:
         example = "LF" if "stall" in kind else "DRIVE_LF"
@@ -67,30 +68,30 @@ def _node_for(kind: str, node: str | None) -> str | None:
     if kind == "drive_stall":
         name = name.removeprefix("DRIVE_")
         if name not in geometry.WHEELS:
-            raise SimInputError(f"drive_stall node {node!r} is not a wheel: {', '.join(geometry.WHEELS)}")
+            raise SimInputError(f"drive_stall node {quote(node)} is not a wheel: {', '.join(geometry.WHEELS)}")
         return f"DRIVE_{name}"
     if kind == "steer_stall":
         name = name.removeprefix("STEER_")
         if name not in geometry.STEERED:
             raise SimInputError(
-                f"steer_stall node {node!r} is not a steered corner: {', '.join(geometry.STEERED)}"
+                f"steer_stall node {quote(node)} is not a steered corner: {', '.join(geometry.STEERED)}"
             )
         return f"STEER_{name}"
     if name not in NODES:
-        raise SimInputError(f"{kind} node {node!r} is not a CAN node: {', '.join(NODES)}")
+        raise SimInputError(f"{kind} node {quote(node)} is not a CAN node: {', '.join(NODES)}")
     return name
 
 
 def make_fault(kind: str, node: str | None, at_s: float, duration_s: float | None = None) -> FaultSpec:
     """A validated FaultSpec; ValueError names what is wrong."""
     if kind not in FAULT_KINDS:
-        raise SimInputError(f"unknown fault kind {kind!r}: choose one of {', '.join(FAULT_KINDS)}")
+        raise SimInputError(f"unknown fault kind {quote(kind)}: choose one of {', '.join(FAULT_KINDS)}")
     if not (isinstance(at_s, int | float) and math.isfinite(at_s) and at_s >= 0.0):
-        raise SimInputError(f"fault time must be a sim time >= 0 s, got {at_s!r}")
+        raise SimInputError(f"fault time must be a sim time >= 0 s, got {quote(at_s)}")
     if duration_s is not None and not (
         isinstance(duration_s, int | float) and math.isfinite(duration_s) and duration_s > 0.0
     ):
-        raise SimInputError(f"fault duration must be > 0 s, got {duration_s!r}")
+        raise SimInputError(f"fault duration must be > 0 s, got {quote(duration_s)}")
     return FaultSpec(
         kind, _node_for(kind, node), float(at_s), None if duration_s is None else float(duration_s)
     )
@@ -101,7 +102,7 @@ def parse_fault(text: str) -> FaultSpec:
     head, sep, when = text.strip().partition("@")
     if not sep or not when:
         raise SimInputError(
-            f"fault {text!r} needs a sim time: KIND[:NODE]@T_S[+DURATION_S], e.g. drive_stall:LF@10"
+            f"fault {quote(text)} needs a sim time: KIND[:NODE]@T_S[+DURATION_S], e.g. drive_stall:LF@10"
         )
     kind, _, node = head.partition(":")
     at_text, plus, dur_text = when.partition("+")
@@ -109,7 +110,7 @@ def parse_fault(text: str) -> FaultSpec:
         at_s = float(at_text)
         duration = float(dur_text) if plus else None
     except ValueError:
-        raise SimInputError(f"fault {text!r}: time and duration must be numbers of seconds") from None
+        raise SimInputError(f"fault {quote(text)}: time and duration must be numbers of seconds") from None
     return make_fault(kind.strip().lower(), node.strip() or None, at_s, duration)
 
 

@@ -42,7 +42,7 @@ class SimZenoh:
         except Exception as exc:  # whatever the request was, it gets an answer naming the problem
             self.emulator.stats.control_requests += 1
             self.emulator.stats.control_rejected += 1
-            reply = {"status": "rejected", "reason": str(exc)[:300] or type(exc).__name__}
+            reply = {"status": "rejected", "reason": str(exc) or type(exc).__name__}
         with contextlib.suppress(Exception):  # the querier may be gone
             query.reply(KEY_CONTROL, json.dumps(reply, default=str))
 

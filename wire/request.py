@@ -2,7 +2,10 @@
 
 A payload is at most MAX_REQUEST_BYTES of UTF-8 text holding one JSON object. Anything else raises
 RequestError (a ValueError) whose message says what was wrong, so the handler can answer
-`{"status": "rejected", "reason"}` and go on.
+`{"status": "rejected", "reason"}` and go on. Every zenoh request of every part (vstb/cmd, authority,
+panic, reset, advance, status, sim/control, and the samples the gateway logs) goes through
+`parse_request`, so the size cap holds everywhere. Reasons quote input with `quote` (at most
+QUOTE_MAX_CHARS characters of it).
 """
 
 from __future__ import annotations
@@ -10,7 +13,10 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from firmware_model.errors import quote
 from wire.errors import WireError
+
+__all__ = ["MAX_REQUEST_BYTES", "RequestError", "parse_request", "quote"]
 
 MAX_REQUEST_BYTES = 65536
 
@@ -37,13 +43,13 @@ def parse_request(payload: Any, *, allow_empty: bool = False) -> dict[str, Any]:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise RequestError(f"request is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        raise RequestError(f"request is not UTF-8 ({exc.reason} at byte {exc.start})") from None
     if allow_empty and not text.strip():
         return {}
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise RequestError(f"request is not JSON ({exc.msg} at char {exc.pos}): {text[:80]!r}") from None
+        raise RequestError(f"request is not JSON ({exc.msg} at char {exc.pos}): {quote(text)}") from None
     except RecursionError:
         raise RequestError("request JSON nests too deeply") from None
     if not isinstance(obj, dict):

@@ -8,10 +8,12 @@ import threading
 
 import pytest
 
+from firmware_model.errors import QUOTE_MAX_CHARS
 from gateway.ground import Authority, GroundServer
 from gateway.stack import wait_for
 from logs.review import read_log
 from wire.codec import frame_id
+from wire.request import MAX_REQUEST_BYTES
 from wire.zenoh_config import open_session
 
 
@@ -45,6 +47,12 @@ class Ground:
 
     def ask(self, key: str, request: dict | str) -> dict:
         payload = request if isinstance(request, str) else json.dumps(request)
+        for reply in self.client.get(key, payload=payload, timeout=5.0):
+            assert reply.ok is not None, reply.err.payload.to_string()
+            return json.loads(reply.ok.payload.to_string())
+        raise AssertionError(f"no reply on {key}")
+
+    def ask_bytes(self, key: str, payload: bytes) -> dict:
         for reply in self.client.get(key, payload=payload, timeout=5.0):
             assert reply.ok is not None, reply.err.payload.to_string()
             return json.loads(reply.ok.payload.to_string())
@@ -168,3 +176,39 @@ def test_pace_comes_with_authority_advance_needs_it_and_release_ends_pace(ground
     ground.ask("vstb/authority", {"client": "tc", "action": "pace", "pace": True})
     assert ground.ask("vstb/authority", {"client": "tc", "action": "release"})["status"] == "released"
     assert not gateway.pace
+
+
+def test_a_payload_that_is_not_utf8_is_answered_so(ground):
+    reply = ground.ask_bytes("vstb/cmd", b'{"client": "tc", "command": "\xff\xfe"}')
+    assert reply["status"] == "rejected"
+    assert "request is not UTF-8" in reply["reason"] and "invalid start byte" in reply["reason"]
+    assert ground.server.stats.bad_requests == 1
+
+
+@pytest.mark.parametrize("key", ["vstb/cmd", "vstb/authority", "vstb/panic", "vstb/reset", "vstb/advance",
+                                 "vstb/status"])
+def test_every_request_over_64_kib_is_refused_and_the_gateway_goes_on(ground, key):
+    huge = json.dumps({"client": "tc", "action": "take", "command": "ARC", "pad": "x" * 1_000_000})
+    reply = ground.ask(key, huge)
+    assert reply["status"] == "rejected"
+    assert f"is {len(huge)} bytes; at most {MAX_REQUEST_BYTES}" in reply["reason"]
+    assert len(reply["reason"]) < 200
+    assert ground.rig.gateway.running
+    assert ground.ask("vstb/authority", {"client": "tc", "action": "take"})["status"] == "granted"
+
+
+def test_a_reason_quotes_at_most_80_characters_of_the_input(ground):
+    ground.ask("vstb/authority", {"client": "tc", "action": "take"})
+    long_text = "far" * 20_000  # 60 kB: under the size cap, so it reaches the command parser
+    bad_arg = ground.ask("vstb/cmd", {"client": "tc", "command": "ARC",
+                                      "args": {"arc_length_m": long_text, "delta_heading_rad": 0.0}})
+    assert bad_arg["status"] == "rejected" and "arc_length_m" in bad_arg["reason"]
+    assert f"... ({len(long_text) + 2} chars)" in bad_arg["reason"]
+    bad_name = ground.ask("vstb/cmd", {"client": "tc", "command": long_text, "args": {}})
+    bad_action = ground.ask("vstb/authority", {"client": "tc", "action": long_text})
+    for reply in (bad_arg, bad_name, bad_action):
+        assert reply["status"] == "rejected"
+        assert "far" * 20 in reply["reason"]  # the start of the input is quoted ...
+        assert len(reply["reason"]) < QUOTE_MAX_CHARS + 150  # ... and only the start
+    not_json = ground.ask("vstb/cmd", "{" + long_text)
+    assert "not JSON" in not_json["reason"] and len(not_json["reason"]) < QUOTE_MAX_CHARS + 150

@@ -25,7 +25,7 @@ def test_an_empty_payload_is_the_empty_object_only_where_allowed() -> None:
 @pytest.mark.parametrize(
     ("payload", "needle"),
     [
-        (b"\xff\xfe", "not UTF-8 text (invalid start byte at byte 0)"),
+        (b"\xff\xfe", "not UTF-8 (invalid start byte at byte 0)"),
         (b"{not json", "not JSON (Expecting property name enclosed in double quotes at char 1)"),
         (b"[" * 20_000 + b"]" * 20_000, "nests too deeply"),
         (b"[1, 2]", "must be a JSON object, got list"),
