@@ -338,7 +338,8 @@ class Emulator:
             low, high = OBSTACLE_RADIUS_RANGE_M
             if not low < r <= high:
                 raise SimInputError(
-                    f"add_obstacle: 'radius' must be in ({low:g}, {high:g}] m (HAZARD.RADIUS), got {quote(r)}")
+                    f"add_obstacle: 'radius' must be in ({low:g}, {high:g}] m (HAZARD.RADIUS), "
+                    f"got {quote(r)}")
             self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
             return {"status": "ok", "obstacle": [x, y, r]}
         raise SimInputError(

@@ -68,7 +68,8 @@ def _node_for(kind: str, node: str | None) -> str | None:
     if kind == "drive_stall":
         name = name.removeprefix("DRIVE_")
         if name not in geometry.WHEELS:
-            raise SimInputError(f"drive_stall node {quote(node)} is not a wheel: {', '.join(geometry.WHEELS)}")
+            raise SimInputError(
+                f"drive_stall node {quote(node)} is not a wheel: {', '.join(geometry.WHEELS)}")
         return f"DRIVE_{name}"
     if kind == "steer_stall":
         name = name.removeprefix("STEER_")
