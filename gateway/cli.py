@@ -23,6 +23,7 @@ from gateway.errors import GatewayError
 from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
 from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
 from logs.recorder import Recorder
+from wire.keys import DEFAULT_RIG
 
 READY_PREFIX = "vstb gateway ready"
 
@@ -82,8 +83,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="bus spec: socketcan:vcan0, udp_multicast:GROUP@NETNS, virtual:NAME or auto")
     parser.add_argument("--netns", default=None, help="namespace for --can auto (else $VSTB_NETNS)")
     parser.add_argument("--imu", required=True, metavar="udp:127.0.0.1:PORT", help="IMU link to listen on")
-    parser.add_argument("--zenoh", required=True, type=int, metavar="PORT",
-                        help="zenoh port to listen on (tcp/127.0.0.1:PORT)")
+    parser.add_argument("--zenoh", type=int, metavar="PORT",
+                        help="zenoh port to listen on (tcp/127.0.0.1:PORT); or give --zenoh-config")
+    parser.add_argument("--zenoh-config", metavar="FILE", default=None,
+                        help="a zenoh JSON5 config used as given instead of the loopback router "
+                             "(e.g. a client of a shared zenohd); see README 'Shared zenoh router'")
+    parser.add_argument("--rig", default=DEFAULT_RIG, metavar="NAME",
+                        help=f"rig name in every zenoh key, vstb/NAME/... (default {DEFAULT_RIG})")
+    parser.add_argument("--auth", metavar="FILE", default=None,
+                        help="USER:PASSWORD:ROLE lines: the router requires zenoh usrpwd sign-in and "
+                             "applies the roles' access control (README 'Authentication')")
     parser.add_argument("--log", required=True, metavar="DIR",
                         help="folder for this run's MCAP (or a path ending in .mcap)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
@@ -133,11 +142,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
     from wire.imu_link import ImuReceiver
+    from wire.keys import RigKeys
     from wire.transport import open_bus, resolve_spec
+    from wire.zenoh_auth import AuthFile
     from wire.zenoh_config import open_session
 
     if args.authority_timeout <= 0:
         raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
+    if (args.zenoh is None) == (args.zenoh_config is None):
+        raise GatewayArgError("give --zenoh PORT (the loopback router) or --zenoh-config FILE, not both")
+    if args.zenoh is not None and not 1 <= args.zenoh <= 65535:
+        raise GatewayArgError(f"--zenoh {args.zenoh}: must be a port in 1..65535")
+    keys = RigKeys(args.rig)
+    auth = AuthFile.load(args.auth) if args.auth is not None else None
     imu_port = parse_imu_spec(args.imu)
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
@@ -145,24 +162,26 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     can_spec = resolve_spec(args.can, netns=args.netns)
     log_path = log_file_for(args.log)
 
-    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
+    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu,
+                                            "zenoh": str(args.zenoh or args.zenoh_config), "rig": keys.rig,
                                             "clock": args.clock, "pid": str(os.getpid())})
     cleanup.callback(_close_recorder, recorder)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
     imu = ImuReceiver(imu_port)
     cleanup.callback(imu.close)
-    session = open_session(listen_port=args.zenoh)
+    session = open_session(listen_port=args.zenoh, auth=auth, keys=keys, config_file=args.zenoh_config)
     cleanup.callback(session.close)
     model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
-    ground = GroundServer(session, gateway, Authority(args.authority_timeout))
+    ground = GroundServer(session, gateway, Authority(args.authority_timeout), keys)
     cleanup.callback(ground.close)
     gateway.publisher = ground
     gateway.start()
     cleanup.callback(gateway.stop)
-    ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
-             f"log={log_path} clock={args.clock} pid={os.getpid()}")
+    zenoh = args.zenoh if args.zenoh is not None else args.zenoh_config
+    ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={zenoh} rig={keys.rig} "
+             f"auth={'on' if auth else 'off'} log={log_path} clock={args.clock} pid={os.getpid()}")
     return gateway, ready
 
 

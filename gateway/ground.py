@@ -6,6 +6,13 @@ a reset, a panic, `vstb/advance`) is answered after that tick ran. Handlers run 
 zenoh's threads; everything they touch in the gateway is behind the gateway's model lock.
 Every reply is a JSON object; a malformed request gets `{"status": "rejected", "reason"}` naming
 what was wrong and is counted in `GroundStats.bad_requests`.
+
+Keys come from wire.keys (`vstb/<rig>/...`). The requester of cmd, authority, reset and advance is
+the last chunk of the query's key (`vstb/<rig>/cmd/<client>`), never the payload's "client": with
+`--auth` the router's access control admits a user only on keys ending in its own name, so the
+holder of authority is the authenticated session. Every answer to an authority request also
+publishes the holder on `vstb/<rig>/authority/holder`, so the emulator can let only the holder
+change the testbed (vstb/<rig>/sim/control).
 """
 
 from __future__ import annotations
@@ -20,20 +27,13 @@ from typing import Any, Protocol
 
 import zenoh
 
-from firmware_model.errors import quote
+from firmware_model.errors import QUOTE_MAX_CHARS, quote
 from gateway.errors import GatewayError, GatewayInputError
+from wire.keys import DEFAULT_KEYS, RigKeys
 from wire.request import parse_request
 
-KEY_CMD = "vstb/cmd"
-KEY_AUTHORITY = "vstb/authority"
-KEY_PANIC = "vstb/panic"
-KEY_RESET = "vstb/reset"
-KEY_ADVANCE = "vstb/advance"
-KEY_STATUS = "vstb/status"
-KEY_EVENTS = "vstb/events"
-KEY_TELEMETRY = "vstb/telemetry"
-KEY_VERDICT = "vstb/verdict"
-KEY_TRUTH = "vstb/sim/truth"
+JSON = zenoh.Encoding.APPLICATION_JSON
+"""Every payload the gateway sends declares its encoding: UTF-8 JSON."""
 
 NO_AUTHORITY = "no command authority"
 DEFAULT_AUTHORITY_TIMEOUT_S = 5.0
@@ -112,6 +112,11 @@ class Authority:
             return NO_AUTHORITY
 
 
+def _label(value: object, default: str) -> str:
+    """A free-text name from a payload (panic's client and source), at most QUOTE_MAX_CHARS long."""
+    return value[:QUOTE_MAX_CHARS] if isinstance(value, str) and value else default
+
+
 class GatewayCore(Protocol):
     """What the ground interface needs from the gateway (gateway.tick.Gateway implements it)."""
 
@@ -143,28 +148,36 @@ class GroundStats:
 class GroundServer:
     """Declares the gateway's queryables, publishers and log-only subscribers on one session."""
 
-    def __init__(self, session: Any, gateway: GatewayCore, authority: Authority) -> None:
+    def __init__(self, session: Any, gateway: GatewayCore, authority: Authority,
+                 keys: RigKeys = DEFAULT_KEYS) -> None:
         self.session = session
         self.gateway = gateway
         self.authority = authority
+        self.keys = keys
         self.stats = GroundStats()
         # Events are few and procedures wait on them: block rather than drop under congestion.
         self._events_pub = session.declare_publisher(
-            KEY_EVENTS, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._telemetry_pub = session.declare_publisher(KEY_TELEMETRY)
-        handlers: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
-            KEY_CMD: self._on_cmd,
-            KEY_AUTHORITY: self._on_authority,
-            KEY_PANIC: self._on_panic,
-            KEY_RESET: self._on_reset,
-            KEY_ADVANCE: self._on_advance,
-            KEY_STATUS: self._on_status,
+            keys.events, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._telemetry_pub = session.declare_publisher(keys.telemetry, encoding=JSON)
+        self._holder_pub = session.declare_publisher(keys.holder, encoding=JSON)
+        by_client: dict[str, Callable[[str, dict[str, Any]], dict[str, Any]]] = {
+            keys.cmd: self._on_cmd,
+            keys.authority: self._on_authority,
+            keys.reset: self._on_reset,
+            keys.advance: self._on_advance,
+        }
+        anyone: dict[str, Callable[[str | None, dict[str, Any]], dict[str, Any]]] = {
+            keys.panic: self._on_panic,
+            keys.status: self._on_status,
         }
         self._entities: list[Any] = []
-        for key, handler in handlers.items():
+        for key, handler in by_client.items():
+            self._entities.append(session.declare_queryable(
+                keys.any_client(key), self._query_handler(key, handler, by_key=True)))
+        for key, handler in anyone.items():
             self._entities.append(session.declare_queryable(key, self._query_handler(key, handler)))
-        self._entities.append(session.declare_subscriber(KEY_VERDICT, self._sample_handler("/verdicts")))
-        self._entities.append(session.declare_subscriber(KEY_TRUTH, self._sample_handler("truth")))
+        self._entities.append(session.declare_subscriber(keys.verdict, self._sample_handler("/verdicts")))
+        self._entities.append(session.declare_subscriber(keys.truth, self._sample_handler("truth")))
 
     # ---- publishing (called by the gateway's tick) ----------------------------------------------
 
@@ -173,6 +186,11 @@ class GroundServer:
 
     def publish_telemetry(self, telemetry: dict[str, Any]) -> None:
         self._publish(self._telemetry_pub, telemetry)
+
+    def _publish_holder(self) -> None:
+        """Who holds authority, valid for the authority timeout (the holder's keepalives renew it)."""
+        self._publish(self._holder_pub, {"holder": self.authority.holder,
+                                         "valid_s": self.authority.timeout_s})
 
     def _publish(self, publisher: Any, obj: dict[str, Any]) -> None:
         try:
@@ -183,13 +201,14 @@ class GroundServer:
 
     # ---- queries --------------------------------------------------------------------------------
 
-    def _query_handler(self, key: str, handler: Callable[[dict[str, Any]], dict[str, Any]]
-                       ) -> Callable[[Any], None]:
+    def _query_handler(self, key: str, handler: Callable[[Any, dict[str, Any]], dict[str, Any]],
+                       by_key: bool = False) -> Callable[[Any], None]:
         def on_query(query: Any) -> None:
             self.stats.queries += 1
             try:
+                client = self.keys.client_of(query.key_expr) if by_key else None
                 request = parse_request(query.payload, allow_empty=True)
-                reply = handler(request)
+                reply = handler(client, request)
             except (ValueError, AuthorityError) as exc:
                 self.stats.bad_requests += 1
                 reply = {"status": "rejected", "reason": f"{key}: {exc}"}
@@ -198,30 +217,27 @@ class GroundServer:
                 reply = {"status": "rejected", "reason": f"{key}: cannot handle this request "
                                                          f"({type(exc).__name__}: {quote(str(exc))})"}
             try:
-                query.reply(key, json.dumps(reply, default=str))
+                query.reply(query.key_expr, json.dumps(reply, default=str), encoding=JSON)
             except Exception:  # the querier went away: nothing to answer
                 self.stats.publish_errors += 1
         return on_query
 
-    @staticmethod
-    def _client(request: dict[str, Any]) -> str:
-        client = request.get("client")
-        if not isinstance(client, str) or not client:
-            raise GatewayInputError("missing 'client' (a non-empty string naming the requester)")
-        return client
-
-    def _on_cmd(self, request: dict[str, Any]) -> dict[str, Any]:
-        client = request.get("client") if isinstance(request.get("client"), str) else None
+    def _on_cmd(self, client: str, request: dict[str, Any]) -> dict[str, Any]:
         command, args = request.get("command"), request.get("args", {})
         reason = self.authority.check(client)
         if reason is not None:
             reply = {"status": "rejected", "reason": reason}
             self.gateway.record_command_request(client, command, args, reply)
             return reply
-        return self.gateway.submit(client or "", command, args)
+        return self.gateway.submit(client, command, args)
 
-    def _on_authority(self, request: dict[str, Any]) -> dict[str, Any]:
-        client = self._client(request)
+    def _on_authority(self, client: str, request: dict[str, Any]) -> dict[str, Any]:
+        try:
+            return self._authority_reply(client, request)
+        finally:
+            self._publish_holder()
+
+    def _authority_reply(self, client: str, request: dict[str, Any]) -> dict[str, Any]:
         action = request.get("action")
         if not isinstance(action, str):
             raise GatewayInputError("missing 'action' (take, release, keepalive or pace)")
@@ -249,28 +265,27 @@ class GroundServer:
             reply["reason"] = "pace needs the lockstep clock"
         return reply
 
-    def _on_panic(self, request: dict[str, Any]) -> dict[str, Any]:
-        client = request.get("client") if isinstance(request.get("client"), str) else "anonymous"
-        source = request.get("source") if isinstance(request.get("source"), str) else client
-        return self.gateway.panic(client, source)
+    def _on_panic(self, _client: None, request: dict[str, Any]) -> dict[str, Any]:
+        # anyone may panic: the payload's names are only labels for the log, cut to a quote's length
+        client = _label(request.get("client"), "anonymous")
+        return self.gateway.panic(client, _label(request.get("source"), client))
 
-    def _on_reset(self, request: dict[str, Any]) -> dict[str, Any]:
-        client = self._client(request)
+    def _on_reset(self, client: str, _request: dict[str, Any]) -> dict[str, Any]:
         reason = self.authority.check(client)
         if reason is not None:
             return {"status": "rejected", "reason": reason}
         return self.gateway.reset(client)
 
-    def _on_advance(self, request: dict[str, Any]) -> dict[str, Any]:
-        client = self._client(request)
+    def _on_advance(self, client: str, request: dict[str, Any]) -> dict[str, Any]:
         reason = self.authority.check(client)
         if reason is not None:
             return {"status": "rejected", "reason": reason}
         return self.gateway.advance(request.get("ticks"))
 
-    def _on_status(self, _request: dict[str, Any]) -> dict[str, Any]:
+    def _on_status(self, _client: None, _request: dict[str, Any]) -> dict[str, Any]:
         status = dict(self.gateway.status())
         status["authority"] = self.authority.holder
+        status["rig"] = self.keys.rig
         return status
 
     # ---- log-only subscriptions -----------------------------------------------------------------
@@ -287,7 +302,7 @@ class GroundServer:
 
     def close(self) -> None:
         """Undeclare everything (the session itself belongs to the caller)."""
-        for entity in (*self._entities, self._events_pub, self._telemetry_pub):
+        for entity in (*self._entities, self._events_pub, self._telemetry_pub, self._holder_pub):
             with contextlib.suppress(Exception):  # already closed with the session
                 entity.undeclare()
         self._entities.clear()

@@ -154,6 +154,8 @@ class Stack:
         start_sim: bool = True,
         start_timeout_s: float = DEFAULT_START_TIMEOUT_S,
         stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S,
+        auth: str | os.PathLike[str] | None = None,
+        rig: str | None = None,
     ) -> None:
         if plant not in ("kinematic", "physics"):
             raise StackError(f"plant must be 'kinematic' or 'physics', got {plant!r}")
@@ -182,6 +184,13 @@ class Stack:
                 raise StackError(f"anchor must be (x_m, y_m), got {anchor!r}")
             self.sim_args.append("--anchor=" + ",".join(repr(float(v)) for v in anchor))
         self.authority_timeout_s = authority_timeout_s
+        # zenoh sign-in (--auth, wire.zenoh_auth) and the rig's key segment (--rig, wire.keys)
+        self.auth = str(Path(auth).resolve()) if auth is not None else None
+        self.rig = rig
+        for flag, value in (("--auth", self.auth), ("--rig", rig)):
+            if value is not None:
+                self.gateway_args.append(f"{flag}={value}")
+                self.sim_args.append(f"{flag}={value}")
         # Absolute, because the children run with cwd=run_dir: a relative log dir would nest in itself.
         run_dir = run_dir if run_dir is not None else tempfile.mkdtemp(prefix="vstb-run-")
         self.run_dir = Path(run_dir).resolve()

@@ -149,10 +149,12 @@ class Conductor:
         log_path: str | None = None,
         take_authority: bool = True,
         pace: bool = True,
+        **client_options: Any,
     ) -> Conductor:
         """Connect to the gateway on `zenoh_port`, wait for telemetry, and by default take authority
-        with pace (the same seed then gives the same ticks: see `take_authority`)."""
-        client = GroundClient(zenoh_port, client_id)
+        with pace (the same seed then gives the same ticks: see `take_authority`). `client_options`
+        go to GroundClient (rig, credential, zenoh_config)."""
+        client = GroundClient(zenoh_port, client_id, **client_options)
         conductor = cls(client, log_path=log_path, owns_client=True)
         try:
             if take_authority and pace:  # a gateway started paced (--pace) ticks only once we advance it

@@ -7,7 +7,12 @@ queries (`vstb/cmd`, `vstb/authority`, `vstb/panic`, `vstb/reset`, `vstb/status`
 procedure API (`procedures.api`) builds on it.
 
 The session comes from `wire.zenoh_config.open_session`, so it is loopback only with
-scouting and gossip off.
+scouting and gossip off (or the `--zenoh-config` file, when one is given). Keys come from
+`wire.keys` for the client's rig; cmd, authority, reset, advance and sim/control go to
+`<key>/<client_id>`, which is how the gateway knows who asks. With a `credential` (`--auth`) the
+client signs in as that user, and its client id is the user name: the router admits it only on its
+own keys. A query the router does not admit gets no reply at all, so a query that gets none says
+"not permitted (or no gateway)".
 """
 
 from __future__ import annotations
@@ -19,22 +24,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import zenoh
+
 from procedures.errors import ProcedureError
+from wire.keys import DEFAULT_RIG, RigKeys
+from wire.zenoh_auth import Credential
 from wire.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
 
-KEY_CMD = "vstb/cmd"
-KEY_AUTHORITY = "vstb/authority"
-KEY_PANIC = "vstb/panic"
-KEY_RESET = "vstb/reset"
-KEY_STATUS = "vstb/status"
-KEY_EVENTS = "vstb/events"
-KEY_TELEMETRY = "vstb/telemetry"
-KEY_VERDICT = "vstb/verdict"
-KEY_TRUTH = "vstb/sim/truth"
-KEY_SIM_CONTROL = "vstb/sim/control"
-KEY_ADVANCE = "vstb/advance"
+JSON = zenoh.Encoding.APPLICATION_JSON
+NOT_PERMITTED = "not permitted (or no gateway)"
+"""What a query with no reply at all means: the router refused it, or nobody serves the key."""
 
 DEFAULT_QUERY_TIMEOUT_S = 5.0
 """Wall-clock bound on one query: a query is answered at once, so this only catches a dead peer."""
@@ -79,9 +80,10 @@ JsonCallback = Callable[[dict[str, Any]], None]
 class GroundClient:
     """One ground-side participant on the gateway's zenoh interface.
 
-    Connects to the gateway listening on `tcp/127.0.0.1:zenoh_port`. `client_id` names this
-    participant in every request (command authority is held per client id). Callbacks run
-    on zenoh's threads: keep them short and thread-safe.
+    Connects to the gateway listening on `tcp/127.0.0.1:zenoh_port` (or as `zenoh_config` says).
+    `client_id` names this participant in every request key (command authority is held per
+    client id); with a `credential` it must be the credential's user. Callbacks run on zenoh's
+    threads: keep them short and thread-safe.
     """
 
     def __init__(
@@ -90,12 +92,23 @@ class GroundClient:
         client_id: str,
         query_timeout_s: float = DEFAULT_QUERY_TIMEOUT_S,
         keepalive_s: float = DEFAULT_KEEPALIVE_S,
+        *,
+        rig: str = DEFAULT_RIG,
+        credential: Credential | None = None,
+        zenoh_config: str | None = None,
     ) -> None:
+        if credential is not None and client_id != credential.user:
+            raise GroundClientError(
+                f"client id {client_id!r} must be the signed-in user {credential.user!r} "
+                "(the router admits a user only on its own keys)")
         self.zenoh_port = zenoh_port
         self.client_id = client_id
+        self.keys = RigKeys(rig)
+        self._own = {key: self.keys.for_client(key, client_id) for key in self.keys.client_keys}
         self.query_timeout_s = query_timeout_s
         self.keepalive_s = keepalive_s
-        self._session = open_session(connect_port=zenoh_port)
+        self._session = open_session(connect_port=None if zenoh_config else zenoh_port, keys=self.keys,
+                                     credential=credential, config_file=zenoh_config)
         self._subscribers: list[Any] = []
         self._keepalive_stop = threading.Event()
         self._keepalive_thread: threading.Thread | None = None
@@ -105,10 +118,13 @@ class GroundClient:
     # ---- queries -------------------------------------------------------------------
 
     def _query(self, key: str, request: dict[str, Any], timeout_s: float | None = None) -> dict[str, Any]:
-        """Send one JSON query and return the first JSON reply; raise if none or an error came back."""
+        """Send one JSON query and return the first JSON reply; raise if none or an error came back.
+
+        A key that names its requester goes to `<key>/<client_id>`."""
         timeout = self.query_timeout_s if timeout_s is None else timeout_s
         payload = json.dumps(request)
-        replies = self._session.get(key, payload=payload, timeout=timeout)
+        key = self._own.get(key, key)
+        replies = self._session.get(key, payload=payload, encoding=JSON, timeout=timeout)
         errors: list[str] = []
         for reply in replies:
             if reply.ok is not None:
@@ -123,7 +139,8 @@ class GroundClient:
                     raise GroundClientError(f"{key}: reply to {payload} is not a JSON object: {text[:200]!r}")
                 return answer
             errors.append(reply.err.payload.to_string() if reply.err is not None else "empty reply")
-        seen = f"error replies {errors}" if errors else f"no reply within {timeout:.1f} s (wall)"
+        seen = (f"error replies {errors}" if errors
+                else f"no reply within {timeout:.1f} s (wall): {NOT_PERMITTED}")
         raise GroundClientError(
             f"{key}: expected a reply to {payload} from the peer on "
             f"tcp/127.0.0.1:{self.zenoh_port}; seen {seen}"
@@ -131,7 +148,8 @@ class GroundClient:
 
     def command(self, name: str, args: dict[str, Any] | None = None) -> CommandReply:
         """Send one mobility command; the gateway answers at once with accepted or rejected."""
-        answer = self._query(KEY_CMD, {"client": self.client_id, "command": name, "args": dict(args or {})})
+        answer = self._query(self.keys.cmd,
+                             {"client": self.client_id, "command": name, "args": dict(args or {})})
         command_id = answer.get("command_id")
         return CommandReply(
             status=str(answer.get("status", "")),
@@ -143,7 +161,7 @@ class GroundClient:
         request: dict[str, Any] = {"client": self.client_id, "action": action}
         if pace is not None:
             request["pace"] = pace
-        answer = self._query(KEY_AUTHORITY, request)
+        answer = self._query(self.keys.authority, request)
         holder = answer.get("holder")
         return AuthorityReply(
             status=str(answer.get("status", "")),
@@ -203,25 +221,25 @@ class GroundClient:
 
     def panic(self, source: str = "") -> dict[str, Any]:
         """Latch the panic stop (anyone may); returns {"status": "latched", "time_s"}."""
-        return self._query(KEY_PANIC, {"client": self.client_id, "source": source or self.client_id})
+        return self._query(self.keys.panic, {"client": self.client_id, "source": source or self.client_id})
 
     def reset(self) -> dict[str, Any]:
         """Clear the panic latch and faults (needs authority); returns {"status": "reset"} or a rejection."""
-        return self._query(KEY_RESET, {"client": self.client_id})
+        return self._query(self.keys.reset, {"client": self.client_id})
 
     def status(self) -> dict[str, Any]:
         """The gateway's latest telemetry object."""
-        return self._query(KEY_STATUS, {})
+        return self._query(self.keys.status, {})
 
     def advance(self, ticks: int) -> dict[str, Any]:
         """Under pace, run `ticks` held testbed ticks; the answer, after they ran, is
         {"status": "ok", "tick", "time_s"} (the query timeout grows with the ticks asked for)."""
-        return self._query(KEY_ADVANCE, {"client": self.client_id, "ticks": int(ticks)},
+        return self._query(self.keys.advance, {"client": self.client_id, "ticks": int(ticks)},
                            timeout_s=self.query_timeout_s + 0.5 * int(ticks))
 
     def sim_control(self, action: str, **kwargs: Any) -> dict[str, Any]:
         """Ask the emulator (not the rover): move_anchor, inject_fault, add_obstacle or state."""
-        return self._query(KEY_SIM_CONTROL, {"action": action, **kwargs})
+        return self._query(self.keys.sim_control, {"action": action, **kwargs})
 
     # ---- publications --------------------------------------------------------------
 
@@ -241,19 +259,19 @@ class GroundClient:
 
     def on_telemetry(self, callback: JsonCallback) -> None:
         """Call `callback(telemetry)` for every tick's telemetry from the gateway."""
-        self._subscribe(KEY_TELEMETRY, callback)
+        self._subscribe(self.keys.telemetry, callback)
 
     def on_event(self, callback: JsonCallback) -> None:
         """Call `callback(event)` for every event (accepted, started, completed, faulted, panic, ...)."""
-        self._subscribe(KEY_EVENTS, callback)
+        self._subscribe(self.keys.events, callback)
 
     def on_truth(self, callback: JsonCallback) -> None:
         """Call `callback(truth)` for every tick's ground truth from the emulator."""
-        self._subscribe(KEY_TRUTH, callback)
+        self._subscribe(self.keys.truth, callback)
 
     def publish_verdict(self, verdict: dict[str, Any]) -> None:
         """Publish one procedure verdict on vstb/verdict so the gateway records it into the MCAP."""
-        self._session.put(KEY_VERDICT, json.dumps(verdict))
+        self._session.put(self.keys.verdict, json.dumps(verdict), encoding=JSON)
 
     # ---- lifecycle -----------------------------------------------------------------
 

@@ -67,6 +67,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--zenoh", type=int, default=None, metavar="PORT", help="the gateway's zenoh port (truth, control)"
     )
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="a zenoh JSON5 config used as given instead of --zenoh (a shared router)")
+    p.add_argument("--rig", default=None, metavar="NAME", help="rig name in every zenoh key (default vstb0)")
+    p.add_argument("--auth", default=None, metavar="FILE",
+                   help="the gateway's --auth file: sign in to zenoh as its first testbed user")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--plant", choices=PLANTS, default="physics")
     p.add_argument(
@@ -113,6 +118,8 @@ def build(args: argparse.Namespace):
     imu_port = parse_imu_spec(args.imu)
     if args.zenoh is not None and not 1 <= args.zenoh <= 65535:
         raise SimArgError(f"--zenoh {args.zenoh}: must be a port in 1..65535")
+    if args.zenoh is not None and args.zenoh_config is not None:
+        raise SimArgError("give --zenoh PORT or --zenoh-config FILE, not both")
     start = _floats(args.start, 3, "--start", "X,Y,HEADING (m, m, rad)")
     anchor = _floats(args.anchor, 2, "--anchor", "X,Y (m)")
     gyro_bias = _floats(args.gyro_bias, 3, "--gyro-bias", "X,Y,Z (rad/s)")
@@ -207,10 +214,14 @@ def run(args: argparse.Namespace) -> int:
                 emulator = Emulator(
                     plant, bus, config=config, imu_link=imu, faults=faults, obstacles=obstacles, crash=_crash
                 )
-                if args.zenoh is not None:
+                if args.zenoh is not None or args.zenoh_config is not None:
                     from vstb_sim.zenoh_io import SimZenoh
+                    from wire.keys import DEFAULT_RIG, RigKeys
+                    from wire.zenoh_auth import AuthFile
 
-                    ground = SimZenoh(emulator, args.zenoh)
+                    credential = AuthFile.load(args.auth).first("testbed") if args.auth else None
+                    ground = SimZenoh(emulator, args.zenoh, RigKeys(args.rig or DEFAULT_RIG), credential,
+                                      args.zenoh_config)
                     cleanup.callback(ground.close)
             except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
                 print(f"vstb sim: error: {exc}", file=sys.stderr, flush=True)

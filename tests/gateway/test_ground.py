@@ -13,6 +13,7 @@ from gateway.ground import Authority, GroundServer
 from gateway.stack import wait_for
 from logs.review import read_log
 from wire.codec import frame_id
+from wire.keys import DEFAULT_KEYS as KEYS
 from wire.request import MAX_REQUEST_BYTES
 from wire.zenoh_config import open_session
 
@@ -37,22 +38,27 @@ class Ground:
         self.telemetry: list[dict] = []
         self._lock = threading.Lock()
         self._subs = [
-            self.client.declare_subscriber("vstb/events", lambda s: self._keep(self.events, s)),
-            self.client.declare_subscriber("vstb/telemetry", lambda s: self._keep(self.telemetry, s)),
+            self.client.declare_subscriber(KEYS.events, lambda s: self._keep(self.events, s)),
+            self.client.declare_subscriber(KEYS.telemetry, lambda s: self._keep(self.telemetry, s)),
         ]
 
     def _keep(self, into: list, sample) -> None:
         with self._lock:
             into.append(json.loads(sample.payload.to_string()))
 
-    def ask(self, key: str, request: dict | str) -> dict:
+    def ask(self, key: str, request: dict | str, as_client: str | None = None) -> dict:
+        """Query `key` (sent to `<key>/<client>`, the client from `as_client` or the request)."""
         payload = request if isinstance(request, str) else json.dumps(request)
+        client = as_client or (request.get("client") if isinstance(request, dict) else None) or "tc"
+        if key in KEYS.client_keys:
+            key = KEYS.for_client(key, client)
         for reply in self.client.get(key, payload=payload, timeout=5.0):
             assert reply.ok is not None, reply.err.payload.to_string()
             return json.loads(reply.ok.payload.to_string())
         raise AssertionError(f"no reply on {key}")
 
     def ask_bytes(self, key: str, payload: bytes) -> dict:
+        key = KEYS.for_client(key, "tc") if key in KEYS.client_keys else key
         for reply in self.client.get(key, payload=payload, timeout=5.0):
             assert reply.ok is not None, reply.err.payload.to_string()
             return json.loads(reply.ok.payload.to_string())
@@ -75,23 +81,23 @@ def ground(make_rig):
 
 def test_commands_need_authority_and_a_second_client_is_refused(ground):
     arc = {"command": "ARC", "args": {"arc_length_m": 0.5, "delta_heading_rad": 0.0}}
-    assert ground.ask("vstb/cmd", {"client": "tc", **arc}) == {"status": "rejected",
+    assert ground.ask(KEYS.cmd, {"client": "tc", **arc}) == {"status": "rejected",
                                                                  "reason": "no command authority"}
-    assert ground.ask("vstb/authority", {"client": "tc", "action": "take"})["status"] == "granted"
-    refused = ground.ask("vstb/authority", {"client": "intruder", "action": "take"})
+    assert ground.ask(KEYS.authority, {"client": "tc", "action": "take"})["status"] == "granted"
+    refused = ground.ask(KEYS.authority, {"client": "intruder", "action": "take"})
     assert refused["status"] == "refused" and refused["holder"] == "tc"
-    assert ground.ask("vstb/cmd", {"client": "intruder", **arc})["reason"] == "no command authority"
-    accepted = ground.ask("vstb/cmd", {"client": "tc", **arc})
+    assert ground.ask(KEYS.cmd, {"client": "intruder", **arc})["reason"] == "no command authority"
+    accepted = ground.ask(KEYS.cmd, {"client": "tc", **arc})
     assert accepted["status"] == "accepted" and isinstance(accepted["command_id"], int)
-    bad = ground.ask("vstb/cmd", {"client": "tc", "command": "ARC", "args": {"arc_length_m": "far"}})
+    bad = ground.ask(KEYS.cmd, {"client": "tc", "command": "ARC", "args": {"arc_length_m": "far"}})
     assert bad["status"] == "rejected" and "arc_length_m" in bad["reason"]
-    assert ground.ask("vstb/reset", {"client": "intruder"}) == {"status": "rejected",
+    assert ground.ask(KEYS.reset, {"client": "intruder"}) == {"status": "rejected",
                                                                "reason": "no command authority"}
 
 
 def test_events_and_telemetry_are_published_as_they_happen(ground):
-    ground.ask("vstb/authority", {"client": "tc", "action": "take"})
-    reply = ground.ask("vstb/cmd", {"client": "tc", "command": "ARC",
+    ground.ask(KEYS.authority, {"client": "tc", "action": "take"})
+    reply = ground.ask(KEYS.cmd, {"client": "tc", "command": "ARC",
                                     "args": {"arc_length_m": 0.05, "delta_heading_rad": 0.0}})
     for _ in range(60):
         ground.rig.testbed.step()
@@ -108,43 +114,44 @@ def test_events_and_telemetry_are_published_as_they_happen(ground):
                                  "tension_n": pytest.approx(4.0), "taut": False}
     driving = next(t for t in ground.telemetry if t["active"])
     assert all(d["enable"] and d["rate_cmd_rad_s"] > 0 for d in driving["drive"])
-    status = ground.ask("vstb/status", {})
+    status = ground.ask(KEYS.status, {})
     assert status["tick"] == 59 and status["authority"] == "tc"
     assert status["gateway"]["ticks"] == 60 and status["gateway"]["recorder_dropped"] == 0
 
 
 def test_panic_from_anyone_latches_and_reset_needs_authority(ground):
     ground.rig.testbed.step()
-    answer = ground.ask("vstb/panic", {"client": "buddy", "source": "panic button"})
+    answer = ground.ask(KEYS.panic, {"client": "buddy", "source": "panic button"})
     assert answer["status"] == "latched" and answer["time_s"] == pytest.approx(0.0)
     estop = frame_id("ESTOP")
     got = ground.rig.testbed.collect(lambda m: m.arbitration_id == estop, timeout_s=2.0)
     assert got and got[-1].arbitration_id == estop
-    ground.ask("vstb/authority", {"client": "tc", "action": "take"})
-    refused = ground.ask("vstb/cmd", {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
+    ground.ask(KEYS.authority, {"client": "tc", "action": "take"})
+    refused = ground.ask(KEYS.cmd, {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
     assert refused["status"] == "rejected" and "panic" in refused["reason"]
-    assert ground.ask("vstb/reset", {"client": "tc"}) == {"status": "reset"}
-    ok = ground.ask("vstb/cmd", {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
+    assert ground.ask(KEYS.reset, {"client": "tc"}) == {"status": "reset"}
+    ok = ground.ask(KEYS.cmd, {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
     assert ok["status"] == "accepted"
 
 
 def test_malformed_requests_are_answered_with_the_reason(ground):
-    not_json = ground.ask("vstb/cmd", "{not json")
+    not_json = ground.ask(KEYS.cmd, "{not json")
     assert not_json["status"] == "rejected" and "not JSON" in not_json["reason"]
-    no_action = ground.ask("vstb/authority", {"client": "tc"})
+    no_action = ground.ask(KEYS.authority, {"client": "tc"})
     assert no_action["status"] == "rejected" and "missing 'action'" in no_action["reason"]
-    no_client = ground.ask("vstb/authority", {"action": "take"})
-    assert "missing 'client'" in no_client["reason"]
+    no_client = ground.client.get(KEYS.authority + "/*", payload='{"action": "take"}', timeout=5.0)
+    reasons = [json.loads(r.ok.payload.to_string())["reason"] for r in no_client]
+    assert len(reasons) == 1 and "client id '*' must be 1-64 letters" in reasons[0]
     assert ground.server.stats.bad_requests == 3
     assert ground.rig.gateway.running
 
 
 def test_verdicts_and_truth_go_to_the_log_only(ground):
-    ground.client.put("vstb/verdict", json.dumps({"test": "T-ARC_TO-1", "passed": False, "reason": "missed"}))
-    ground.client.put("vstb/sim/truth", json.dumps({"time_s": 0.5, "tick": 4, "x": 1.0, "y": 2.0, "z": 0.0,
+    ground.client.put(KEYS.verdict, json.dumps({"test": "T-ARC_TO-1", "passed": False, "reason": "missed"}))
+    ground.client.put(KEYS.truth, json.dumps({"time_s": 0.5, "tick": 4, "x": 1.0, "y": 2.0, "z": 0.0,
                                                     "heading": 0.3, "roll": 0.0, "pitch": 0.0,
                                                     "wheel_slip": [0.0] * 6}))
-    ground.client.put("vstb/verdict", "garbage")
+    ground.client.put(KEYS.verdict, "garbage")
     assert wait_for(lambda: ground.server.stats.bad_samples == 1, 5.0)
     assert wait_for(lambda: ground.rig.recorder.stats.written >= 4, 5.0)
     ground.rig.gateway.stop(send_stop=False)
@@ -158,35 +165,35 @@ def test_verdicts_and_truth_go_to_the_log_only(ground):
 
 def test_pace_comes_with_authority_advance_needs_it_and_release_ends_pace(ground):
     gateway = ground.rig.gateway
-    taken = ground.ask("vstb/authority", {"client": "tc", "action": "take", "pace": True})
+    taken = ground.ask(KEYS.authority, {"client": "tc", "action": "take", "pace": True})
     assert taken["status"] == "granted" and taken["pace"] is True and gateway.pace
-    assert ground.ask("vstb/advance", {"client": "intruder", "ticks": 1})["reason"] == "no command authority"
-    assert ground.ask("vstb/advance", {"client": "tc", "ticks": 0})["status"] == "rejected"
+    assert ground.ask(KEYS.advance, {"client": "intruder", "ticks": 1})["reason"] == "no command authority"
+    assert ground.ask(KEYS.advance, {"client": "tc", "ticks": 0})["status"] == "rejected"
     advancing: list[dict] = []
-    thread = threading.Thread(target=lambda: advancing.append(ground.ask("vstb/advance",
+    thread = threading.Thread(target=lambda: advancing.append(ground.ask(KEYS.advance,
                                                                          {"client": "tc", "ticks": 2})))
     thread.start()
     ground.rig.testbed.step()
     ground.rig.testbed.step()
     thread.join(timeout=10.0)
     assert advancing and advancing[0]["status"] == "ok" and advancing[0]["tick"] == 1, advancing
-    assert ground.ask("vstb/status", {})["pace"] is True
-    off = ground.ask("vstb/authority", {"client": "tc", "action": "pace", "pace": False})
+    assert ground.ask(KEYS.status, {})["pace"] is True
+    off = ground.ask(KEYS.authority, {"client": "tc", "action": "pace", "pace": False})
     assert off["status"] == "ok" and off["pace"] is False and not gateway.pace
-    ground.ask("vstb/authority", {"client": "tc", "action": "pace", "pace": True})
-    assert ground.ask("vstb/authority", {"client": "tc", "action": "release"})["status"] == "released"
+    ground.ask(KEYS.authority, {"client": "tc", "action": "pace", "pace": True})
+    assert ground.ask(KEYS.authority, {"client": "tc", "action": "release"})["status"] == "released"
     assert not gateway.pace
 
 
 def test_a_payload_that_is_not_utf8_is_answered_so(ground):
-    reply = ground.ask_bytes("vstb/cmd", b'{"client": "tc", "command": "\xff\xfe"}')
+    reply = ground.ask_bytes(KEYS.cmd, b'{"client": "tc", "command": "\xff\xfe"}')
     assert reply["status"] == "rejected"
     assert "request is not UTF-8" in reply["reason"] and "invalid start byte" in reply["reason"]
     assert ground.server.stats.bad_requests == 1
 
 
-@pytest.mark.parametrize("key", ["vstb/cmd", "vstb/authority", "vstb/panic", "vstb/reset", "vstb/advance",
-                                 "vstb/status"])
+@pytest.mark.parametrize("key", [KEYS.cmd, KEYS.authority, KEYS.panic, KEYS.reset, KEYS.advance,
+                                 KEYS.status])
 def test_every_request_over_64_kib_is_refused_and_the_gateway_goes_on(ground, key):
     huge = json.dumps({"client": "tc", "action": "take", "command": "ARC", "pad": "x" * 1_000_000})
     reply = ground.ask(key, huge)
@@ -194,21 +201,49 @@ def test_every_request_over_64_kib_is_refused_and_the_gateway_goes_on(ground, ke
     assert f"is {len(huge)} bytes; at most {MAX_REQUEST_BYTES}" in reply["reason"]
     assert len(reply["reason"]) < 200
     assert ground.rig.gateway.running
-    assert ground.ask("vstb/authority", {"client": "tc", "action": "take"})["status"] == "granted"
+    assert ground.ask(KEYS.authority, {"client": "tc", "action": "take"})["status"] == "granted"
 
 
 def test_a_reason_quotes_at_most_80_characters_of_the_input(ground):
-    ground.ask("vstb/authority", {"client": "tc", "action": "take"})
+    ground.ask(KEYS.authority, {"client": "tc", "action": "take"})
     long_text = "far" * 20_000  # 60 kB: under the size cap, so it reaches the command parser
-    bad_arg = ground.ask("vstb/cmd", {"client": "tc", "command": "ARC",
+    bad_arg = ground.ask(KEYS.cmd, {"client": "tc", "command": "ARC",
                                       "args": {"arc_length_m": long_text, "delta_heading_rad": 0.0}})
     assert bad_arg["status"] == "rejected" and "arc_length_m" in bad_arg["reason"]
     assert f"... ({len(long_text) + 2} chars)" in bad_arg["reason"]
-    bad_name = ground.ask("vstb/cmd", {"client": "tc", "command": long_text, "args": {}})
-    bad_action = ground.ask("vstb/authority", {"client": "tc", "action": long_text})
+    bad_name = ground.ask(KEYS.cmd, {"client": "tc", "command": long_text, "args": {}})
+    bad_action = ground.ask(KEYS.authority, {"client": "tc", "action": long_text})
     for reply in (bad_arg, bad_name, bad_action):
         assert reply["status"] == "rejected"
         assert "far" * 20 in reply["reason"]  # the start of the input is quoted ...
         assert len(reply["reason"]) < QUOTE_MAX_CHARS + 150  # ... and only the start
-    not_json = ground.ask("vstb/cmd", "{" + long_text)
+    not_json = ground.ask(KEYS.cmd, "{" + long_text)
     assert "not JSON" in not_json["reason"] and len(not_json["reason"]) < QUOTE_MAX_CHARS + 150
+
+
+def test_the_requester_is_the_key_chunk_and_a_forged_payload_client_gains_nothing(ground):
+    assert ground.ask(KEYS.authority, {"client": "tc", "action": "take"})["status"] == "granted"
+    arc = {"command": "ARC", "args": {"arc_length_m": 0.5, "delta_heading_rad": 0.0}}
+    forged = {"client": "tc", **arc}  # the intruder writes tc's id into its payload ...
+    assert ground.ask(KEYS.cmd, forged, as_client="intruder") == {"status": "rejected",
+                                                                 "reason": "no command authority"}
+    assert ground.ask(KEYS.reset, {"client": "tc"}, as_client="intruder")["reason"] == "no command authority"
+    released = ground.ask(KEYS.authority, {"client": "tc", "action": "release"}, as_client="intruder")
+    assert released["status"] == "refused" and released["holder"] == "tc"
+    accepted = ground.ask(KEYS.cmd, {"client": "someone-else", **arc}, as_client="tc")  # ... the key decides
+    assert accepted["status"] == "accepted"
+    assert ground.ask(KEYS.status, {})["authority"] == "tc"
+
+
+def test_every_authority_answer_announces_the_holder(ground):
+    seen: list[dict] = []
+    sub = ground.client.declare_subscriber(KEYS.holder, lambda s: seen.append(json.loads(s.payload.to_string())))
+    try:
+        assert wait_for(lambda: ground.ask(KEYS.authority, {"client": "tc", "action": "keepalive"}) and seen, 5.0)
+        assert seen[-1] == {"holder": None, "valid_s": 30.0}
+        ground.ask(KEYS.authority, {"client": "tc", "action": "take"})
+        assert wait_for(lambda: seen[-1]["holder"] == "tc", 5.0)
+        ground.ask(KEYS.authority, {"client": "tc", "action": "release"})
+        assert wait_for(lambda: seen[-1]["holder"] is None, 5.0)
+    finally:
+        sub.undeclare()
