@@ -237,9 +237,11 @@ def test_the_requester_is_the_key_chunk_and_a_forged_payload_client_gains_nothin
 
 def test_every_authority_answer_announces_the_holder(ground):
     seen: list[dict] = []
-    sub = ground.client.declare_subscriber(KEYS.holder, lambda s: seen.append(json.loads(s.payload.to_string())))
+    sub = ground.client.declare_subscriber(
+        KEYS.holder, lambda s: seen.append(json.loads(s.payload.to_string())))
+    keepalive = {"client": "tc", "action": "keepalive"}
     try:
-        assert wait_for(lambda: ground.ask(KEYS.authority, {"client": "tc", "action": "keepalive"}) and seen, 5.0)
+        assert wait_for(lambda: ground.ask(KEYS.authority, keepalive) and seen, 5.0)
         assert seen[-1] == {"holder": None, "valid_s": 30.0}
         ground.ask(KEYS.authority, {"client": "tc", "action": "take"})
         assert wait_for(lambda: seen[-1]["holder"] == "tc", 5.0)
