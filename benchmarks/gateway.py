@@ -23,6 +23,7 @@ from typing import Any
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.codec import ESTOP_SOURCE, NODE_STATE, Codec
+from wire.keys import DEFAULT_KEYS as KEYS
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -56,7 +57,7 @@ def _gateway_counters(zenoh_port: int) -> dict[str, Any]:
 
     session = open_session(connect_port=zenoh_port)
     try:
-        for reply in session.get("vstb/status", payload="{}", timeout=5.0):
+        for reply in session.get(KEYS.status, payload="{}", timeout=5.0):
             if reply.ok is not None:
                 return dict(json.loads(reply.ok.payload.to_string()).get("gateway", {}))
         return {}
@@ -178,16 +179,16 @@ def bench_panic_latency(samples: int = 100, run_dir: str | None = None) -> dict[
         latencies: list[float] = []
         reply_latencies: list[float] = []
         try:
-            list(session.get("vstb/panic", payload=json.dumps({"client": "bench", "source": "warmup"}),
+            list(session.get(KEYS.panic, payload=json.dumps({"client": "bench", "source": "warmup"}),
                              timeout=5.0))
             for _ in range(3):
-                list(session.get("vstb/status", payload="{}", timeout=5.0))
+                list(session.get(KEYS.status, payload="{}", timeout=5.0))
             seen.wait(2.0)
             for i in range(samples):
                 seen.clear()
                 arrived.clear()
                 t0 = time.perf_counter()
-                replies = list(session.get("vstb/panic", payload=json.dumps(
+                replies = list(session.get(KEYS.panic, payload=json.dumps(
                     {"client": "bench", "source": f"sample {i}"}), timeout=5.0))
                 t_reply = time.perf_counter()
                 if seen.wait(2.0) and arrived and replies:

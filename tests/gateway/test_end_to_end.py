@@ -17,6 +17,7 @@ import pytest
 from gateway.stack import Stack, wait_for
 from logs.review import review
 from wire.codec import DRIVE_STATUS, FAULT_BIT, Codec, frame_id
+from wire.keys import DEFAULT_KEYS as KEYS
 from wire.netns import PrivateNamespace, namespaces_supported
 from wire.transport import open_bus
 from wire.zenoh_config import open_session
@@ -80,10 +81,10 @@ class Conductor:
         self.truth: dict | None = None
         self.telemetry: dict | None = None
         self._subs = [
-            self.session.declare_subscriber("vstb/events", lambda s: self.events.append(self._json(s))),
-            self.session.declare_subscriber("vstb/sim/truth",
+            self.session.declare_subscriber(KEYS.events, lambda s: self.events.append(self._json(s))),
+            self.session.declare_subscriber(KEYS.truth,
                                             lambda s: setattr(self, "truth", self._json(s))),
-            self.session.declare_subscriber("vstb/telemetry",
+            self.session.declare_subscriber(KEYS.telemetry,
                                             lambda s: setattr(self, "telemetry", self._json(s))),
         ]
 
@@ -93,13 +94,15 @@ class Conductor:
 
     def ask(self, key: str, **request) -> dict:
         request.setdefault("client", self.client)
+        if key in KEYS.client_keys:  # these name their requester in the key
+            key = KEYS.for_client(key, self.client)
         for reply in self.session.get(key, payload=json.dumps(request), timeout=10.0):
             assert reply.ok is not None, reply.err.payload.to_string()
             return json.loads(reply.ok.payload.to_string())
         raise AssertionError(f"no reply on {key}")
 
     def command(self, name: str, **args) -> dict:
-        return self.ask("vstb/cmd", command=name, args=args)
+        return self.ask(KEYS.cmd, command=name, args=args)
 
     def outcome(self, command_id: int) -> dict:
         """Wait for the command's completed or faulted event."""
@@ -128,7 +131,7 @@ def rig(tmp_path):
                        sim_args=["--vo-interval", "0"]) as stack:
                 tc = Conductor(stack.zenoh_port)
                 try:
-                    assert tc.ask("vstb/authority", action="take")["status"] == "granted"
+                    assert tc.ask(KEYS.authority, action="take")["status"] == "granted"
                     yield stack, tc, watch
                 finally:
                     tc.close()
@@ -166,10 +169,10 @@ def test_a_second_client_without_authority_is_refused(rig):
     stack, tc, _watch = rig
     other = Conductor(stack.zenoh_port, client="intruder")
     try:
-        assert other.ask("vstb/authority", action="take")["status"] == "refused"
+        assert other.ask(KEYS.authority, action="take")["status"] == "refused"
         assert other.command("TURN", delta_heading_rad=0.2) == {"status": "rejected",
                                                                 "reason": "no command authority"}
-        assert other.ask("vstb/panic", source="test buddy")["status"] == "latched"  # anyone may panic
+        assert other.ask(KEYS.panic, source="test buddy")["status"] == "latched"  # anyone may panic
     finally:
         other.close()
 
@@ -180,7 +183,7 @@ def test_a_panic_mid_drive_zeroes_every_wheel_and_latches(rig):
     assert reply["status"] == "accepted"
     assert wait_for(lambda: tc.truth is not None and tc.truth["x"] > 0.1, WAIT_S)
     assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
-    assert tc.ask("vstb/panic", source="panic button")["status"] == "latched"
+    assert tc.ask(KEYS.panic, source="panic button")["status"] == "latched"
     assert tc.outcome(reply["command_id"])["kind"] == "faulted"
     assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & LATCHED), WAIT_S)
     x_stop = tc.truth["x"]
@@ -241,7 +244,7 @@ def test_stack_options_reach_both_processes_and_the_estimate_starts_at_the_start
             assert (tc.truth["x"], tc.truth["y"], tc.truth["heading"]) == pytest.approx(start, abs=1e-3)
             assert tc.telemetry["umbilical"]["length_m"] == pytest.approx(12.5, abs=1e-3)
             assert tc.telemetry["umbilical"]["paid_out_m"] == pytest.approx(0.5, abs=1e-3)
-            state = tc.ask("vstb/sim/control", action="state")
+            state = tc.ask(KEYS.sim_control, action="state")
             assert state["obstacles"] == [[6.0, 2.0, 0.3]] and state["anchor"] == [-1.0, 2.0]
         finally:
             tc.close()

@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 
+from wire.keys import DEFAULT_KEYS as KEYS
 from wire.zenoh_config import open_session
 
 
@@ -32,17 +33,18 @@ class FakeGateway:
         self.latest_telemetry: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._entities = [
-            self.session.declare_queryable(key, self._handler(key, answer))
+            self.session.declare_queryable(KEYS.any_client(key) if key in KEYS.client_keys else key,
+                                           self._handler(key, answer))
             for key, answer in (
-                ("vstb/cmd", self._answer_cmd),
-                ("vstb/authority", self._answer_authority),
-                ("vstb/panic", lambda r: {"status": "latched", "time_s": 1.0}),
-                ("vstb/reset", self._answer_reset),
-                ("vstb/status", lambda r: dict(self.latest_telemetry)),
-                ("vstb/sim/control", lambda r: {"status": "ok", "action": r.get("action")}),
+                (KEYS.cmd, self._answer_cmd),
+                (KEYS.authority, self._answer_authority),
+                (KEYS.panic, lambda r: {"status": "latched", "time_s": 1.0}),
+                (KEYS.reset, self._answer_reset),
+                (KEYS.status, lambda r: dict(self.latest_telemetry)),
+                (KEYS.sim_control, lambda r: {"status": "ok", "action": r.get("action")}),
             )
         ]
-        self._entities.append(self.session.declare_subscriber("vstb/verdict", self._on_verdict))
+        self._entities.append(self.session.declare_subscriber(KEYS.verdict, self._on_verdict))
 
     def _handler(self, key: str, answer: Callable[[dict[str, Any]], dict[str, Any]]) -> Callable[[Any], None]:
         def handle(query: Any) -> None:
@@ -50,7 +52,7 @@ class FakeGateway:
             with self._lock:
                 self.requests.setdefault(key, []).append(request)
                 reply = answer(request)
-            query.reply(key, json.dumps(reply))
+            query.reply(query.key_expr, json.dumps(reply))
 
         return handle
 
@@ -109,9 +111,9 @@ class FakeGateway:
             "estop": False,
         }
         self.latest_telemetry = telemetry
-        self.session.put("vstb/telemetry", json.dumps(telemetry))
+        self.session.put(KEYS.telemetry, json.dumps(telemetry))
         self.session.put(
-            "vstb/sim/truth",
+            KEYS.truth,
             json.dumps({"time_s": time_s, "tick": telemetry["tick"], "x": x, "y": y, "heading": heading}),
         )
 
@@ -119,7 +121,7 @@ class FakeGateway:
         self, kind: str, time_s: float, command_id: int | None = None, reason: str = ""
     ) -> None:
         self.session.put(
-            "vstb/events",
+            KEYS.events,
             json.dumps(
                 {
                     "kind": kind,

@@ -33,6 +33,7 @@ from procedures.frames import (
     rover_to_site,
     site_to_rover,
 )
+from wire.keys import DEFAULT_KEYS as KEYS
 
 
 def _wait_for(condition: Callable[[], bool], what: str, attempts: int = 400) -> None:
@@ -93,13 +94,13 @@ def test_command_needs_authority_and_keepalive_runs_while_held(fake_gateway) -> 
         assert client.take_authority().status == "granted"
         accepted = client.command("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
         assert accepted.accepted and accepted.command_id == 1
-        assert fake_gateway.requests["vstb/cmd"][-1] == {
+        assert fake_gateway.requests[KEYS.cmd][-1] == {
             "client": "tc",
             "command": "ARC",
             "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0},
         }
         _wait_for(
-            lambda: fake_gateway.count("vstb/authority", action="keepalive", client="tc") >= 2,
+            lambda: fake_gateway.count(KEYS.authority, action="keepalive", client="tc") >= 2,
             "two keepalives while authority is held",
         )
         assert client.release_authority().status == "released"
@@ -136,7 +137,7 @@ def test_subscriptions_verdicts_and_sim_control(fake_gateway) -> None:
             _wait_for(lambda: len(seen) >= 3, "three telemetry messages")
         assert seen[0]["pose"] == {"x": 0, "y": 0, "heading": 0}
         assert client.sim_control("move_anchor", x=1.0, y=2.0)["status"] == "ok"
-        assert fake_gateway.requests["vstb/sim/control"][-1] == {"action": "move_anchor", "x": 1.0, "y": 2.0}
+        assert fake_gateway.requests[KEYS.sim_control][-1] == {"action": "move_anchor", "x": 1.0, "y": 2.0}
 
 
 def test_send_and_assert_reports_expected_and_seen(conductor, fake_gateway) -> None:
@@ -228,6 +229,6 @@ def test_buddies_walk_the_anchor_and_press_panic(fake_gateway) -> None:
     with GroundClient(fake_gateway.port, "buddies") as client:
         buddies = TestBuddies(client)
         assert buddies.walk_umbilical_to(SitePoint(3.0, -1.0))["status"] == "ok"
-        assert fake_gateway.requests["vstb/sim/control"][-1] == {"action": "move_anchor", "x": 3.0, "y": -1.0}
+        assert fake_gateway.requests[KEYS.sim_control][-1] == {"action": "move_anchor", "x": 3.0, "y": -1.0}
         assert buddies.press_panic()["status"] == "latched"
-        assert fake_gateway.requests["vstb/panic"][-1] == {"client": "buddies", "source": "test buddy"}
+        assert fake_gateway.requests[KEYS.panic][-1] == {"client": "buddies", "source": "test buddy"}

@@ -21,6 +21,7 @@ import pytest
 
 from gateway.stack import Stack
 from procedures.client import GroundClient
+from wire.keys import DEFAULT_KEYS as KEYS
 from wire.netns import namespaces_supported
 from wire.transport import open_bus
 from wire.zenoh_config import open_session
@@ -145,8 +146,12 @@ class Live:
 
     # ---- acting --------------------------------------------------------------------------------
 
-    def query(self, key: str, payload: str | bytes, timeout_s: float = 10.0) -> dict | None:
-        """Send a raw query payload; the first reply as JSON, or None when no reply came."""
+    def query(self, key: str, payload: str | bytes, timeout_s: float = 10.0,
+              client: str = CONDUCTOR) -> dict | None:
+        """Send a raw query payload (as `client`, on keys that name their requester); the first
+        reply as JSON, or None when no reply came."""
+        if key in KEYS.client_keys:
+            key = KEYS.for_client(key, client)
         for reply in self.raw.get(key, payload=payload, timeout=timeout_s):
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_string())

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from firmware_model.commands import COMMAND_SPECS, CommandRejected, parse_command
 from logs.review import read_log
 from wire.codec import Codec
+from wire.keys import DEFAULT_KEYS as KEYS
 
 CODEC = Codec()
 KNOWN_IDS = {CODEC.frame_id(n) for n in CODEC.message_names}
@@ -95,18 +96,20 @@ def commands(draw) -> tuple[object, object]:
 
 def test_a_second_client_can_neither_take_authority_nor_command_but_can_panic(live) -> None:
     since = live.event_count()
-    for who in ("intruder", "buddy", CONDUCTOR.upper(), CONDUCTOR + " "):
-        taken = live.query("vstb/authority", json.dumps({"client": who, "action": "take"}))
+    for who in ("intruder", "buddy", CONDUCTOR.upper(), CONDUCTOR + "-2"):
+        # each writes the conductor's id into its payload: the key's client chunk decides
+        taken = live.query(KEYS.authority, json.dumps({"client": CONDUCTOR, "action": "take"}), client=who)
         assert taken is not None and {k: taken.get(k) for k in ("status", "holder", "reason")} == {
             "status": "refused", "holder": CONDUCTOR, "reason": f"authority is held by {CONDUCTOR}"}
-        reply = live.query("vstb/cmd", json.dumps({"client": who, "command": "ARC",
-                                                   "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0}}))
+        reply = live.query(KEYS.cmd, json.dumps({"client": CONDUCTOR, "command": "ARC",
+                                                 "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0}}),
+                           client=who)
         assert reply == {"status": "rejected", "reason": "no command authority"}
         SENT["replies"]["rejected"] += 1
-        reset = live.query("vstb/reset", json.dumps({"client": who}))
+        reset = live.query(KEYS.reset, json.dumps({"client": CONDUCTOR}), client=who)
         assert reset == {"status": "rejected", "reason": "no command authority"}
     DRIVEN_IDS.add(live.drive(arc_length_m=3.0)[1])
-    panic = live.query("vstb/panic", json.dumps({"client": "buddy", "source": "panic button"}))
+    panic = live.query(KEYS.panic, json.dumps({"client": "buddy", "source": "panic button"}))
     assert panic is not None and panic["status"] == "latched"
     faulted = live.wait_event(since, ("faulted",))
     assert faulted["reason"] == "panic stop"
@@ -121,7 +124,7 @@ def test_fuzzed_commands_are_answered_with_the_models_own_verdict(live, command)
     name, args = command
     payload = json.dumps({"client": CONDUCTOR, "command": name, "args": args})
     seen = json.loads(payload)  # what the gateway parses (tuples become lists, NaN stays NaN)
-    reply = live.query("vstb/cmd", payload)
+    reply = live.query(KEYS.cmd, payload)
     assert reply is not None, f"no reply to {payload[:200]}"
     SENT["replies"][reply.get("status")] += 1
     try:
@@ -156,7 +159,7 @@ def test_only_accepted_commands_ever_started_a_motion(live) -> None:
      b', "y_m": 0}}', "x_m"),
 ])
 def test_malformed_command_payloads_are_answered_with_a_reason(live, payload: bytes, needle: str) -> None:
-    reply = live.query("vstb/cmd", payload, timeout_s=5.0)
+    reply = live.query(KEYS.cmd, payload, timeout_s=5.0)
     assert reply is not None, f"no reply at all to a malformed request {payload[:60]!r}"
     assert reply["status"] == "rejected" and needle in reply["reason"], reply
     assert all(live.stack.alive().values())
@@ -168,7 +171,7 @@ def test_malformed_command_payloads_are_answered_with_a_reason(live, payload: by
     b"[" * 100_000 + b"]" * 100_000,
 ])
 def test_malformed_sim_control_requests_are_answered_with_a_reason(live, payload: bytes) -> None:
-    reply = live.query("vstb/sim/control", payload, timeout_s=5.0)
+    reply = live.query(KEYS.sim_control, payload, timeout_s=5.0)
     assert reply is not None, f"no reply at all to a malformed request {payload[:60]!r}"
     assert reply["status"] == "rejected" and reply["reason"], reply
     assert all(live.stack.alive().values())

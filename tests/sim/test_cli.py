@@ -11,6 +11,7 @@ import time
 import can
 import pytest
 
+from gateway.stack import wait_for
 from vstb.cli import main
 from vstb_sim.emulator import CRASH_EXIT_CODE, Emulator
 from vstb_sim.kinematic import KinematicPlant
@@ -100,7 +101,8 @@ def test_duration_runs_that_much_sim_time(processes):
 
 
 def test_zenoh_truth_and_control():
-    from vstb_sim.zenoh_io import KEY_CONTROL, KEY_TRUTH, SimZenoh
+    from vstb_sim.zenoh_io import NOT_HOLDER, SimZenoh
+    from wire.keys import DEFAULT_KEYS as KEYS
     from wire.zenoh_config import open_session
 
     port = free_port()
@@ -112,24 +114,32 @@ def test_zenoh_truth_and_control():
     try:
         sim = SimZenoh(emu, port)
         sub = gateway_side.declare_subscriber(
-            KEY_TRUTH, lambda s: truths.append(json.loads(s.payload.to_string()))
+            KEYS.truth, lambda s: truths.append(json.loads(s.payload.to_string()))
         )
+
+        control_key = KEYS.for_client(KEYS.sim_control, "tc")
 
         def ask(obj) -> dict:
             # the queryable's declaration reaches the router a moment after the session opens
             deadline = time.monotonic() + 10.0
             while True:
-                replies = list(gateway_side.get(KEY_CONTROL, payload=json.dumps(obj), timeout=5.0))
+                replies = list(gateway_side.get(control_key, payload=json.dumps(obj), timeout=5.0))
                 if replies or time.monotonic() > deadline:
                     break
                 time.sleep(0.05)
             assert replies, "the emulator's vstb/sim/control queryable never answered"
             return json.loads(replies[0].ok.payload.to_string())
 
+        not_holder = ask({"action": "move_anchor", "x": 2.0, "y": -1.0})
+        assert not_holder == {"status": "rejected", "reason": NOT_HOLDER}
+        # what the gateway announces when tc takes authority: now tc may change the testbed
+        holder = gateway_side.declare_publisher(KEYS.holder)
+        assert wait_for(lambda: holder.put(json.dumps({"holder": "tc", "valid_s": 60.0}))
+                        or sim.holder.holds("tc"), 10.0)
         assert ask({"action": "move_anchor", "x": 2.0, "y": -1.0})["status"] == "ok"
         rejected = ask({"action": "move_anchor", "x": 2.0})
         assert rejected["status"] == "rejected" and "'y'" in rejected["reason"]
-        replies = list(gateway_side.get(KEY_CONTROL, payload="not json", timeout=5.0))
+        replies = list(gateway_side.get(control_key, payload="not json", timeout=5.0))
         assert "not JSON" in json.loads(replies[0].ok.payload.to_string())["reason"]
         for _ in range(3):
             emu.begin_tick()

@@ -10,6 +10,7 @@ from collections.abc import Callable
 import pytest
 import zenoh
 
+from wire.keys import DEFAULT_KEYS as KEYS
 from wire.zenoh_config import CONNECT_MODE, LISTEN_MODE, ZenohConfigError, make_config, open_session
 
 ZENOH_SCOUTING_GROUP_HEX = "E00000E0"  # 224.0.0.224 as /proc/net/igmp prints it (little-endian hex)
@@ -83,12 +84,12 @@ def test_clients_exchange_through_listener_on_loopback_only(free_port: Callable[
             request = json.loads(query.payload.to_bytes()) if query.payload else {}
             query.reply(query.key_expr, json.dumps({"status": "ok", "echo": request.get("action")}))
 
-        subscriber = console.declare_subscriber("vstb/sim/truth", on_truth)
-        queryable = sim.declare_queryable("vstb/sim/control", on_control)
+        subscriber = console.declare_subscriber(KEYS.truth, on_truth)
+        queryable = sim.declare_queryable(KEYS.sim_control, on_control)
         # Interest propagation is asynchronous: publish until the console hears three, bounded.
         tick = 0
         while not got_three.is_set() and tick < 200:
-            sim.put("vstb/sim/truth", json.dumps({"tick": tick}))
+            sim.put(KEYS.truth, json.dumps({"tick": tick}))
             tick += 1
             got_three.wait(0.05)
         assert len(received) >= 3
@@ -99,7 +100,7 @@ def test_clients_exchange_through_listener_on_loopback_only(free_port: Callable[
         for _attempt in range(20):
             replies = [
                 json.loads(r.ok.payload.to_bytes())
-                for r in console.get("vstb/sim/control", payload=json.dumps({"action": "state"}), timeout=2.0)
+                for r in console.get(KEYS.sim_control, payload=json.dumps({"action": "state"}), timeout=2.0)
                 if r.ok is not None
             ]
             if replies:
