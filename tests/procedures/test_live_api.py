@@ -15,6 +15,7 @@ from gateway.stack import Stack
 from procedures.api import CommandOutcomeError, Conductor, SimTimeout, TestBuddies
 from procedures.client import GroundClient
 from procedures.frames import RoverPoint, SitePoint, rover_to_site
+from vstb_sim.zenoh_io import NOT_HOLDER
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,8 @@ def tc(stack: Stack) -> Iterator[Conductor]:
 
 @pytest.fixture(scope="module")
 def buddies(stack: Stack) -> Iterator[TestBuddies]:
-    with GroundClient(stack.zenoh_port, "live-buddies") as client:
+    # the buddies act for the conductor: moving the anchor needs the authority holder's id
+    with GroundClient(stack.zenoh_port, "live-tc") as client:
         yield TestBuddies(client, log_path=str(stack.log_path))
 
 
@@ -101,6 +103,8 @@ def test_a_client_without_authority_is_refused(stack: Stack, tc: Conductor) -> N
         assert (refused.status, refused.holder) == ("refused", "live-tc")
         reply = other.command("ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
         assert (reply.status, reply.reason) == ("rejected", "no command authority")
+        moved = other.sim_control("move_anchor", x=1.0, y=1.0)  # nor change the testbed
+        assert moved == {"status": "rejected", "reason": NOT_HOLDER}
 
 
 def test_a_wait_that_cannot_be_met_times_out_in_sim_time(tc: Conductor) -> None:
