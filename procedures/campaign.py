@@ -31,6 +31,7 @@ from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
 from procedures.session import GATEWAY_ARGS, StackSession
+from wire.zenoh_auth import AuthFile
 
 CORNER_RADIUS_M = max(math.hypot(*WHEEL_POSITION_M[wheel]) for wheel in STEERED)
 """The corner wheels' distance from the turn-in-place axis (m): the farthest wheels, so at top speed
@@ -378,6 +379,7 @@ class _Worker:
             log_dir=c.out_dir / "logs",
             gateway_args=GATEWAY_ARGS,
             can=c.can,
+            auth=c.auth,
         )
         stack.start()
         try:
@@ -449,11 +451,12 @@ class _Campaign:
 
     def __init__(
         self, matrix: Matrix, out_dir: Path, plant: str, seed: int, progress: ProgressCallback | None,
-        can: str | None = None,
+        can: str | None = None, auth: str | None = None,
     ):
         self.matrix, self.out_dir, self.plant, self.seed = matrix, out_dir, plant, seed
         self.progress = progress
         self.can = can
+        self.auth = auth
         self.scenarios: queue.Queue[Scenario] = queue.Queue()
         for scenario in matrix.scenarios:
             self.scenarios.put(scenario)
@@ -494,6 +497,7 @@ def run_campaign(
     progress: ProgressCallback | None = None,
     only: list[str] | None = None,
     can: str | None = None,
+    auth: str | None = None,
 ) -> CampaignResult:
     """Run a matrix (default: the paper's Tables 3 and 4 plus section 6) and write its reports.
 
@@ -501,13 +505,17 @@ def run_campaign(
     "socketcan:can0" for all of them, default the Stack's choice), writes `out_dir/report.json`,
     `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
     MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
+    `auth` (an --auth file, wire.zenoh_auth) makes every stack's zenoh router require sign-in; the
+    conductor signs in as the file's first conductor.
     """
     if jobs < 1:
         raise ProcedureArgumentError(f"jobs must be >= 1, got {jobs}")
     matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    campaign = _Campaign(matrix, out, plant, seed, progress, can=can)
+    if auth is not None:
+        AuthFile.load(auth)  # a bad file is a usage error before any stack starts
+    campaign = _Campaign(matrix, out, plant, seed, progress, can=can, auth=auth)
     wall_start = time.monotonic()
     workers = [_Worker(i + 1, campaign) for i in range(min(jobs, len(matrix.scenarios)) or 1)]
     threads = [threading.Thread(target=w.run, name=f"campaign-worker-{w.index}") for w in workers]

@@ -20,6 +20,7 @@ from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import report_dict, summary_line
 from procedures.results import CampaignResult, ProgressUpdate
 from procedures.wear import DEFAULT_TERRAINS, percent_table, run_wear_study, wear_table
+from wire.zenoh_auth import AuthFileError
 
 BAR_WIDTH = 30
 
@@ -65,6 +66,7 @@ def _campaign(args: argparse.Namespace, out_dir: Path) -> CampaignResult:
         progress=Progress(),
         only=args.only,
         can=getattr(args, "can", None),
+        auth=getattr(args, "auth", None),
     )
 
 
@@ -79,7 +81,7 @@ def _print_campaign(result: CampaignResult) -> None:
 def run_campaign_command(args: argparse.Namespace) -> int:
     try:
         result = _campaign(args, Path(args.out))
-    except MatrixError as exc:
+    except (MatrixError, AuthFileError) as exc:
         print(f"vstb campaign: {exc}", file=sys.stderr)
         return 2
     _print_campaign(result)
@@ -173,6 +175,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="CAN bus spec for every stack, e.g. socketcan:can0 or socketcan:vcan0 "
         "(default: vcan0 if present, else a private namespace)",
+    )
+    campaign.add_argument(
+        "--auth",
+        metavar="FILE",
+        default=None,
+        help="USER:PASSWORD:ROLE lines: every stack's zenoh router requires sign-in and applies "
+        "the roles (README 'Authentication'); the conductor signs in as the first conductor",
     )
     campaign.set_defaults(func=run_campaign_command)
 
