@@ -115,9 +115,10 @@ class AuthFile:
             allow("panic", ["query", "reply"], [keys.panic]),
             listen,
             allow("status", ["query", "reply"], [keys.status]),
-            allow("verdict", ["put"], [keys.verdict]),
+            # a publisher hears of subscribers by their declarations: the publishing side needs them too
+            allow("verdict", ["put", "declare_subscriber"], [keys.verdict]),
             allow("testbed", ["declare_queryable", "query", "reply"], [keys.any_client(keys.sim_control)]),
-            allow("truth", ["put"], [keys.truth]),
+            allow("truth", ["put", "declare_subscriber"], [keys.truth]),
             allow("holder", ["declare_subscriber", "put"], [keys.holder]),
         ]
         users = [c.user for c in self.credentials]

@@ -13,7 +13,7 @@ import can
 import pytest
 
 from gateway.ground import Authority, GroundServer
-from gateway.stack import wait_for
+from gateway.stack import Stack, wait_for
 from procedures.client import NOT_PERMITTED, GroundClient, GroundClientError
 from vstb_sim.emulator import Emulator
 from vstb_sim.kinematic import KinematicPlant
@@ -100,6 +100,23 @@ def test_an_observer_hears_everything_and_cannot_command(secured):
     assert telemetry[-1]["tick"] >= 2
 
 
+def test_truth_reaches_the_signed_in_and_verdicts_reach_the_gateway(secured):
+    tc, obs = secured.client("tc"), secured.client("obs")
+    truths: list[dict] = []
+    obs.on_truth(truths.append)
+    verdicts: list[dict] = []
+    sub = secured.router.declare_subscriber(
+        KEYS.verdict, lambda s: verdicts.append(json.loads(s.payload.to_string())))
+    try:
+        # declarations propagate asynchronously: publish until heard, bounded
+        assert wait_for(lambda: secured.sim.publish_truth({"tick": 1}) or truths, 10.0)
+        assert wait_for(lambda: tc.publish_verdict({"test": "T1", "passed": True}) or verdicts, 10.0)
+        assert truths[-1] == {"tick": 1} and verdicts[-1] == {"test": "T1", "passed": True}
+        assert secured.sim.publish_errors == 0
+    finally:
+        sub.undeclare()
+
+
 def test_a_forged_client_id_gains_nothing(secured):
     tc, tc2 = secured.client("tc"), secured.client("tc2")
     assert tc.take_authority().status == "granted"
@@ -155,3 +172,24 @@ def test_a_bad_auth_file_is_refused_naming_the_line(tmp_path, text, needle):
     path.write_text(text, encoding="utf-8")
     with pytest.raises(AuthFileError, match=needle.replace("(", r"\(")):
         AuthFile.load(path)
+
+
+def test_a_stack_with_auth_signs_everyone_in(tmp_path, auth):
+    """The real gateway and emulator processes with --auth: the conductor and the buddies sign in as
+    the first conductor, the emulator as the testbed user, and a session without credentials is
+    refused."""
+    from procedures.session import StackSession
+
+    with Stack(plant="kinematic", terrain="flat", run_dir=tmp_path, auth=auth.path,
+               gateway_args=("--pace",)) as stack:
+        assert " auth=on " in stack.gateway.ready_line
+        with pytest.raises(ZenohConfigError):
+            open_session(connect_port=stack.zenoh_port).close()
+        session = StackSession(stack, client_id="ignored-when-signed-in")
+        try:
+            assert session.conductor.client.client_id == "tc"
+            assert session.cable_length_m > 0.0  # read from the emulator over sim/control
+            assert session.buddy_client.sim_control("move_anchor", x=0.5, y=0.0)["status"] == "ok"
+            assert session.conductor.client.command("TURN", {"delta_heading_rad": 0.1}).accepted
+        finally:
+            session.close()
