@@ -11,6 +11,8 @@ import pytest
 import zenoh
 
 from wire.keys import DEFAULT_KEYS as KEYS
+from wire.keys import RigKeys
+from wire.zenoh_auth import AuthFile, Credential
 from wire.zenoh_config import CONNECT_MODE, LISTEN_MODE, ZenohConfigError, make_config, open_session
 
 ZENOH_SCOUTING_GROUP_HEX = "E00000E0"  # 224.0.0.224 as /proc/net/igmp prints it (little-endian hex)
@@ -137,3 +139,49 @@ def test_connect_without_listener_and_port_in_use(free_port: Callable[[], int]) 
             open_session(listen_port=port)
     finally:
         first.close()
+
+
+def _every_config_we_build(tmp_path) -> list[tuple[str, zenoh.Config]]:
+    users = tmp_path / "users.txt"
+    users.write_text("tc:pw:conductor\nbed:pw2:testbed\n", encoding="utf-8")
+    auth = AuthFile.load(users)
+    return [
+        ("router", make_config(listen_port=7447)),
+        ("client", make_config(connect_port=7447)),
+        ("router --auth", make_config(listen_port=7447, auth=auth, dictionary_file=str(users),
+                                      keys=RigKeys("rig-7"))),
+        ("client --auth", make_config(connect_port=7447, credential=auth.first("conductor"))),
+    ]
+
+
+def test_every_config_we_build_is_loopback_tcp_without_scouting_or_gossip(tmp_path) -> None:
+    for name, config in _every_config_we_build(tmp_path):
+        settings = json.loads(str(config))
+        assert settings["scouting"]["multicast"]["enabled"] is False, name
+        assert settings["scouting"]["gossip"]["enabled"] is False, name
+        assert settings["transport"]["shared_memory"]["enabled"] is False, name
+        endpoints = settings["listen"]["endpoints"] + settings["connect"]["endpoints"]
+        assert len(endpoints) == 1, (name, endpoints)
+        assert all(e.startswith("tcp/127.0.0.1:") for e in endpoints), (name, endpoints)
+
+
+def test_auth_turns_on_usrpwd_and_a_default_deny_policy(tmp_path) -> None:
+    built = dict(_every_config_we_build(tmp_path))
+    router = json.loads(str(built["router --auth"]))
+    assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] == str(tmp_path / "users.txt")
+    acl = router["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    conduct = next(r for r in acl["rules"] if r["id"] == "conduct-tc")
+    assert conduct["key_exprs"] == [f"vstb/rig-7/{k}/tc" for k in
+                                    ("cmd", "authority", "reset", "advance", "sim/control")]
+    client = json.loads(str(built["client --auth"]))
+    assert client["transport"]["auth"]["usrpwd"]["user"] == "tc"
+    assert "access_control" not in client or not client["access_control"].get("enabled")
+    plain = json.loads(str(built["router"]))
+    assert not plain.get("access_control", {}).get("enabled")
+
+
+def test_a_config_file_does_not_mix_with_auth(tmp_path) -> None:
+    with pytest.raises(ZenohConfigError, match="do not mix"):
+        open_session(connect_port=7447, config_file=tmp_path / "x.json5",
+                     credential=Credential("tc", "pw", "conductor"))
