@@ -1,10 +1,12 @@
-"""`vstb console [--zenoh PORT] [--client ID] [--campaign-out DIR]`: connect and run the console."""
+"""`vstb console [--zenoh PORT] [--client ID] [--rig NAME] [--auth FILE] [--campaign-out DIR]`: connect and
+run the console."""
 
 from __future__ import annotations
 
 import argparse
 import os
 from pathlib import Path
+from typing import Any
 
 from console.app import ConsoleApp
 from console.commands import load_command_specs
@@ -12,6 +14,8 @@ from console.jobs import ConductorFactory
 from procedures.api import Conductor
 from procedures.campaign import run_campaign
 from procedures.client import GroundClient
+from wire.keys import DEFAULT_RIG
+from wire.zenoh_auth import AuthFile, AuthFileError
 
 
 def default_client_id() -> str:
@@ -36,6 +40,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--client", default=None, metavar="ID", help="client id for command authority (default console-PID)"
     )
+    parser.add_argument("--rig", default=DEFAULT_RIG, metavar="NAME",
+                        help=f"the rig's name in the zenoh keys (default {DEFAULT_RIG})")
+    parser.add_argument("--auth", default=None, metavar="FILE",
+                        help="the gateway's --auth file: sign in as --client (default: its first conductor)")
     parser.add_argument(
         "--campaign-out",
         type=Path,
@@ -48,9 +56,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Connect to the gateway and run the console until the operator quits."""
+    options: dict[str, Any] = {"rig": args.rig}
+    try:
+        if args.auth is not None:
+            auth = AuthFile.load(args.auth)
+            options["credential"] = auth.user(args.client) if args.client else auth.first("conductor")
+            args.client = options["credential"].user
+    except AuthFileError as exc:
+        print(f"vstb console: {exc}")
+        return 2
     client_id = args.client or default_client_id()
     try:
-        link = GroundClient(args.zenoh, client_id)
+        link = GroundClient(args.zenoh, client_id, **options)
     except Exception as exc:  # whatever zenoh raises, the operator gets one plain line and exit 1
         print(f"vstb console: cannot open a zenoh session to tcp/127.0.0.1:{args.zenoh}: {exc}")
         return 1
@@ -61,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             endpoint=f"tcp/127.0.0.1:{args.zenoh}",
             campaign_runner=run_campaign,
             campaign_out=args.campaign_out,
-            conductor_factory=conductor_factory(args.zenoh, client_id),
+            conductor_factory=conductor_factory(args.zenoh, client_id, **options),
         )
         app.run()
     finally:
@@ -69,11 +86,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def conductor_factory(zenoh_port: int, client_id: str) -> ConductorFactory:
+def conductor_factory(zenoh_port: int, client_id: str, **client_options: Any) -> ConductorFactory:
     """Conductors for procedures run from the console: their own session, the console's client id
     (so they command with the console's authority, and do not take or release it themselves)."""
 
     def make() -> Conductor:
-        return Conductor.connect(zenoh_port, client_id=client_id, take_authority=False)
+        return Conductor.connect(zenoh_port, client_id=client_id, take_authority=False, **client_options)
 
     return make
