@@ -147,10 +147,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
     from wire.imu_link import ImuReceiver
-    from wire.keys import RigKeys
+    from wire.keys import KeyNameError, RigKeys
     from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
-    from wire.zenoh_auth import AuthFile
-    from wire.zenoh_config import open_session
+    from wire.zenoh_auth import AuthFile, AuthFileError
+    from wire.zenoh_config import ZenohConfigError, load_config_file, open_session
 
     if args.authority_timeout <= 0:
         raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
@@ -158,8 +158,16 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         raise GatewayArgError("give --zenoh PORT (the loopback router) or --zenoh-config FILE, not both")
     if args.zenoh is not None and not 1 <= args.zenoh <= 65535:
         raise GatewayArgError(f"--zenoh {args.zenoh}: must be a port in 1..65535")
-    keys = RigKeys(args.rig)
-    auth = AuthFile.load(args.auth) if args.auth is not None else None
+    try:  # a bad rig name, auth file or zenoh config file is a usage error (exit 2)
+        keys = RigKeys(args.rig)
+        auth = AuthFile.load(args.auth) if args.auth is not None else None
+        if args.zenoh_config is not None:
+            if auth is not None:
+                raise ZenohConfigError("--zenoh-config and --auth do not mix: put transport.auth in the "
+                                       "zenoh config file")
+            load_config_file(args.zenoh_config)
+    except (KeyNameError, AuthFileError, ZenohConfigError) as exc:
+        raise GatewayArgError(str(exc)) from exc
     imu_port = parse_imu_spec(args.imu)
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,

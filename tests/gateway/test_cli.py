@@ -33,3 +33,26 @@ def test_an_adapter_that_cannot_be_opened_exits_1_and_a_malformed_spec_2(tmp_pat
     assert gateway("can:pcan", "malformed") == 2
     assert "--can: bus spec 'can:pcan': no channel" in capsys.readouterr().err
     assert not list((tmp_path / "malformed").iterdir()), "a malformed spec is refused before the log opens"
+
+
+def test_bad_zenoh_options_exit_2_naming_them(tmp_path, capsys):
+    users = tmp_path / "users.txt"
+    users.write_text("tc:pw:admin\n", encoding="utf-8")
+    bad_config = tmp_path / "bad.json5"
+    bad_config.write_text("{ mode: ", encoding="utf-8")
+    imu = ["--imu", f"udp:127.0.0.1:{free_port()}"]
+    cases = [
+        (["--zenoh", "7447", "--rig", "a/b"], "rig name 'a/b' must be"),
+        (["--zenoh", "7447", "--auth", str(users)], "role 'admin' is not one of"),
+        (["--zenoh-config", str(bad_config)], "not a usable zenoh config"),
+        (["--zenoh-config", str(tmp_path / "absent.json5")], "no such file"),
+        (["--zenoh", "7447", "--zenoh-config", str(bad_config)], "give --zenoh PORT"),
+        ([], "give --zenoh PORT"),
+    ]
+    for i, (options, needle) in enumerate(cases):
+        log = tmp_path / f"log{i}"
+        log.mkdir()
+        code = vstb_main(["gateway", "--can", "virtual:zenoh-options", *imu, *options, "--log", str(log)])
+        assert code == 2, options
+        assert needle in capsys.readouterr().err, options
+        assert not list(log.iterdir()), "a bad option is refused before the log opens"
