@@ -11,7 +11,7 @@ Keys come from wire.keys (`vstb/<rig>/...`). The requester of cmd, authority, re
 the last chunk of the query's key (`vstb/<rig>/cmd/<client>`), never the payload's "client": with
 `--auth` the router's access control admits a user only on keys ending in its own name, so the
 holder of authority is the authenticated session. Every answer to an authority request also
-publishes the holder on `vstb/<rig>/authority/holder`, so the emulator can let only the holder
+publishes the holder on `vstb/<rig>/holder`, so the emulator can let only the holder
 change the testbed (vstb/<rig>/sim/control).
 """
 

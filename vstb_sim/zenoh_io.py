@@ -9,7 +9,7 @@ that is not a JSON object is rejected with the reason, never raised into zenoh's
 Only the holder of command authority may change the testbed (move the anchor, inject a fault, add
 an obstacle); anyone who may query the key may read `state`. The requester is the last key chunk
 (`vstb/<rig>/sim/control/<client>`; under `--auth` the router admits a user only on its own chunk),
-and the holder is what the gateway last published on `vstb/<rig>/authority/holder`, valid for the
+and the holder is what the gateway last published on `vstb/<rig>/holder`, valid for the
 `valid_s` it announced (the holder's keepalives renew it).
 """
 

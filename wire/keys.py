@@ -108,8 +108,9 @@ class RigKeys:
 
     @property
     def holder(self) -> str:
-        """Published by the gateway whenever it answers an authority request: who holds authority."""
-        return self._key("authority", "holder")
+        """Published by the gateway whenever it answers an authority request: who holds authority.
+        (Not under `authority/`: that is where clients query, `authority/<client>`.)"""
+        return self._key("holder")
 
     @property
     def client_keys(self) -> tuple[str, ...]:

@@ -9,6 +9,7 @@ or no credentials is refused when it opens) and an `access_control` policy, defa
                and the emulator read *is* the authenticated session; also what an observer may do,
                and publishing verdicts
     observer   subscribes to telemetry, events, truth and the authority holder; queries status
+               (hearing only: no one but the gateway and the emulator publishes on those keys)
     testbed    the emulator: serves sim/control, publishes truth, hears the authority holder
     guest      nothing but panic
     (everyone) panic
@@ -103,37 +104,47 @@ class AuthFile:
 
     def access_control(self, keys: RigKeys) -> dict[str, Any]:
         """The router's `access_control` section for rig `keys` (default deny; see the module doc)."""
-        both = ["ingress", "egress"]
+        # flows are seen from the router: ingress = from the user, egress = to the user
+        def allow(rule_id: str, key_exprs: list[str], ingress: list[str], egress: list[str]
+                  ) -> list[dict[str, Any]]:
+            return [{"id": f"{rule_id}{suffix}", "permission": "allow", "flows": [flow], "messages": messages,
+                     "key_exprs": key_exprs}
+                    for suffix, flow, messages in (("-in", "ingress", ingress), ("-out", "egress", egress))]
 
-        def allow(rule_id: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
-            return {"id": rule_id, "permission": "allow", "flows": both, "messages": messages,
-                    "key_exprs": key_exprs}
-
-        listen = allow("listen", ["declare_subscriber", "put"],
-                       [keys.telemetry, keys.events, keys.truth, keys.holder])
-        rules = [
-            allow("panic", ["query", "reply"], [keys.panic]),
-            listen,
-            allow("status", ["query", "reply"], [keys.status]),
-            # a publisher hears of subscribers by their declarations: the publishing side needs them too
-            allow("verdict", ["put", "declare_subscriber"], [keys.verdict]),
-            allow("testbed", ["declare_queryable", "query", "reply"], [keys.any_client(keys.sim_control)]),
-            allow("truth", ["put", "declare_subscriber"], [keys.truth]),
-            allow("holder", ["declare_subscriber", "put"], [keys.holder]),
-        ]
+        asks = (["query"], ["reply"])  # a user asks and hears the answer
+        # a publisher hears of subscribers by their declarations, or it sends nothing
+        publishes = (["put"], ["declare_subscriber"])
+        hears = (["declare_subscriber"], ["put"])
+        rule_sets = {
+            "panic": allow("panic", [keys.panic], *asks),
+            "status": allow("status", [keys.status], *asks),
+            "listen": allow("listen", [keys.telemetry, keys.events, keys.truth, keys.holder], *hears),
+            "verdict": allow("verdict", [keys.verdict], *publishes),
+            "testbed": allow("testbed", [keys.any_client(keys.sim_control)],
+                             ["declare_queryable", "reply"], ["query"]),
+            "truth": allow("truth", [keys.truth], *publishes),
+            "holder": allow("holder", [keys.holder], *hears),
+        }
         users = [c.user for c in self.credentials]
         subjects = [{"id": f"user-{user}", "usernames": [user]} for user in users]
-        policies: list[dict[str, Any]] = [{"rules": ["panic"], "subjects": [f"user-{u}" for u in users]}]
+        policies: list[dict[str, Any]] = []
+
+        def grant(names: list[str], subject_ids: list[str]) -> None:
+            policies.append({"rules": [r["id"] for name in names for r in rule_sets[name]],
+                             "subjects": subject_ids})
+
+        grant(["panic"], [f"user-{u}" for u in users])
         for c in self.credentials:
             subject = [f"user-{c.user}"]
             if c.role in ("conductor", "observer"):
-                policies.append({"rules": ["listen", "status"], "subjects": subject})
+                grant(["listen", "status"], subject)
             if c.role == "conductor":
-                rule_id = f"conduct-{c.user}"
-                rules.append(allow(rule_id, ["query", "reply"],
-                                   [keys.for_client(key, c.user) for key in keys.client_keys]))
-                policies.append({"rules": [rule_id, "verdict"], "subjects": subject})
+                name = f"conduct-{c.user}"
+                own_keys = [keys.for_client(key, c.user) for key in keys.client_keys]
+                rule_sets[name] = allow(name, own_keys, *asks)
+                grant([name, "verdict"], subject)
             if c.role == "testbed":
-                policies.append({"rules": ["testbed", "truth", "holder"], "subjects": subject})
+                grant(["testbed", "truth", "holder"], subject)
+        rules = [rule for pair in rule_sets.values() for rule in pair]
         return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}

@@ -131,6 +131,10 @@ def test_a_forged_client_id_gains_nothing(secured):
     assert [json.loads(r.ok.payload.to_string()) for r in forged] == [
         {"status": "rejected", "reason": "no command authority"}]
     assert tc2.take_authority().status == "refused"
+    # nor can it announce itself as the holder to the emulator: only the gateway publishes there
+    for _ in range(20):
+        tc2._session.put(KEYS.holder, json.dumps({"holder": "tc2", "valid_s": 60.0}))
+    assert not wait_for(lambda: secured.sim.holder.holds("tc2"), 1.0)  # 1 s: it never comes
     assert tc2.sim_control("move_anchor", x=1.0, y=2.0) == {"status": "rejected", "reason": NOT_HOLDER}
     assert secured.server.authority.holder == "tc"
     assert tc.command("ARC", ARC).accepted

@@ -171,9 +171,15 @@ def test_auth_turns_on_usrpwd_and_a_default_deny_policy(tmp_path) -> None:
     assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] == str(tmp_path / "users.txt")
     acl = router["access_control"]
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
-    conduct = next(r for r in acl["rules"] if r["id"] == "conduct-tc")
-    assert conduct["key_exprs"] == [f"vstb/rig-7/{k}/tc" for k in
-                                    ("cmd", "authority", "reset", "advance", "sim/control")]
+    conduct = {r["id"]: r for r in acl["rules"] if r["id"].startswith("conduct-tc")}
+    assert conduct["conduct-tc-in"]["key_exprs"] == [f"vstb/rig-7/{k}/tc" for k in
+                                                     ("cmd", "authority", "reset", "advance", "sim/control")]
+    asks, answers = conduct["conduct-tc-in"], conduct["conduct-tc-out"]
+    assert (asks["flows"], asks["messages"]) == (["ingress"], ["query"])
+    assert (answers["flows"], answers["messages"]) == (["egress"], ["reply"])
+    # listeners only hear: they may not publish on what the gateway and the emulator publish
+    listen_in = next(r for r in acl["rules"] if r["id"] == "listen-in")
+    assert listen_in["messages"] == ["declare_subscriber"] and "vstb/rig-7/holder" in listen_in["key_exprs"]
     client = json.loads(str(built["client --auth"]))
     assert client["transport"]["auth"]["usrpwd"]["user"] == "tc"
     assert "access_control" not in client or not client["access_control"].get("enabled")
