@@ -192,6 +192,14 @@ class GroundServer:
         self._publish(self._holder_pub, {"holder": self.authority.holder,
                                          "valid_s": self.authority.timeout_s})
 
+    def _check(self, client: str) -> str | None:
+        """`Authority.check`, and a holder announcement when it passes: a holder that commands (or
+        advances) keeps its authority fresh at the emulator too, as at the gateway."""
+        reason = self.authority.check(client)
+        if reason is None:
+            self._publish_holder()
+        return reason
+
     def _publish(self, publisher: Any, obj: dict[str, Any]) -> None:
         try:
             publisher.put(json.dumps(obj, default=str))
@@ -224,7 +232,7 @@ class GroundServer:
 
     def _on_cmd(self, client: str, request: dict[str, Any]) -> dict[str, Any]:
         command, args = request.get("command"), request.get("args", {})
-        reason = self.authority.check(client)
+        reason = self._check(client)
         if reason is not None:
             reply = {"status": "rejected", "reason": reason}
             self.gateway.record_command_request(client, command, args, reply)
@@ -245,7 +253,7 @@ class GroundServer:
         if not isinstance(pace, bool):
             raise GatewayInputError(f"'pace' must be true or false, got {quote(pace)}")
         if action == "pace":
-            reason = self.authority.check(client)
+            reason = self._check(client)
             if reason is not None:
                 return {"status": "refused", "holder": self.authority.holder, "reason": reason, "pace": False}
             return self._pace_reply({"status": "ok", "holder": client, "reason": ""}, client, pace)
@@ -271,13 +279,13 @@ class GroundServer:
         return self.gateway.panic(client, _label(request.get("source"), client))
 
     def _on_reset(self, client: str, _request: dict[str, Any]) -> dict[str, Any]:
-        reason = self.authority.check(client)
+        reason = self._check(client)
         if reason is not None:
             return {"status": "rejected", "reason": reason}
         return self.gateway.reset(client)
 
     def _on_advance(self, client: str, request: dict[str, Any]) -> dict[str, Any]:
-        reason = self.authority.check(client)
+        reason = self._check(client)
         if reason is not None:
             return {"status": "rejected", "reason": reason}
         return self.gateway.advance(request.get("ticks"))

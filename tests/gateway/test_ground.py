@@ -245,6 +245,9 @@ def test_every_authority_answer_announces_the_holder(ground):
         assert seen[-1] == {"holder": None, "valid_s": 30.0}
         ground.ask(KEYS.authority, {"client": "tc", "action": "take"})
         assert wait_for(lambda: seen[-1]["holder"] == "tc", 5.0)
+        before = len(seen)  # a command of the holder renews it at the emulator too
+        ground.ask(KEYS.cmd, {"client": "tc", "command": "TURN", "args": {"delta_heading_rad": 0.1}})
+        assert wait_for(lambda: len(seen) > before, 5.0) and seen[-1]["holder"] == "tc"
         ground.ask(KEYS.authority, {"client": "tc", "action": "release"})
         assert wait_for(lambda: seen[-1]["holder"] is None, 5.0)
     finally:
