@@ -47,6 +47,11 @@ class AuthRig:
         self.emulator = Emulator(KinematicPlant(), self.bus)
         self.sim = SimZenoh(self.emulator, self.port, credential=auth.first("testbed"))
         self.clients: list[GroundClient] = []
+        # the emulator's queryable reaches the router a moment after its session opens (the router's own
+        # session is not subject to the policy, so it can ask)
+        state_key = KEYS.for_client(KEYS.sim_control, "tc")
+        assert wait_for(lambda: list(self.router.get(state_key, payload='{"action": "state"}', timeout=1.0)),
+                        20.0), "the emulator's sim/control never reached the router"
 
     def client(self, user: str) -> GroundClient:
         client = GroundClient(self.port, user, query_timeout_s=2.0, credential=self.auth.user(user))
