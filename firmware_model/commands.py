@@ -285,7 +285,8 @@ def _value(cmd: str, spec: ArgSpec, value: Any) -> Any:
             raise CommandRejected(f"{cmd} {spec.name}: expected true or false, got {value!r}")
         return value
     if spec.type == "point":
-        if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != 2:
+        # list or tuple only: a dict of two keys has a length of 2 too, but value[0] would be a KeyError
+        if not isinstance(value, list | tuple) or len(value) != 2:
             raise CommandRejected(f"{cmd} {spec.name}: expected [x, y] in m, got {value!r}")
         return (_number(cmd, spec, value[0]), _number(cmd, spec, value[1]))
     return _number(cmd, spec, value)
