@@ -5,8 +5,9 @@
         ...
     # both processes stopped by PID, the namespace deleted, stack.log_path closed with its summary
 
-The transport is chosen like `--can auto`: socketcan:vcan0 where it exists, else udp_multicast in
-a private namespace (the given `netns`, or one the Stack creates and deletes), else it refuses
+The transport is chosen like `--can auto`, except that a requested `netns` always wins: udp_multicast in
+that namespace; else socketcan:vcan0 where it exists, else udp_multicast in a private namespace the
+Stack creates and deletes, else it refuses
 (virtual buses do not cross processes). Ports are free ones on 127.0.0.1. The gateway starts first
 (it is the zenoh router and binds the IMU port), then the emulator; each must print its ready line
 (`vstb gateway ready ...`, `vstb sim ready ...`) within `start_timeout_s`, otherwise StackError names
@@ -212,11 +213,11 @@ class Stack:
                 raise StackError(f"--can {self.can_spec}: a virtual bus does not cross processes; "
                                  "use socketcan:vcan0 or udp_multicast in a namespace")
             return
-        if vcan0_present():
+        if self._netns_request:  # a requested namespace wins over vcan0: the caller asked for that wire
+            self.netns = self._netns_request
+        elif vcan0_present():
             self.can_spec = "socketcan:vcan0"
             return
-        if self._netns_request:
-            self.netns = self._netns_request
         else:
             ok, reason = namespaces_supported()
             if not ok:
