@@ -1,4 +1,9 @@
-"""Property tests of the ARC_TO / ARC_UNTIL_TO math (firmware_model.arcs) against first principles."""
+"""Property tests of the ARC_TO / ARC_UNTIL_TO math (firmware_model.arcs) against first principles.
+
+Where a property needs "does the front (rear) point at the goal here", it asks the test's own signed
+pointing error on the oracle's arc points (tests/procedures/oracle.py), never `arcs.pointing_terms`,
+which is part of the code under test.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from firmware_model import arcs, geometry
+from tests.procedures import oracle
 
 SETTINGS = settings(max_examples=250, deadline=None)
 
@@ -34,6 +40,20 @@ def pointing_error(goal, x, y, h, rear: bool) -> float:
     """Angle (rad) between the front (or rear) direction at (x, y, h) and the direction to the goal."""
     facing = h + (math.pi if rear else 0.0)
     return abs(geometry.wrap_angle(math.atan2(goal[1] - y, goal[0] - x) - facing))
+
+
+def signed_pointing_error(goal, d: float, theta: float, k: float = 1.0) -> float:
+    """Signed angle (rad, wrapped) from the front (rear for d < 0) to the goal at fraction k of the arc,
+    on the oracle's arc point. Pointing at the goal is a sign change of this with a jump below pi (a jump
+    near 2 pi is the wrap where the rover faces away from the goal)."""
+    x, y = oracle.arc_point(k * d, k * theta)
+    facing = k * theta + (math.pi if d < 0 else 0.0)
+    return math.remainder(math.atan2(goal[1] - y, goal[0] - x) - facing, 2.0 * math.pi)
+
+
+def crosses_pointing(before: float, after: float) -> bool:
+    """True when the signed pointing error changed sign through zero (not through the +-pi wrap)."""
+    return (before > 0.0) != (after > 0.0) and abs(before - after) < math.pi
 
 
 @SETTINGS
@@ -91,25 +111,23 @@ def test_arc_to_takes_the_smallest_heading_change(xg, yg, d, w):
     """Policy: no arc of the commanded length with a smaller |theta| points (front/rear) at the goal."""
     plan = arcs.arc_to((xg, yg), d, w)
     assume(plan.reason == "pointing" and abs(plan.delta_heading) > 1e-6)
-    sign = math.copysign(1.0, d)
     bound = abs(plan.delta_heading) * (1.0 - 1e-6)
     for direction in (1.0, -1.0):
         n = 2000
-        prev = arcs.pointing_terms((xg, yg), d, 0.0, 1.0)
+        prev = signed_pointing_error((xg, yg), d, 0.0)
         for i in range(1, n + 1):
             t = direction * bound * i / n
-            cur = arcs.pointing_terms((xg, yg), d, t, 1.0)
-            if (cur[0] > 0) != (prev[0] > 0) and sign * cur[1] > 0 and sign * prev[1] > 0:
+            cur = signed_pointing_error((xg, yg), d, t)
+            if crosses_pointing(prev, cur):
                 pytest.fail(f"theta={t} also points at the goal, smaller than {plan.delta_heading}")
             prev = cur
 
 
 def _conditions(goal, d, theta, w, k, normal):
-    """(distance to goal, signed distance past the goal line or None, G, H) at fraction k."""
-    x, y, h = arcs.arc_pose(d, theta, k)
-    g, hh = arcs.pointing_terms(goal, d, h, k)
+    """(distance to goal, signed distance past the goal line or None, signed pointing error) at fraction k."""
+    x, y = oracle.arc_point(k * d, k * theta)
     past = None if normal is None else (x - goal[0]) * normal[0] + (y - goal[1]) * normal[1]
-    return math.hypot(goal[0] - x, goal[1] - y), past, g, hh
+    return math.hypot(goal[0] - x, goal[1] - y), past, signed_pointing_error(goal, d, theta, k)
 
 
 @settings(max_examples=250, deadline=None)
@@ -128,12 +146,10 @@ def test_arc_until_to_returns_the_first_stop(xg, yg, d, theta, w, goal_line):
             assert rho <= w
         return
     normal = (xg / rho, yg / rho) if goal_line else None
-    sign = math.copysign(1.0, d)
-    dist, past, g, h = _conditions(goal, d, theta, w, stop.fraction, normal)
+    dist, past, _ = _conditions(goal, d, theta, w, stop.fraction, normal)
     x, y, hd = arcs.arc_pose(d, theta, stop.fraction)
     scale = max(1.0, rho, abs(d))
     if stop.reason == "pointing":
-        assert sign * h > 0.0
         assert pointing_error(goal, x, y, hd, rear=d < 0) < 1e-9 * max(1.0, scale / dist)
     elif stop.reason == "waydisc":
         assert dist == pytest.approx(w, abs=1e-8 * scale)
@@ -155,7 +171,7 @@ def test_arc_until_to_returns_the_first_stop(xg, yg, d, theta, w, goal_line):
         if normal is not None:
             assert cur[1] < 1e-7 * scale, f"past the goal line at k={k} before stop {stop}"
         assert cur[0] <= prev[0] + 1e-7 * scale, f"moving away at k={k} before stop {stop}"
-        if (cur[2] > 0) != (prev[2] > 0) and sign * cur[3] > 0 and sign * prev[3] > 0:
+        if crosses_pointing(prev[2], cur[2]):
             pytest.fail(f"pointed at the goal between k={k - stop.fraction / n} and {k} before stop {stop}")
         prev = cur
 
@@ -167,14 +183,13 @@ def test_closed_form_pointing_agrees_with_bisection(xg, yg, d, theta):
     """The closed form (eq. 6) finds the same first pointing fraction as a brute-force bracket + bisection."""
     assume(math.hypot(xg, yg) > 0.1 and math.copysign(1.0, d) * xg > 0.05)
     stop = arcs.arc_until_to((xg, yg), d, theta, 0.0, goal_line=False)
-    sign = math.copysign(1.0, d)
     n = 20000
     found = None
-    prev = arcs.pointing_terms((xg, yg), d, 0.0, 0.0)
+    prev = signed_pointing_error((xg, yg), d, theta, 0.0)
     for i in range(1, n + 1):
         k = i / n
-        cur = arcs.pointing_terms((xg, yg), d, k * theta, k)
-        if (cur[0] > 0) != (prev[0] > 0) and sign * cur[1] > 0:
+        cur = signed_pointing_error((xg, yg), d, theta, k)
+        if crosses_pointing(prev, cur):
             found = k
             break
         prev = cur
