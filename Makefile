@@ -15,10 +15,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/vstb demo
 
+# pytest-randomly shuffles the order and prints "Using --randomly-seed=N" first; `make test SEED=N` repeats it.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest
+	$(PY) -m pytest $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
 
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
