@@ -120,3 +120,22 @@ def test_stop_latency_and_latch_probe() -> None:
         "seen stopped 1.500 s after the interruption",
         "rejected_while_latched: expected a command during the latch rejected; seen accepted",
     ]
+
+
+def test_full_distance_allows_the_odometry_fraction_of_the_commanded_length() -> None:
+    """full_distance judges the truth path, so slip may shorten it by odometry_tol_frac of the commanded
+    length on top of distance_tol_m. Just inside passes only because of that allowance; just outside fails."""
+    commanded_m = 4.0
+    test = _test({"full_distance": True}, args={"arc_length_m": -commanded_m, "waydisc_m": 0.0})
+    tol = TOLERANCE_KEYS["distance_tol_m"]
+    allowance = TOLERANCE_KEYS["odometry_tol_frac"] * commanded_m
+    inside = _obs(Pose(0.0, 0.0, 0.0), path_m=commanded_m - tol - allowance + 0.005)
+    outside = replace(inside, path_m=commanded_m - tol - allowance - 0.005)
+    assert commanded_m - inside.path_m > tol  # without the allowance this one would fail
+    assert _failed(test, inside) == []
+    failures = _failed(test, outside)
+    assert len(failures) == 1 and failures[0].startswith(
+        f"full_distance: expected the commanded {commanded_m:.2f} m within {tol + allowance:.2f} m"), failures
+    # and the negation: "full_distance": False passes exactly where True fails
+    negated = _test({"full_distance": False}, args={"arc_length_m": commanded_m, "waydisc_m": 0.0})
+    assert _failed(negated, outside) == [] and len(_failed(negated, inside)) == 1
