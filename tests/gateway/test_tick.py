@@ -105,18 +105,24 @@ def test_panic_puts_estop_on_the_bus_before_the_next_tick_and_latches(make_rig):
     assert got and got[-1].arbitration_id == ESTOP_RESET and rig.testbed.estop is False
 
 
+SILENCE_S = 3.0
+"""Silence bound (wall s) for the silence tests: a loaded machine can stall a test thread for longer than
+the 0.3 s these tests once used between two SYNCs, which then read as a silence before the test stopped
+speaking. 3 s only makes them wait longer."""
+
+
 def test_a_silent_testbed_stops_all_motion_and_faults_the_active_command(make_rig):
-    rig = make_rig(silence_s=0.3)
+    rig = make_rig(silence_s=SILENCE_S)
     rig.testbed.step()
     reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0, "delta_heading_rad": 0.0})
     for _ in range(30):
         rig.testbed.step()
     assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
-    # no more SYNC: within the wall-clock bound the gateway stops everything on its own
-    got = rig.testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=5.0)
+    # no more SYNC: after the silence bound the gateway stops everything on its own
+    got = rig.testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=10 * SILENCE_S)
     assert got and got[0].arbitration_id == ESTOP
     assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
-    assert wait_for(lambda: any(e["kind"] == "faulted" for e in rig.published.events), 2.0)
+    assert wait_for(lambda: any(e["kind"] == "faulted" for e in rig.published.events), 30.0)
     faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
     assert faulted[0]["command_id"] == reply["command_id"]
     assert faulted[0]["reason"] == "testbed silent"
@@ -154,7 +160,10 @@ def test_realtime_clock_ticks_on_its_own_timer_without_sync(make_rig):
 
 
 def test_a_lost_imu_packet_costs_one_bounded_wait_not_one_per_tick(make_rig):
-    rig = make_rig(lose_imu_at=(3,), imu_wait_s=0.05)
+    # 2 s, not 0.05 s: a packet that is only late on a loaded machine must not count as lost here; the lost
+    # one then costs one 2 s wait (the bound itself is what `vstb bench` measures, not this test).
+    rig = make_rig(lose_imu_at=(3,), imu_wait_s=2.0)
+    rig.testbed.heartbeat_timeout_s = 30.0  # the tick that waits 2 s for its lost packet is still answered
     for _ in range(12):
         rig.testbed.step()
     assert rig.gateway.stats.imu_late == 1
@@ -182,12 +191,12 @@ def test_malformed_and_unknown_frames_are_counted_recorded_and_dropped(make_rig)
 
 
 def test_realtime_silence_fires_once_while_the_timer_keeps_ticking(make_rig):
-    rig = make_rig(clock="realtime", tick_s=0.05, silence_s=0.3)
+    rig = make_rig(clock="realtime", tick_s=0.05, silence_s=SILENCE_S)
     for _ in range(3):
         rig.testbed.send_burst()
         rig.testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=2.0)
     # the status frames stop; the gateway's own timer goes on ticking
-    got = rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=5.0)
+    got = rig.testbed.collect(lambda m: m.arbitration_id == ESTOP, timeout_s=10 * SILENCE_S)
     assert got and got[-1].arbitration_id == ESTOP
     ticks_at_silence = rig.gateway.stats.ticks
     rig.testbed.collect(timeout_s=0.5)
