@@ -9,12 +9,11 @@ import os
 import signal
 import subprocess
 import threading
-import time
 from collections import Counter
 
 import pytest
 
-from gateway.stack import Stack, StackError
+from gateway.stack import Stack, StackError, wait_for
 from logs.review import review
 from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.codec import frame_id
@@ -81,6 +80,14 @@ def test_the_mcap_holds_every_frame_the_bus_carried_and_sigint_closes_it(tmp_pat
     assert "0 dropped" in stderr
 
 
+def _syncs_on_disk(log_path) -> int:
+    """SYNC frames review can read from the MCAP the gateway is still writing (0 while it cannot)."""
+    try:
+        return int(review(log_path)["frames_by_id"].get(SYNC_KEY, 0))
+    except Exception:  # a chunk half-written at this instant: ask again  # noqa: BLE001
+        return 0
+
+
 def test_a_gateway_killed_with_sigkill_leaves_a_log_review_can_read(tmp_path):
     with Stack(start_sim=False, run_dir=tmp_path) as stack:
         bus = open_bus(stack.can_spec)
@@ -88,7 +95,8 @@ def test_a_gateway_killed_with_sigkill_leaves_a_log_review_can_read(tmp_path):
         try:
             for _ in range(40):
                 testbed.step()
-            time.sleep(0.6)  # more than two flush intervals: these ticks are on disk
+            # until these ticks are on disk (a poll, not a 0.6 s sleep a loaded machine may outlast)
+            assert wait_for(lambda: _syncs_on_disk(stack.log_path) >= 40, 60.0), "40 SYNCs never flushed"
             assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
             testbed.heartbeat_timeout_s = 0.2
             for _ in range(3):  # the testbed goes on: no answer now

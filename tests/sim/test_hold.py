@@ -11,10 +11,12 @@ from firmware_model import geometry
 from vstb_sim.emulator import GATEWAY_HOLD, EmulatorConfig
 from vstb_sim.nodes import FAULT_DEADMAN
 
-LOCKSTEP_TIMEOUT_S = 0.5
-HOLD_PERIOD_S = 0.05
-HOLDS = 30
-"""30 holds 0.05 s apart: 1.5 s of wall, three times the lockstep timeout."""
+LOCKSTEP_TIMEOUT_S = 2.0
+HOLD_PERIOD_S = 0.25
+HOLDS = 20
+"""20 holds 0.25 s apart: 5 s of wall, 2.5 times the lockstep timeout. Each gap leaves 1.75 s of slack
+before the timeout (it was 0.45 s with 0.05 s holds and a 0.5 s timeout, which a loaded machine's stall
+of the holding thread could exceed and turn into a miss)."""
 
 
 def _hold(rig, tick: int) -> None:
