@@ -19,7 +19,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
+	$(PY) -m pytest --junitxml=out/test-results.xml $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
 
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
