@@ -4,6 +4,11 @@ The plant integrates the rigid-body motion implied by the actual wheel rates and
 corners at a bounded rate and the wheels at a bounded acceleration, and reports encoders, steer angles and
 one IMU packet per tick, exactly as the emulator would. `slip` scales the true body motion against the wheel
 rotation (0.1 = the ground moves 10 % less than the wheels roll), which the onboard odometry cannot know.
+
+Its body motion is written here, apart from the firmware: `rigid_body_motion` fits forward, lateral and yaw
+motion to every wheel contact point's rolling constraint (numpy least squares, three unknowns), where the
+onboard odometry (`kinematics.body_motion_from_wheels`, used by the estimator) solves its own two-unknown
+normal equations. An odometry error therefore shows up in these closed-loop tests instead of cancelling.
 """
 
 from __future__ import annotations
@@ -11,9 +16,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import pytest
 
-from firmware_model import geometry, kinematics
+from firmware_model import geometry
 from firmware_model.executive import MobilityModel
 from firmware_model.interface import (
     DriveStatus,
@@ -25,6 +31,25 @@ from firmware_model.interface import (
     UmbilicalStatus,
     VoFix,
 )
+
+
+def rigid_body_motion(travel_m: tuple[float, ...], steer_rad: tuple[float, ...]
+                      ) -> tuple[float, float, float]:
+    """(forward m, lateral m, heading change rad) of the rigid body whose wheels rolled `travel_m` (WHEELS
+    order) with the corners at `steer_rad` (STEERED order; middle wheels fixed straight).
+
+    A body motion (dx, dy, dh) moves the contact point at (px, py) by (dx - dh py, dy + dh px); the wheel
+    rolls the component of that along its heading (cos s, sin s). Six such equations, least squares.
+    """
+    steer = dict(zip(geometry.STEERED, steer_rad, strict=True))
+    rows, rhs = [], []
+    for name, travel in zip(geometry.WHEELS, travel_m, strict=True):
+        px, py = geometry.WHEEL_POSITION_M[name]
+        c, s = math.cos(steer.get(name, 0.0)), math.sin(steer.get(name, 0.0))
+        rows.append((c, s, px * s - py * c))
+        rhs.append(travel)
+    solution, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
+    return float(solution[0]), float(solution[1]), float(solution[2])
 
 
 @dataclass
@@ -90,12 +115,11 @@ class KinematicPlant:
                        for a, b in zip(old_rates, self.wheel_rate, strict=True))
         for i in range(6):
             self.wheel_angle[i] += 0.5 * (old_rates[i] + self.wheel_rate[i]) * dt
-        forward, dh = kinematics.body_motion_from_wheels(travel, tuple(self.steer_angle))
-        forward *= 1.0 - self.slip
-        dh *= 1.0 - self.slip
+        motion = rigid_body_motion(travel, tuple(self.steer_angle))
+        forward, lateral, dh = (v * (1.0 - self.slip) for v in motion)
         mid = self.heading + 0.5 * dh
-        self.x += forward * math.cos(mid)
-        self.y += forward * math.sin(mid)
+        self.x += forward * math.cos(mid) - lateral * math.sin(mid)
+        self.y += forward * math.sin(mid) + lateral * math.cos(mid)
         self.heading += dh
         self.last_yaw_rate = dh / dt
         self.tick += 1

@@ -112,7 +112,10 @@ def test_zero_length_arc_to_turns_in_place_to_face_the_goal(plant, run):
     submit(model, "NAV_GOAL", x_m=2.0, y_m=2.0)
     submit(model, "ARC_TO", arc_length_m=0.0)
     assert outcomes(run(model, plant))[-1] == ("completed", "ARC_TO", "pointing")
-    assert (plant.x, plant.y) == pytest.approx((0.0, 0.0), abs=1e-9)
+    # 1 mm, not 1e-9: the turn-in-place angles (48.1 / 45.3 deg, to 0.1 deg) are not exactly normal to each
+    # corner's radius, so the rigid body fitted to six rolling wheels (tests/firmware/conftest.py) creeps
+    # ~0.2 mm over this eighth of a turn. The old plant shared the firmware's fit and could not move at all.
+    assert (plant.x, plant.y) == pytest.approx((0.0, 0.0), abs=1e-3)
     assert plant.heading == pytest.approx(math.pi / 4, abs=math.radians(0.2))
 
 
