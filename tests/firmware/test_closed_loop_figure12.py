@@ -4,12 +4,14 @@ arc math; the test checks the executive realises it on the (truth) plant."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 
 from firmware_model import arcs, geometry
 from firmware_model.commands import parse_command
+from firmware_model.config import ModelConfig
 from firmware_model.executive import MobilityModel
 
 REGIONS = {
@@ -133,19 +135,77 @@ def test_arc_to_a_goal_dead_ahead_drives_its_distance_despite_gyro_noise(plant, 
     assert noisy_plant.x == pytest.approx(2.5, abs=0.03)
 
 
-@pytest.mark.parametrize("slip", [0.1, 0.3])
-def test_arc_to_re_plans_from_the_estimate_so_slip_does_not_leave_it_pointing_off(slip, make_plant, run):
-    """Slip the open-loop arc cannot see (the estimate counts wheel turns) would leave an arc planned once
-    6 deg (10 % slip) to 15 deg (30 %) off pointing; re-planned each tick from the estimate it points."""
+SLIP_TRUTH_BOUND_RAD = {0.1: math.radians(3.35), 0.3: math.radians(8.7)}
+"""Truth pointing error bound after ARC_TO (4, 2) over 3 m, per slip, set between the two figures measured
+on tests/firmware/conftest.py's plant: re-planning on 3.01 deg (0.1) / 7.63 deg (0.3), re-planning off
+(arc_to_replan_min_m = 1e9) 3.71 / 9.73 deg. The old bounds (40 deg x slip: 4 / 12 deg) passed either way."""
+SLIP_ESTIMATE_BOUND_RAD = {0.1: math.radians(1.0), 0.3: math.radians(3.0)}
+"""The same for the estimate (10 deg x slip): on 0.32 / 1.62 deg, off 7.54 / 21.77 deg."""
+
+
+def _arc_to_with_slip(slip: float, make_plant, run, config: ModelConfig | None = None):
     goal = (4.0, 2.0)
     plant = make_plant(slip=slip)
-    model = MobilityModel()
+    model = MobilityModel(config)
     _submit(model, "NAV_GOAL", {"x_m": goal[0], "y_m": goal[1]})
     _submit(model, "ARC_TO", {"arc_length_m": 3.0, "waydisc_m": 0.0})
     done = _completed(run(model, plant), "ARC_TO")
     assert done.kind == "completed"
     pose = model.telemetry()["pose"]
-    # the last arc_to_replan_min_m is driven as planned, so the error left grows with the slip
-    assert _pointing_error(goal, pose["x"], pose["y"], pose["heading"], rear=False) < math.radians(10 * slip)
-    # truth is further off: the estimate cannot see where slip left the rover (no slip knowledge, as on MSL)
-    assert _pointing_error(goal, plant.x, plant.y, plant.heading, rear=False) < math.radians(40 * slip)
+    estimate = _pointing_error(goal, pose["x"], pose["y"], pose["heading"], rear=False)
+    return estimate, _pointing_error(goal, plant.x, plant.y, plant.heading, rear=False)
+
+
+@pytest.mark.parametrize("slip", [0.1, 0.3])
+def test_arc_to_re_plans_from_the_estimate_so_slip_does_not_leave_it_pointing_off(slip, make_plant, run):
+    """Slip the open-loop arc cannot see (the estimate counts wheel turns) would leave an arc planned once
+    7.5 deg (10 % slip) to 22 deg (30 %) off pointing by the estimate; re-planned each tick it points.
+    The last arc_to_replan_min_m is driven as planned, so the error left grows with the slip; truth is further
+    off: the estimate cannot see where slip left the rover (no slip knowledge, as on MSL)."""
+    estimate, truth = _arc_to_with_slip(slip, make_plant, run)
+    assert estimate < SLIP_ESTIMATE_BOUND_RAD[slip], math.degrees(estimate)
+    assert truth < SLIP_TRUTH_BOUND_RAD[slip], math.degrees(truth)
+
+
+@pytest.mark.parametrize("slip", [0.1, 0.3])
+def test_the_slip_bounds_fail_with_re_planning_off(slip, make_plant, run):
+    """The bounds above discriminate: the same case planned once (never re-planned) breaks both."""
+    never = dataclasses.replace(ModelConfig(), arc_to_replan_min_m=1e9)
+    estimate, truth = _arc_to_with_slip(slip, make_plant, run, never)
+    assert estimate > SLIP_ESTIMATE_BOUND_RAD[slip], math.degrees(estimate)
+    assert truth > SLIP_TRUTH_BOUND_RAD[slip], math.degrees(truth)
+
+
+def _arc_to_steer_near_goal(config: ModelConfig, make_plant) -> tuple[float, float]:
+    """ARC_TO (4, 2) over 5 m at 30 % slip: (sum of steer setpoint changes while driving within 1 m of the
+    goal by the estimate, steer_cmd_deg wear), both in deg."""
+    goal = (4.0, 2.0)
+    plant = make_plant(slip=0.3)
+    model = MobilityModel(config)
+    _submit(model, "NAV_GOAL", {"x_m": goal[0], "y_m": goal[1]})
+    _submit(model, "ARC_TO", {"arc_length_m": 5.0, "waydisc_m": 0.0})
+    previous, near_swing_rad = None, 0.0
+    for _ in range(20000):
+        sp, _events = model.tick(plant.sensors())
+        plant.step(sp)
+        telemetry = model.telemetry()
+        pose = telemetry["pose"]
+        if previous is not None and any(sp.drive_enable) and math.hypot(goal[0] - pose["x"],
+                                                                          goal[1] - pose["y"]) < 1.0:
+            near_swing_rad += max(abs(a - b) for a, b in zip(sp.steer_angle_rad, previous, strict=True))
+        previous = sp.steer_angle_rad
+        if telemetry["active"] is None and not telemetry["queue"]:
+            return math.degrees(near_swing_rad), telemetry["wear"]["steer_cmd_deg"]
+    raise AssertionError("ARC_TO still busy")
+
+
+def test_arc_to_stops_re_planning_within_the_clearance_so_the_steer_holds_near_the_goal(make_plant):
+    """arc_to_replan_clearance_m (1 m): close to the goal the ARC_TO solution swings with centimetres of
+    position, so the last metre is driven on the held arc. Measured: within 1 m of the goal the steer
+    setpoints change 0 deg with the clearance, 35.2 deg without (clearance 0); steer_cmd wear 135.1 vs
+    216.7 deg."""
+    near_deg, wear_deg = _arc_to_steer_near_goal(ModelConfig(), make_plant)
+    assert near_deg == pytest.approx(0.0, abs=1e-9) and wear_deg < 176.0, (near_deg, wear_deg)
+    without = dataclasses.replace(ModelConfig(), arc_to_replan_clearance_m=0.0)
+    near_off_deg, wear_off_deg = _arc_to_steer_near_goal(without, make_plant)
+    assert near_off_deg > 10.0 and wear_off_deg > 176.0, (near_off_deg, wear_off_deg)
