@@ -1,9 +1,13 @@
 """Fuzzing a live Stack (vstb gateway + vstb sim, kinematic plant) through every input it has:
 zenoh requests, CAN frames from a third node on the bus, and datagrams on the MAVLink IMU port.
 
-One Stack serves the whole module (realtime clock: it idles at 8 Hz while hypothesis thinks). The
+One Stack serves the module's fuzz tests, on the lockstep clock: the realtime one let a loaded machine
+(load 27-38 here) starve the emulator for 0.7 s, which the model rightly faulted as can_silence in the
+middle of a command, so a fuzz verdict depended on the host. The
 invariants: both processes keep running, every bad input is answered with a reason or counted, the
-rover moves only when an accepted command told it to, and the log of the run is complete.
+rover moves only when an accepted command told it to, and the log of a run is complete. Each test
+stands alone (no module state filled by an earlier test): pytest-randomly may run them in any order,
+and the log test starts a Stack of its own.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_model.commands import COMMAND_SPECS, CommandRejected, parse_command
 from logs.review import read_log
+from tests.firmware.test_command_fuzz import invalid_commands, valid_commands
 from wire.codec import Codec
 
 CODEC = Codec()
@@ -37,17 +42,14 @@ def fuzz(max_examples: int) -> settings:
     return settings(max_examples=max_examples, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
-# What the module did, for the final log check.
-SENT: dict[str, Counter] = {"can_ids": Counter(), "replies": Counter()}
-ACCEPTED_IDS: set[int] = set()
-DRIVEN_IDS: set[int] = set()
-"""Commands the tests themselves sent to make the rover move (not fuzz)."""
-
-
 CONDUCTOR = "robustness-conductor"
 """The client id the `live` fixture's conductor holds authority under (tests/robustness/conftest.py)."""
-LIVE_STACK = {"clock": "realtime", "seed": 5, "sim_args": ["--vo-interval", "0"]}
-"""The module's one Stack: realtime, so it idles at 8 Hz while hypothesis generates."""
+SILENCE_S = "10"
+"""Gateway silence bound (wall s) for these Stacks: the default 1 s trips when a loaded machine stalls the
+realtime emulator (procedures/campaign.py says the same); the silence itself is tested in tests/gateway."""
+LIVE_STACK = {"clock": "lockstep", "seed": 5, "sim_args": ["--vo-interval", "0"],
+              "gateway_args": ["--silence", SILENCE_S]}
+"""The module's one Stack: lockstep, so every tick carries every status frame however slow the host."""
 
 
 def _still(live, since: dict) -> float:
@@ -102,10 +104,9 @@ def test_a_second_client_can_neither_take_authority_nor_command_but_can_panic(li
         reply = live.query("vstb/cmd", json.dumps({"client": who, "command": "ARC",
                                                    "args": {"arc_length_m": 1.0, "delta_heading_rad": 0.0}}))
         assert reply == {"status": "rejected", "reason": "no command authority"}
-        SENT["replies"]["rejected"] += 1
         reset = live.query("vstb/reset", json.dumps({"client": who}))
         assert reset == {"status": "rejected", "reason": "no command authority"}
-    DRIVEN_IDS.add(live.drive(arc_length_m=3.0)[1])
+    live.drive(arc_length_m=3.0)
     panic = live.query("vstb/panic", json.dumps({"client": "buddy", "source": "panic button"}))
     assert panic is not None and panic["status"] == "latched"
     faulted = live.wait_event(since, ("faulted",))
@@ -123,7 +124,6 @@ def test_fuzzed_commands_are_answered_with_the_models_own_verdict(live, command)
     seen = json.loads(payload)  # what the gateway parses (tuples become lists, NaN stays NaN)
     reply = live.query("vstb/cmd", payload)
     assert reply is not None, f"no reply to {payload[:200]}"
-    SENT["replies"][reply.get("status")] += 1
     try:
         parse_command(seen["command"], {} if seen["args"] is None else seen["args"])
     except CommandRejected as exc:
@@ -133,18 +133,90 @@ def test_fuzzed_commands_are_answered_with_the_models_own_verdict(live, command)
         assert isinstance(reply["reason"], str) and reply["reason"], reply
         return
     assert reply["status"] == "accepted" and isinstance(reply["command_id"], int), reply
-    ACCEPTED_IDS.add(reply["command_id"])
     live.client.panic("fuzz: stop what was just accepted")
     live.reset()
 
 
-def test_only_accepted_commands_ever_started_a_motion(live) -> None:
-    with live.lock:
-        started = [e for e in live.events if e.get("kind") == "started"]
-    started_ids = {e["command_id"] for e in started}
-    assert DRIVEN_IDS and DRIVEN_IDS.issubset(started_ids)
-    fuzz_started = started_ids - DRIVEN_IDS
-    assert fuzz_started <= ACCEPTED_IDS, f"started without acceptance: {fuzz_started - ACCEPTED_IDS}"
+def _json_safe(command: tuple[str, dict]) -> bool:
+    try:
+        json.dumps(command[1])
+    except (TypeError, ValueError):  # bytes and the like: not something a JSON client can send
+        return False
+    return True
+
+
+spec_commands = st.one_of(valid_commands(names=("ARC", "TURN", "NAV_GOAL", "GUARDED", "VO", "TURN_TO")),
+                          valid_commands(), invalid_commands().map(lambda c: (c[0], c[1]))
+                          ).filter(_json_safe)
+"""Commands from COMMAND_SPECS (tests/firmware/test_command_fuzz.py): valid ones, biased to those that
+move without a navigation goal, and invalid ones with one argument perturbed."""
+
+STILL_SIM_S = 0.3
+"""How long (sim s) a refused command is watched for motion."""
+
+
+def _started_ids(live, since: int) -> set[int]:
+    return {e["command_id"] for e in live.events_since(since) if e.get("kind") == "started"}
+
+
+def _check_motion_matches(live, name: str, args: dict, command_id: int, start: dict, since: int) -> None:
+    """An accepted ARC moves along the sign of its length, a TURN turns the sign of its heading change."""
+    cmd = parse_command(name, args)
+
+    def ended() -> bool:
+        return any(e.get("command_id") == command_id and e.get("kind") in ("completed", "faulted")
+                   for e in live.events_since(since))
+
+    def along() -> float:
+        t = live.latest_truth()
+        return ((t["x"] - start["x"]) * math.cos(start["heading"])
+                + (t["y"] - start["y"]) * math.sin(start["heading"]))
+
+    def turned() -> float:
+        return math.remainder(live.latest_truth()["heading"] - start["heading"], 2.0 * math.pi)
+
+    if name == "ARC" and abs(cmd.arc_length_m) > 0.05:  # a shorter one may end before it shows
+        live.wait(lambda: abs(along()) > 0.01 or ended())
+        assert abs(along()) > 0.01, f"ARC {args} accepted but never moved: {live.events_since(since)}"
+        assert math.copysign(1.0, along()) == math.copysign(1.0, cmd.arc_length_m), (args, along())
+    elif name == "TURN" and abs(cmd.delta_heading_rad) > 0.05:
+        live.wait(lambda: abs(turned()) > 0.01 or ended())
+        assert abs(turned()) > 0.01, f"TURN {args} accepted but never turned: {live.events_since(since)}"
+        assert math.copysign(1.0, turned()) == math.copysign(1.0, cmd.delta_heading_rad), (args, turned())
+    assert _started_ids(live, since) <= {command_id}
+
+
+@fuzz(120)
+@given(command=spec_commands)
+def test_spec_commands_through_the_stack_move_only_as_accepted(live, command) -> None:
+    """>= 100 commands from the specs: a refused one is refused with parse_command's reason and nothing
+    moves; an accepted one starts only itself and (ARC, TURN) moves the way it says."""
+    name, args = command
+    since = live.event_count()
+    start = live.latest_truth()
+    reply = live.query("vstb/cmd", json.dumps({"client": CONDUCTOR, "command": name, "args": args}))
+    assert reply is not None, f"no reply to {name} {args}"
+    try:
+        parse_command(name, json.loads(json.dumps(args)))
+    except CommandRejected as exc:
+        assert reply == {"status": "rejected", "reason": exc.reason}
+        live.wait_sim(STILL_SIM_S)
+        assert _still(live, start) < 1e-6 and not _started_ids(live, since), f"{name} {args} moved"
+        return
+    if reply["status"] == "rejected":  # valid, but refused in the model's state (no goal, ...): say why
+        assert isinstance(reply["reason"], str) and reply["reason"], reply
+        live.wait_sim(STILL_SIM_S)
+        assert _still(live, start) < 1e-6 and not _started_ids(live, since), f"{name} {args} moved"
+        return
+    assert reply["status"] == "accepted" and isinstance(reply["command_id"], int), reply
+    try:
+        _check_motion_matches(live, name, args, reply["command_id"], start, since)
+    finally:
+        panic_s = live.sim_time_s()
+        live.client.panic("fuzz: stop what was just accepted")
+        # the next example starts from rest: a rover still braking would read as motion it caused
+        assert live.wait(lambda: live.stopped_at(panic_s) is not None), "the rover never stopped"
+        live.reset()
 
 
 @pytest.mark.parametrize("payload, needle", [
@@ -195,8 +267,6 @@ def test_random_frames_are_counted_and_dropped_by_both_sides_and_nothing_moves(l
     status0 = live.client.status()["gateway"]["frames_rx"]
     for arbitration_id, data, extended in batch:
         live.tap.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=extended))
-        if not extended and arbitration_id not in KNOWN_IDS:
-            SENT["can_ids"][arbitration_id] += 1
 
     def dropped() -> int:
         after = _sim_state(live)["codec"]
@@ -316,7 +386,28 @@ def test_nothing_the_gateway_or_the_emulator_opened_listens_beyond_loopback(live
 # ---------------------------------------------------------------- the log of it all
 
 
-def test_the_fuzzed_run_stops_cleanly_with_a_complete_log(live) -> None:
+LOG_TEST_FRAMES = [(0x7FF, b""), (0x123, b"\x01\x02"), (0x555, b"\xff" * 8), (0x555, b"")]
+"""Unknown standard IDs (none is in the DBC) the log test puts on the bus."""
+LOG_TEST_REFUSED = [("ARC", {"arc_length_m": math.nan, "delta_heading_rad": 0.0}),
+                    ("GO_TO", {"goal": {"a": 1, "b": 2}}), ("FLY", {})]
+
+
+def test_a_fuzzed_run_stops_cleanly_with_a_complete_log(fresh_live) -> None:
+    """A Stack of its own: unknown frames, refused commands and one drive, then a clean stop whose log
+    holds every frame by ID, every refusal and the accepted command."""
+    frames, bad = LOG_TEST_FRAMES, LOG_TEST_REFUSED
+    assert not {i for i, _ in frames} & KNOWN_IDS
+    live = fresh_live(**LIVE_STACK)
+    sent: Counter = Counter()
+    for arbitration_id, data in frames:
+        live.tap.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+        sent[arbitration_id] += 1
+    for name, args in bad:
+        reply = live.query("vstb/cmd", json.dumps({"client": CONDUCTOR, "command": name, "args": args}))
+        assert reply is not None and reply["status"] == "rejected", (name, args, reply)
+    live.drive(arc_length_m=1.0)
+    live.client.panic("log test: stop")
+    assert live.wait(lambda: live.client.status()["gateway"]["frames_rx"] >= sum(sent.values()))
     dropped = live.client.status()["gateway"]["recorder_dropped"]
     live.close()
     codes = live.stack.stop()
@@ -324,7 +415,7 @@ def test_the_fuzzed_run_stops_cleanly_with_a_complete_log(live) -> None:
     assert dropped == 0
     data = read_log(live.stack.log_path)
     assert not data.truncated and data.summary_message_count == data.messages
-    for arbitration_id, n in SENT["can_ids"].items():
+    for arbitration_id, n in sent.items():
         assert data.frames_rx[arbitration_id] == n, f"0x{arbitration_id:03X}: {n} sent"
-    assert len(data.rejected) >= SENT["replies"]["rejected"]
-    assert len(data.commands) >= len(ACCEPTED_IDS) + 1
+    assert len(data.rejected) >= len(bad)
+    assert len(data.commands) >= 1
