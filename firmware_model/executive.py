@@ -372,4 +372,6 @@ def _sanitized(sensors: Sensors) -> Sensors:
                            f"entries, got {len(drive)} and {len(steer)}")
     if not math.isfinite(sensors.time_s):
         raise SensorsError(f"Sensors.time_s must be finite, got {sensors.time_s!r}")
-    return dataclasses.replace(sensors, drive=drive, steer=steer, imu=imu)
+    vo_fixes = tuple(f for f in sensors.vo_fixes
+                     if all(map(math.isfinite, (f.time_s, f.x_m, f.y_m, f.heading_rad))))
+    return dataclasses.replace(sensors, drive=drive, steer=steer, imu=imu, vo_fixes=vo_fixes)

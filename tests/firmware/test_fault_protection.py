@@ -8,7 +8,7 @@ import pytest
 
 from firmware_model.commands import parse_command
 from firmware_model.executive import MobilityModel, ModelConfig
-from firmware_model.interface import Obstacle, UmbilicalStatus
+from firmware_model.interface import Obstacle, UmbilicalStatus, VoFix
 
 
 def submit(model, name, **args):
@@ -228,3 +228,23 @@ def test_abort_from_outside_faults_the_active_command_with_its_reason_and_can_la
     assert telemetry["estop"] is True and "testbed silent" in telemetry["faults"]
     model.reset()
     assert model.telemetry()["estop"] is False and model.telemetry()["faults"] == []
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_vo_fix_is_dropped_and_the_estimate_stays_finite(plant, bad):
+    """Found by the stack fuzz once it enabled VO: a wild VISION_POSITION_ESTIMATE (NaN or inf position or
+    heading) was applied as is and the pose became NaN for good. It now counts as no fix at all."""
+    model = MobilityModel()
+    assert model.submit(parse_command("VO", {"enable": True})).accepted
+    for _ in range(3):
+        model.tick(plant.sensors())
+    for fix in (VoFix(plant.time_s, bad, 0.0, 0.0), VoFix(plant.time_s, 0.0, 0.0, bad),
+                VoFix(bad, 1.0, 1.0, 0.0)):
+        plant.vo_fixes = (fix,)
+        model.tick(plant.sensors())
+        pose = model.telemetry()["pose"]
+        assert all(math.isfinite(pose[k]) for k in ("x", "y", "heading")), (fix, pose)
+    plant.vo_fixes = (VoFix(plant.time_s, 1.0, 2.0, 0.5),)  # a finite fix still applies
+    model.tick(plant.sensors())
+    pose = model.telemetry()["pose"]
+    assert (pose["x"], pose["y"]) == pytest.approx((1.0, 2.0), abs=1e-6)
