@@ -124,8 +124,11 @@ def rig(tmp_path):
         spec = f"udp_multicast:239.74.163.2@{ns.name}"
         watch = BusWatch(spec)
         try:
+            # --silence 10 and a 60 s authority: the defaults (1 s, 5 s of wall) trip when a loaded machine
+            # stalls the emulator or this conductor; silence and expiry have tests of their own
             with Stack(netns=ns.name, plant="kinematic", seed=3, run_dir=tmp_path,
-                       sim_args=["--vo-interval", "0"]) as stack:
+                       sim_args=["--vo-interval", "0"], gateway_args=["--silence", "10"],
+                       authority_timeout_s=60.0) as stack:
                 tc = Conductor(stack.zenoh_port)
                 try:
                     assert tc.ask("vstb/authority", action="take")["status"] == "granted"
@@ -183,7 +186,19 @@ def test_a_panic_mid_drive_zeroes_every_wheel_and_latches(rig):
     assert tc.ask("vstb/panic", source="panic button")["status"] == "latched"
     assert tc.outcome(reply["command_id"])["kind"] == "faulted"
     assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & LATCHED), WAIT_S)
-    x_stop = tc.truth["x"]
+    # the truth stream may lag the bus: take the stop position once truth itself holds still for 8 ticks
+    # (reading it at once gave a sample 1.3 mm before the stop at load 40)
+    x_stop = None
+
+    def truth_still() -> bool:
+        nonlocal x_stop
+        before = dict(tc.truth)
+        if not wait_for(lambda: tc.truth["tick"] >= before["tick"] + 8, WAIT_S):
+            return False
+        x_stop = tc.truth["x"]
+        return abs(x_stop - before["x"]) < 1e-6
+
+    assert wait_for(truth_still, WAIT_S), "the rover never stood still after the panic"
     again = tc.command("ARC", arc_length_m=0.5, delta_heading_rad=0.0)
     assert again["status"] == "rejected" and "panic" in again["reason"]
     tick = tc.telemetry["tick"]

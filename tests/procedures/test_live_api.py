@@ -20,7 +20,10 @@ from procedures.frames import RoverPoint, SitePoint, rover_to_site
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory) -> Iterator[Stack]:
     run_dir = tmp_path_factory.mktemp("live-api")
-    with Stack(plant="kinematic", terrain="flat", seed=3, run_dir=run_dir) as running:
+    # --silence 10 and a 60 s authority: the defaults (1 s, 5 s of wall) trip when a loaded machine stalls the
+    # emulator or the conductor's keepalive (procedures/campaign.py says the same of the silence)
+    with Stack(plant="kinematic", terrain="flat", seed=3, run_dir=run_dir,
+               gateway_args=["--silence", "10"], authority_timeout_s=60.0) as running:
         yield running
 
 

@@ -47,8 +47,12 @@ CONDUCTOR = "robustness-conductor"
 SILENCE_S = "10"
 """Gateway silence bound (wall s) for these Stacks: the default 1 s trips when a loaded machine stalls the
 realtime emulator (procedures/campaign.py says the same); the silence itself is tested in tests/gateway."""
+AUTHORITY_TIMEOUT_S = 60.0
+"""The conductor's authority outlives a loaded machine's stall of its keepalive thread: with the default
+5 s, at load 40, the conductor lost authority mid-module and every later command read "no command
+authority". Authority expiry itself is tested in tests/gateway/test_authority.py."""
 LIVE_STACK = {"clock": "lockstep", "seed": 5, "sim_args": ["--vo-interval", "0"],
-              "gateway_args": ["--silence", SILENCE_S]}
+              "gateway_args": ["--silence", SILENCE_S], "authority_timeout_s": AUTHORITY_TIMEOUT_S}
 """The module's one Stack: lockstep, so every tick carries every status frame however slow the host."""
 
 
