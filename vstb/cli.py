@@ -20,6 +20,7 @@ import importlib.metadata
 import sys
 
 from firmware_model.errors import VstbError
+from vstb.lifeline import bind_to_parent
 
 SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "wire.cli": ("loopback", "vcan"),
@@ -27,7 +28,7 @@ SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "gateway.cli": ("gateway",),
     "logs.cli": ("review",),
     "logs.foxglove_live": ("foxglove",),
-    "procedures.cli": ("campaign", "wear-study", "demo"),
+    "procedures.cli": ("campaign", "wear-study", "demo", "clean"),
     "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
 }
@@ -62,6 +63,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    bind_to_parent()  # a process a Stack started ends with that Stack's process (no orphans)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
