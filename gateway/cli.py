@@ -99,6 +99,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--pace", action="store_true",
                         help="lockstep: start paced, holding the first tick until the authority holder "
                              "advances the clock or turns pace off (repeatable campaigns)")
+    parser.add_argument("--record-decoded", action="store_true",
+                        help="also write /can/decoded (every frame as JSON) into the MCAP; off by default: "
+                             "it costs the tick, and vstb review decodes the raw /can frames itself")
     parser.set_defaults(func=run)
 
 
@@ -141,12 +144,13 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     imu_port = parse_imu_spec(args.imu)
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
-                           pace=args.pace)
+                           pace=args.pace, record_decoded=args.record_decoded)
     can_spec = resolve_spec(args.can, netns=args.netns)
     log_path = log_file_for(args.log)
 
     recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
-                                            "clock": args.clock, "pid": str(os.getpid())})
+                                            "clock": args.clock, "pid": str(os.getpid()),
+                                            "can_decoded": "on" if args.record_decoded else "off"})
     cleanup.callback(_close_recorder, recorder)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)

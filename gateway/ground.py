@@ -170,12 +170,13 @@ class GroundServer:
     def publish_event(self, event: dict[str, Any]) -> None:
         self._publish(self._events_pub, event)
 
-    def publish_telemetry(self, telemetry: dict[str, Any]) -> None:
-        self._publish(self._telemetry_pub, telemetry)
+    def publish_telemetry(self, telemetry: dict[str, Any], payload: bytes | None = None) -> None:
+        """Publish telemetry; `payload`, when given, is it already encoded (the tick encodes it once)."""
+        self._publish(self._telemetry_pub, telemetry, payload)
 
-    def _publish(self, publisher: Any, obj: dict[str, Any]) -> None:
+    def _publish(self, publisher: Any, obj: dict[str, Any], payload: bytes | None = None) -> None:
         try:
-            publisher.put(json.dumps(obj, default=str))
+            publisher.put(payload if payload is not None else json.dumps(obj, default=str))
             self.stats.published += 1
         except Exception:  # zenoh.ZError when the session is closing: count, never raise into the tick
             self.stats.publish_errors += 1

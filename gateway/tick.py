@@ -56,7 +56,7 @@ from firmware_model.interface import (
     VoFix,
 )
 from gateway.errors import GatewayInputError
-from logs.recorder import Recorder
+from logs.recorder import Recorder, encode_json
 from wire.codec import (
     COUNTER_MODULO,
     DRIVE_CMD,
@@ -86,6 +86,10 @@ loopback before SYNC, so they are late (a loaded machine), not lost: a long boun
 its own tick; the gateway sends hold heartbeats meanwhile so the emulator keeps waiting."""
 HOLD_HEARTBEAT_S = 0.1
 """Wall interval of GATEWAY_HEARTBEAT(STATE=hold) while the gateway holds a tick (emulator timeout 0.5 s)."""
+HOLD_WAIT_S = 0.01
+"""While a tick is held the loop waits on the release (a ground request notifies it at once) at most
+this long (wall) between looks at the bus: in lockstep the emulator sends nothing while it waits for us,
+and what does come stays in the socket buffer meanwhile."""
 RELEASE_WAIT_S = 3.0
 """Wall bound on a ground request waiting for the next tick it released (a dead testbed never runs
 it); under the clients' 5 s query timeout."""
@@ -126,7 +130,10 @@ class Publisher(Protocol):
     """Where events and telemetry go (gateway.ground.GroundServer on zenoh)."""
 
     def publish_event(self, event: dict[str, Any]) -> None: ...
-    def publish_telemetry(self, telemetry: dict[str, Any]) -> None: ...
+    def publish_telemetry(self, telemetry: dict[str, Any], payload: bytes) -> None:
+        """`payload` is `telemetry` as JSON (logs.recorder.encode_json), encoded once per tick for
+        zenoh and the MCAP alike."""
+        ...
 
 
 @dataclass
@@ -142,8 +149,11 @@ class GatewayConfig:
     """Start paced (lockstep): hold from the first SYNC, with no holder, until the authority holder
     releases ticks or turns pace off; so the ticks before the first command do not depend on the
     wall-clock speed of the machine."""
-    record_decoded: bool = True
-    """Also write /can/decoded (JSON per frame); raw /can/rx and /can/tx are always written."""
+    record_decoded: bool = False
+    """Also write /can/decoded (JSON per frame, `vstb gateway --record-decoded`); raw /can/rx and /can/tx
+    are always written. Off by default since log format 2: serialising every frame a second time was
+    the gateway's largest cost per tick (docs/benchmarks.md, "Per-tick CPU budget"), and `vstb review`
+    decodes the raw frames with the same DBC."""
 
     def __post_init__(self) -> None:
         if self.clock not in ("lockstep", "realtime"):
@@ -374,6 +384,7 @@ class Gateway:
         with self._model_lock:
             target = self._next_tick() + ticks - 1
             self._run_until = max(self._run_until, target)
+            self._ticked.notify_all()  # wake the loop if it waits on a held tick
         if not self._await_tick(target):
             why = f"tick {target} not reached: no tick ran for {RELEASE_WAIT_S:.0f} s (wall)"
             return {"status": "rejected", "reason": why, "tick": self._done_tick}
@@ -397,6 +408,7 @@ class Gateway:
         with self._model_lock:
             self._pace = bool(on) and self.config.clock == "lockstep"
             self._pace_valid = still_valid if self._pace else None
+            self._ticked.notify_all()  # pace off releases a held tick
             return self._pace
 
     @property
@@ -413,6 +425,7 @@ class Gateway:
             return None
         target = self._next_tick() + ticks - 1
         self._run_until = max(self._run_until, target)
+        self._ticked.notify_all()  # wake the loop if it waits on a held tick
         return target
 
     def _await_tick(self, tick: int) -> bool:
@@ -474,8 +487,9 @@ class Gateway:
         next_tick = self._clock() + self.config.tick_s
         while not self._stop.is_set():
             timeout = max(0.0, next_tick - self._clock()) if realtime else 0.05
-            if self._held is not None:
-                timeout = 0.005  # a held tick: look often for its release
+            if self._held is not None:  # a held tick: wait for its release, then look at the bus
+                self._wait_release(HOLD_WAIT_S)
+                timeout = 0.0
             try:
                 msg = self.bus.recv(timeout=min(timeout, 0.05))
             except (can.CanError, OSError):  # a bad datagram or a bus hiccup: count it, keep ticking
@@ -678,6 +692,14 @@ class Gateway:
         elif now - self._last_hold_heartbeat >= HOLD_HEARTBEAT_S:
             self._send_hold_heartbeat(tick)
 
+    def _wait_release(self, timeout_s: float) -> None:
+        """While the held tick is still held, wait (at most `timeout_s` wall) for a ground request to
+        release it; `_release`, `advance` and `set_pace` notify, so the tick runs at once."""
+        with self._ticked:
+            held = self._held
+            if held is not None and self._pace and held[0] > self._run_until and self._model_idle():
+                self._ticked.wait(timeout_s)
+
     def _send_hold_heartbeat(self, tick: int) -> None:
         """GATEWAY_HEARTBEAT(TICK=tick, STATE=hold): alive, tick not done yet, keep waiting."""
         self._last_hold_heartbeat = self._clock()
@@ -719,10 +741,11 @@ class Gateway:
         telemetry["held"] = was_held
         self._add_actuators(telemetry, sensors, setpoints)
         self._last_telemetry = telemetry
+        payload = encode_json(telemetry) if self.publisher is not None or self.recorder is not None else b""
         if self.publisher is not None:
-            self.publisher.publish_telemetry(telemetry)
+            self.publisher.publish_telemetry(telemetry, payload)
         if self.recorder is not None:
-            self.recorder.record("/telemetry", telemetry)
+            self.recorder.record_encoded("/telemetry", payload)
             pose = telemetry.get("pose") or {}
             if all(isinstance(pose.get(k), int | float) for k in ("x", "y", "heading")):
                 self.recorder.record_pose("estimate", pose["x"], pose["y"], pose["heading"], time_s=time_s)

@@ -27,11 +27,16 @@ from logs.errors import LogInputError
 
 DEFAULT_CHUNK_SIZE = 32 * 1024
 DEFAULT_FLUSH_INTERVAL_S = 0.25
+LOG_FORMAT = "2"
+"""Written into every log's "run" metadata as `log_format`. 2 (2026-12-17): /can/decoded is empty unless
+the gateway runs with --record-decoded (the raw /can/rx and /can/tx frames hold the same data, decoded by
+`vstb review` with the DBC); 1: /can/decoded held every frame."""
 DEFAULT_QUEUE_MAX = 500_000
 """Records queued before dropping: about a minute of a saturated bus (8,000 frames/s)."""
 
 _KIND_CAN = 0
 _KIND_JSON = 1
+_KIND_ENCODED = 2
 
 
 @dataclass
@@ -62,6 +67,23 @@ def _json_default(value: Any) -> Any:
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default)
 """One encoder for every record: json.dumps with options builds a new encoder per call."""
+
+
+def _json_default_or_str(value: Any) -> Any:
+    try:
+        return _json_default(value)
+    except TypeError:
+        return str(value)
+
+
+_PAYLOAD_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default_or_str)
+
+
+def encode_json(message: dict) -> bytes:
+    """A message as the compact UTF-8 JSON the recorder writes (dataclasses, bytes, sets as in `record`;
+    anything else as its str(), like the ground's payloads), for a producer that sends the same object
+    elsewhere too (the gateway's telemetry: encoded once per tick, for zenoh and for the MCAP)."""
+    return _PAYLOAD_ENCODER.encode(message).encode()
 
 
 class Recorder:
@@ -104,8 +126,8 @@ class Recorder:
             message_encoding = "json" if topic.schema is not None else schemas.CAN_MESSAGE_ENCODING
             self._channels[topic.name] = self._writer.register_channel(
                 topic.name, message_encoding, schema_id)
-        if metadata:
-            self._writer.add_metadata("run", {str(k): str(v) for k, v in metadata.items()})
+        run = {"log_format": LOG_FORMAT, **{str(k): str(v) for k, v in (metadata or {}).items()}}
+        self._writer.add_metadata("run", run)
         now = time.time_ns()
         self._writer.add_message(self._channels["/tf"], now,
                                  json.dumps(schemas.world_to_site(now)).encode(), now)
@@ -145,6 +167,16 @@ class Recorder:
             raise LogInputError(f"unknown MCAP topic {topic!r}; known: {sorted(schemas.TOPIC_NAMES)}")
         return self._put((_KIND_JSON, channel, log_time_ns or time.time_ns(), message))
 
+    def record_encoded(self, topic: str, payload: bytes, *, log_time_ns: int | None = None) -> bool:
+        """Queue a message already encoded as JSON (`encode_json`, or a JSON payload as received) on a
+        known JSON topic; written as is, so an object published elsewhere too is serialised once."""
+        channel = self._channels.get(topic)
+        if channel is None or topic in ("/can/rx", "/can/tx"):
+            raise LogInputError(f"unknown JSON MCAP topic {topic!r}; known: {sorted(schemas.TOPIC_NAMES)}")
+        if not isinstance(payload, bytes | bytearray):
+            raise LogInputError(f"{topic}: an encoded payload must be bytes, got {type(payload).__name__}")
+        return self._put((_KIND_ENCODED, channel, log_time_ns or time.time_ns(), bytes(payload)))
+
     def record_event(self, event: dict, *, log_time_ns: int | None = None) -> bool:
         """Queue a model event as foxglove.Log on /events."""
         t = log_time_ns or time.time_ns()
@@ -170,6 +202,8 @@ class Recorder:
         if item[0] == _KIND_CAN:
             _, channel, t, arbitration_id, data, flags = item
             payload = schemas.pack_can(arbitration_id, data, flags)
+        elif item[0] == _KIND_ENCODED:
+            _, channel, t, payload = item
         else:
             _, channel, t, message = item
             payload = _ENCODER.encode(message).encode()

@@ -17,9 +17,11 @@ Physical units are the DBC's: rad, rad/s, A, m, N, ms.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import can
 import cantools
@@ -85,12 +87,51 @@ class _SignalRange:
     unit: str
 
 
+@dataclass(frozen=True)
+class _Field:
+    """One signal's place in a little-endian frame read as an integer: a precompiled layout."""
+
+    name: str
+    shift: int
+    mask: int
+    sign_bit: int
+    """The raw value's sign bit (0 for an unsigned signal)."""
+    raw_min: int
+    raw_max: int
+    conversion: Any
+    """cantools' own conversion of this signal (raw_to_scaled, scaled_to_raw): the same values as cantools."""
+
+
 @dataclass
 class _MessageInfo:
     message: DbcMessage
     length: int
     ranges: tuple[_SignalRange, ...]
     signal_names: frozenset[str] = field(default_factory=frozenset)
+    fields: tuple[_Field, ...] | None = None
+    """The precompiled layout, or None where cantools does the work (big-endian, float, multiplexed)."""
+
+
+def _compile_layout(message: DbcMessage) -> tuple[_Field, ...] | None:
+    """Shift/mask per signal for a message of plain little-endian integer signals, else None.
+
+    cantools packs and unpacks through bitstruct and dicts of formats on every call; for the
+    layouts the VSTB DBC uses (Intel byte order, integer raw values) the frame read as one
+    little-endian integer gives every signal by a shift and a mask. The scaling stays cantools'
+    (`signal.conversion`), so decoded values and encoded bytes are the same as cantools' (a test
+    compares them over random frames and values).
+    """
+    if message.is_multiplexed():
+        return None
+    fields = []
+    for signal in message.signals:
+        if signal.byte_order != "little_endian" or signal.is_float:
+            return None
+        span = 1 << signal.length
+        raw_min, raw_max = (-(span >> 1), (span >> 1) - 1) if signal.is_signed else (0, span - 1)
+        fields.append(_Field(signal.name, signal.start, span - 1, span >> 1 if signal.is_signed else 0,
+                             raw_min, raw_max, signal.conversion))
+    return tuple(fields)
 
 
 def _load_database(path: str) -> cantools.database.can.Database:
@@ -154,8 +195,9 @@ DRIVE_ANGLE_SPAN_RAD = DRIVE_ANGLE_SPAN_COUNTS * DRIVE_ANGLE_SCALE_RAD
 """The wire value repeats after this much wheel rotation (rad)."""
 
 
+@functools.lru_cache(maxsize=256)
 def fault_names(fault: int) -> frozenset[str]:
-    """The names of the FAULT bits set in a status frame's FAULT value."""
+    """The names of the FAULT bits set in a status frame's FAULT value (cached: called per status frame)."""
     return frozenset(name for name, bit in FAULT_BIT.items() if fault & bit)
 
 
@@ -189,7 +231,8 @@ class Codec:
                 )
                 for signal in message.signals
             )
-            info = _MessageInfo(message, message.length, ranges, frozenset(s.name for s in message.signals))
+            info = _MessageInfo(message, message.length, ranges, frozenset(s.name for s in message.signals),
+                                _compile_layout(message))
             self._by_name[message.name] = info
             self._by_id[message.frame_id] = info
 
@@ -219,11 +262,11 @@ class Codec:
         info = self._by_name.get(name)
         if info is None:
             raise EncodeError(f"unknown message {name!r}: not in {self.dbc_path}")
-        unknown = set(signals) - info.signal_names
-        if unknown:
-            raise EncodeError(
-                f"{name}: unknown signal(s) {sorted(unknown)}; the message has {sorted(info.signal_names)}"
-            )
+        if len(signals) != len(info.ranges) or not info.signal_names.issuperset(signals):
+            unknown = set(signals) - info.signal_names
+            if unknown:
+                raise EncodeError(f"{name}: unknown signal(s) {sorted(unknown)}; "
+                                  f"the message has {sorted(info.signal_names)}")
         for rng in info.ranges:
             if rng.name not in signals:
                 raise EncodeError(f"{name}: signal {rng.name} is missing (every signal must be given)")
@@ -236,10 +279,13 @@ class Codec:
                     f"{name}.{rng.name} = {value!r}{unit} is out of range "
                     f"[{rng.minimum:g}, {rng.maximum:g}]{unit}"
                 )
-        try:
-            data = info.message.encode(signals, scaling=True, padding=False, strict=False)
-        except Exception as exc:  # cantools EncodeError or struct errors
-            raise EncodeError(f"{name}: cannot encode {signals}: {exc}") from exc
+        if info.fields is not None:
+            data = self._pack(info, name, signals)
+        else:
+            try:
+                data = info.message.encode(signals, scaling=True, padding=False, strict=False)
+            except Exception as exc:  # cantools EncodeError or struct errors
+                raise EncodeError(f"{name}: cannot encode {signals}: {exc}") from exc
         return can.Message(
             arbitration_id=info.message.frame_id,
             data=data,
@@ -247,6 +293,30 @@ class Codec:
             dlc=info.length,
             timestamp=timestamp,
         )
+
+    @staticmethod
+    def _pack(info: _MessageInfo, name: str, signals: dict[str, float | int]) -> bytes:
+        """The frame's bytes by the precompiled layout (what cantools' encode gives, padding=False)."""
+        packed = 0
+        for f in info.fields or ():
+            raw = f.conversion.scaled_to_raw(signals[f.name])
+            if not f.raw_min <= raw <= f.raw_max:
+                raise EncodeError(f"{name}: cannot encode {signals}: {f.name} raw value {raw} does not fit "
+                                  f"[{f.raw_min}, {f.raw_max}]")
+            packed |= (raw & f.mask) << f.shift
+        return packed.to_bytes(info.length, "little")
+
+    @staticmethod
+    def _unpack(info: _MessageInfo, data: bytes) -> dict[str, float | int]:
+        """Physical values by the precompiled layout (what cantools' decode gives, decode_choices=False)."""
+        whole = int.from_bytes(data, "little")
+        values: dict[str, float | int] = {}
+        for f in info.fields or ():
+            raw = (whole >> f.shift) & f.mask
+            if raw & f.sign_bit:
+                raw -= f.mask + 1
+            values[f.name] = f.conversion.raw_to_scaled(raw, False)
+        return values
 
     def decode(self, msg: can.Message) -> Decoded | None:
         """Decode a received frame; an unknown ID, wrong DLC or bad data is counted and gives None."""
@@ -262,7 +332,10 @@ class Codec:
             self.stats.bad_length += 1
             return None
         try:
-            values = info.message.decode(bytes(data), decode_choices=False, scaling=True)
+            if info.fields is not None:
+                values = self._unpack(info, bytes(data))
+            else:
+                values = info.message.decode(bytes(data), decode_choices=False, scaling=True)
         except Exception:  # cantools DecodeError and friends: drop, never raise into the loop
             self.stats.bad_data += 1
             return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import socket
 from dataclasses import dataclass
 
@@ -41,7 +42,8 @@ class Events:
     def publish_event(self, event: dict) -> None:
         self.events.append(event)
 
-    def publish_telemetry(self, telemetry: dict) -> None:
+    def publish_telemetry(self, telemetry: dict, payload: bytes) -> None:
+        assert json.loads(payload) == json.loads(json.dumps(telemetry)), "payload is not the telemetry"
         self.telemetry.append(telemetry)
 
 

@@ -162,3 +162,41 @@ def test_unwrapper_backwards_and_per_wheel() -> None:
     assert unwrapper.unwrap("RF", 5.0) == pytest.approx(5.0, rel=0, abs=1e-5)
     unwrapper.reset("LF")
     assert unwrapper.unwrap("LF", 1.0) == pytest.approx(1.0, rel=0, abs=1e-5)
+
+
+# ---- the precompiled layouts give exactly what cantools gives -------------------------------------
+
+_MESSAGES = sorted(_SHARED.message_names)
+
+
+def _value(signal, draw) -> float | int:
+    """A value within the signal's DBC range: integers for integer signals, the ends included."""
+    lo, hi = float(signal.minimum), float(signal.maximum)
+    if signal.scale == 1 and signal.offset == 0:
+        return draw(st.integers(int(lo), int(hi)))
+    return draw(st.one_of(st.sampled_from([lo, hi, 0.0]), st.floats(lo, hi, allow_nan=False)))
+
+
+@given(st.data())
+def test_every_message_encodes_to_the_bytes_cantools_gives(data) -> None:
+    name = data.draw(st.sampled_from(_MESSAGES))
+    message = _SHARED.database.get_message_by_name(name)
+    signals = {s.name: _value(s, data.draw) for s in message.signals}
+    ours = bytes(_SHARED.encode(name, signals).data)
+    assert ours == message.encode(signals, scaling=True, padding=False, strict=False), (name, signals)
+
+
+@given(st.sampled_from(_MESSAGES), st.data())
+def test_every_message_decodes_to_the_values_cantools_gives(name, data) -> None:
+    message = _SHARED.database.get_message_by_name(name)
+    payload = data.draw(st.binary(min_size=message.length, max_size=message.length))
+    frame = can.Message(arbitration_id=message.frame_id, data=payload, is_extended_id=False)
+    ours = _SHARED.decode(frame)
+    theirs = message.decode(payload, decode_choices=False, scaling=True)
+    assert ours is not None and ours.signals == theirs
+    assert {k: type(v) for k, v in ours.signals.items()} == {k: type(v) for k, v in theirs.items()}
+
+
+def test_every_message_of_the_dbc_has_a_precompiled_layout() -> None:
+    """The VSTB DBC is all little-endian integer signals: none falls back to cantools per frame."""
+    assert [name for name in _MESSAGES if _SHARED._by_name[name].fields is None] == []

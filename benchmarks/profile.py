@@ -1,0 +1,277 @@
+"""Where a lockstep tick's CPU goes: a campaign run under py-spy, split per process and per part.
+
+    python -m benchmarks.profile --plant kinematic --only T3.3 --out out/profile
+
+runs `vstb campaign` under `py-spy record --subprocesses --gil --format raw` (py-spy is a dev dependency,
+pinned in pyproject.toml; sampling needs ptrace, i.e. root here), and beside it polls /proc for the
+user+system CPU seconds of every process of the run. It then files each sampled stack under one part
+of the tick (the first rule of its process that matches a frame) and divides by the ticks the
+campaign ran, so the table reads in microseconds of CPU per tick and process:
+
+- emulator (`vstb sim`): plant step, encode + send, receive + decode, IMU/VO, zenoh truth, ...;
+- gateway (`vstb gateway`): receive + decode, model tick, encode + send, MCAP (the record calls on
+  the tick's thread and the writer thread apart), zenoh telemetry, truth/verdicts recorded, ...;
+- conductor (the campaign process): zenoh callbacks (telemetry, truth, events), its wait loop, ...
+
+With `--gil` py-spy samples only the thread holding the GIL (its idle detection does not work in
+this VM: threads blocked in select or a lock were sampled as busy), so the sampled parts add up to
+the Python CPU of the process; "native / not sampled" is the /proc total minus that (zenoh's Rust
+threads, the kernel's share of socket calls, GIL-free waits). Start-up (imports, the plant's build)
+is its own part, not a tick's.
+A benchmark, not a test: it is never run by the suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+from benchmarks.errors import BenchError
+
+ROLE_PATTERNS = (("gateway", "vstb.cli gateway"), ("emulator", "vstb.cli sim"),
+                 ("conductor", "vstb.cli campaign"))
+"""A process's role by its command line."""
+
+RULES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
+    "emulator": [
+        ("start-up (imports, plant build)", ("_find_and_load", "build (vstb_sim/cli.py")),
+        ("plant step", ("step (vstb_sim/kinematic.py", "step (vstb_sim/physics.py", "plant.py")),
+        ("zenoh truth", ("_publish_truth", "vstb_sim/zenoh_io.py")),
+        ("IMU / VO", ("_send_imu_and_vo", "accumulate (vstb_sim/sensors.py")),
+        ("encode + send", ("_send (vstb_sim/emulator.py",)),
+        ("receive + decode", ("_receive_until", "_on_frame (vstb_sim/emulator.py")),
+        ("controller nodes, faults", ("vstb_sim/nodes.py", "vstb_sim/faults.py", "output (")),
+    ],
+    "gateway": [
+        ("start-up (imports)", ("_find_and_load",)),
+        ("MCAP writer thread", ("_run (logs/recorder.py",)),
+        ("zenoh telemetry + events", ("publish_telemetry", "publish_event", "_publish (gateway/ground.py")),
+        ("truth + verdicts in (record)", ("record_external", "_sample_handler")),
+        ("zenoh requests (status, advance)", ("on_query", "_query_handler")),
+        ("model tick", ("firmware_model/",)),
+        ("MCAP record calls", ("logs/recorder.py", "logs/schemas.py")),
+        ("encode + send", ("_send_setpoints", "_send_estop", "_send_hold_heartbeat",
+                           "_send (gateway/tick.py")),
+        ("telemetry build", ("_add_actuators", "_telemetry (gateway/tick.py", "_heartbeat_state")),
+        ("IMU wait + receive", ("_wait_imu", "_poll_imu")),
+        ("receive + decode", ("_on_frame", "recv (", "_recv_internal", "_fold")),
+    ],
+    "conductor": [
+        ("start-up (imports)", ("_find_and_load",)),
+        ("stack start / stop", ("gateway/stack.py",)),
+        ("zenoh callbacks (telemetry, truth, events)", ("_on_telemetry", "_on_truth", "_on_event",
+                                                        "procedures/client.py")),
+        ("wait loop (conditions, pacing)", ("wait_until",)),
+    ],
+}
+OTHER = "other"
+NATIVE = "native / not sampled"
+
+
+def role_of(cmdline: str) -> str | None:
+    """'gateway', 'emulator', 'conductor' or None for a process command line."""
+    for role, pattern in ROLE_PATTERNS:
+        if pattern in cmdline:
+            return role
+    return None
+
+
+def classify(role: str, frames: list[str]) -> str:
+    """The part of the tick a sampled stack belongs to: the first rule of `role` naming one of its frames."""
+    for part, markers in RULES.get(role, []):
+        if any(marker in frame for frame in frames for marker in markers):
+            return part
+    return OTHER
+
+
+_PROCESS_FRAME = re.compile(r'^process (\d+):"(.*)"$')
+
+
+def parse_raw(path: Path) -> dict[int, tuple[str, Counter]]:
+    """py-spy raw (collapsed) output -> {pid: (cmdline, Counter of stacks as frame tuples)}."""
+    out: dict[int, tuple[str, Counter]] = {}
+    for line in path.read_text(errors="replace").splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack or not count.isdigit():
+            continue
+        frames = stack.split(";")
+        # --subprocesses: a child's stack starts with its parents' process frames; the last one is its own
+        depth = 0
+        while depth < len(frames) and _PROCESS_FRAME.match(frames[depth]):
+            depth += 1
+        if depth == 0:
+            continue
+        match = _PROCESS_FRAME.match(frames[depth - 1])
+        assert match is not None
+        pid, cmdline = int(match.group(1)), match.group(2)
+        entry = out.setdefault(pid, (cmdline, Counter()))
+        entry[1][tuple(frames[depth:])] += int(count)
+    return out
+
+
+class CpuPoller:
+    """Polls /proc for the user+system CPU seconds of every vstb process (the last value seen per pid)."""
+
+    def __init__(self, interval_s: float = 0.1) -> None:
+        self.interval_s = interval_s
+        self.cpu_s: dict[int, float] = {}
+        self.cmdline: dict[int, str] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="profile-cpu-poller", daemon=True)
+        self._tick = os.sysconf("SC_CLK_TCK")
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for entry in os.scandir("/proc"):
+                if not entry.name.isdigit():
+                    continue
+                pid = int(entry.name)
+                try:
+                    if pid not in self.cmdline:
+                        with open(f"/proc/{pid}/cmdline", "rb") as f:
+                            cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+                        if role_of(cmd) is None:
+                            continue
+                        self.cmdline[pid] = cmd
+                    with open(f"/proc/{pid}/stat") as f:
+                        fields = f.read().rsplit(")", 1)[1].split()
+                    self.cpu_s[pid] = (int(fields[11]) + int(fields[12])) / self._tick
+                except (OSError, IndexError, ValueError):
+                    continue
+            self._stop.wait(self.interval_s)
+
+
+def _stack_parts(samples: dict[int, tuple[str, Counter]]) -> dict[str, Counter]:
+    """{role: Counter(part -> samples)} over every process of that role."""
+    per_role: dict[str, Counter] = defaultdict(Counter)
+    for _pid, (cmdline, stacks) in samples.items():
+        role = role_of(cmdline)
+        if role is None:
+            continue
+        for frames, count in stacks.items():
+            per_role[role][classify(role, list(frames))] += count
+    return per_role
+
+
+def _cpu_by_role(cpu: CpuPoller) -> Counter:
+    total: Counter = Counter()
+    for pid, seconds in cpu.cpu_s.items():
+        role = role_of(cpu.cmdline.get(pid, ""))
+        if role is not None:
+            total[role] += seconds
+    return total
+
+
+def budget(samples: dict[int, tuple[str, Counter]], profiled_cpu: Counter, clean_cpu: Counter, ticks: int,
+           clean_ticks: int, rate_hz: float) -> dict[str, dict[str, float]]:
+    """{role: {part: us of CPU per tick}}: the sampled Python parts, NATIVE (the /proc total of the
+    profiled run minus them), and the /proc total of the same campaign run without the profiler."""
+    per_role = _stack_parts(samples)
+    table: dict[str, dict[str, float]] = {}
+    for role in ("emulator", "gateway", "conductor"):
+        parts = {part: n / rate_hz / ticks * 1e6 for part, n in per_role[role].most_common()}
+        sampled = sum(parts.values())
+        parts[NATIVE] = max(0.0, profiled_cpu[role] / ticks * 1e6 - sampled)
+        parts["total, profiled run (/proc)"] = profiled_cpu[role] / ticks * 1e6
+        parts["total, run without profiler (/proc)"] = clean_cpu[role] / clean_ticks * 1e6
+        table[role] = {k: round(v, 1) for k, v in parts.items()}
+    return table
+
+
+def to_markdown(table: dict[str, dict[str, float]], meta: dict[str, Any]) -> str:
+    lines = [f"`{meta['command']}`: {meta['ticks']} ticks ({meta['sim_s']} s sim; "
+             f"{meta['clean_wall_s']} s wall without the profiler, {meta['wall_s']} s under it), "
+             f"load average {meta['load_before']} before / {meta['load_after']} after, "
+             f"py-spy --gil --nonblocking at {meta['rate_hz']:.0f} Hz", "",
+             "| process | part | us CPU per tick |", "|---|---|---:|"]
+    for role, parts in table.items():
+        for part, us in parts.items():
+            lines.append(f"| {role} | {part} | {us:,.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _campaign(argv: list[str], out: Path) -> tuple[CpuPoller, float, dict[str, Any]]:
+    """Run argv (a campaign, maybe under py-spy) with the /proc poller; (poller, wall s, report.json)."""
+    poller = CpuPoller()
+    poller.start()
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
+    finally:
+        poller.stop()
+    wall_s = time.monotonic() - t0
+    report_path = out / "report.json"
+    if not report_path.exists():
+        raise BenchError(f"{' '.join(argv[:6])}...: no report (exit {proc.returncode}): {proc.stderr[-500:]}")
+    return poller, wall_s, json.loads(report_path.read_text())
+
+
+def run_profile(out: Path, *, plant: str = "kinematic", only: str = "T3.3", rate_hz: float = 200.0,
+                py_spy: str | None = None) -> dict[str, Any]:
+    """Run the campaign subset without and then under py-spy; write stacks.txt, budget.json, budget.md."""
+    from firmware_model.geometry import CONTROL_TICK_S
+
+    spy = py_spy or shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    if not os.path.exists(spy):
+        raise BenchError("py-spy not found: it is a dev dependency (pip install -e '.[dev]')")
+    out.mkdir(parents=True, exist_ok=True)
+    stacks = out / "stacks.txt"
+
+    def campaign(folder: Path) -> list[str]:
+        return [sys.executable, "-m", "vstb.cli", "campaign", "--plant", plant, "--only", only,
+                "--out", str(folder)]
+
+    load_before = os.getloadavg()[0]
+    clean_dir = out / "campaign-clean"
+    clean_cpu, clean_wall_s, clean_report = _campaign(campaign(clean_dir), clean_dir)
+    argv = [spy, "record", "--subprocesses", "--gil", "--nonblocking", "--format", "raw",
+            "--rate", str(int(rate_hz)), "--output", str(stacks), "--", *campaign(out / "campaign")]
+    cpu, wall_s, report = _campaign(argv, out / "campaign")
+    if not stacks.exists():
+        raise BenchError("py-spy wrote no profile (it needs ptrace: root)")
+    ticks = max(1, round(report["sim_s"] / CONTROL_TICK_S))
+    clean_ticks = max(1, round(clean_report["sim_s"] / CONTROL_TICK_S))
+    table = budget(parse_raw(stacks), _cpu_by_role(cpu), _cpu_by_role(clean_cpu), ticks, clean_ticks, rate_hz)
+    meta = {"command": "vstb campaign " + " ".join(campaign(out)[4:8]), "ticks": ticks,
+            "sim_s": report["sim_s"], "wall_s": round(wall_s, 1), "clean_wall_s": round(clean_wall_s, 1),
+            "clean_ticks": clean_ticks, "summary": report["summary"],
+            "clean_summary": clean_report["summary"], "rate_hz": rate_hz,
+            "load_before": round(load_before, 2), "load_after": round(os.getloadavg()[0], 2),
+            "date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    result = {"meta": meta, "budget_us_per_tick": table}
+    (out / "budget.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "budget.md").write_text(to_markdown(table, meta))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.profile", description=__doc__.splitlines()[0])
+    parser.add_argument("--plant", default="kinematic", choices=("kinematic", "physics"))
+    parser.add_argument("--only", default="T3.3", help="campaign subset (as vstb campaign --only)")
+    parser.add_argument("--out", default="out/profile", help="folder for stacks.txt, budget.json, budget.md")
+    parser.add_argument("--rate", type=float, default=200.0, help="py-spy samples per second")
+    args = parser.parse_args(argv)
+    result = run_profile(Path(args.out), plant=args.plant, only=args.only, rate_hz=args.rate)
+    print(to_markdown(result["budget_us_per_tick"], result["meta"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
