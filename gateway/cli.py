@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
     from wire.imu_link import ImuReceiver
-    from wire.transport import open_bus, resolve_spec
+    from wire.transport import open_bus, receive_buffer, resolve_spec
     from wire.zenoh_config import open_session
 
     if args.authority_timeout <= 0:
@@ -154,6 +154,9 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     cleanup.callback(_close_recorder, recorder)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
+    buffer = receive_buffer(bus)
+    if buffer is not None:  # the size the kernel gave: frames beyond it are lost while the tick is starved
+        print(f"vstb gateway: {buffer.describe()}", file=sys.stderr, flush=True)
     imu = ImuReceiver(imu_port)
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)

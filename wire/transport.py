@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import ipaddress
+import math
 import os
 import socket
+import sys
 import time
 from dataclasses import dataclass
 
@@ -172,29 +174,90 @@ def open_bus(spec: str, netns: str | None = None) -> can.BusABC:
                 "`make vcan` (needs SocketCAN in the kernel) or use --can auto"
             )
         try:
-            return can.Bus(interface="socketcan", channel=parsed.channel)
+            bus = can.Bus(interface="socketcan", channel=parsed.channel)
         except (OSError, can.CanError) as exc:
             raise BusSpecError(
                 f"bus spec {concrete!r}: cannot open SocketCAN {parsed.channel!r}: {exc}"
             ) from exc
+        sock = getattr(bus, "socket", None)
+        if isinstance(sock, socket.socket):
+            bus.vstb_receive_buffer = enlarge_receive_buffer(sock)  # type: ignore[attr-defined]
+        return bus
     return _open_udp_multicast(parsed, concrete)
 
 
-RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
-"""Socket receive buffer for a udp_multicast bus: rides out scheduling gaps of a loaded machine."""
+SATURATED_BUS_FPS = 1_000_000 // 111
+"""Frames/s of a saturated 1 Mbit/s CAN bus: the shortest 8-byte standard frame is 111 bits with its
+interframe space (no stuffing), so at most 9009 frames/s."""
+KERNEL_BYTES_PER_FRAME = 832
+"""What one received frame costs a socket's receive buffer (the kernel counts the whole socket buffer,
+not the payload): measured on a udp_multicast socket in a private namespace here, 2,097,152 bytes of
+buffer held 2,520 frames. A SocketCAN frame's buffer is of the same size."""
+RECEIVE_BUFFER_S = 2.0
+"""Seconds of a saturated bus the CAN socket's receive buffer holds: a receiver starved of CPU for that
+long loses nothing (issue 14 asks at least 1 s)."""
+RECEIVE_BUFFER_BYTES = math.ceil(SATURATED_BUS_FPS * RECEIVE_BUFFER_S * KERNEL_BYTES_PER_FRAME / 2)
+"""What we ask with SO_RCVBUF(FORCE): Linux doubles the value asked (the doubled value is what it counts
+against and what getsockopt reports), so half the bytes of RECEIVE_BUFFER_S of frames."""
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)
+"""Linux's SO_RCVBUFFORCE (33): as root, SO_RCVBUF without the net.core.rmem_max cap; Python has no name
+for it."""
 
 
-def _enlarge_receive_buffer(sock: socket.socket) -> None:
-    """Ask for RECEIVE_BUFFER_BYTES (SO_RCVBUFFORCE as root, else SO_RCVBUF capped by rmem_max)."""
-    force = getattr(socket, "SO_RCVBUFFORCE", None)
-    if force is not None:
+@dataclass(frozen=True)
+class ReceiveBuffer:
+    """A CAN socket's receive buffer as asked and as the kernel gave it (getsockopt)."""
+
+    asked_bytes: int
+    got_bytes: int
+    """SO_RCVBUF read back: Linux reports the doubled value it counts against."""
+    forced: bool
+    """SO_RCVBUFFORCE worked (root): net.core.rmem_max did not cap it."""
+
+    @property
+    def seconds_at_saturated_bus(self) -> float:
+        """How long a saturated 1 Mbit/s bus takes to fill it (s)."""
+        return self.got_bytes / KERNEL_BYTES_PER_FRAME / SATURATED_BUS_FPS
+
+    def describe(self) -> str:
+        """One line for a log: the size, how long it holds a saturated bus, and a warning if short."""
+        text = (f"CAN socket receive buffer {self.got_bytes} bytes (asked {self.asked_bytes}, "
+                f"{'SO_RCVBUFFORCE' if self.forced else 'SO_RCVBUF'}): "
+                f"{self.seconds_at_saturated_bus:.2f} s of a saturated 1 Mbit/s bus")
+        if self.seconds_at_saturated_bus < 1.0:
+            text += (f"; warning: under 1 s, frames are lost if this process is starved of CPU that long. "
+                     f"The kernel capped the size at net.core.rmem_max ({_rmem_max()}); raising it "
+                     f"(sysctl -w net.core.rmem_max={2 * self.asked_bytes}) is your choice")
+        return text
+
+
+def _rmem_max() -> str:
+    try:
+        with open("/proc/sys/net/core/rmem_max") as f:
+            return f.read().strip()
+    except OSError:
+        return "unknown"
+
+
+def enlarge_receive_buffer(sock: socket.socket, size_bytes: int = RECEIVE_BUFFER_BYTES) -> ReceiveBuffer:
+    """Ask for `size_bytes` of receive buffer (SO_RCVBUFFORCE as root, else SO_RCVBUF, which the kernel
+    caps by net.core.rmem_max) and read back what was given."""
+    forced = False
+    if SO_RCVBUFFORCE is not None:
         try:
-            sock.setsockopt(socket.SOL_SOCKET, force, RECEIVE_BUFFER_BYTES)
-            return
-        except OSError:
+            sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, size_bytes)
+            forced = True
+        except OSError:  # not root (EPERM): the capped option below
             pass
-    with contextlib.suppress(OSError):
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+    if not forced:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size_bytes)
+    return ReceiveBuffer(size_bytes, sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF), forced)
+
+
+def receive_buffer(bus: can.BusABC) -> ReceiveBuffer | None:
+    """The receive buffer `open_bus` gave the bus's socket (None for a virtual bus, which has none)."""
+    return getattr(bus, "vstb_receive_buffer", None)
 
 
 class PrivateUdpMulticastBus(UdpMulticastBus):
@@ -209,7 +272,7 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=False)
         self._tag = f"vstb-{os.getpid()}-{id(self):x}"
         self.channel_info = f"udp_multicast:{channel}"
-        _enlarge_receive_buffer(self._multicast._socket)
+        self.vstb_receive_buffer = enlarge_receive_buffer(self._multicast._socket)
         self.malformed = 0
         """Datagrams dropped because they did not unpack as a CAN frame."""
         self.own_echoes = 0

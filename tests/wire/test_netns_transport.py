@@ -221,3 +221,37 @@ def test_namespace_creation_failure_says_what_to_do(monkeypatch: pytest.MonkeyPa
     monkeypatch.undo()
     with pytest.raises(NetnsError, match="cannot create network namespace"):
         PrivateNamespace(name="bad/name").create()
+
+
+def test_udp_multicast_bus_gets_its_receive_buffer_and_reports_it(private_netns: PrivateNamespace) -> None:
+    """The bus asks for RECEIVE_BUFFER_S of a saturated bus and reads back what the kernel gave."""
+    from wire.transport import RECEIVE_BUFFER_BYTES, receive_buffer
+
+    bus = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+    try:
+        buffer = receive_buffer(bus)
+        assert buffer is not None and buffer.asked_bytes == RECEIVE_BUFFER_BYTES
+        if buffer.forced:  # root: no rmem_max cap, and Linux reports the doubled size it counts against
+            assert buffer.got_bytes == 2 * RECEIVE_BUFFER_BYTES
+            assert buffer.seconds_at_saturated_bus >= 1.9
+            assert "warning" not in buffer.describe()
+    finally:
+        bus.shutdown()
+
+
+def test_a_short_receive_buffer_is_reported_with_the_rmem_max_warning() -> None:
+    from wire.transport import ReceiveBuffer
+
+    text = ReceiveBuffer(asked_bytes=7_500_000, got_bytes=425_984, forced=False).describe()
+    assert "425984 bytes" in text and "0.06 s" in text
+    assert "warning" in text and "net.core.rmem_max" in text
+
+
+def test_a_virtual_bus_has_no_receive_buffer() -> None:
+    from wire.transport import receive_buffer
+
+    bus = open_bus("virtual:vstb-test-rcvbuf")
+    try:
+        assert receive_buffer(bus) is None
+    finally:
+        bus.shutdown()
