@@ -12,17 +12,42 @@ private namespace (or vcan0), so they need root; they return plain dicts of numb
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from typing import Any
 
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.codec import ESTOP_SOURCE, NODE_STATE, Codec
+
+BUSY_LOOP = ("import time\n"
+             "end = time.monotonic() + {duration_s!r}\n"
+             "while time.monotonic() < end:\n"
+             "    pass\n")
+"""A CPU-bound process that stops by itself after duration_s (wall)."""
+
+
+@contextlib.contextmanager
+def busy_load(processes: int, duration_s: float) -> Iterator[list[int]]:
+    """`processes` busy-loop processes (each stops by itself after `duration_s`); yields their PIDs and
+    ends any still running, by its own PID, on the way out (also on failure)."""
+    procs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP.format(duration_s=float(duration_s))])
+             for _ in range(processes)]
+    try:
+        yield [p.pid for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -50,6 +75,12 @@ def _cpu_s(pid: int) -> float:
         return math.nan
 
 
+def _loadavg() -> float:
+    import os
+
+    return round(os.getloadavg()[0], 2)
+
+
 def _gateway_counters(zenoh_port: int) -> dict[str, Any]:
     """The gateway's own counters from vstb/status (its tick latency is SYNC read -> heartbeat sent)."""
     from wire.zenoh_config import open_session
@@ -65,9 +96,10 @@ def _gateway_counters(zenoh_port: int) -> dict[str, Any]:
 
 
 def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
-                        run_dir: str | None = None) -> dict[str, Any]:
+                        run_dir: str | None = None, busy_processes: int = 0) -> dict[str, Any]:
     """Load the bus at `frames_per_s` (testbed ticks at 8 Hz wall + node heartbeats as filler)
-    against a real gateway process; count frames missing from its MCAP and the tick latency."""
+    against a real gateway process; count frames missing from its MCAP and the tick latency.
+    `busy_processes` CPU-bound processes run beside it for the load's duration (a starved gateway)."""
     from gateway.stack import Stack
     from logs.review import read_log
     from wire.transport import open_bus
@@ -105,18 +137,20 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         testbed._send = counting_send  # type: ignore[method-assign]
         thread = threading.Thread(target=fill, name="bench-filler", daemon=True)
         gateway_pid = stack.pids["gateway"]
-        cpu0 = _cpu_s(gateway_pid)
-        t0 = time.perf_counter()
-        thread.start()
-        next_tick = t0
-        while time.perf_counter() - t0 < duration_s:
-            testbed.step()
-            next_tick += CONTROL_TICK_S
-            time.sleep(max(0.0, next_tick - time.perf_counter()))
-        stop.set()
-        thread.join()
-        elapsed = time.perf_counter() - t0
-        gateway_cpu = _cpu_s(gateway_pid) - cpu0
+        load_before = _loadavg()
+        with busy_load(busy_processes, duration_s + 2.0):
+            cpu0 = _cpu_s(gateway_pid)
+            t0 = time.perf_counter()
+            thread.start()
+            next_tick = t0
+            while time.perf_counter() - t0 < duration_s:
+                testbed.step()
+                next_tick += CONTROL_TICK_S
+                time.sleep(max(0.0, next_tick - time.perf_counter()))
+            stop.set()
+            thread.join()
+            elapsed = time.perf_counter() - t0
+            gateway_cpu = _cpu_s(gateway_pid) - cpu0
         time.sleep(0.5)  # let the gateway take the last frames off the socket
         internal = _gateway_counters(stack.zenoh_port)
         latencies = testbed.tick_latencies_s()
@@ -139,6 +173,8 @@ def bench_saturated_bus(duration_s: float = 10.0, frames_per_s: float = 8000.0,
         "tick_latency_p99_ms": round(percentile(latencies, 99) * 1e3, 3),
         "tick_latency_mean_ms": round(statistics.fmean(latencies) * 1e3, 3) if latencies else math.nan,
         "gateway_cpu_fraction": round(gateway_cpu / elapsed, 3),
+        "busy_processes": busy_processes,
+        "load_average_before": load_before,
         "gateway_tick_p50_ms": internal.get("tick_latency_p50_ms"),
         "gateway_tick_p99_ms": internal.get("tick_latency_p99_ms"),
         "recorder_dropped": internal.get("recorder_dropped"),

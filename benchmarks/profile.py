@@ -14,10 +14,11 @@ campaign ran, so the table reads in microseconds of CPU per tick and process:
 - conductor (the campaign process): zenoh callbacks (telemetry, truth, events), its wait loop, ...
 
 With `--gil` py-spy samples only the thread holding the GIL (its idle detection does not work in
-this VM: threads blocked in select or a lock were sampled as busy), so the sampled parts add up to
-the Python CPU of the process; "native / not sampled" is the /proc total minus that (zenoh's Rust
-threads, the kernel's share of socket calls, GIL-free waits). Start-up (imports, the plant's build)
-is its own part, not a tick's.
+this VM: threads blocked in select or a lock were sampled as busy). py-spy falls behind its rate on
+a loaded machine, so samples give shares, not seconds: each process's Python-thread CPU, read from
+/proc in a run of the same campaign without the profiler, is split by the share of samples in each
+part; the native threads (zenoh's Rust runtime) are their own line. Start-up (imports, the plant's
+build) is a part too, spread over the run's ticks.
 A benchmark, not a test: it is never run by the suite.
 """
 
@@ -75,7 +76,7 @@ RULES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
     ],
 }
 OTHER = "other"
-NATIVE = "native / not sampled"
+NATIVE = "native threads (zenoh runtime)"
 
 
 def role_of(cmdline: str) -> str | None:
@@ -120,15 +121,18 @@ def parse_raw(path: Path) -> dict[int, tuple[str, Counter]]:
 
 
 class CpuPoller:
-    """Polls /proc for the user+system CPU seconds of every vstb process (the last value seen per pid)."""
+    """Polls /proc for the CPU seconds (user + system) of every vstb process, per thread kind: Python's
+    threads (named "python*") and the native ones (zenoh's Rust runtime: tx-0, rx-0, acc-0, net-0, ...).
+    Keeps the last value seen per thread, so a process's total survives its exit (less one interval)."""
 
     def __init__(self, interval_s: float = 0.1) -> None:
         self.interval_s = interval_s
-        self.cpu_s: dict[int, float] = {}
+        self.thread_cpu_s: dict[tuple[int, int], tuple[bool, float]] = {}
+        """(pid, tid) -> (a Python thread, CPU seconds)."""
         self.cmdline: dict[int, str] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="profile-cpu-poller", daemon=True)
-        self._tick = os.sysconf("SC_CLK_TCK")
+        self._clk_tck = os.sysconf("SC_CLK_TCK")
 
     def start(self) -> None:
         self._thread.start()
@@ -140,22 +144,36 @@ class CpuPoller:
     def _run(self) -> None:
         while not self._stop.is_set():
             for entry in os.scandir("/proc"):
-                if not entry.name.isdigit():
-                    continue
-                pid = int(entry.name)
-                try:
-                    if pid not in self.cmdline:
-                        with open(f"/proc/{pid}/cmdline", "rb") as f:
-                            cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
-                        if role_of(cmd) is None:
-                            continue
-                        self.cmdline[pid] = cmd
-                    with open(f"/proc/{pid}/stat") as f:
-                        fields = f.read().rsplit(")", 1)[1].split()
-                    self.cpu_s[pid] = (int(fields[11]) + int(fields[12])) / self._tick
-                except (OSError, IndexError, ValueError):
-                    continue
+                if entry.name.isdigit():
+                    self._poll(int(entry.name))
             self._stop.wait(self.interval_s)
+
+    def _poll(self, pid: int) -> None:
+        try:
+            if pid not in self.cmdline:
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+                if role_of(cmd) is None:
+                    return
+                self.cmdline[pid] = cmd
+            for task in os.scandir(f"/proc/{pid}/task"):
+                with open(f"{task.path}/stat") as f:
+                    text = f.read()
+                comm = text[text.index("(") + 1:text.rindex(")")]
+                fields = text.rsplit(")", 1)[1].split()
+                cpu = (int(fields[11]) + int(fields[12])) / self._clk_tck
+                self.thread_cpu_s[(pid, int(task.name))] = (comm.startswith("python"), cpu)
+        except (OSError, IndexError, ValueError):
+            return
+
+    def by_role(self) -> dict[str, tuple[float, float]]:
+        """{role: (Python threads' CPU s, native threads' CPU s)}."""
+        out: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])
+        for (pid, _tid), (is_python, cpu) in self.thread_cpu_s.items():
+            role = role_of(self.cmdline.get(pid, ""))
+            if role is not None:
+                out[role][0 if is_python else 1] += cpu
+        return {role: (v[0], v[1]) for role, v in out.items()}
 
 
 def _stack_parts(samples: dict[int, tuple[str, Counter]]) -> dict[str, Counter]:
@@ -170,27 +188,20 @@ def _stack_parts(samples: dict[int, tuple[str, Counter]]) -> dict[str, Counter]:
     return per_role
 
 
-def _cpu_by_role(cpu: CpuPoller) -> Counter:
-    total: Counter = Counter()
-    for pid, seconds in cpu.cpu_s.items():
-        role = role_of(cpu.cmdline.get(pid, ""))
-        if role is not None:
-            total[role] += seconds
-    return total
-
-
-def budget(samples: dict[int, tuple[str, Counter]], profiled_cpu: Counter, clean_cpu: Counter, ticks: int,
-           clean_ticks: int, rate_hz: float) -> dict[str, dict[str, float]]:
-    """{role: {part: us of CPU per tick}}: the sampled Python parts, NATIVE (the /proc total of the
-    profiled run minus them), and the /proc total of the same campaign run without the profiler."""
+def budget(samples: dict[int, tuple[str, Counter]], cpu: dict[str, tuple[float, float]], ticks: int,
+           ) -> dict[str, dict[str, float]]:
+    """{role: {part: us of CPU per tick}}: each process's Python-thread CPU (from /proc, a run without
+    the profiler) split by the share of py-spy's samples in each part (a run under it), then NATIVE
+    (its non-Python threads: zenoh's runtime) and the total."""
     per_role = _stack_parts(samples)
     table: dict[str, dict[str, float]] = {}
     for role in ("emulator", "gateway", "conductor"):
-        parts = {part: n / rate_hz / ticks * 1e6 for part, n in per_role[role].most_common()}
-        sampled = sum(parts.values())
-        parts[NATIVE] = max(0.0, profiled_cpu[role] / ticks * 1e6 - sampled)
-        parts["total, profiled run (/proc)"] = profiled_cpu[role] / ticks * 1e6
-        parts["total, run without profiler (/proc)"] = clean_cpu[role] / clean_ticks * 1e6
+        python_s, native_s = cpu.get(role, (0.0, 0.0))
+        counts = per_role[role]
+        sampled = sum(counts.values()) or 1
+        parts = {part: python_s * n / sampled / ticks * 1e6 for part, n in counts.most_common()}
+        parts[NATIVE] = native_s / ticks * 1e6
+        parts["total (/proc)"] = (python_s + native_s) / ticks * 1e6
         table[role] = {k: round(v, 1) for k, v in parts.items()}
     return table
 
@@ -243,12 +254,12 @@ def run_profile(out: Path, *, plant: str = "kinematic", only: str = "T3.3", rate
     clean_cpu, clean_wall_s, clean_report = _campaign(campaign(clean_dir), clean_dir)
     argv = [spy, "record", "--subprocesses", "--gil", "--nonblocking", "--format", "raw",
             "--rate", str(int(rate_hz)), "--output", str(stacks), "--", *campaign(out / "campaign")]
-    cpu, wall_s, report = _campaign(argv, out / "campaign")
+    _cpu, wall_s, report = _campaign(argv, out / "campaign")
     if not stacks.exists():
         raise BenchError("py-spy wrote no profile (it needs ptrace: root)")
     ticks = max(1, round(report["sim_s"] / CONTROL_TICK_S))
     clean_ticks = max(1, round(clean_report["sim_s"] / CONTROL_TICK_S))
-    table = budget(parse_raw(stacks), _cpu_by_role(cpu), _cpu_by_role(clean_cpu), ticks, clean_ticks, rate_hz)
+    table = budget(parse_raw(stacks), clean_cpu.by_role(), clean_ticks)
     meta = {"command": "vstb campaign " + " ".join(campaign(out)[4:8]), "ticks": ticks,
             "sim_s": report["sim_s"], "wall_s": round(wall_s, 1), "clean_wall_s": round(clean_wall_s, 1),
             "clean_ticks": clean_ticks, "summary": report["summary"],

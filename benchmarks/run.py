@@ -34,10 +34,12 @@ from typing import Any
 
 from benchmarks.errors import BenchError
 
-SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap")
+SECTIONS: tuple[str, ...] = ("campaign", "gateway", "tick", "panic", "arcs", "mcap")
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
+BUSY_PROCESSES = 2
+"""CPU-bound processes beside the gateway in the starved run of the bus-load figure (one per core here)."""
 
 
 # ---------------------------------------------------------------- helpers
@@ -291,6 +293,8 @@ def bench_gateway(work_dir: Path, *, duration_s: float) -> dict[str, Any]:
 
     load = bench_saturated_bus(duration_s=duration_s, frames_per_s=SATURATED_FPS,
                                run_dir=str(work_dir / "saturated"))
+    starved = bench_saturated_bus(duration_s=duration_s, frames_per_s=SATURATED_FPS,
+                                  run_dir=str(work_dir / "saturated-starved"), busy_processes=BUSY_PROCESSES)
     if vcan0_present():
         raw = raw_transport_fps("socketcan:vcan0")
     else:
@@ -309,7 +313,24 @@ def bench_gateway(work_dir: Path, *, duration_s: float) -> dict[str, Any]:
         "missed_heartbeats": load["missed_heartbeats"],
         "ticks": load["ticks"],
         "duration_s": load["duration_s"],
+        "load_average": load["load_average_before"],
+        "starved": {key: starved[key] for key in (
+            "busy_processes", "frames_per_s", "frames_sent", "frames_lost", "frames_lost_by_id",
+            "tick_latency_p50_ms", "tick_latency_p99_ms", "missed_heartbeats", "gateway_cpu_fraction",
+            "load_average_before")},
     }
+
+
+# ---------------------------------------------------------------- tick
+
+
+def bench_tick(work_dir: Path, *, ticks: int) -> dict[str, Any]:
+    """benchmarks.tickpath.bench_tick_path: one lockstep tick's critical path, in segments, from the wire."""
+    from benchmarks.tickpath import bench_tick_path
+    from firmware_model.geometry import CONTROL_TICK_S
+
+    return {**bench_tick_path(work_dir, ticks=ticks), "tick_budget_ms": CONTROL_TICK_S * 1e3,
+            "load_average": round(os.getloadavg()[0], 2)}
 
 
 # ---------------------------------------------------------------- panic
@@ -564,6 +585,25 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
                      f"{g['tick_p50_ms']:.2f} / {g['tick_p99_ms']:.2f} ms",
                      f"control tick {g['tick_budget_ms']:.0f} ms",
                      ratio(g["tick_p99_ms"], g["tick_budget_ms"], "p99, <= 1")))
+        st = g.get("starved")
+        if st:
+            rows.append((f"the same with {st['busy_processes']} busy-loop processes beside it: lost, "
+                         "tick p50 / p99",
+                         f"{st['frames_lost']} of {st['frames_sent']}, {st['tick_latency_p50_ms']:.2f} / "
+                         f"{st['tick_latency_p99_ms']:.2f} ms (gateway CPU {st['gateway_cpu_fraction']:.2f} "
+                         f"of a core)", "0 lost", "goal 0"))
+    t = results.get("tick")
+    if t:
+        rows.append(("one lockstep tick on the wire, p50 (kinematic Stack driving an arc)",
+                     f"{t['tick_total_p50_ms']:.2f} ms: gateway reaction {t['gateway_reaction_p50_ms']:.2f}"
+                     f" + commands {t['command_burst_p50_ms']:.2f} + emulator step "
+                     f"{t['emulator_step_p50_ms']:.2f} + status burst {t['status_burst_p50_ms']:.2f}",
+                     f"control tick {t['tick_budget_ms']:.0f} ms",
+                     ratio(t["tick_total_p50_ms"], t["tick_budget_ms"], "1 / real-time factor")))
+        rows.append(("SYNC(k) -> every command of tick k on the wire, p50 / p99",
+                     f"{t['sync_to_heartbeat_p50_ms']:.2f} / {t['sync_to_heartbeat_p99_ms']:.2f} ms",
+                     f"control tick {t['tick_budget_ms']:.0f} ms",
+                     ratio(t["sync_to_heartbeat_p99_ms"], t["tick_budget_ms"], "p99, <= 1")))
     p = results.get("panic")
     if p:
         rows.append(("panic: zenoh request -> ESTOP on the bus, p50 / p99",
@@ -638,6 +678,7 @@ def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.Pa
         "mcap": lambda: bench_mcap(work / "mcap", ticks=1000 if quick else 4000),
         "panic": lambda: bench_panic(work, samples=20 if quick else 100, stop_samples=3 if quick else 20),
         "gateway": lambda: bench_gateway(work, duration_s=3.0 if quick else 10.0),
+        "tick": lambda: bench_tick(work, ticks=150 if quick else 800),
         "campaign": lambda: bench_campaign(work, quick=quick),
     }
     for name in sections:
