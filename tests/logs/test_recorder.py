@@ -102,3 +102,28 @@ def test_can_record_round_trip_and_rejections():
 def test_quaternion_heading_round_trip():
     for heading in (-3.0, -1.0, 0.0, 0.7, 3.1):
         assert abs(schemas.yaw_of(schemas.quaternion(0.0, 0.0, heading)) - heading) < 1e-12
+
+
+def test_an_encoded_payload_is_written_as_is_and_the_log_says_its_format(tmp_path):
+    """The gateway encodes a tick's telemetry once (encode_json) and the recorder writes those bytes."""
+    import pytest
+
+    from logs.errors import LogError
+    from logs.recorder import LOG_FORMAT, encode_json
+
+    telemetry = {"tick": 3, "pose": {"x": 1.5, "y": -0.25, "heading": 0.1}, "faults": {"stall"}}
+    payload = encode_json(telemetry)
+    assert json.loads(payload) == {**telemetry, "faults": ["stall"]}
+    rec = Recorder(tmp_path / "run.mcap", metadata={"clock": "lockstep"})
+    assert rec.record_encoded("/telemetry", payload)
+    with pytest.raises(LogError, match="/can/rx"):
+        rec.record_encoded("/can/rx", payload)
+    with pytest.raises(LogError, match="must be bytes"):
+        rec.record_encoded("/telemetry", "text")  # type: ignore[arg-type]
+    rec.close()
+    with open(tmp_path / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        messages = [m.data for _s, _c, m in reader.iter_messages(topics=["/telemetry"])]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert messages == [payload]
+    assert metadata["run"] == {"log_format": LOG_FORMAT, "clock": "lockstep"} and LOG_FORMAT == "2"
