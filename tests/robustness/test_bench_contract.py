@@ -91,3 +91,54 @@ def test_the_cli_refuses_an_unknown_section(tmp_path, capsys) -> None:
                               "--only", "warp"])
     assert args.func(args) == 2
     assert "unknown section" in capsys.readouterr().out and not (tmp_path / "j").exists()
+
+
+def test_the_tick_path_splits_a_tick_on_the_wire_into_its_four_segments() -> None:
+    """benchmarks.tickpath.split_ticks on a made-up wire: times in, segments out (no timing measured)."""
+    import can
+
+    from benchmarks.tickpath import SEGMENTS, split_ticks
+    from wire.codec import GATEWAY_STATE, Codec
+
+    codec = Codec()
+
+    def status(t: float) -> tuple[float, can.Message]:
+        return t, codec.encode("DRIVE_STATUS_LF", {"ANGLE": 0.0, "RATE": 0.0, "CURRENT": 0.0, "FAULT": 0})
+
+    def sync(t: float, k: int) -> tuple[float, can.Message]:
+        return t, codec.encode("SYNC", {"TICK": k, "IMU_COUNT": k, "SIM_TIME_MS": 125 * k})
+
+    def command(t: float, k: int) -> tuple[float, can.Message]:
+        return t, codec.encode("DRIVE_CMD_LF", {"RATE_CMD": 0.1, "ENABLE": 1, "TICK": k})
+
+    def heartbeat(t: float, k: int, state: str) -> tuple[float, can.Message]:
+        return t, codec.encode("GATEWAY_HEARTBEAT", {"TICK": k, "STATE": GATEWAY_STATE[state], "COUNTER": 0})
+
+    wire = [status(0.000), sync(0.001, 0), command(0.003, 0), command(0.0035, 0),
+            heartbeat(0.004, 0, "driving"),
+            status(0.010), status(0.011), sync(0.012, 1),
+            heartbeat(0.020, 1, "hold"), command(0.030, 1), heartbeat(0.031, 1, "driving"),
+            status(0.040), sync(0.042, 2), command(0.050, 1)]  # a stale command of tick 1 is not tick 2's
+    segments = split_ticks(wire, codec)
+    assert set(segments) == set(SEGMENTS)
+    expected = {"gateway_reaction": [0.002, 0.018], "command_burst": [0.001, 0.001],
+                "emulator_step": [0.006, 0.009], "status_burst": [0.002, 0.002]}
+    for name, values in expected.items():
+        assert segments[name] == pytest.approx(values, abs=1e-9), name
+
+
+def test_the_table_has_the_starved_load_and_the_tick_path_rows() -> None:
+    gateway = {"offered_fps": 8000, "raw_transport_fps": 30000, "lost_frames": 0, "frames_sent": 80000,
+               "tick_p50_ms": 1.0, "tick_p99_ms": 4.0, "tick_budget_ms": 125.0,
+               "starved": {"busy_processes": 2, "frames_lost": 3, "frames_sent": 80000,
+                           "tick_latency_p50_ms": 2.0, "tick_latency_p99_ms": 9.0,
+                           "gateway_cpu_fraction": 0.3}}
+    tick = {f"{name}_{q}_ms": 1.0 for name in ("gateway_reaction", "command_burst", "emulator_step",
+                                                "status_burst", "sync_to_heartbeat", "tick_total")
+            for q in ("p50", "p99")}
+    tick.update(tick_total_p50_ms=4.0, tick_budget_ms=125.0)
+    rows = table_rows({"gateway": gateway, "tick": tick})
+    starved = next(r for r in rows if "busy-loop" in r[0])
+    assert starved[1].startswith("3 of 80000") and starved[3] == "goal 0"
+    path = next(r for r in rows if r[0].startswith("one lockstep tick"))
+    assert path[1].startswith("4.00 ms") and path[3].startswith("0.032")
