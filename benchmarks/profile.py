@@ -121,12 +121,16 @@ def parse_raw(path: Path) -> dict[int, tuple[str, Counter]]:
 
 
 class CpuPoller:
-    """Polls /proc for the CPU seconds (user + system) of every vstb process, per thread kind: Python's
+    """Polls /proc for the CPU seconds (user + system) of the run's vstb processes, per thread kind: Python's
     threads (named "python*") and the native ones (zenoh's Rust runtime: tx-0, rx-0, acc-0, net-0, ...).
     Keeps the last value seen per thread, so a process's total survives its exit (less one interval)."""
 
     def __init__(self, interval_s: float = 0.1) -> None:
         self.interval_s = interval_s
+        self.root_pid: int | None = None
+        """Only processes descending from this one count (others' stacks share the machine); set it
+        right after starting the run."""
+        self._ours: dict[int, bool] = {}
         self.thread_cpu_s: dict[tuple[int, int], tuple[bool, float]] = {}
         """(pid, tid) -> (a Python thread, CPU seconds)."""
         self.cmdline: dict[int, str] = {}
@@ -148,9 +152,31 @@ class CpuPoller:
                     self._poll(int(entry.name))
             self._stop.wait(self.interval_s)
 
+    def _descends(self, pid: int) -> bool:
+        """True if `pid` is root_pid or one of its descendants (read from /proc/PID/stat's ppid)."""
+        if self.root_pid is None:
+            return False
+        chain = []
+        while pid > 1 and pid not in self._ours:
+            if pid == self.root_pid:
+                self._ours[pid] = True
+                break
+            chain.append(pid)
+            try:
+                with open(f"/proc/{pid}/stat") as f:
+                    pid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                break
+        ours = self._ours.get(pid, False)
+        for p in chain:
+            self._ours[p] = ours
+        return ours
+
     def _poll(self, pid: int) -> None:
         try:
             if pid not in self.cmdline:
+                if not self._descends(pid):
+                    return
                 with open(f"/proc/{pid}/cmdline", "rb") as f:
                     cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
                 if role_of(cmd) is None:
@@ -221,16 +247,21 @@ def to_markdown(table: dict[str, dict[str, float]], meta: dict[str, Any]) -> str
 def _campaign(argv: list[str], out: Path) -> tuple[CpuPoller, float, dict[str, Any]]:
     """Run argv (a campaign, maybe under py-spy) with the /proc poller; (poller, wall s, report.json)."""
     poller = CpuPoller()
-    poller.start()
     t0 = time.monotonic()
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    poller.root_pid = proc.pid
+    poller.start()
     try:
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
+        _out, err = proc.communicate(timeout=1800)
     finally:
         poller.stop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     wall_s = time.monotonic() - t0
     report_path = out / "report.json"
     if not report_path.exists():
-        raise BenchError(f"{' '.join(argv[:6])}...: no report (exit {proc.returncode}): {proc.stderr[-500:]}")
+        raise BenchError(f"{' '.join(argv[:6])}...: no report (exit {proc.returncode}): {err[-500:]}")
     return poller, wall_s, json.loads(report_path.read_text())
 
 
