@@ -174,14 +174,14 @@ class CpuPoller:
 
     def _poll(self, pid: int) -> None:
         try:
-            if pid not in self.cmdline:
-                if not self._descends(pid):
-                    return
-                with open(f"/proc/{pid}/cmdline", "rb") as f:
-                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
-                if role_of(cmd) is None:
-                    return
-                self.cmdline[pid] = cmd
+            if not self._descends(pid):
+                return
+            # read every time: a child seen between fork and exec still has its parent's command line
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            if role_of(cmd) is None:
+                return
+            self.cmdline[pid] = cmd
             for task in os.scandir(f"/proc/{pid}/task"):
                 with open(f"{task.path}/stat") as f:
                     text = f.read()
