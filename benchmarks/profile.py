@@ -202,11 +202,25 @@ class CpuPoller:
         return {role: (v[0], v[1]) for role, v in out.items()}
 
 
+_ENTRY_FRAMES = (("gateway", "(gateway/cli.py"), ("emulator", "(vstb_sim/cli.py"),
+                 ("conductor", "(procedures/cli.py"))
+"""A process's role by the subcommand its stacks run: py-spy names a child by the command line it saw
+when it attached, which for a child caught between fork and exec is its parent's."""
+
+
+def process_role(cmdline: str, stacks: Counter) -> str | None:
+    """The role of a sampled process: by the subcommand module in its stacks, else by its command line."""
+    for role, marker in _ENTRY_FRAMES:
+        if any(marker in frame for frames in stacks for frame in frames):
+            return role
+    return role_of(cmdline)
+
+
 def _stack_parts(samples: dict[int, tuple[str, Counter]]) -> dict[str, Counter]:
     """{role: Counter(part -> samples)} over every process of that role."""
     per_role: dict[str, Counter] = defaultdict(Counter)
     for _pid, (cmdline, stacks) in samples.items():
-        role = role_of(cmdline)
+        role = process_role(cmdline, stacks)
         if role is None:
             continue
         for frames, count in stacks.items():
