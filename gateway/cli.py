@@ -150,8 +150,10 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     from wire.transport import BusSpecError, open_bus, parse_spec, receive_buffer, resolve_spec
     from wire.zenoh_config import open_session
 
-    if args.authority_timeout <= 0:
-        raise GatewayArgError(f"--authority-timeout {args.authority_timeout}: must be > 0 s")
+    for option, value in (("--authority-timeout", args.authority_timeout), ("--silence", args.silence),
+                          ("--imu-wait", args.imu_wait)):
+        if not (math.isfinite(value) and value > 0):  # nan passed `<= 0`, and authority never expired
+            raise GatewayArgError(f"{option} {value}: must be a finite number of seconds > 0")
     imu_port = parse_imu_spec(args.imu)
     forward_port = parse_imu_spec(args.mavlink_forward, "--mavlink-forward") if args.mavlink_forward else None
     if forward_port == imu_port:
@@ -166,14 +168,6 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         raise GatewayArgError(f"--can: {exc}") from exc
     log_path = log_file_for(args.log)
 
-    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
-                                            "clock": args.clock, "pid": str(os.getpid()),
-                                            "can_decoded": "on" if args.record_decoded else "off"})
-    from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
-
-    for name, media_type, data in contract_files():  # the DBC and the URDF, written at close
-        recorder.attach_at_close(name, media_type, data)
-    cleanup.callback(_close_recorder, recorder, args.foxglove_mcap)
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
     buffer = receive_buffer(bus)
@@ -183,6 +177,17 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh)
     cleanup.callback(session.close)
+    # The MCAP only once the bus, the IMU port and zenoh are open: a start-up error leaves no empty log;
+    # one after this point (the ground server, the tick thread) deletes it again.
+    up = threading.Event()
+    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
+                                            "clock": args.clock, "pid": str(os.getpid()),
+                                            "can_decoded": "on" if args.record_decoded else "off"})
+    from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
+
+    for name, media_type, data in contract_files():  # the DBC and the URDF, written at close
+        recorder.attach_at_close(name, media_type, data)
+    cleanup.callback(_close_recorder, recorder, up, args.foxglove_mcap)
     model = make_model(start_pose)
     gateway = Gateway(bus, imu, model, recorder=recorder, config=config)
     if forward_port is not None:
@@ -196,13 +201,19 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     gateway.publisher = ground
     gateway.start()
     cleanup.callback(gateway.stop)
+    up.set()
     ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
              f"log={log_path} clock={args.clock} pid={os.getpid()}")
     return gateway, ready
 
 
-def _close_recorder(recorder: Recorder, foxglove_mcap: bool = False) -> None:
+def _close_recorder(recorder: Recorder, up: threading.Event, foxglove_mcap: bool = False) -> None:
     stats = recorder.close()
+    if not up.is_set():
+        recorder.path.unlink(missing_ok=True)
+        print(f"vstb gateway: log {recorder.path} deleted: the gateway did not come up", file=sys.stderr,
+              flush=True)
+        return
     print(f"vstb gateway: log {recorder.path} closed: {stats.written} records written, "
           f"{stats.dropped} dropped", file=sys.stderr, flush=True)
     if foxglove_mcap:  # after the log is closed: nothing of this runs in the tick

@@ -30,6 +30,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from logs import schemas
 from logs.errors import LogError, LogInputError
+from logs.review import ReviewError, check_log_file
 
 CAN_LOG_FORMATS = {".log": "candump", ".asc": "Vector ASC", ".blf": "Vector BLF"}
 """Extension of the export file -> the format python-can writes for it."""
@@ -71,8 +72,10 @@ def can_log_format(path: str | os.PathLike[str]) -> str:
 def _scan(p: Path, take: Callable[[str | None, Message], None]) -> bool:
     """Read the MCAP at `p` sequentially, calling `take(topic, message)` for every message of every
     complete chunk; returns whether the footer was seen (False: the file was cut short)."""
-    if not p.is_file():
-        raise ExportError(f"no such log file: {p}")
+    try:
+        check_log_file(p)
+    except ReviewError as exc:  # the same checks as the review, in the export's error class
+        raise ExportError(str(exc)) from None
     topics: dict[int, str] = {}
     footer_seen = False
     with open(p, "rb") as f:
