@@ -116,6 +116,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--pace", action="store_true",
                         help="lockstep: start paced, holding the first tick until the authority holder "
                              "advances the clock or turns pace off (repeatable campaigns)")
+    parser.add_argument("--record-decoded", action="store_true",
+                        help="also write /can/decoded (every frame as JSON) into the MCAP; off by default: "
+                             "it costs the tick, and vstb review decodes the raw /can frames itself")
     parser.set_defaults(func=run)
 
 
@@ -154,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
     from wire.imu_link import ImuReceiver
     from wire.keys import KeyNameError, RigKeys
-    from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
+    from wire.transport import BusSpecError, open_bus, parse_spec, receive_buffer, resolve_spec
     from wire.zenoh_auth import AuthFile, AuthFileError
     from wire.zenoh_config import ZenohConfigError, load_config_file, open_session
 
@@ -182,7 +185,7 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         raise GatewayArgError(f"--mavlink-forward {args.mavlink_forward}: that is the IMU link's own port")
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
-                           pace=args.pace)
+                           pace=args.pace, record_decoded=args.record_decoded)
     can_spec = resolve_spec(args.can, netns=args.netns)
     try:
         parse_spec(can_spec)
@@ -192,6 +195,9 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
 
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
+    buffer = receive_buffer(bus)
+    if buffer is not None:  # the size the kernel gave: frames beyond it are lost while the tick is starved
+        print(f"vstb gateway: {buffer.describe()}", file=sys.stderr, flush=True)
     imu = ImuReceiver(imu_port, keep_raw=True)  # raw frames go to /mavlink/raw
     cleanup.callback(imu.close)
     session = open_session(listen_port=args.zenoh, auth=auth, keys=keys, config_file=args.zenoh_config)
@@ -201,7 +207,8 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
     up = threading.Event()
     recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu,
                                             "zenoh": str(args.zenoh or args.zenoh_config), "rig": keys.rig,
-                                            "clock": args.clock, "pid": str(os.getpid())})
+                                            "clock": args.clock, "pid": str(os.getpid()),
+                                            "can_decoded": "on" if args.record_decoded else "off"})
     from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
 
     for name, media_type, data in contract_files():  # the DBC and the URDF, written at close

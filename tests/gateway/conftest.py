@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import socket
 from dataclasses import dataclass
 
@@ -41,7 +42,9 @@ class Events:
     def publish_event(self, event: dict) -> None:
         self.events.append(event)
 
-    def publish_telemetry(self, telemetry: dict) -> None:
+    def publish_telemetry(self, telemetry: dict, payload: bytes) -> None:
+        decoded = json.loads(payload)  # the tick's telemetry, encoded once (NaN-safe: compare the keys)
+        assert set(decoded) == set(telemetry) and decoded["tick"] == telemetry["tick"], "payload is not it"
         self.telemetry.append(telemetry)
 
 
