@@ -5,8 +5,9 @@
         ...
     # both processes stopped by PID, the namespace deleted, stack.log_path closed with its summary
 
-The transport is chosen like `--can auto`: socketcan:vcan0 where it exists, else udp_multicast in
-a private namespace (the given `netns`, or one the Stack creates and deletes), else it refuses
+The transport is chosen like `--can auto`, except that a requested `netns` always wins: udp_multicast in
+that namespace; else socketcan:vcan0 where it exists, else udp_multicast in a private namespace the
+Stack creates and deletes, else it refuses
 (virtual buses do not cross processes). Ports are free ones on 127.0.0.1. The gateway starts first
 (it is the zenoh router and binds the IMU port), then the emulator; each must print its ready line
 (`vstb gateway ready ...`, `vstb sim ready ...`) within `start_timeout_s`, otherwise StackError names
@@ -218,6 +219,8 @@ class Stack:
         start_sim: bool = True,
         start_timeout_s: float = DEFAULT_START_TIMEOUT_S,
         stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S,
+        auth: str | os.PathLike[str] | None = None,
+        rig: str | None = None,
     ) -> None:
         if plant not in ("kinematic", "physics"):
             raise StackError(f"plant must be 'kinematic' or 'physics', got {plant!r}")
@@ -246,6 +249,13 @@ class Stack:
                 raise StackError(f"anchor must be (x_m, y_m), got {anchor!r}")
             self.sim_args.append("--anchor=" + ",".join(repr(float(v)) for v in anchor))
         self.authority_timeout_s = authority_timeout_s
+        # zenoh sign-in (--auth, wire.zenoh_auth) and the rig's key segment (--rig, wire.keys)
+        self.auth = str(Path(auth).resolve()) if auth is not None else None
+        self.rig = rig
+        for flag, value in (("--auth", self.auth), ("--rig", rig)):
+            if value is not None:
+                self.gateway_args.append(f"{flag}={value}")
+                self.sim_args.append(f"{flag}={value}")
         # Absolute, because the children run with cwd=run_dir: a relative log dir would nest in itself.
         run_dir = run_dir if run_dir is not None else tempfile.mkdtemp(prefix="vstb-run-")
         self.run_dir = Path(run_dir).resolve()
@@ -284,11 +294,11 @@ class Stack:
                 raise StackError(f"--can {self.can_spec}: a virtual bus does not cross processes; "
                                  "use socketcan:vcan0 or udp_multicast in a namespace")
             return
-        if vcan0_present():
+        if self._netns_request:  # a requested namespace wins over vcan0: the caller asked for that wire
+            self.netns = self._netns_request
+        elif vcan0_present():
             self.can_spec = "socketcan:vcan0"
             return
-        if self._netns_request:
-            self.netns = self._netns_request
         else:
             ok, reason = namespaces_supported()
             if not ok:

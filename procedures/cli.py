@@ -36,6 +36,7 @@ from procedures.results import CampaignResult, ProgressUpdate
 from procedures.wear import DEFAULT_TERRAINS, WearStudyResult, percent_table, run_wear_study, wear_table
 from wire.netns import sweep_stale_namespaces
 from wire.transport import SPEC_HELP
+from wire.zenoh_auth import AuthFileError
 
 
 class Progress:
@@ -119,6 +120,7 @@ def _campaign(args: argparse.Namespace, out_dir: Path) -> CampaignResult:
             progress=progress,
             only=args.only,
             can=getattr(args, "can", None),
+            auth=getattr(args, "auth", None),
         )
     finally:
         progress.close()
@@ -173,7 +175,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 def _campaign_command(args: argparse.Namespace) -> int:
     try:
         result = _campaign(args, Path(args.out))
-    except MatrixError as exc:
+    except (MatrixError, AuthFileError) as exc:
         print(f"vstb campaign: {exc}", file=sys.stderr)
         return 2
     print(campaign_summary(result))
@@ -271,6 +273,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help=f"the {SPEC_HELP}, for every stack the campaign starts "
         "(default: vcan0 if present, else a private namespace)",
+    )
+    campaign.add_argument(
+        "--auth",
+        metavar="FILE",
+        default=None,
+        help="USER:PASSWORD:ROLE lines: every stack's zenoh router requires sign-in and applies "
+        "the roles (README 'Authentication'); the conductor signs in as the first conductor",
     )
     campaign.set_defaults(func=run_campaign_command)
 

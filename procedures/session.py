@@ -9,6 +9,7 @@ from typing import Any
 from gateway.stack import Stack, wait_for
 from procedures.api import Conductor, ProcedureFailure, TestBuddies
 from procedures.client import GroundClient, GroundClientError
+from wire.zenoh_auth import AuthFile
 
 GATEWAY_ARGS = ("--silence", "5", "--pace", "--imu-wait", "5")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
@@ -28,14 +29,30 @@ RESET_STEP_WALL_S = 30.0
 only decides how long a dead or starved stack takes to fail; it never decides a tick."""
 
 
+def client_options(stack: Stack) -> dict[str, Any]:
+    """GroundClient options for `stack`: its rig, and the first conductor of its --auth file."""
+    options: dict[str, Any] = {}
+    if stack.rig is not None:
+        options["rig"] = stack.rig
+    if stack.auth is not None:
+        options["credential"] = AuthFile.load(stack.auth).first("conductor")
+    return options
+
+
 class StackSession:
     """A running stack with a conductor holding authority and the test buddies on their own client."""
 
     def __init__(self, stack: Stack, client_id: str) -> None:
         self.stack = stack
         self.log_path = str(stack.log_path)
-        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path)
-        self.buddy_client = GroundClient(stack.zenoh_port, f"{client_id}-buddies")
+        options = client_options(stack)
+        if "credential" in options:  # signed in, the client id is the auth file's conductor
+            client_id = options["credential"].user
+        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path,
+                                           **options)
+        # The buddies act for the conductor (moving the anchor, faults and obstacles need the
+        # authority holder, wire.keys), on their own session: the same client id.
+        self.buddy_client = GroundClient(stack.zenoh_port, client_id, **options)
         self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
         self.cable_length_m = self._cable_length()
 

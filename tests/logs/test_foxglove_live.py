@@ -21,6 +21,7 @@ from firmware_model import geometry
 from logs.foxglove_live import FoxgloveRelay, FoxgloveRelayError
 from tests.logs.foxglove_client import SUBPROTOCOLS, message_class
 from vstb.cli import main as vstb_main
+from wire.keys import DEFAULT_KEYS as KEYS
 from wire.zenoh_config import open_session
 
 MESSAGE_DATA = 0x01
@@ -72,8 +73,8 @@ def stand_in_gateway(free_port) -> Iterator[tuple[int, object]]:
 
 def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -> None:
     zenoh_port, session = stand_in_gateway
-    publishers = {key: session.declare_publisher(key) for key in ("vstb/telemetry", "vstb/sim/truth",
-                                                                     "vstb/events")}
+    publishers = {key: session.declare_publisher(key) for key in (KEYS.telemetry, KEYS.truth,
+                                                                     KEYS.events)}
     with FoxgloveRelay(zenoh_port, port=0) as relay:
         assert _listening_addresses(relay.port) == {"0100007F"}  # 127.0.0.1 only
         with connect(f"ws://127.0.0.1:{relay.port}", subprotocols=SUBPROTOCOLS, open_timeout=30) as ws:
@@ -89,13 +90,13 @@ def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": i, "channelId": c["id"]} for i, c in by_sub.items()]}))
             got: dict[str, tuple[int, bytes]] = {}
-            publishers["vstb/telemetry"].put(b"not json")  # counted and dropped; the relay goes on
+            publishers[KEYS.telemetry].put(b"not json")  # counted and dropped; the relay goes on
             for _attempt in range(300):  # until the subscriptions and zenoh routes are up: bounded
                 if set(got) == set(TOPICS):
                     break
-                publishers["vstb/sim/truth"].put(json.dumps(TRUTH))
-                publishers["vstb/telemetry"].put(json.dumps(TELEMETRY))
-                publishers["vstb/events"].put(json.dumps(EVENT))
+                publishers[KEYS.truth].put(json.dumps(TRUTH))
+                publishers[KEYS.telemetry].put(json.dumps(TELEMETRY))
+                publishers[KEYS.events].put(json.dumps(EVENT))
                 try:
                     while True:
                         frame = ws.recv(timeout=0.1)
@@ -106,7 +107,7 @@ def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -
                     pass
                 except ConnectionClosed:
                     break
-        assert relay.stats.dropped >= 1 and "vstb/telemetry" in relay.stats.last_drop_reason
+        assert relay.stats.dropped >= 1 and KEYS.telemetry in relay.stats.last_drop_reason
     assert set(got) == set(TOPICS), f"missing {set(TOPICS) - set(got)}"
     sim_ns = 12_500_000_000
     assert {log_time for log_time, _ in got.values()} == {sim_ns}  # the timeline is testbed time
