@@ -186,10 +186,11 @@ def _masked(message: dict) -> dict:
 
 def runs_by_test(logs: list[str], end_tick: dict[str, int]) -> dict[str, dict[str, list[str]]]:
     """Per test id, its run as logged, each message as canonical JSON: from its testbed reset (a gateway
-    `reset` event at sim time 0) on, the events before `end_tick`, the telemetry up to `end_tick - 1` and
-    the truth from FIRST_TICK up to `end_tick` (the tick held when the verdict was taken). The runs of a
-    log are its test runs in the order of its verdicts: the gateway records a verdict when it hears it,
-    which under load can be after the next test's first messages."""
+    `reset` event at sim time 0) on, the events before `end_tick` (the tick held when the verdict was
+    taken), the telemetry and the truth from FIRST_TICK up to `end_tick - 1`. The runs of a
+    log are its test runs in the order of its verdicts: the gateway records a verdict (and truth) when it
+    hears it, which under load can be after the next test's first messages; so the held tick's truth,
+    which may be logged in the next run, is left out, and each tick's last logged sample counts."""
     found: dict[str, dict[str, list[str]]] = {}
     for path in logs:
         runs: list[dict[str, list[str]]] = []
@@ -216,8 +217,9 @@ def runs_by_test(logs: list[str], end_tick: dict[str, int]) -> dict[str, dict[st
             last = end_tick[test_id]
             end_s = last * geometry.CONTROL_TICK_S
             run["events"] = [m for m in run["events"] if json.loads(m)["time_s"] < end_s]
-            run["telemetry"] = [m for m in run["telemetry"] if json.loads(m)["tick"] < last]
-            run["truth"] = [m for m in run["truth"] if json.loads(m)["tick"] <= last]
+            for stream in ("telemetry", "truth"):  # by tick, the last logged one: a stale sample of the
+                by_tick = {json.loads(m)["tick"]: m for m in run[stream]}  # previous run may come first
+                run[stream] = [by_tick[t] for t in sorted(by_tick) if t < last]
             found[test_id] = run
     return found
 
