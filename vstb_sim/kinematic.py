@@ -6,6 +6,9 @@ plant takes their least-squares solution, which is exact when the steering is co
 about one centre, as the firmware commands) and a fair compromise when it is not (a stalled corner
 scrubs). Elevation, roll and pitch follow the terrain under the wheels. The umbilical blocks outward
 motion at the cable limit. Slip appears only if asked (`slip`, or `sand_slip` inside sand patches).
+Two calibration errors the flight software never sees can be given: `wheel_radius_error` (every wheel
+rolls on `(1 + error)` times the nominal radius) and `steer_offset_rad` (each corner's wheel points that
+much off the angle its encoder reports, geometry.STEERED order).
 """
 
 from __future__ import annotations
@@ -34,6 +37,10 @@ ROLLING_RESISTANCE = 0.05
 """Rolling resistance on firm ground as a fraction of the wheel load (for the current model)."""
 TRACTION_COEFFICIENT = 0.6
 """Traction the wheels can push with against a taut cable, fraction of the rover's weight."""
+MAX_WHEEL_RADIUS_ERROR = 0.5
+"""A wheel-radius error (fraction) beyond this is not a calibration error but a different rover."""
+MAX_STEER_OFFSET_RAD = 0.5
+"""A steer offset beyond this (rad, ~29 deg) is a broken actuator, not a calibration error."""
 
 
 def wheel_commands_for_arc(
@@ -103,10 +110,27 @@ class KinematicPlant(PlantBase):
         slip: float = 0.0,
         sand_slip: float = 0.0,
         mass_kg: float = geometry.ROVER_MASS_KG,
+        wheel_radius_error: float = 0.0,
+        steer_offset_rad: tuple[float, ...] = (0.0,) * len(geometry.STEERED),
     ) -> None:
         for name, value in (("slip", slip), ("sand_slip", sand_slip)):
             if not (0.0 <= value < 1.0):
                 raise SimInputError(f"KinematicPlant {name} must be in [0, 1), got {value!r}")
+        if not (math.isfinite(wheel_radius_error) and abs(wheel_radius_error) < MAX_WHEEL_RADIUS_ERROR):
+            raise SimInputError(
+                f"KinematicPlant wheel_radius_error must be within +-{MAX_WHEEL_RADIUS_ERROR}, "
+                f"got {wheel_radius_error!r}"
+            )
+        if len(steer_offset_rad) != len(geometry.STEERED) or not all(
+            math.isfinite(v) and abs(v) <= MAX_STEER_OFFSET_RAD for v in steer_offset_rad
+        ):
+            raise SimInputError(
+                f"KinematicPlant steer_offset_rad must be {len(geometry.STEERED)} angles within "
+                f"+-{MAX_STEER_OFFSET_RAD} rad, got {steer_offset_rad!r}"
+            )
+        self.wheel_radius_m = geometry.WHEEL_RADIUS_M * (1.0 + wheel_radius_error)
+        offsets = dict(zip(geometry.STEERED, steer_offset_rad, strict=True))
+        self._steer_offset = tuple(offsets.get(w, 0.0) for w in geometry.WHEELS)
         self.terrain = terrain or make_terrain("flat")
         self.umbilical = umbilical or Umbilical()
         self.actuators = ActuatorBank(limits or ActuatorLimits())
@@ -139,8 +163,9 @@ class KinematicPlant(PlantBase):
             raise SimInputError(f"plant step dt_s must be positive, got {dt_s!r}")
         old_accel_rates = [d.rate_rad_s for d in self.actuators.drives]
         rates, _ = self.actuators.update(dt_s, wheel_rate_cmd_rad_s, steer_angle_cmd_rad)
-        deltas = self.actuators.wheel_steer_angles()
-        r = geometry.WHEEL_RADIUS_M
+        # the wheels point where the corners really are, off their encoders by the calibration offset
+        deltas = [d + o for d, o in zip(self.actuators.wheel_steer_angles(), self._steer_offset, strict=True)]
+        r = self.wheel_radius_m
         rolling = []
         for i in range(len(geometry.WHEELS)):
             wx, wy = self._wheel_site_xy(i)
