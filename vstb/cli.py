@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "gateway.cli": ("gateway",),
     "logs.cli": ("review",),
     "procedures.cli": ("campaign", "wear-study", "demo"),
+    "procedures.montecarlo.cli": ("montecarlo",),
     "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
 }

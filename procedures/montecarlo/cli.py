@@ -1,0 +1,208 @@
+"""`vstb montecarlo`: the ARC_TO / ARC_UNTIL_TO tests under dispersions, on Dask; reports with intervals.
+
+Exit status: 0 every scenario with a required rate meets it (or none has one), 1 one falls short (its
+Wilson lower bound is below the rate; with --replay: the run failed), 2 bad input (a dispersions file,
+matrix or argument that cannot be used, or a cluster that cannot be reached).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, TextIO
+
+from procedures.errors import ProcedureError
+from procedures.matrix import DEFAULT_MATRIX, Matrix, MatrixError, parse_matrix
+from procedures.montecarlo.dispersions import DEFAULT_DISPERSIONS, load_dispersions
+from procedures.montecarlo.report import build_report, short, write_reports
+from procedures.montecarlo.runner import ClusterError, check_cluster, run_job, run_task
+from procedures.montecarlo.runs import plan_runs, run_spec, select_tests
+
+BAR_WIDTH = 30
+DEFAULT_RUNS = 200
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "montecarlo",
+        help="Monte Carlo V&V of ARC_TO / ARC_UNTIL_TO across terrain and dispersions, on Dask",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--matrix", default=str(DEFAULT_MATRIX), metavar="M.toml",
+                   help="tests (its ARC_TO / ARC_UNTIL_TO geometry tests); optional required_rate keys")
+    p.add_argument("--dispersions", default=str(DEFAULT_DISPERSIONS), metavar="D.toml")
+    p.add_argument("--runs", type=int, default=DEFAULT_RUNS, metavar="N")
+    p.add_argument("--out", default="out/montecarlo", metavar="DIR")
+    p.add_argument("--plant", choices=("kinematic", "physics"), default="kinematic")
+    p.add_argument("--seed", type=int, default=0, metavar="S")
+    p.add_argument("--cluster", default="local", metavar="local|tcp://HOST:PORT")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="local cluster: worker processes (default one per core)")
+    p.add_argument("--required-rate", type=float, default=None, metavar="R",
+                   help="every scenario's required pass rate, 0..1 (overrides the matrix)")
+    p.add_argument("--replay", type=int, default=None, metavar="RUN_ID", help="rerun that one run here")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=run)
+
+
+def load_matrix_with_rates(path: str | Path) -> tuple[Matrix, float | None, dict[str, float]]:
+    """The matrix, its [matrix] required_rate and each scenario's (keys the campaign's schema lacks)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise MatrixError(f"{path}: no such matrix file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise MatrixError(f"{path}: not valid TOML: {exc}") from exc
+
+    def rate(value: Any, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+            raise MatrixError(
+                f"{path}: {where} field required_rate: expected a rate in [0, 1], got {value!r}"
+            )
+        return float(value)
+
+    header = data.get("matrix") if isinstance(data.get("matrix"), dict) else {}
+    default = rate(header.pop("required_rate"), "[matrix]") if "required_rate" in header else None
+    per_scenario: dict[str, float] = {}
+    for raw in data.get("scenario") or []:
+        if isinstance(raw, dict) and "required_rate" in raw:
+            per_scenario[str(raw.get("id"))] = rate(raw.pop("required_rate"), f"scenario {raw.get('id')}:")
+    return parse_matrix(data, path), default, per_scenario
+
+
+class Progress:
+    """Runs done, pass rate so far and the time left; a failed run prints a line at once."""
+
+    def __init__(self, total: int, stream: TextIO | None = None) -> None:
+        self.stream = stream if stream is not None else sys.stdout
+        self.tty = self.stream.isatty()
+        self.total = total
+        self.passed = 0
+        self.start = time.monotonic()
+
+    def __call__(self, record: dict[str, Any], done: int, total: int) -> None:
+        self.passed += bool(record["passed"])
+        elapsed = time.monotonic() - self.start
+        left_s = elapsed / done * (total - done) if done else 0.0
+        eta = f"{int(left_s // 60)}m{int(left_s % 60):02d}s"
+        state = f"{done}/{total} pass {100 * self.passed / done:.1f} % ETA {eta}"
+        if not record["passed"]:
+            head = "\n" if self.tty else ""
+            self.stream.write(
+                f"{head}FAIL run {record['run_id']} {record['test_id']} on {record['draw'].get('terrain')}: "
+                f"{record['reason']}\n  replay: {record.get('replay', '')}\n"
+            )
+        if self.tty:
+            bar = "#" * (BAR_WIDTH * done // max(total, 1))
+            self.stream.write(f"\r[{bar.ljust(BAR_WIDTH, '.')}] {state}".ljust(100))
+            if done == total:
+                self.stream.write("\n")
+        else:
+            verdict = "PASS" if record["passed"] else "FAIL"
+            self.stream.write(f"[{state}] {verdict} run {record['run_id']} {record['test_id']}\n")
+        self.stream.flush()
+
+
+def replay_command(args: argparse.Namespace, run_id: int) -> str:
+    """The exact command that reruns one run alone (same matrix, dispersions, seed, plant)."""
+    out = Path(args.out).resolve() / f"replay-{run_id}"
+    parts = ["vstb", "montecarlo", "--matrix", str(Path(args.matrix).resolve()),
+             "--dispersions", str(Path(args.dispersions).resolve()), "--runs", str(args.runs),
+             "--plant", args.plant, "--seed", str(args.seed), "--out", str(out), "--replay", str(run_id)]
+    return shlex.join(parts)
+
+
+def _keep_log(record: dict[str, Any], out_dir: Path) -> None:
+    """A failed run's MCAP (brought back from its worker) into out_dir/logs; the record points at it."""
+    data = record.pop("mcap", None)
+    if data:
+        logs = out_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        path = logs / f"run-{record['run_id']:05d}.mcap"
+        path.write_bytes(data)
+        record["log"] = str(path)
+    elif record.get("passed"):
+        record["log"] = None  # its worker's temporary folder is gone; a pass keeps no log
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.required_rate is not None and not 0.0 <= args.required_rate <= 1.0:
+            raise MatrixError(f"--required-rate {args.required_rate}: expected a rate in [0, 1]")
+        if args.seed < 0:
+            raise MatrixError(f"--seed {args.seed}: expected >= 0")
+        check_cluster(args.cluster)
+        matrix, matrix_rate, scenario_rates = load_matrix_with_rates(args.matrix)
+        dispersions = load_dispersions(args.dispersions)
+        tests = select_tests(matrix)
+        if args.replay is not None and not 0 <= args.replay < args.runs:
+            raise MatrixError(f"--replay {args.replay}: no such run (runs are 0..{args.runs - 1})")
+        specs = ([run_spec(tests, dispersions, args.replay, args.seed, args.plant)] if args.replay is not None
+                 else plan_runs(tests, dispersions, args.runs, args.seed, args.plant))
+    except (ProcedureError, ValueError) as exc:
+        print(f"vstb montecarlo: error: {exc}", file=sys.stderr)
+        return 2
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def required(scenario_id: str) -> float | None:
+        if args.required_rate is not None:
+            return args.required_rate
+        return scenario_rates.get(scenario_id, matrix_rate)
+
+    meta = {
+        "matrix": str(Path(args.matrix).resolve()), "dispersions": str(Path(args.dispersions).resolve()),
+        "dispersions_name": dispersions.name, "plant": args.plant, "seed": args.seed,
+        "cluster": "replay" if args.replay is not None else args.cluster,
+    }
+    progress = Progress(len(specs))
+
+    def on_record(record: dict[str, Any], done: int, total: int) -> None:
+        record["replay"] = replay_command(args, record["run_id"])
+        _keep_log(record, out_dir)
+        progress(record, done, total)
+
+    if args.replay is not None:
+        wall_start = time.monotonic()
+        record = run_task(specs[0])
+        on_record(record, 1, 1)
+        retried, wall_s, meta["workers"] = 0, time.monotonic() - wall_start, 0
+        records = [record]
+    else:
+        try:
+            job = run_job(specs, cluster=args.cluster, workers=args.workers, progress=on_record)
+        except ClusterError as exc:
+            print(f"vstb montecarlo: error: {exc}", file=sys.stderr)
+            return 2
+        records, retried, wall_s, meta["workers"] = job.records, job.retried, job.wall_s, job.workers
+    report = build_report(
+        records, retried=retried, wall_s=wall_s, required={s.id: required(s.id) for s in matrix.scenarios},
+        meta=meta,
+    )
+    paths = write_reports(report, out_dir, plots=not args.no_plots)
+    s = report["summary"]
+    if args.replay is not None:
+        r = records[0]
+        verdict = "PASS" if r["passed"] else "FAIL"
+        print(f"run {r['run_id']} {r['test_id']} on {r['draw']['terrain']}: {verdict} "
+              f"truth pose {r['truth_pose']}" + (f": {r['reason']}" if not r["passed"] else ""))
+        print(f"wrote {paths['json']}")
+        return 0 if r["passed"] else 1
+    print(f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, {s['retried']} retried, "
+          f"wall {s['wall_s']:.1f} s")
+    for row in report["by_terrain"]:
+        lo, hi = row["ci95"]
+        print(f"  {row['id']:<10} {row['passed']:>4}/{row['runs']:<4} {100 * (row['rate'] or 0):5.1f} % "
+              f"(95 % {100 * lo:.1f}-{100 * hi:.1f} %)")
+    for row in report["by_scenario"]:
+        if row["meets"] is False:
+            print(f"  SHORT {row['id']}: lower bound {100 * row['ci95'][0]:.1f} % < required "
+                  f"{100 * row['required_rate']:.1f} %")
+    print(f"wrote {paths['markdown']}, {paths['json']}, {paths['junit']}")
+    return 1 if short(report) else 0

@@ -1,0 +1,167 @@
+"""The Monte Carlo job on Dask distributed: runs as tasks, results gathered once each, retries counted.
+
+    job = run_job(specs, cluster="local", workers=2, progress=print)
+    job.records   # one record per run, in run order, whatever died on the way
+    job.retried   # attempts beyond the first (a worker died while running them)
+
+`cluster="local"` starts a LocalCluster on 127.0.0.1 (one worker process per core unless `workers`,
+one thread each, dashboard off, so nothing listens beyond loopback); `tcp://HOST:PORT` uses a running
+`dask scheduler`. Each task is `run_task(spec)`, which logs a start event to the scheduler (the client
+counts a run's starts: more than one is a retry after a worker died) and runs the spec on a fresh stack
+in a temporary folder of that worker. Dask re-runs the tasks of a dead worker elsewhere
+(`distributed.scheduler.allowed-failures`, 3 by default); a run whose workers all died is reported failed,
+with the reason. Runs are submitted grouped by terrain.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from procedures.errors import ProcedureArgumentError, ProcedureError
+from procedures.montecarlo.runs import RunSpec, execute_run
+
+EVENT_TOPIC = "vstb-montecarlo-start"
+"""Scheduler event topic: one event per run attempt, {"job", "run_id", "pid", "worker"}."""
+CLUSTER_ADDRESS = re.compile(r"^tcp://[A-Za-z0-9.\-\[\]:]+:\d{1,5}$")
+
+
+class ClusterError(ProcedureError, RuntimeError):
+    """The Dask cluster could not be started or reached; the message says which and why."""
+
+
+def run_task(spec: RunSpec, job: str = "") -> dict[str, Any]:
+    """What a Dask worker runs for one spec of job `job`: log the attempt, run it in a temporary folder."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+        worker.log_event(EVENT_TOPIC, {"job": job, "run_id": spec.run_id, "pid": os.getpid(),
+                                       "worker": worker.address})
+        where = worker.address
+    except ValueError:  # not on a worker (called directly)
+        where = f"pid {os.getpid()}"
+    with tempfile.TemporaryDirectory(prefix=f"vstb-mc-{spec.run_id}-") as tmp:
+        record = execute_run(spec, Path(tmp))
+    record["worker"] = where
+    return record
+
+
+@dataclass
+class JobResult:
+    """What came back: one record per run (run order), the retries, and wall time."""
+
+    records: list[dict[str, Any]]
+    retried: int
+    attempts: dict[int, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+    workers: int = 0
+    cluster: str = "local"
+
+
+ProgressFn = Callable[[dict[str, Any], int, int], None]
+"""Called with (record, done, total) as each run comes back."""
+
+
+def check_cluster(cluster: str) -> str:
+    """'local' or tcp://HOST:PORT; ProcedureArgumentError (bad input) otherwise."""
+    if cluster == "local" or CLUSTER_ADDRESS.match(cluster):
+        return cluster
+    raise ProcedureArgumentError(f"--cluster {cluster!r}: expected 'local' or tcp://HOST:PORT")
+
+
+def open_client(cluster: str, workers: int | None) -> tuple[Any, Any]:
+    """(client, local cluster or None); ClusterError if it cannot start or be reached."""
+    from distributed import Client, LocalCluster
+
+    check_cluster(cluster)
+    try:
+        if cluster == "local":
+            local = LocalCluster(
+                n_workers=workers or os.cpu_count() or 1,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                worker_dashboard_address=None,
+            )
+            return Client(local), local
+        return Client(cluster, timeout="30s"), None
+    except (OSError, TimeoutError) as exc:
+        raise ClusterError(f"--cluster {cluster}: cannot start or reach the Dask cluster: {exc}") from exc
+
+
+def _lost(spec: RunSpec, reason: str) -> dict[str, Any]:
+    return {
+        "run_id": spec.run_id, "seed": spec.draw.seed, "test_id": spec.test.test_id,
+        "scenario_id": spec.test.scenario_id, "plant": spec.plant, "terrain": spec.draw.terrain_kind,
+        "region": None, "draw": spec.draw.as_dict(), "passed": False, "reason": reason,
+        "truth_pose": None, "pointing_error_rad": None, "position_error_m": None, "steer_deg": None,
+        "steer_cmd_deg": None, "steer_min_deg": None, "wheel_deg": None, "sim_s": 0.0, "wall_s": 0.0,
+        "log": None, "mcap": None, "worker": None,
+    }
+
+
+def run_job(
+    specs: list[RunSpec],
+    cluster: str = "local",
+    workers: int | None = None,
+    progress: ProgressFn | None = None,
+    client: Any = None,
+) -> JobResult:
+    """Run every spec as a Dask task; each run is reported exactly once (a lost one as failed)."""
+    from distributed import as_completed
+
+    own = client is None
+    local = None
+    if own:
+        client, local = open_client(cluster, workers)
+    try:
+        token = uuid.uuid4().hex[:8]
+        ordered = sorted(specs, key=lambda s: (s.draw.terrain_kind, s.run_id))
+        wall_start = time.monotonic()
+        futures = {
+            client.submit(run_task, spec, token, key=f"vstb-mc-{token}-{spec.run_id}", pure=False): spec
+            for spec in ordered
+        }
+        records: dict[int, dict[str, Any]] = {}
+        for future in as_completed(list(futures)):
+            spec = futures[future]
+            try:
+                record = future.result()
+            except Exception as exc:  # KilledWorker, or a bug on the worker: the run failed, say why
+                record = _lost(spec, f"the run did not complete on the cluster: {type(exc).__name__}: {exc}")
+            if spec.run_id in records:  # as_completed yields each future once; guard the invariant
+                continue
+            records[spec.run_id] = record
+            if progress is not None:
+                progress(record, len(records), len(specs))
+        wall_s = time.monotonic() - wall_start
+        attempts: dict[int, int] = {}
+        for _, event in client.get_events(EVENT_TOPIC):
+            if isinstance(event, dict) and event.get("job") == token and isinstance(event.get("run_id"), int):
+                run_id = int(event["run_id"])
+                if run_id in records:
+                    attempts[run_id] = attempts.get(run_id, 0) + 1
+        retried = sum(max(0, n - 1) for n in attempts.values())
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        return JobResult(
+            records=[records[s.run_id] for s in sorted(specs, key=lambda s: s.run_id)],
+            retried=retried,
+            attempts=attempts,
+            wall_s=wall_s,
+            workers=n_workers,
+            cluster=cluster,
+        )
+    finally:
+        if own:
+            client.close()
+            if local is not None:
+                local.close()
