@@ -43,6 +43,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cluster", default="local", metavar="local|tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None, metavar="K",
                    help="local cluster: worker processes (default one per core)")
+    p.add_argument("--wait-workers", type=int, default=0, metavar="K",
+                   help="a remote cluster: wait until K workers have joined before submitting")
     p.add_argument("--required-rate", type=float, default=None, metavar="R",
                    help="every scenario's required pass rate, 0..1 (overrides the matrix)")
     p.add_argument("--replay", type=int, default=None, metavar="RUN_ID", help="rerun that one run here")
@@ -176,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
         records = [record]
     else:
         try:
-            job = run_job(specs, cluster=args.cluster, workers=args.workers, progress=on_record)
+            job = run_job(specs, cluster=args.cluster, workers=args.workers, progress=on_record,
+                          wait_workers=args.wait_workers)
         except ClusterError as exc:
             print(f"vstb montecarlo: error: {exc}", file=sys.stderr)
             return 2

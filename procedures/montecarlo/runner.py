@@ -30,6 +30,7 @@ from procedures.montecarlo.runs import RunSpec, execute_run
 
 EVENT_TOPIC = "vstb-montecarlo-start"
 """Scheduler event topic: one event per run attempt, {"job", "run_id", "pid", "worker"}."""
+WAIT_WORKERS_S = 120.0
 CLUSTER_ADDRESS = re.compile(r"^tcp://[A-Za-z0-9.\-\[\]:]+:\d{1,5}$")
 
 
@@ -115,8 +116,12 @@ def run_job(
     workers: int | None = None,
     progress: ProgressFn | None = None,
     client: Any = None,
+    wait_workers: int = 0,
 ) -> JobResult:
-    """Run every spec as a Dask task; each run is reported exactly once (a lost one as failed)."""
+    """Run every spec as a Dask task; each run is reported exactly once (a lost one as failed).
+
+    `wait_workers`: first wait (at most WAIT_WORKERS_S) until that many workers have joined, so a
+    cluster still coming up does not put every run on its first worker."""
     from distributed import as_completed
 
     own = client is None
@@ -124,6 +129,14 @@ def run_job(
     if own:
         client, local = open_client(cluster, workers)
     try:
+        if wait_workers:
+            try:
+                client.wait_for_workers(wait_workers, timeout=WAIT_WORKERS_S)
+            except TimeoutError as exc:
+                raise ClusterError(
+                    f"--cluster {cluster}: fewer than {wait_workers} workers joined "
+                    f"within {WAIT_WORKERS_S:.0f} s"
+                ) from exc
         token = uuid.uuid4().hex[:8]
         ordered = sorted(specs, key=lambda s: (s.draw.terrain_kind, s.run_id))
         wall_start = time.monotonic()
