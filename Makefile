@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint vcan test-vcan clean
+.PHONY: demo test bench lint vcan test-vcan montecarlo clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,13 @@ vcan: $(STAMP)
 # The socketcan tests on a real vcan0, in a User-Mode Linux guest (installs it; skips where it cannot).
 test-vcan: $(STAMP)
 	bash ci/vcan_vm.sh
+
+# Monte Carlo V&V: MC_RUNS (test, draw) runs of the ARC_TO / ARC_UNTIL_TO tests on the default Mars Yard
+# dispersions, kinematic plant, one local Dask worker per core -> out/montecarlo (README "Monte Carlo").
+MC_RUNS ?= 200
+MC_SEED ?= 0
+montecarlo: $(STAMP)
+	$(VENV)/bin/vstb montecarlo --runs $(MC_RUNS) --seed $(MC_SEED) --plant kinematic --out out/montecarlo
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a small subset: a few campaign tests, shorter loads, fewer samples")
     p.add_argument("--only", action="append", default=[], metavar="SECTION",
-                   help="run only these sections (campaign, gateway, panic, arcs, mcap); repeatable")
+                   help="run only these sections (campaign, gateway, panic, arcs, mcap,"
+                        " montecarlo); repeatable")
     p.add_argument("--work-dir", default=None, metavar="DIR",
                    help="where runs and logs go (default: a folder next to the JSON file)")
     p.set_defaults(func=run)

@@ -33,8 +33,10 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.errors import BenchError
+from benchmarks.montecarlo import bench_montecarlo
+from benchmarks.montecarlo import table_rows as montecarlo_rows
 
-SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap")
+SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap", "montecarlo")
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
@@ -591,6 +593,7 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
         rows.append(("MCAP: recorder against what a saturated bus needs", f"{m['recorder_msgs_s']:,}",
                      f"{m['needed_msgs_s']:,} messages/s needed",
                      ratio(m["recorder_msgs_s"], m["needed_msgs_s"], ">= 1")))
+    rows.extend(montecarlo_rows(results))
     return rows
 
 
@@ -639,6 +642,7 @@ def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.Pa
         "panic": lambda: bench_panic(work, samples=20 if quick else 100, stop_samples=3 if quick else 20),
         "gateway": lambda: bench_gateway(work, duration_s=3.0 if quick else 10.0),
         "campaign": lambda: bench_campaign(work, quick=quick),
+        "montecarlo": lambda: bench_montecarlo(work, quick=quick),
     }
     for name in sections:
         print(f"vstb bench: {name} ...", flush=True)

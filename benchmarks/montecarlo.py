@@ -1,0 +1,63 @@
+"""`vstb bench` section `montecarlo`: runs per hour with 1 and 2 local Dask workers, the scaling
+efficiency (rate with 2) / (2 x rate with 1), goal >= 0.8, and Dask's overhead per run (scheduling plus
+result transfer: the 1-worker job's wall time not spent inside its runs) as a fraction of the run time,
+goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions, kinematic plant) in both jobs.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from procedures.matrix import DEFAULT_MATRIX, load_matrix
+from procedures.montecarlo.dispersions import load_dispersions
+from procedures.montecarlo.runner import run_job
+from procedures.montecarlo.runs import plan_runs, select_tests
+
+BENCH_SCENARIO = "T3.8"
+"""Short-sharp arcs near the origin: the shortest runs, so the bench measures the machinery, not driving."""
+
+
+def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
+    """Run the same job on 1 and then 2 local workers; rates, efficiency and overhead."""
+    runs = 4 if quick else 8
+    tests = [t for t in select_tests(load_matrix(DEFAULT_MATRIX)) if t[0].scenario_id == BENCH_SCENARIO]
+    specs = plan_runs(tests, load_dispersions(), runs, seed=1, plant="kinematic")
+    load_before = os.getloadavg()[0]
+    one = run_job(specs, cluster="local", workers=1)
+    two = run_job(specs, cluster="local", workers=2)
+    inside_s = sum(float(r["wall_s"]) for r in one.records)
+    rate_1 = runs / one.wall_s * 3600.0
+    rate_2 = runs / two.wall_s * 3600.0
+    return {
+        "runs": runs,
+        "passed_1": sum(r["passed"] for r in one.records),
+        "passed_2": sum(r["passed"] for r in two.records),
+        "wall_1_s": one.wall_s,
+        "wall_2_s": two.wall_s,
+        "runs_per_hour_1": rate_1,
+        "runs_per_hour_2": rate_2,
+        "scaling_efficiency": rate_2 / (2.0 * rate_1),
+        "dask_overhead_fraction": max(0.0, one.wall_s - inside_s) / inside_s,
+        "mean_run_wall_s": inside_s / runs,
+        "load_average": [load_before, os.getloadavg()[0]],
+        "cpus": os.cpu_count(),
+    }
+
+
+def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
+    """The section's rows for the bench table (figure, measured, limit, ratio)."""
+    m = results.get("montecarlo")
+    if not m:
+        return []
+    load = f"load {m['load_average'][0]:.1f}-{m['load_average'][1]:.1f} on {m['cpus']} CPUs"
+    return [
+        (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs)",
+         f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
+         "2 x the 1-worker rate",
+         f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8)"),
+        ("Monte Carlo: Dask overhead per run (scheduling + result transfer)",
+         f"{100 * m['dask_overhead_fraction']:.2f} % of {m['mean_run_wall_s']:.1f} s per run",
+         "the run's own time", f"{m['dask_overhead_fraction']:.3g} (goal <= 0.02)"),
+    ]
