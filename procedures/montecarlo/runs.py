@@ -13,8 +13,12 @@ MCAP of a failed run comes back in the record (`mcap` bytes) so the client can k
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import dataclasses
 import math
+import multiprocessing.util
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +45,26 @@ REGIONS = ("front", "front_right", "right", "back_right", "back", "back_left", "
 """Figure 12's eight directions, 45 deg sectors from +x (forward) toward +y (right)."""
 PLANT_ONLY_FIELDS = ("slip", "sand_slip", "wheel_radius_error", "steer_offset_rad")
 """Draw fields the kinematic plant takes; the physics plant slips by itself and has no calibration errors."""
+
+
+_LIVE_STACKS: set[Stack] = set()
+_LIVE_LOCK = threading.Lock()
+
+
+def stop_live_stacks() -> None:
+    """Stop every stack a run of this process still has: a worker closing (its cluster shut down, the
+    client interrupted) abandons the task's thread, and the stack's processes would outlive it."""
+    with _LIVE_LOCK:
+        stacks = list(_LIVE_STACKS)
+        _LIVE_STACKS.clear()
+    for stack in stacks:
+        with contextlib.suppress(Exception):
+            stack.stop()
+
+
+atexit.register(stop_live_stacks)
+# A Dask worker is a multiprocessing child: it ends through multiprocessing's finalizers, not atexit.
+multiprocessing.util.Finalize(None, stop_live_stacks, exitpriority=100)
 
 
 @dataclass(frozen=True)
@@ -182,12 +206,16 @@ def execute_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     session: StackSession | None = None
     for attempt in (1, 2):
         stack = stack_for(spec, run_dir / f"stack-{attempt}")
+        with _LIVE_LOCK:
+            _LIVE_STACKS.add(stack)
         try:
             stack.start()
             session = StackSession(stack, client_id=f"montecarlo-{spec.run_id}")
             break
         except (StackError, ProcedureError, OSError) as exc:
             stack.stop()
+            with _LIVE_LOCK:
+                _LIVE_STACKS.discard(stack)
             record["reason"] = f"the stack did not come up (attempt {attempt}): {exc}"
     if session is None:
         record["wall_s"] = time.monotonic() - wall_start
@@ -198,6 +226,8 @@ def execute_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         wheel_end = _wheel_deg(session.conductor.telemetry)
     finally:
         record["sim_s"] = session.close()
+        with _LIVE_LOCK:
+            _LIVE_STACKS.discard(session.stack)
     record["passed"] = result.passed
     record["reason"] = result.reason
     record["truth_pose"] = result.truth_pose
