@@ -34,6 +34,7 @@ def build_report(
             "passed": passed,
             "failed": len(records) - passed,
             "retried": retried,
+            "testbed_reruns": sum(int(r.get("testbed_reruns") or 0) for r in records),
             "wall_s": wall_s,
             "sim_s": sum(float(r.get("sim_s") or 0.0) for r in records),
         },
@@ -78,7 +79,8 @@ def to_markdown(report: dict[str, Any]) -> str:
         f"# Monte Carlo: {meta.get('dispersions_name', '')} dispersions, {meta.get('plant')} plant",
         "",
         f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, {s['retried']} retried "
-        f"(a worker died while running them); wall {s['wall_s']:.1f} s, sim {s['sim_s']:.1f} s; "
+        f"(a worker died while running them), {s['testbed_reruns']} rerun after the emulator fell silent "
+        f"(a starved machine); wall {s['wall_s']:.1f} s, sim {s['sim_s']:.1f} s; "
         f"seed {meta.get('seed')}, cluster {meta.get('cluster')} ({meta.get('workers')} workers).",
         "",
         "A scenario meets its required rate only if the lower bound of its 95 % Wilson interval does.",

@@ -43,6 +43,9 @@ REGION_NEAR_M = 1.2
 """A goal closer than this (m, rover frame) is in Figure 12's near-origin region, whatever its bearing."""
 REGIONS = ("front", "front_right", "right", "back_right", "back", "back_left", "left", "front_left")
 """Figure 12's eight directions, 45 deg sectors from +x (forward) toward +y (right)."""
+TESTBED_SILENT = "testbed silent"
+"""The gateway's fault reason when the emulator stops answering (gateway.tick.TESTBED_SILENT; procedures
+meet the gateway only on zenoh, so the text is matched here)."""
 PLANT_ONLY_FIELDS = ("slip", "sand_slip", "wheel_radius_error", "steer_offset_rad")
 """Draw fields the kinematic plant takes; the physics plant slips by itself and has no calibration errors."""
 
@@ -173,8 +176,23 @@ def execute_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     """Run one (test, draw) pair on a fresh stack in `run_dir`; its record (never raises for a failed run).
 
     A stack that does not come up is retried once (the testbed failing to boot, not the rover failing);
-    a second failure is the run's verdict, with the reason.
+    a second failure is the run's verdict, with the reason. Likewise a run whose gateway stopped the
+    rover because the emulator fell silent (a starved machine: lockstep makes the rerun the same run) is
+    run once more; `testbed_reruns` and `rerun_because` say so, and a second silence is the verdict.
     """
+    wall_start = time.monotonic()
+    record = _execute_once(spec, run_dir / "attempt-1")
+    record["testbed_reruns"], record["rerun_because"] = 0, None
+    if not record["passed"] and TESTBED_SILENT in record["reason"]:
+        first = record["reason"]
+        record = _execute_once(spec, run_dir / "attempt-2")
+        record["testbed_reruns"], record["rerun_because"] = 1, first
+    record["wall_s"] = time.monotonic() - wall_start
+    return record
+
+
+def _execute_once(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+    """One attempt at a run (execute_run's body)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     wall_start = time.monotonic()
     test = jittered(spec.test, spec.draw)

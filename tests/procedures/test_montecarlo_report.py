@@ -46,8 +46,8 @@ def test_a_scenario_meets_its_rate_only_if_the_lower_bound_does() -> None:
     relaxed = _report({"T3.3": 0.85, "T4.4": 0.8})
     assert not short(relaxed)
     assert not short(_report({}))  # no required rate: nothing to fall short of
-    assert report["summary"] == {"runs": 70, "passed": 69, "failed": 1, "retried": 1, "wall_s": 12.0,
-                                 "sim_s": 4200.0}
+    assert report["summary"] == {"runs": 70, "passed": 69, "failed": 1, "retried": 1, "testbed_reruns": 0,
+                                 "wall_s": 12.0, "sim_s": 4200.0}
     terrains = {row["id"]: (row["runs"], row["passed"]) for row in report["by_terrain"]}
     assert terrains == {"flat": (25, 25), "sand": (25, 24), "slope": (20, 20)}
 
@@ -105,3 +105,24 @@ def test_bad_input_exits_2_before_any_run(tmp_path: Path, capsys: pytest.Capture
     assert status == 2
     assert says in capsys.readouterr().err
     assert not (tmp_path / "out" / "montecarlo.json").exists()
+
+
+def test_a_run_stopped_by_a_silent_emulator_is_run_once_more_and_says_so(tmp_path: Path, monkeypatch) -> None:
+    from procedures.montecarlo import runs
+
+    attempts: list[Path] = []
+
+    def once(spec, run_dir: Path) -> dict:
+        attempts.append(run_dir)
+        silent = len(attempts) == 1 or spec == "always silent"
+        reason = "outcome: expected completed; seen faulted (testbed silent)" if silent else ""
+        return {"passed": not silent, "reason": reason, "wall_s": 1.0}
+
+    monkeypatch.setattr(runs, "_execute_once", once)
+    record = runs.execute_run("spec", tmp_path)  # type: ignore[arg-type]
+    assert record["passed"] and record["testbed_reruns"] == 1
+    assert "testbed silent" in record["rerun_because"]
+    assert [p.name for p in attempts] == ["attempt-1", "attempt-2"]
+    attempts.clear()
+    record = runs.execute_run("always silent", tmp_path)  # type: ignore[arg-type]
+    assert not record["passed"] and len(attempts) == 2  # a second silence is the verdict, not a third try
