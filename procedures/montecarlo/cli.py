@@ -8,6 +8,7 @@ matrix or argument that cannot be used, or a cluster that cannot be reached).
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 import time
@@ -164,10 +165,14 @@ def run(args: argparse.Namespace) -> int:
         "cluster": "replay" if args.replay is not None else args.cluster,
     }
     progress = Progress(len(specs))
+    partial = out_dir / "runs.jsonl"
+    partial.write_text("")
 
     def on_record(record: dict[str, Any], done: int, total: int) -> None:
         record["replay"] = replay_command(args, record["run_id"])
         _keep_log(record, out_dir)
+        with partial.open("a") as out:  # what is done so far, should the job be stopped
+            out.write(json.dumps(record) + "\n")
         progress(record, done, total)
 
     if args.replay is not None:

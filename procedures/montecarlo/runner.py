@@ -10,7 +10,9 @@ one thread each, dashboard off, so nothing listens beyond loopback); `tcp://HOST
 counts a run's starts: more than one is a retry after a worker died) and runs the spec on a fresh stack
 in a temporary folder of that worker. Dask re-runs the tasks of a dead worker elsewhere
 (`distributed.scheduler.allowed-failures`, 3 by default); a run whose workers all died is reported failed,
-with the reason. Runs are submitted grouped by terrain.
+with the reason. Runs are submitted in run order: each starts a fresh stack (the emulator takes its
+terrain, slip and calibration only at start), so grouping by terrain would save nothing, and in run
+order the runs done so far are a fair sample of the job (`runs.jsonl` while it runs).
 """
 
 from __future__ import annotations
@@ -138,7 +140,7 @@ def run_job(
                     f"within {WAIT_WORKERS_S:.0f} s"
                 ) from exc
         token = uuid.uuid4().hex[:8]
-        ordered = sorted(specs, key=lambda s: (s.draw.terrain_kind, s.run_id))
+        ordered = sorted(specs, key=lambda s: s.run_id)
         wall_start = time.monotonic()
         futures = {
             client.submit(run_task, spec, token, key=f"vstb-mc-{token}-{spec.run_id}", pure=False): spec
