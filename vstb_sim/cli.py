@@ -104,7 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--steer-offset", default=None, metavar="A,B,C,D",
-        help="kinematic plant: each corner's true angle minus its encoder's (rad, LF,RF,LR,RR order)",
+        help="kinematic plant: each corner's true angle minus its encoder's (rad, geometry.STEERED order)",
     )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this much sim time")
     p.set_defaults(func=run)
