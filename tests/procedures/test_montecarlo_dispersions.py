@@ -199,3 +199,29 @@ def test_the_plant_refuses_absurd_calibration_errors() -> None:
         KinematicPlant(wheel_radius_error=0.9)
     with pytest.raises(SimInputError, match="steer_offset_rad"):
         KinematicPlant(steer_offset_rad=(0.0, 0.0, 0.0))
+
+
+def _sim_args(*extra: str):
+    import argparse
+
+    from vstb_sim import cli as sim_cli
+
+    parser = argparse.ArgumentParser()
+    sim_cli.register(parser.add_subparsers())
+    return sim_cli, parser.parse_args(["sim", "--can", "virtual:mc", "--imu", "udp:127.0.0.1:9", *extra])
+
+
+def test_vstb_sim_gives_the_kinematic_plant_its_calibration_errors() -> None:
+    sim_cli, args = _sim_args("--plant", "kinematic", "--terrain", "flat", "--wheel-radius-error", "0.01",
+                              "--steer-offset=0.001,-0.002,0.003,-0.004")
+    plant, *_ = sim_cli.build(args)
+    assert plant.wheel_radius_m == pytest.approx(geometry.WHEEL_RADIUS_M * 1.01)
+    by_wheel = dict(zip(geometry.WHEELS, plant._steer_offset, strict=True))
+    assert [by_wheel[c] for c in geometry.STEERED] == [0.001, -0.002, 0.003, -0.004]
+
+
+@pytest.mark.parametrize("extra", [["--wheel-radius-error", "0.01"], ["--steer-offset=0.01,0,0,0"]])
+def test_vstb_sim_refuses_calibration_errors_on_the_physics_plant(extra: list[str]) -> None:
+    sim_cli, args = _sim_args("--plant", "physics", "--terrain", "flat", *extra)
+    with pytest.raises(sim_cli.SimArgError, match="kinematic"):
+        sim_cli.build(args)
