@@ -16,6 +16,7 @@ from typing import Any
 
 from procedures.montecarlo.runs import REGIONS
 from procedures.montecarlo.stats import group
+from procedures.report import junit_classname
 
 
 def build_report(
@@ -119,7 +120,7 @@ def to_junit(report: dict[str, Any]) -> str:
     )
     for r in report["runs"]:
         case = ET.SubElement(
-            suite, "testcase", classname=f"montecarlo.{r['scenario_id']}",
+            suite, "testcase", classname=junit_classname(r["scenario_id"], "Monte Carlo"),
             name=f"run-{r['run_id']} {r['test_id']} [{r['draw'].get('terrain')}]",
             time=f"{float(r.get('wall_s') or 0.0):.3f}",
         )
