@@ -87,18 +87,24 @@ class Progress:
         self.tty = self.stream.isatty()
         self.total = total
         self.passed = 0
+        self.inconclusive = 0
         self.start = time.monotonic()
 
     def __call__(self, record: dict[str, Any], done: int, total: int) -> None:
         self.passed += bool(record["passed"])
+        self.inconclusive += bool(record.get("inconclusive"))
         elapsed = time.monotonic() - self.start
         left_s = elapsed / done * (total - done) if done else 0.0
         eta = f"{int(left_s // 60)}m{int(left_s % 60):02d}s"
-        state = f"{done}/{total} pass {100 * self.passed / done:.1f} % ETA {eta}"
+        judged = done - self.inconclusive
+        rate = f"{100 * self.passed / judged:.1f} %" if judged else "-"
+        state = f"{done}/{total} pass {rate} ETA {eta}"
         if not record["passed"]:
             head = "\n" if self.tty else ""
+            verdict = "INCONCLUSIVE (the testbed failed)" if record.get("inconclusive") else "FAIL"
             self.stream.write(
-                f"{head}FAIL run {record['run_id']} {record['test_id']} on {record['draw'].get('terrain')}: "
+                f"{head}{verdict} run {record['run_id']} {record['test_id']} "
+                f"on {record['draw'].get('terrain')}: "
                 f"{record['reason']}\n  replay: {record.get('replay', '')}\n"
             )
         if self.tty:
@@ -107,7 +113,8 @@ class Progress:
             if done == total:
                 self.stream.write("\n")
         else:
-            verdict = "PASS" if record["passed"] else "FAIL"
+            verdict = "PASS" if record["passed"] else (
+                "INCONCLUSIVE" if record.get("inconclusive") else "FAIL")
             self.stream.write(f"[{state}] {verdict} run {record['run_id']} {record['test_id']}\n")
         self.stream.flush()
 
@@ -202,7 +209,8 @@ def run(args: argparse.Namespace) -> int:
               f"truth pose {r['truth_pose']}" + (f": {r['reason']}" if not r["passed"] else ""))
         print(f"wrote {paths['json']}")
         return 0 if r["passed"] else 1
-    print(f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, {s['retried']} retried, "
+    print(f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, "
+          f"{s['inconclusive']} inconclusive, {s['retried']} retried, "
           f"wall {s['wall_s']:.1f} s")
     for row in report["by_terrain"]:
         lo, hi = row["ci95"]

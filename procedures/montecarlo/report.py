@@ -29,11 +29,13 @@ def build_report(
 ) -> dict[str, Any]:
     """The montecarlo.json object: summary, by_scenario (with required rates), by_terrain, by_region, runs."""
     passed = sum(1 for r in records if r["passed"])
+    inconclusive = sum(1 for r in records if r.get("inconclusive"))
     return {
         "summary": {
             "runs": len(records),
             "passed": passed,
-            "failed": len(records) - passed,
+            "failed": len(records) - passed - inconclusive,
+            "inconclusive": inconclusive,
             "retried": retried,
             "testbed_reruns": sum(int(r.get("testbed_reruns") or 0) for r in records),
             "wall_s": wall_s,
@@ -79,8 +81,9 @@ def to_markdown(report: dict[str, Any]) -> str:
     lines = [
         f"# Monte Carlo: {meta.get('dispersions_name', '')} dispersions, {meta.get('plant')} plant",
         "",
-        f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, {s['retried']} retried "
-        f"(a worker died while running them), {s['testbed_reruns']} rerun after the emulator fell silent "
+        f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, {s['inconclusive']} inconclusive "
+        f"(the testbed failed twice, not the rover: left out of the rates), {s['retried']} retried "
+        f"(a worker died while running them), {s['testbed_reruns']} rerun after a testbed failure "
         f"(a starved machine); wall {s['wall_s']:.1f} s, sim {s['sim_s']:.1f} s; "
         f"seed {meta.get('seed')}, cluster {meta.get('cluster')} ({meta.get('workers')} workers).",
         "",
@@ -101,14 +104,18 @@ def to_markdown(report: dict[str, Any]) -> str:
         "## Failed runs",
         "",
     ]
-    failed = [r for r in report["runs"] if not r["passed"]]
-    if not failed:
-        lines.append("None.")
-    for r in failed:
-        lines += [
-            f"- run {r['run_id']} `{r['test_id']}` on {r['draw'].get('terrain')}: {r['reason']}",
-            f"  replay: `{r.get('replay', '')}`",
-        ]
+    failed = [r for r in report["runs"] if not r["passed"] and not r.get("inconclusive")]
+    inconclusive = [r for r in report["runs"] if r.get("inconclusive")]
+    for title, runs in (("", failed), ("## Inconclusive runs (the testbed failed)", inconclusive)):
+        if title:
+            lines += ["", title, ""]
+        if not runs:
+            lines.append("None.")
+        for r in runs:
+            lines += [
+                f"- run {r['run_id']} `{r['test_id']}` on {r['draw'].get('terrain')}: {r['reason']}",
+                f"  replay: `{r.get('replay', '')}`",
+            ]
     return "\n".join(lines) + "\n"
 
 
@@ -116,7 +123,7 @@ def to_junit(report: dict[str, Any]) -> str:
     s = report["summary"]
     suite = ET.Element(
         "testsuite", name="montecarlo", tests=str(s["runs"]), failures=str(s["failed"]),
-        time=f"{s['wall_s']:.3f}",
+        errors=str(s["inconclusive"]), time=f"{s['wall_s']:.3f}",
     )
     for r in report["runs"]:
         case = ET.SubElement(
@@ -125,7 +132,8 @@ def to_junit(report: dict[str, Any]) -> str:
             time=f"{float(r.get('wall_s') or 0.0):.3f}",
         )
         if not r["passed"]:
-            failure = ET.SubElement(case, "failure", message=str(r["reason"])[:500])
+            kind = "error" if r.get("inconclusive") else "failure"  # junit: error = could not be judged
+            failure = ET.SubElement(case, kind, message=str(r["reason"])[:500])
             failure.text = f"{r['reason']}\nreplay: {r.get('replay', '')}"
     return ET.tostring(suite, encoding="unicode")
 

@@ -109,6 +109,7 @@ def _lost(spec: RunSpec, reason: str) -> dict[str, Any]:
         "truth_pose": None, "pointing_error_rad": None, "position_error_m": None, "steer_deg": None,
         "steer_cmd_deg": None, "steer_min_deg": None, "wheel_deg": None, "sim_s": 0.0, "wall_s": 0.0,
         "log": None, "mcap": None, "worker": None, "testbed_reruns": 0, "rerun_because": None,
+        "inconclusive": False,
     }
 
 

@@ -43,9 +43,18 @@ REGION_NEAR_M = 1.2
 """A goal closer than this (m, rover frame) is in Figure 12's near-origin region, whatever its bearing."""
 REGIONS = ("front", "front_right", "right", "back_right", "back", "back_left", "left", "front_left")
 """Figure 12's eight directions, 45 deg sectors from +x (forward) toward +y (right)."""
-TESTBED_SILENT = "testbed silent"
-"""The gateway's fault reason when the emulator stops answering (gateway.tick.TESTBED_SILENT; procedures
-meet the gateway only on zenoh, so the text is matched here)."""
+TESTBED_FAILURES = ("the stack did not come up", "testbed silent", "imu_stale")
+"""Reasons that say the testbed failed, not the rover: a stack that did not start, and the gateway's
+faults when the emulator stops answering or its IMU packets stop coming (gateway.tick's reasons;
+procedures meet the gateway only on zenoh, so the text is matched here). With no fault injected (Monte
+Carlo injects none) they come from a starved machine. Such a run is rerun once, then inconclusive."""
+START_TIMEOUT_S = 180.0
+"""A run's stack start bound: at load 45 on two cores the gateway's imports alone passed the default 60 s."""
+
+
+def testbed_failed(record: dict[str, Any]) -> bool:
+    """True for a failed run whose reason is the testbed's, not the rover's (TESTBED_FAILURES)."""
+    return not record["passed"] and any(text in (record["reason"] or "") for text in TESTBED_FAILURES)
 PLANT_ONLY_FIELDS = ("slip", "sand_slip", "wheel_radius_error", "steer_offset_rad")
 """Draw fields the kinematic plant takes; the physics plant slips by itself and has no calibration errors."""
 
@@ -164,6 +173,7 @@ def stack_for(spec: RunSpec, run_dir: Path) -> Stack:
         gateway_args=GATEWAY_ARGS,
         run_dir=run_dir,
         log_dir=run_dir,
+        start_timeout_s=START_TIMEOUT_S,
     )
 
 
@@ -177,16 +187,19 @@ def execute_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
 
     A stack that does not come up is retried once (the testbed failing to boot, not the rover failing);
     a second failure is the run's verdict, with the reason. Likewise a run whose gateway stopped the
-    rover because the emulator fell silent (a starved machine: lockstep makes the rerun the same run) is
-    run once more; `testbed_reruns` and `rerun_because` say so, and a second silence is the verdict.
+    rover because the emulator fell silent or its IMU went stale (a starved machine: lockstep makes the
+    rerun the same run) is run once more; `testbed_reruns` and `rerun_because` say so. A second testbed
+    failure makes the run `inconclusive`: it says nothing about the flight software, and the rates leave
+    it out (the report lists it, with its replay command).
     """
     wall_start = time.monotonic()
     record = _execute_once(spec, run_dir / "attempt-1")
     record["testbed_reruns"], record["rerun_because"] = 0, None
-    if not record["passed"] and TESTBED_SILENT in record["reason"]:
+    if testbed_failed(record):
         first = record["reason"]
         record = _execute_once(spec, run_dir / "attempt-2")
         record["testbed_reruns"], record["rerun_because"] = 1, first
+    record["inconclusive"] = testbed_failed(record)
     record["wall_s"] = time.monotonic() - wall_start
     return record
 

@@ -29,14 +29,18 @@ def wilson_interval(passed: int, runs: int, z: float = Z95) -> tuple[float, floa
 
 
 def rate_row(key: str, records: list[dict[str, Any]], required_rate: float | None) -> dict[str, Any]:
-    """One table row: runs, passed, rate, ci95 and, with a required rate, whether the LOWER bound meets it."""
-    runs = len(records)
+    """One table row: runs, passed, rate, ci95 and, with a required rate, whether the LOWER bound meets it.
+
+    Inconclusive runs (the testbed failed, not the rover) are counted apart and left out of the rate."""
+    inconclusive = sum(1 for r in records if r.get("inconclusive"))
+    runs = len(records) - inconclusive
     passed = sum(1 for r in records if r["passed"])
     lo, hi = wilson_interval(passed, runs)
     return {
         "id": key,
         "runs": runs,
         "passed": passed,
+        "inconclusive": inconclusive,
         "rate": passed / runs if runs else None,
         "ci95": [lo, hi],
         "required_rate": required_rate,

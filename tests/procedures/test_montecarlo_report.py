@@ -46,8 +46,8 @@ def test_a_scenario_meets_its_rate_only_if_the_lower_bound_does() -> None:
     relaxed = _report({"T3.3": 0.85, "T4.4": 0.8})
     assert not short(relaxed)
     assert not short(_report({}))  # no required rate: nothing to fall short of
-    assert report["summary"] == {"runs": 70, "passed": 69, "failed": 1, "retried": 1, "testbed_reruns": 0,
-                                 "wall_s": 12.0, "sim_s": 4200.0}
+    assert report["summary"] == {"runs": 70, "passed": 69, "failed": 1, "inconclusive": 0, "retried": 1,
+                                 "testbed_reruns": 0, "wall_s": 12.0, "sim_s": 4200.0}
     terrains = {row["id"]: (row["runs"], row["passed"]) for row in report["by_terrain"]}
     assert terrains == {"flat": (25, 25), "sand": (25, 24), "slope": (20, 20)}
 
@@ -126,3 +126,15 @@ def test_a_run_stopped_by_a_silent_emulator_is_run_once_more_and_says_so(tmp_pat
     attempts.clear()
     record = runs.execute_run("always silent", tmp_path)  # type: ignore[arg-type]
     assert not record["passed"] and len(attempts) == 2  # a second silence is the verdict, not a third try
+    assert record["inconclusive"]  # and it says nothing about the rover
+
+
+def test_inconclusive_runs_are_listed_but_left_out_of_the_rates() -> None:
+    records = [_record(i, "T3.3", "flat", True) for i in range(9)]
+    broken = _record(9, "T3.3", "flat", False)
+    broken.update(reason="the stack did not come up (attempt 2): ...", inconclusive=True)
+    report = build_report(records + [broken], retried=0, wall_s=1.0, required={"T3.3": 0.6}, meta={})
+    row = report["by_scenario"][0]
+    assert (row["runs"], row["passed"], row["inconclusive"], row["rate"]) == (9, 9, 1, 1.0)
+    assert report["summary"]["failed"] == 0 and report["summary"]["inconclusive"] == 1
+    assert "## Inconclusive runs (the testbed failed)" in to_markdown(report)
