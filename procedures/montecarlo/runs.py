@@ -48,6 +48,11 @@ TESTBED_FAILURES = ("the stack did not come up", "testbed silent", "imu_stale")
 faults when the emulator stops answering or its IMU packets stop coming (gateway.tick's reasons;
 procedures meet the gateway only on zenoh, so the text is matched here). With no fault injected (Monte
 Carlo injects none) they come from a starved machine. Such a run is rerun once, then inconclusive."""
+LOCKSTEP_WAIT_S = 4.0
+"""Wall seconds the emulator waits for the gateway's tick, and the gateway for a tick's IMU packet (defaults
+0.5 and 1 s). At load 40 here the defaults were missed now and then: the plant stepped on the old
+setpoints, and a run's truth pose moved by 0.1 mm between repeats. A batch job wants the same run every
+time; below the gateway's 5 s silence bound, a dead process is still caught."""
 START_TIMEOUT_S = 180.0
 """A run's stack start bound: at load 45 on two cores the gateway's imports alone passed the default 60 s."""
 
@@ -153,6 +158,7 @@ def stack_for(spec: RunSpec, run_dir: Path) -> Stack:
     """The stack of a run, started from its draw's state (exact floats, so a replay is the same run)."""
     d = spec.draw
     sim_args = [
+        f"--lockstep-timeout={LOCKSTEP_WAIT_S!r}",
         "--gyro-bias=" + ",".join(repr(v) for v in d.gyro_bias_rad_s),
         f"--gyro-noise={d.gyro_noise_rad_s!r}",
     ]
@@ -170,7 +176,7 @@ def stack_for(spec: RunSpec, run_dir: Path) -> Stack:
         start_pose=(0.0, 0.0, d.start_heading_rad),
         cable_length_m=d.umbilical_length_m,
         sim_args=sim_args,
-        gateway_args=GATEWAY_ARGS,
+        gateway_args=[*GATEWAY_ARGS, f"--imu-wait={LOCKSTEP_WAIT_S!r}"],
         run_dir=run_dir,
         log_dir=run_dir,
         start_timeout_s=START_TIMEOUT_S,
