@@ -36,7 +36,9 @@ from benchmarks.errors import BenchError
 from benchmarks.montecarlo import bench_montecarlo
 from benchmarks.montecarlo import table_rows as montecarlo_rows
 
-SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap", "montecarlo")
+SECTIONS: tuple[str, ...] = ("campaign", "gateway", "panic", "arcs", "mcap")
+SECTIONS += ("foxglove",)  # benchmarks/foxglove.py: the Foxglove view derived when a log closes
+SECTIONS += ("montecarlo",)  # benchmarks/montecarlo.py: runs/hour on 1 and 2 Dask workers, overhead
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
@@ -607,11 +609,17 @@ def to_markdown(results: dict[str, Any]) -> str:
         "| figure | measured | limit (same run) | ratio |",
         "|---|---|---|---|",
     ]
-    for row in table_rows(results):
+    for row in table_rows(results) + _foxglove().table_rows(results):
         lines.append("| " + " | ".join(row) + " |")
     for name, error in meta.get("errors", {}).items():
         lines.append(f"| {name} | not measured: {error} | | |")
     return "\n".join(lines) + "\n"
+
+
+def _foxglove() -> Any:
+    import benchmarks.foxglove
+
+    return benchmarks.foxglove
 
 
 def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.PathLike[str], *,
@@ -642,6 +650,7 @@ def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.Pa
         "panic": lambda: bench_panic(work, samples=20 if quick else 100, stop_samples=3 if quick else 20),
         "gateway": lambda: bench_gateway(work, duration_s=3.0 if quick else 10.0),
         "campaign": lambda: bench_campaign(work, quick=quick),
+        "foxglove": lambda: _foxglove().bench_foxglove_view(work / "foxglove", ticks=200 if quick else 800),
         "montecarlo": lambda: bench_montecarlo(work, quick=quick),
     }
     for name in sections:

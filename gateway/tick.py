@@ -57,6 +57,7 @@ from firmware_model.interface import (
 )
 from gateway.errors import GatewayInputError
 from logs.recorder import Recorder
+from logs.schemas import mavlink_raw
 from wire.codec import (
     COUNTER_MODULO,
     DRIVE_CMD,
@@ -232,6 +233,8 @@ class Gateway:
         self.model = model
         self.recorder = recorder
         self.publisher = publisher
+        self.mavlink_forward: Callable[[bytes], None] | None = None
+        """Called with each accepted MAVLink frame of the IMU link (vstb gateway --mavlink-forward)."""
         self.config = config or GatewayConfig()
         self.codec = codec or Codec()
         self.stats = GatewayStats()
@@ -555,7 +558,16 @@ class Gateway:
     def _poll_imu(self) -> None:
         if self.imu is None:
             return
-        for item in self.imu.poll():
+        items = self.imu.poll()
+        if self.recorder is not None or self.mavlink_forward is not None:  # raw frames for MAVLink tools
+            wall_ns = time.time_ns()
+            for frame in self.imu.take_raw():
+                if self.recorder is not None:  # vstb review --export-tlog
+                    self.recorder.record("/mavlink/raw", mavlink_raw(frame, self._time_s, wall_ns),
+                                         log_time_ns=wall_ns)
+                if self.mavlink_forward is not None:  # a ground station watching live
+                    self.mavlink_forward(frame)
+        for item in items:
             if isinstance(item, ImuSample):
                 self._imu_pending.append(item)
                 self.stats.imu_samples += 1

@@ -1,14 +1,16 @@
-"""`vstb review LOG.mcap [--json] [--plot DIR] [--export-can FILE]`: summarise one run's log (see
-logs/review.py), or export its raw CAN frames for the CAN tools (logs/export.py)."""
+"""`vstb review LOG.mcap [--json] [--plot DIR] [--export-can FILE] [--export-tlog FILE.tlog]`: summarise
+one run's log (see logs/review.py), or export its raw CAN frames for the CAN tools, or its raw MAVLink
+frames as a .tlog for the MAVLink tools (logs/export.py)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from logs.errors import LogError
-from logs.export import CAN_LOG_FORMATS, export_can
+from logs.export import CAN_LOG_FORMATS, export_can, export_tlog
 from logs.review import ReviewError, format_text, review
 
 
@@ -26,12 +28,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="instead of the summary, write the raw CAN frames (rx and tx, log times) to FILE: "
         f"{', '.join(f'{ext} {name}' for ext, name in CAN_LOG_FORMATS.items())}, chosen by the extension",
     )
+    parser.add_argument(
+        "--export-tlog", metavar="FILE",
+        help="instead of the summary, write the raw MAVLink frames of the IMU link to FILE (.tlog: MAVProxy, "
+        "QGroundControl, pymavlink's mavutil.mavlink_connection)",
+    )
+    parser.add_argument(
+        "--foxglove", metavar="FILE", nargs="?", const="",
+        help="instead of the summary, write the log's Foxglove view (testbed time, the scene, one channel "
+        "per DBC message, the DBC and URDF attached) to FILE, default LOG.foxglove.mcap; LOG may be a folder "
+        "(a campaign's logs/): one view beside each log in it; open them with docs/foxglove-layout.json",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if sum(x is not None for x in (args.export_can, args.export_tlog, args.foxglove)) > 1:
+        print("vstb review: give one of --export-can, --export-tlog and --foxglove", file=sys.stderr)
+        return 2
+    if args.foxglove is not None:
+        return _foxglove(args.log, args.foxglove or None)
     if args.export_can:
         return _export(args.log, args.export_can)
+    if args.export_tlog:
+        return _export_tlog(args.log, args.export_tlog)
     try:
         report = review(args.log, plot_dir=args.plot)
     except ReviewError as exc:
@@ -56,3 +76,50 @@ def _export(log: str, out: str) -> int:
     print(f"exported {result.frames} CAN frames (rx {result.rx}, tx {result.tx}) to {result.path} "
           f"as {result.format}{note}")
     return 0
+
+
+def _export_tlog(log: str, out: str) -> int:
+    try:
+        result = export_tlog(log, out)
+    except LogError as exc:
+        print(f"vstb review: {exc}", file=sys.stderr)
+        return 2
+    notes = []
+    if result.malformed:
+        notes.append(f"{result.malformed} malformed records skipped")
+    if result.truncated:
+        notes.append("the log was cut short: frames of its complete chunks")
+    note = f" ({'; '.join(notes)})" if notes else ""
+    print(f"exported {result.frames} MAVLink frames to {result.path} as a tlog{note}")
+    return 0
+
+
+def _foxglove(log: str, out: str | None) -> int:
+    """One log, or every raw log under a folder (a campaign's `logs/`): each view beside its log."""
+    from logs.foxglove_offline import SUFFIX, derive_foxglove  # the SDK loads only for this
+
+    folder = Path(log)
+    if folder.is_dir():
+        if out:
+            print("vstb review: --foxglove takes no FILE for a folder: each view goes beside its log",
+                  file=sys.stderr)
+            return 2
+        logs = sorted(p for p in folder.rglob("*.mcap") if not p.name.endswith(SUFFIX))
+        if not logs:
+            print(f"vstb review: no .mcap logs under {folder}", file=sys.stderr)
+            return 2
+    else:
+        logs = [folder]
+    status = 0
+    for path in logs:
+        try:
+            result = derive_foxglove(path, out)
+        except LogError as exc:
+            print(f"vstb review: {exc}", file=sys.stderr)
+            status = 2
+            continue
+        note = " (the log was cut short: from its complete chunks)" if result.truncated else ""
+        print(f"wrote {result.path}: {sum(result.messages.values())} messages on {len(result.messages)} "
+              f"topics, {result.undecodable} undecodable CAN frames left out, attachments "
+              f"{', '.join(result.attachments)}, {result.seconds:.1f} s{note}")
+    return status

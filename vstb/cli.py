@@ -20,13 +20,15 @@ import importlib.metadata
 import sys
 
 from firmware_model.errors import VstbError
+from vstb.lifeline import bind_to_parent
 
 SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "wire.cli": ("loopback", "vcan"),
     "vstb_sim.cli": ("sim",),
     "gateway.cli": ("gateway",),
     "logs.cli": ("review",),
-    "procedures.cli": ("campaign", "wear-study", "demo"),
+    "logs.foxglove_live": ("foxglove",),
+    "procedures.cli": ("campaign", "wear-study", "demo", "clean"),
     "procedures.montecarlo.cli": ("montecarlo",),
     "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
@@ -62,6 +64,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    bind_to_parent()  # a process a Stack started ends with that Stack's process (no orphans)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
