@@ -25,6 +25,7 @@ from gateway.errors import GatewayError
 from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
 from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
 from logs.recorder import Recorder
+from wire.keys import DEFAULT_RIG
 from wire.transport import SPEC_HELP
 
 READY_PREFIX = "vstb gateway ready"
@@ -84,8 +85,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--can", default="auto", metavar="SPEC", help=f"{SPEC_HELP} (default auto)")
     parser.add_argument("--netns", default=None, help="namespace for --can auto (else $VSTB_NETNS)")
     parser.add_argument("--imu", required=True, metavar="udp:127.0.0.1:PORT", help="IMU link to listen on")
-    parser.add_argument("--zenoh", required=True, type=int, metavar="PORT",
-                        help="zenoh port to listen on (tcp/127.0.0.1:PORT)")
+    parser.add_argument("--zenoh", type=int, metavar="PORT",
+                        help="zenoh port to listen on (tcp/127.0.0.1:PORT); or give --zenoh-config")
+    parser.add_argument("--zenoh-config", metavar="FILE", default=None,
+                        help="a zenoh JSON5 config used as given instead of the loopback router "
+                             "(e.g. a client of a shared zenohd); see README 'Shared zenoh router'")
+    parser.add_argument("--rig", default=DEFAULT_RIG, metavar="NAME",
+                        help=f"rig name in every zenoh key, vstb/NAME/... (default {DEFAULT_RIG})")
+    parser.add_argument("--auth", metavar="FILE", default=None,
+                        help="USER:PASSWORD:ROLE lines: the router requires zenoh usrpwd sign-in and "
+                             "applies the roles' access control (README 'Authentication')")
     parser.add_argument("--log", required=True, metavar="DIR",
                         help="folder for this run's MCAP (or a path ending in .mcap)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
@@ -107,6 +116,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--pace", action="store_true",
                         help="lockstep: start paced, holding the first tick until the authority holder "
                              "advances the clock or turns pace off (repeatable campaigns)")
+    parser.add_argument("--record-decoded", action="store_true",
+                        help="also write /can/decoded (every frame as JSON) into the MCAP; off by default: "
+                             "it costs the tick, and vstb review decodes the raw /can frames itself")
     parser.set_defaults(func=run)
 
 
@@ -144,20 +156,36 @@ def run(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gateway, str]:
     from wire.imu_link import ImuReceiver
-    from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
-    from wire.zenoh_config import open_session
+    from wire.keys import KeyNameError, RigKeys
+    from wire.transport import BusSpecError, open_bus, parse_spec, receive_buffer, resolve_spec
+    from wire.zenoh_auth import AuthFile, AuthFileError
+    from wire.zenoh_config import ZenohConfigError, load_config_file, open_session
 
     for option, value in (("--authority-timeout", args.authority_timeout), ("--silence", args.silence),
                           ("--imu-wait", args.imu_wait)):
         if not (math.isfinite(value) and value > 0):  # nan passed `<= 0`, and authority never expired
             raise GatewayArgError(f"{option} {value}: must be a finite number of seconds > 0")
+    if (args.zenoh is None) == (args.zenoh_config is None):
+        raise GatewayArgError("give --zenoh PORT (the loopback router) or --zenoh-config FILE, not both")
+    if args.zenoh is not None and not 1 <= args.zenoh <= 65535:
+        raise GatewayArgError(f"--zenoh {args.zenoh}: must be a port in 1..65535")
+    try:  # a bad rig name, auth file or zenoh config file is a usage error (exit 2)
+        keys = RigKeys(args.rig)
+        auth = AuthFile.load(args.auth) if args.auth is not None else None
+        if args.zenoh_config is not None:
+            if auth is not None:
+                raise ZenohConfigError("--zenoh-config and --auth do not mix: put transport.auth in the "
+                                       "zenoh config file")
+            load_config_file(args.zenoh_config)
+    except (KeyNameError, AuthFileError, ZenohConfigError) as exc:
+        raise GatewayArgError(str(exc)) from exc
     imu_port = parse_imu_spec(args.imu)
     forward_port = parse_imu_spec(args.mavlink_forward, "--mavlink-forward") if args.mavlink_forward else None
     if forward_port == imu_port:
         raise GatewayArgError(f"--mavlink-forward {args.mavlink_forward}: that is the IMU link's own port")
     start_pose = parse_start(args.start)
     config = GatewayConfig(clock=args.clock, silence_s=args.silence, imu_wait_s=args.imu_wait,
-                           pace=args.pace)
+                           pace=args.pace, record_decoded=args.record_decoded)
     can_spec = resolve_spec(args.can, netns=args.netns)
     try:
         parse_spec(can_spec)
@@ -167,15 +195,20 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
 
     bus = open_bus(can_spec)
     cleanup.callback(bus.shutdown)
+    buffer = receive_buffer(bus)
+    if buffer is not None:  # the size the kernel gave: frames beyond it are lost while the tick is starved
+        print(f"vstb gateway: {buffer.describe()}", file=sys.stderr, flush=True)
     imu = ImuReceiver(imu_port, keep_raw=True)  # raw frames go to /mavlink/raw
     cleanup.callback(imu.close)
-    session = open_session(listen_port=args.zenoh)
+    session = open_session(listen_port=args.zenoh, auth=auth, keys=keys, config_file=args.zenoh_config)
     cleanup.callback(session.close)
     # The MCAP only once the bus, the IMU port and zenoh are open: a start-up error leaves no empty log;
     # one after this point (the ground server, the tick thread) deletes it again.
     up = threading.Event()
-    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu, "zenoh": str(args.zenoh),
-                                            "clock": args.clock, "pid": str(os.getpid())})
+    recorder = Recorder(log_path, metadata={"can": can_spec, "imu": args.imu,
+                                            "zenoh": str(args.zenoh or args.zenoh_config), "rig": keys.rig,
+                                            "clock": args.clock, "pid": str(os.getpid()),
+                                            "can_decoded": "on" if args.record_decoded else "off"})
     from logs.foxglove_offline import contract_files  # here: the SDK loads only for a gateway
 
     for name, media_type, data in contract_files():  # the DBC and the URDF, written at close
@@ -189,14 +222,15 @@ def _start(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> tuple[Gat
         forward = MavlinkForward(forward_port)
         cleanup.callback(forward.close)
         gateway.mavlink_forward = forward.send
-    ground = GroundServer(session, gateway, Authority(args.authority_timeout))
+    ground = GroundServer(session, gateway, Authority(args.authority_timeout), keys)
     cleanup.callback(ground.close)
     gateway.publisher = ground
     gateway.start()
     cleanup.callback(gateway.stop)
     up.set()
-    ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
-             f"log={log_path} clock={args.clock} pid={os.getpid()}")
+    zenoh = args.zenoh if args.zenoh is not None else args.zenoh_config
+    ready = (f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={zenoh} rig={keys.rig} "
+             f"auth={'on' if auth else 'off'} log={log_path} clock={args.clock} pid={os.getpid()}")
     return gateway, ready
 
 

@@ -37,12 +37,13 @@ from foxglove.channels import FrameTransformsChannel, LogChannel, PoseInFrameCha
 from logs import foxglove_scene as scene
 from logs import schemas
 from logs.errors import LogError, LogInputError
+from wire.keys import DEFAULT_KEYS
 from wire.request import RequestError, parse_request
 from wire.zenoh_config import LOOPBACK, open_session
 
-KEY_TELEMETRY = "vstb/telemetry"
-KEY_EVENTS = "vstb/events"
-KEY_TRUTH = "vstb/sim/truth"
+KEY_TELEMETRY = DEFAULT_KEYS.telemetry  # the default rig's keys (wire.keys)
+KEY_EVENTS = DEFAULT_KEYS.events
+KEY_TRUTH = DEFAULT_KEYS.truth
 DEFAULT_PORT = 8765
 """Foxglove's default WebSocket port (its "Open connection" dialog offers ws://localhost:8765)."""
 READY_PREFIX = "vstb foxglove ready"
