@@ -33,9 +33,12 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.errors import BenchError
+from benchmarks.montecarlo import bench_montecarlo
+from benchmarks.montecarlo import table_rows as montecarlo_rows
 
 SECTIONS: tuple[str, ...] = ("campaign", "gateway", "tick", "panic", "arcs", "mcap")
 SECTIONS += ("foxglove",)  # benchmarks/foxglove.py: the Foxglove view derived when a log closes
+SECTIONS += ("montecarlo",)  # benchmarks/montecarlo.py: runs/hour on 1 and 2 Dask workers, overhead
 
 SATURATED_FPS = 8000.0
 """The bus load of the gateway benchmark (frames/s): well above the ~100 frames/s of a lockstep tick."""
@@ -632,6 +635,7 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
         rows.append(("MCAP: recorder against what a saturated bus needs", f"{m['recorder_msgs_s']:,}",
                      f"{m['needed_msgs_s']:,} messages/s needed",
                      ratio(m["recorder_msgs_s"], m["needed_msgs_s"], ">= 1")))
+    rows.extend(montecarlo_rows(results))
     return rows
 
 
@@ -688,6 +692,7 @@ def run_benchmarks(json_path: str | os.PathLike[str], markdown_path: str | os.Pa
         "tick": lambda: bench_tick(work, ticks=150 if quick else 800),
         "campaign": lambda: bench_campaign(work, quick=quick),
         "foxglove": lambda: _foxglove().bench_foxglove_view(work / "foxglove", ticks=200 if quick else 800),
+        "montecarlo": lambda: bench_montecarlo(work, quick=quick),
     }
     for name in sections:
         print(f"vstb bench: {name} ...", flush=True)
