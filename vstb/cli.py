@@ -29,6 +29,7 @@ SUBCOMMANDS: dict[str, tuple[str, ...]] = {
     "logs.cli": ("review",),
     "logs.foxglove_live": ("foxglove",),
     "procedures.cli": ("campaign", "wear-study", "demo", "clean"),
+    "procedures.montecarlo.cli": ("montecarlo",),
     "console.cli": ("console",),
     "benchmarks.cli": ("bench",),
 }
