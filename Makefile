@@ -24,6 +24,14 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
 
+# Flakiness, measured: the kinematic campaign SOAK_KIN times and the physics one SOAK_PHYS times (--jobs 2,
+# same seed); lists every test whose verdict (or end truth pose) differs between runs. out/soak/soak.md.
+.PHONY: soak
+SOAK_KIN ?= 20
+SOAK_PHYS ?= 5
+soak: $(STAMP)
+	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports

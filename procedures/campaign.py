@@ -31,7 +31,7 @@ from procedures.interrupt import Interrupted, as_interrupted, stop_stacks
 from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
-from procedures.session import GATEWAY_ARGS, StackSession
+from procedures.session import GATEWAY_ARGS, SIM_ARGS, StackSession
 from wire.zenoh_auth import AuthFile
 
 CORNER_RADIUS_M = max(math.hypot(*WHEEL_POSITION_M[wheel]) for wheel in STEERED)
@@ -85,26 +85,20 @@ class TestRunner:
     # -- between legs ---------------------------------------------------------------------------------
 
     def prepare_leg(self) -> list[str]:
-        """Between legs: clear a latch or fault left behind, wait for idle, walk the anchor to the rover."""
-        notes = []
+        """Between legs: let a command left running end, reset the testbed to its start state (the
+        same whatever ran before: see StackSession.reset_testbed), walk the anchor to the rover."""
         tc = self.tc
-        telemetry = tc.telemetry or {}
-        if telemetry.get("estop") or telemetry.get("faults"):
-            notes.append(
-                f"conductor reset before the leg (estop {telemetry.get('estop')}, "
-                f"faults {telemetry.get('faults')})"
-            )
-            tc.reset()
         tc.await_idle(timeout_sim_s=IDLE_TIMEOUT_SIM_S)
+        self.session.reset_testbed()
         walk_anchor(self.session, {}, tc.truth_pose())
-        return notes
+        return []
 
     # -- the test -------------------------------------------------------------------------------------
 
     def run(self, test: TestCase, scenario_title: str) -> TestResult:
         tc = self.tc
         wall_start = time.monotonic()
-        sim_start = tc.sim_time_s or 0.0
+        sim_start = 0.0  # the testbed reset starts every test's run at sim time 0
         notes: list[str] = []
         observation: Observation | None = None
         goal_site: SitePoint | None = None
@@ -112,11 +106,12 @@ class TestRunner:
         checks: list[Check] = []
         try:
             notes += self.prepare_leg()
+            counters = self.session.repeatability_counters()
             observation, goal_site = self._drive(test, notes)
             checks = evaluate(test, observation)
             failed = [c for c in checks if not c.passed]
-            reason = "; ".join(str(c) for c in failed)
-            if failed:
+            reason = "; ".join([str(c) for c in failed] + self._not_repeatable(counters))
+            if reason:
                 reason += f"; log: {self.session.log_path}"
         except ProcedureError as exc:
             reason = f"procedure step failed: {exc}"
@@ -129,6 +124,10 @@ class TestRunner:
                 except Exception as exc:  # noqa: BLE001 - teardown is best effort, recorded in the notes
                     notes.append(f"teardown {action.action} failed: {exc}")
         passed = bool(checks) and all(c.passed for c in checks) and not reason
+        try:
+            tc.settle()  # the end is read on the held tick, the same in every run of the seed
+        except ProcedureError as exc:
+            notes.append(f"end not settled: {exc}")
         result = TestResult(
             test=test,
             scenario_title=scenario_title,
@@ -158,6 +157,15 @@ class TestRunner:
         except Exception as exc:  # a verdict that cannot be published is still in report.json
             notes.append(f"verdict not published: {exc}")
         return result
+
+    def _not_repeatable(self, before: dict[str, int]) -> list[str]:
+        """Why this test's run cannot be the same as another run of its seed, if it cannot: a late
+        IMU packet or a missed lockstep tick (the loaded machine's, not the rover's). Counted as a
+        failure, so the soak sees it, rather than a pass that would not repeat."""
+        after = self.session.repeatability_counters()
+        slips = {k: after[k] - before[k] for k in before if after[k] > before[k]}
+        return [f"not repeatable: {', '.join(f'{k} +{v}' for k, v in slips.items())} during the test "
+                "(wall-clock waits ran out on a loaded machine)"] if slips else []
 
     def _await_ending(self, command_id: int, mark: int, budget_s: float) -> dict[str, Any]:
         """The command's ending event; fail early, saying so, when telemetry shows it over but no event came.
@@ -209,13 +217,22 @@ class TestRunner:
         for action in test.setup:
             perform(action, self.session, start_truth, notes)
         mark = tc.mark()
-        reply = tc.send(test.command, test.args)
+        if test.during:  # the clock holds mid-command too, so each step lands on a repeatable tick
+            tc.hold_while_busy(True)
+        try:
+            reply = tc.send(test.command, test.args)
+            if reply.accepted:
+                assert reply.command_id is not None
+                self._during(test, reply.command_id, mark, start_truth, notes)
+        finally:
+            if test.during:
+                tc.hold_while_busy(False)
         ending: dict[str, Any] | None = None
         stop_latency: float | None = None
         latched_probe: str | None = None
         if reply.accepted:
             assert reply.command_id is not None
-            ending = self._follow(test, reply.command_id, mark, start_truth, notes)
+            ending = self._await_ending(reply.command_id, mark, timeout_sim_s(test))
             stop_latency = self._stop_latency(test, ending)
             latched_probe = self._probe_latch(test)
         no_motion_error = self._settle(test, moving=reply.accepted)
@@ -263,13 +280,18 @@ class TestRunner:
         self.tc.await_completion(reply.command_id, timeout_sim_s=STEP_TIMEOUT_SIM_S)
         return goal_site, goal_truth
 
-    def _follow(
+    def _during(
         self, test: TestCase, command_id: int, mark: int, start_truth: Pose, notes: list[str]
-    ) -> dict[str, Any]:
-        """Perform the `during` actions at their times unless the command ended first; its ending event."""
+    ) -> None:
+        """Perform the `during` actions at their times (sim s after the command was accepted, on the
+        clock held by `hold_while_busy`) unless the command ended first."""
+        if not test.during:
+            return
         tc = self.tc
-        accepted_at = tc.sim_time_s or 0.0
         budget = timeout_sim_s(test)
+        accepted = tc.await_event(kind="accepted", command_id=command_id, start=mark,
+                                  timeout_sim_s=STEP_TIMEOUT_SIM_S)
+        accepted_at = float(accepted.get("time_s") or 0.0)
 
         def ended() -> dict[str, Any] | None:
             for event in tc.events[mark:]:
@@ -288,7 +310,6 @@ class TestRunner:
                 notes.append(f"{action.action} at +{action.at_s} s not performed: the command had ended")
                 break
             perform(action, self.session, start_truth, notes)
-        return self._await_ending(command_id, mark, budget)
 
     def _stop_latency(self, test: TestCase, ending: dict[str, Any]) -> float | None:
         """Sim time from the ending (the interruption) to every wheel stopped, if the test asks for it."""
@@ -379,6 +400,7 @@ class _Worker:
             run_dir=c.out_dir / "runs" / name,
             log_dir=c.out_dir / "logs",
             gateway_args=GATEWAY_ARGS,
+            sim_args=SIM_ARGS,
             can=c.can,
             auth=c.auth,
         )
@@ -393,7 +415,7 @@ class _Worker:
 
     def _close(self, session: StackSession | None) -> None:
         if session is not None:
-            self.campaign.add_sim_s(session.close())
+            session.close()  # its sim time is counted per test: each test's run starts at 0
 
     def run(self) -> None:
         try:
@@ -448,6 +470,7 @@ class _Worker:
             finally:
                 if scenario.own_stack:
                     self._close(session)
+            self.campaign.add_sim_s(result.sim_s)
             self.campaign.finished(result)
 
 

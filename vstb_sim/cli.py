@@ -208,6 +208,22 @@ def build(args: argparse.Namespace):
     return plant, config, faults, hazards + obstacles, imu_port
 
 
+class PlantBuilder:
+    """The emulator's plant factory for a `reset`: the plant `build` makes from the same arguments, at
+    another start pose. The terrain is the one drawn from --seed (its hazards are the emulator's start
+    obstacles, so they stay true); a reset's seed reseeds the sensors, in the emulator."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.start = _floats(args.start, 3, "--start", "X,Y,HEADING (m, m, rad)")
+        """The start pose a reset returns to when it names none (m, m, rad)."""
+
+    def __call__(self, start: tuple[float, float, float], seed: int):
+        args = argparse.Namespace(**vars(self.args))
+        args.start = ",".join(repr(float(v)) for v in start)  # repr: the exact float back
+        return build(args)[0]  # SimArgError (a ValueError) for a start it cannot take
+
+
 def _crash(code: int) -> None:
     os.write(2, b"vstb sim: injected crash: exiting now\n")
     os._exit(code)
@@ -231,7 +247,8 @@ def run(args: argparse.Namespace) -> int:
                 imu = ImuSender(imu_port)
                 cleanup.callback(imu.close)
                 emulator = Emulator(
-                    plant, bus, config=config, imu_link=imu, faults=faults, obstacles=obstacles, crash=_crash
+                    plant, bus, config=config, imu_link=imu, faults=faults, obstacles=obstacles, crash=_crash,
+                    plant_factory=PlantBuilder(args),
                 )
                 if args.zenoh is not None or args.zenoh_config is not None:
                     from vstb_sim.zenoh_io import SimZenoh
