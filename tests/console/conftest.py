@@ -19,6 +19,7 @@ from textual.app import App
 from textual.pilot import Pilot
 
 from firmware_model.commands import CommandRejected, parse_command
+from procedures.client import AuthorityLostError
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,8 @@ class FakeLink:
         self._event_cbs: list[Callable[[dict[str, Any]], None]] = []
         self.latest: dict[str, Any] = {}
         self.closed = False
+        self.authority_lost: str | None = None
+        self._lost_cbs: list[Callable[[str], None]] = []
 
     def take_authority(self) -> Reply:
         self.authority.append("take")
@@ -86,6 +89,13 @@ class FakeLink:
 
     def on_truth(self, callback: Callable[[dict[str, Any]], None]) -> None:
         """The emulator's truth (procedures.api.Conductor subscribes to it); the fake has none."""
+
+    def on_authority_lost(self, callback: Callable[[str], None]) -> None:
+        self._lost_cbs.append(callback)
+
+    def check_authority(self) -> None:
+        if self.authority_lost is not None:
+            raise AuthorityLostError(f"{self.client_id}: command authority lost: {self.authority_lost}")
 
     def close(self) -> None:
         self.closed = True

@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import pytest
 
+from firmware_model.config import ModelConfig
 from procedures import cli
 from procedures.wear import (
+    APPROACH_GOAL_M,
     COMPARISONS,
     METHODS,
     PAPER,
@@ -20,6 +23,21 @@ from procedures.wear import (
     run_wear_study,
     wear_table,
 )
+
+END_POSITION_M = 0.2
+END_HEADING_RAD = math.radians(3.0)
+END_POSE: dict[tuple[str, str], tuple[float, float, float | None]] = {
+    # the approach target, 3 m ahead and 0.2 m right of the start (APPROACH_GOAL_M); the traditional
+    # method faces it (TURN_TO) and drives straight to its goal line
+    ("precision_approach", "traditional"): (APPROACH_GOAL_M.x, APPROACH_GOAL_M.y,
+                                            math.atan2(APPROACH_GOAL_M.y, APPROACH_GOAL_M.x)),
+    ("precision_approach", "arcs"): (APPROACH_GOAL_M.x, APPROACH_GOAL_M.y, None),
+    # every dogleg: from the origin heading north to (8, 8) heading east
+    ("dogleg", "single_turn"): (8.0, 8.0, math.pi / 2),
+    ("dogleg", "double_turn"): (8.0, 8.0, math.pi / 2),
+    ("dogleg", "arcs"): (8.0, 8.0, math.pi / 2),
+}
+"""Truth end pose (site frame; the rover starts at the origin heading 0, so rover frame = site frame)."""
 
 
 @pytest.mark.timeout(900)
@@ -37,6 +55,24 @@ def test_arcs_use_less_steer_and_the_double_turn_the_most(tmp_path: Path) -> Non
         # steer commands agrees with the encoders within 2 %
         assert row["steer_over_min"] == pytest.approx(1.0, abs=0.01), seen
         assert row["steer_cmd_over_measured"] == pytest.approx(1.0, abs=0.02), seen
+
+    # Each method ends where its case says (truth, from the log), so none "wins" by driving another path:
+    # within END_POSITION_M and END_HEADING_RAD; the arcs approach ends on the goal at whatever heading its
+    # ARC_TO arc gives, so only its position is checked.
+    for (case, method), (x_m, y_m, heading_rad) in END_POSE.items():
+        track = study.get(case, method).tracks
+        assert track, (case, method)
+        x, y, h = track[-1]
+        assert math.hypot(x - x_m, y - y_m) < END_POSITION_M, (case, method, track[-1])
+        if heading_rad is not None:
+            assert abs(math.remainder(h - heading_rad, 2 * math.pi)) < END_HEADING_RAD, (case, method, h)
+    # No method steers less than its commands' geometric minimum, within one steer tolerance: a corner may
+    # stop short of a commanded angle by up to ModelConfig.steer_tolerance_rad before the next step begins
+    # (measured: (b) two 45 deg turns 746.9 against 747.2 deg). A count that missed a move would be tens of
+    # degrees under.
+    short_deg = math.degrees(ModelConfig().steer_tolerance_rad)
+    for row in rows.values():
+        assert row["steer_deg"] >= row["steer_min_deg"] - short_deg, row
 
     def steer(case: str, method: str) -> float:
         return rows[(case, method)]["steer_deg"]
