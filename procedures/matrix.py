@@ -15,7 +15,6 @@ field, so a custom matrix can be fixed from the message alone.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from procedures.cases import Action, TestCase
 from procedures.errors import ProcedureError
 from procedures.expectations import EXPECTATIONS
 from procedures.frames import RoverPoint
+from procedures.tomlfile import read_toml
 from vstb_sim.errors import SimInputError
 from vstb_sim.terrain import make_terrain
 
@@ -397,16 +397,5 @@ def parse_matrix(data: dict[str, Any], path: Path) -> Matrix:
 def load_matrix(path: str | Path = DEFAULT_MATRIX) -> Matrix:
     """Read and check a TOML matrix file; MatrixError names the file, scenario, test and field."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise MatrixError(f"{path}: no such matrix file") from exc
-    except IsADirectoryError as exc:
-        raise MatrixError(f"{path}: is a directory, not a matrix file") from exc
-    except UnicodeDecodeError as exc:
-        raise MatrixError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from exc
-    except OSError as exc:
-        raise MatrixError(f"{path}: cannot read the matrix file: {exc.strerror or exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise MatrixError(f"{path}: not valid TOML: {exc}") from exc
+    data = read_toml(path, "matrix file", MatrixError)
     return parse_matrix(data, path)

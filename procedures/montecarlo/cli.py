@@ -12,7 +12,6 @@ import json
 import shlex
 import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -22,6 +21,7 @@ from procedures.montecarlo.dispersions import DEFAULT_DISPERSIONS, load_dispersi
 from procedures.montecarlo.report import build_report, short, write_reports
 from procedures.montecarlo.runner import ClusterError, check_cluster, run_job, run_task
 from procedures.montecarlo.runs import plan_runs, run_spec, select_tests
+from procedures.tomlfile import read_toml
 
 BAR_WIDTH = 30
 DEFAULT_RUNS = 200
@@ -56,12 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def load_matrix_with_rates(path: str | Path) -> tuple[Matrix, float | None, dict[str, float]]:
     """The matrix, its [matrix] required_rate and each scenario's (keys the campaign's schema lacks)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise MatrixError(f"{path}: no such matrix file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise MatrixError(f"{path}: not valid TOML: {exc}") from exc
+    data = read_toml(path, "matrix file", MatrixError)
 
     def rate(value: Any, where: str) -> float:
         if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:

@@ -18,7 +18,6 @@ can be drawn alone, in any order, on any host, and adding a run never changes an
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import numpy as np
 
 from firmware_model.geometry import STEERED
 from procedures.errors import ProcedureError
+from procedures.tomlfile import read_toml
 
 DEFAULT_DISPERSIONS = Path(__file__).resolve().parent.parent / "dispersions" / "marsyard.toml"
 TERRAIN_KINDS: tuple[str, ...] = ("flat", "slope", "rocks", "sand", "marsyard")
@@ -369,12 +369,5 @@ def parse_dispersions(data: dict[str, Any], path: Path) -> Dispersions:
 def load_dispersions(path: str | Path = DEFAULT_DISPERSIONS) -> Dispersions:
     """Read and check a TOML dispersions file; DispersionError names the file and the field."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise DispersionError(f"{path}: no such dispersions file") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DispersionError(f"{path}: cannot be read: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise DispersionError(f"{path}: not valid TOML: {exc}") from exc
+    data = read_toml(path, "dispersions file", DispersionError)
     return parse_dispersions(data, path)
