@@ -5,7 +5,7 @@
 # unlike a TCG-emulated QEMU guest the Python stack runs at near host speed). The guest sees the host's
 # filesystem read-only (hostfs), writes only into $VSTB_VCAN_OUT, and runs ci/vcan_guest.sh as init.
 #
-# Installs what is missing (apt: user-mode-linux, can-utils) when root with apt-get; prints one
+# Installs what is missing (apt: user-mode-linux, can-utils, kmod, iproute2) when root with apt-get; prints one
 # "test-vcan: SKIPPED: <why>" line and exits 0 where no VM can be started; otherwise exits with the
 # guest's pytest status. Results: $VSTB_VCAN_OUT (default out/vcan): console.log, junit.xml,
 # interop.json, the campaign's reports and MCAPs, candump logs.
@@ -30,6 +30,8 @@ skip() { echo "test-vcan: SKIPPED: $*; the socketcan tests did not run"; exit 0;
 missing=()
 command -v linux.uml >/dev/null || missing+=(user-mode-linux)
 { command -v candump && command -v canplayer; } >/dev/null || missing+=(can-utils)
+command -v modprobe >/dev/null || missing+=(kmod)  # the guest loads vcan and can-raw with the host's modprobe
+command -v ip >/dev/null || missing+=(iproute2)
 if [ ${#missing[@]} -gt 0 ]; then
     command -v apt-get >/dev/null || skip "${missing[*]} missing and no apt-get to install them"
     echo "test-vcan: installing ${missing[*]}"
