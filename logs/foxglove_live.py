@@ -37,13 +37,10 @@ from foxglove.channels import FrameTransformsChannel, LogChannel, PoseInFrameCha
 from logs import foxglove_scene as scene
 from logs import schemas
 from logs.errors import LogError, LogInputError
-from wire.keys import DEFAULT_KEYS
+from wire.keys import DEFAULT_KEYS, KeyNameError, RigKeys
 from wire.request import RequestError, parse_request
-from wire.zenoh_config import LOOPBACK, open_session
+from wire.zenoh_config import LOOPBACK, ZenohConfigError, open_session
 
-KEY_TELEMETRY = DEFAULT_KEYS.telemetry  # the default rig's keys (wire.keys)
-KEY_EVENTS = DEFAULT_KEYS.events
-KEY_TRUTH = DEFAULT_KEYS.truth
 DEFAULT_PORT = 8765
 """Foxglove's default WebSocket port (its "Open connection" dialog offers ws://localhost:8765)."""
 READY_PREFIX = "vstb foxglove ready"
@@ -72,7 +69,10 @@ class FoxgloveRelay:
     """The Foxglove WebSocket server on 127.0.0.1:`port` (0: any free port, see `.port`), fed from
     zenoh on 127.0.0.1:`zenoh_port` (the gateway's --zenoh). `close()` stops both."""
 
-    def __init__(self, zenoh_port: int, port: int = DEFAULT_PORT) -> None:
+    def __init__(self, zenoh_port: int | None, port: int = DEFAULT_PORT, *, keys: RigKeys = DEFAULT_KEYS,
+                 zenoh_config: str | None = None) -> None:
+        """Relay rig `keys.rig`, reached on tcp/127.0.0.1:`zenoh_port`, or as `zenoh_config` (a zenoh JSON5
+        file, e.g. a shared zenohd) says."""
         if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
             raise LogInputError(f"Foxglove port {port!r} is not a port number (0..65535)")
         self.stats = RelayStats()
@@ -95,14 +95,14 @@ class FoxgloveRelay:
             raise FoxgloveRelayError(f"cannot serve Foxglove on {LOOPBACK}:{port}: {exc}; "
                                      "is another relay running? choose another --port") from exc
         try:
-            self._session = open_session(connect_port=zenoh_port)
+            self._session = open_session(connect_port=zenoh_port, keys=keys, config_file=zenoh_config)
         except Exception:
             self._server.stop()
             raise
         self._subscribers = [
-            self._session.declare_subscriber(KEY_TELEMETRY, self._handler(KEY_TELEMETRY, self.on_telemetry)),
-            self._session.declare_subscriber(KEY_TRUTH, self._handler(KEY_TRUTH, self.on_truth)),
-            self._session.declare_subscriber(KEY_EVENTS, self._handler(KEY_EVENTS, self.on_event)),
+            self._session.declare_subscriber(key, self._handler(key, on_payload))
+            for key, on_payload in ((keys.telemetry, self.on_telemetry), (keys.truth, self.on_truth),
+                                    (keys.events, self.on_event))
         ]
         self._closed = False
 
@@ -200,8 +200,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "wheel and steer plots, the event log. In Foxglove: Open connection > Foxglove WebSocket > "
         "ws://127.0.0.1:PORT, then import docs/foxglove-layout.json.",
     )
-    parser.add_argument("--zenoh", type=int, required=True, metavar="PORT",
-                        help="the gateway's zenoh port (tcp/127.0.0.1:PORT)")
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--zenoh", type=int, metavar="PORT",
+                       help="the gateway's zenoh port (tcp/127.0.0.1:PORT)")
+    where.add_argument("--zenoh-config", metavar="FILE",
+                       help="a zenoh JSON5 config to connect with instead (e.g. a shared zenohd router)")
+    parser.add_argument("--rig", default=DEFAULT_KEYS.rig, metavar="NAME",
+                        help=f"the rig to watch: keys vstb/NAME/... (default {DEFAULT_KEYS.rig})")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, metavar="PORT",
                         help=f"WebSocket port on 127.0.0.1 (default {DEFAULT_PORT}, Foxglove's default; "
                         "0 = any free port)")
@@ -213,16 +218,17 @@ def run(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
-            relay = FoxgloveRelay(args.zenoh, args.port)
-        except LogInputError as exc:  # a bad option: usage, exit 2
+            relay = FoxgloveRelay(args.zenoh, args.port, keys=RigKeys(args.rig),
+                                  zenoh_config=args.zenoh_config)
+        except (LogInputError, KeyNameError, ZenohConfigError) as exc:  # a bad option: usage, exit 2
             print(f"vstb foxglove: error: {exc}", file=sys.stderr, flush=True)
             return 2
         except Exception as exc:  # the port taken, zenoh unreachable: name it, exit 1
             print(f"vstb foxglove: error: {exc}", file=sys.stderr, flush=True)
             return 1
         with relay:
-            print(f"{READY_PREFIX} ws=ws://{LOOPBACK}:{relay.port} zenoh={args.zenoh} pid={os.getpid()}",
-                  flush=True)
+            print(f"{READY_PREFIX} ws=ws://{LOOPBACK}:{relay.port} zenoh={args.zenoh or args.zenoh_config} "
+                  f"rig={args.rig} pid={os.getpid()}", flush=True)
             while not stop.wait(0.5):
                 pass
             s = relay.stats

@@ -22,6 +22,7 @@ from logs.foxglove_live import FoxgloveRelay, FoxgloveRelayError
 from tests.logs.foxglove_client import SUBPROTOCOLS, message_class
 from vstb.cli import main as vstb_main
 from wire.keys import DEFAULT_KEYS as KEYS
+from wire.keys import RigKeys
 from wire.zenoh_config import open_session
 
 MESSAGE_DATA = 0x01
@@ -91,9 +92,11 @@ def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -
                 {"id": i, "channelId": c["id"]} for i, c in by_sub.items()]}))
             got: dict[str, tuple[int, bytes]] = {}
             publishers[KEYS.telemetry].put(b"not json")  # counted and dropped; the relay goes on
+            rounds_with_truth = 0  # the scene's umbilical needs a truth relayed before the telemetry
             for _attempt in range(300):  # until the subscriptions and zenoh routes are up: bounded
-                if set(got) == set(TOPICS):
+                if set(got) == set(TOPICS) and rounds_with_truth >= 2:
                     break
+                rounds_with_truth += relay.stats.truth > 0
                 publishers[KEYS.truth].put(json.dumps(TRUTH))
                 publishers[KEYS.telemetry].put(json.dumps(TELEMETRY))
                 publishers[KEYS.events].put(json.dumps(EVENT))
@@ -102,7 +105,8 @@ def test_a_websocket_client_subscribes_and_decodes_the_scene(stand_in_gateway) -
                         frame = ws.recv(timeout=0.1)
                         if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
                             sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-                            got.setdefault(by_sub[sub_id]["topic"], (log_time, frame[13:]))
+                            got[by_sub[sub_id]["topic"]] = (log_time, frame[13:])  # the latest: a scene
+                            # made before the first truth has no umbilical yet
                 except TimeoutError:
                     pass
                 except ConnectionClosed:
@@ -214,3 +218,34 @@ def test_a_port_in_use_is_a_clear_startup_error(stand_in_gateway) -> None:
     finally:
         relay.close()
     assert vstb_main(["foxglove", "--zenoh", str(zenoh_port), "--port", "70000"]) == 2  # usage
+
+
+def test_the_relay_watches_only_its_own_rig(stand_in_gateway) -> None:
+    """Two rigs on one router: a relay for rig-b relays rig-b's telemetry and none of rig vstb0's."""
+    zenoh_port, session = stand_in_gateway
+    rig_b = RigKeys("rig-b")
+    ours = session.declare_publisher(rig_b.telemetry)
+    theirs = session.declare_publisher(KEYS.telemetry)
+    with FoxgloveRelay(zenoh_port, port=0, keys=rig_b) as relay:
+        deadline = time.monotonic() + 30.0  # generous: the subscription reaches the router asynchronously
+        while relay.stats.telemetry == 0 and time.monotonic() < deadline:
+            ours.put(json.dumps(TELEMETRY))
+            time.sleep(0.05)
+        assert relay.stats.telemetry > 0, "the relay never heard its own rig"
+        time.sleep(0.5)  # the warm-up puts still in flight land before the count
+        before = relay.stats.telemetry
+        for _ in range(5):
+            theirs.put(json.dumps(TELEMETRY))
+            ours.put(json.dumps(TELEMETRY))
+            theirs.put(json.dumps(TELEMETRY))
+        deadline = time.monotonic() + 30.0
+        while relay.stats.telemetry < before + 5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # room for any of vstb0's ten to (wrongly) arrive
+        assert relay.stats.telemetry == before + 5, relay.stats
+        assert relay.stats.dropped == 0, relay.stats.last_drop_reason
+
+
+def test_vstb_foxglove_refuses_a_bad_rig_name_as_usage(capsys) -> None:
+    assert vstb_main(["foxglove", "--zenoh", "1", "--rig", "a/b", "--port", "0"]) == 2
+    assert "rig name" in capsys.readouterr().err
