@@ -294,6 +294,13 @@ def _scanned_stops(xg: float, yg: float, d: float, theta: float, w: float,
                 out[reason] = root
                 break
             k0, f0 = k1, f1
+    closest = out.get("closest_approach")
+    if closest is not None and out.get("waydisc", math.inf) > closest and disc_of(closest) < 0.0:
+        # A waydisc the path only clips (a chord shorter than one scan step) is entered before the closest
+        # approach, which lies inside it: bracket its edge between the scan point before and the closest one.
+        k_before = math.floor(closest * samples) / samples
+        if disc_of(k_before) > 0.0:
+            out["waydisc"] = _bisect(disc_of, k_before, closest, disc_of(k_before))
     return out
 
 

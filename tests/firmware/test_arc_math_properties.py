@@ -111,7 +111,7 @@ def test_arc_to_takes_the_smallest_heading_change(xg, yg, d, w):
     """Policy: no arc of the commanded length with a smaller |theta| points (front/rear) at the goal."""
     plan = arcs.arc_to((xg, yg), d, w)
     assume(plan.reason == "pointing" and abs(plan.delta_heading) > 1e-6)
-    bound = abs(plan.delta_heading) * (1.0 - 1e-6)
+    bound = abs(plan.delta_heading) - max(1e-6 * abs(plan.delta_heading), 1e-9)  # 1e-9 rad: a rounding tie
     for direction in (1.0, -1.0):
         n = 2000
         prev = signed_pointing_error((xg, yg), d, 0.0)

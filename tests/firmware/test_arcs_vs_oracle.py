@@ -94,3 +94,12 @@ def test_arc_until_to_agrees_with_the_oracle(xg, yg, d, theta, w, goal_line, dea
         assert stop.fraction == pytest.approx(expected.fraction, abs=SAMPLE_FRACTION), (stop, expected)
         return
     assert stop.fraction == pytest.approx(expected.fraction, abs=tolerance), (stop, expected)
+
+
+def test_a_straight_drive_that_clips_the_waydisc_stops_on_entering_it() -> None:
+    """Found by the cross-check: backing 20 m past a goal 0.375 m abeam, a 0.390625 m waydisc is entered
+    over a chord shorter than the scan step; the stop is the disc's edge (x = -2 + sqrt(w^2 - y^2)), not
+    the closest approach beyond it."""
+    stop = arcs.arc_until_to((-2.0, 0.375), -20.0, 0.0, 0.390625, goal_line=False, deadband=0.0)
+    assert stop.reason == "waydisc"
+    assert stop.fraction == pytest.approx((2.0 - math.sqrt(0.390625**2 - 0.375**2)) / 20.0, abs=1e-9)
