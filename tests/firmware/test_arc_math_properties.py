@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from firmware_model import arcs, geometry
@@ -132,6 +132,7 @@ def _conditions(goal, d, theta, w, k, normal):
 
 @settings(max_examples=250, deadline=None)
 @given(xg=coord, yg=coord, d=length, theta=heading, w=disc, goal_line=st.booleans())
+@example(xg=4.0, yg=1.192092896e-07, d=7.0, theta=1.192092896e-07, w=0.0, goal_line=False)  # CI, stop 19
 def test_arc_until_to_returns_the_first_stop(xg, yg, d, theta, w, goal_line):
     goal = (xg, yg)
     rho = math.hypot(xg, yg)

@@ -21,12 +21,16 @@ def _wrap(angle: float) -> float:
 
 
 def arc_point(arc_length_m: float, delta_heading_rad: float) -> tuple[float, float]:
-    """End of an ideal arc from the RNAV origin (x forward, y right), exact as the heading change -> 0."""
+    """End of an ideal arc from the RNAV origin (x forward, y right), exact as the heading change -> 0.
+
+    The lateral offset is r (1 - cos theta) written as 2 r sin^2(theta/2): the plain form cancels to a few
+    digits for a nearly straight arc (theta ~ 1e-7 rad leaves 1 - cos theta ~ 1e-14).
+    """
     d, theta = arc_length_m, delta_heading_rad
     if abs(theta) < 1e-9:
         return (d * (1.0 - theta * theta / 6.0), d * theta / 2.0)
     r = d / theta
-    return (r * math.sin(theta), r * (1.0 - math.cos(theta)))
+    return (r * math.sin(theta), 2.0 * r * math.sin(0.5 * theta) ** 2)
 
 
 def _pointing_error(goal: tuple[float, float], x: float, y: float, heading: float, rear: bool) -> float:
