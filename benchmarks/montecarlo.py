@@ -2,6 +2,8 @@
 efficiency (rate with 2) / (2 x rate with 1), goal >= 0.8, and Dask's overhead per run (scheduling plus
 result transfer: the 1-worker job's wall time not spent inside its runs) as a fraction of the run time,
 goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions, kinematic plant) in both jobs.
+Each worker keeps one stack and resets it to each run's draw, so a job starts one stack per worker (the
+first run on a worker carries that start).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "scaling_efficiency": rate_2 / (2.0 * rate_1),
         "dask_overhead_fraction": max(0.0, one.wall_s - inside_s) / inside_s,
         "mean_run_wall_s": inside_s / runs,
+        "stacks_started": [sum(int(r.get("stacks_started") or 0) for r in job.records) for job in (one, two)],
         "load_average": [load_before, os.getloadavg()[0]],
         "cpus": os.cpu_count(),
     }
@@ -52,8 +55,9 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     if not m:
         return []
     load = f"load {m['load_average'][0]:.1f}-{m['load_average'][1]:.1f} on {m['cpus']} CPUs"
+    stacks = " / ".join(str(n) for n in m.get("stacks_started", []))
     return [
-        (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs)",
+        (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs, {stacks} stacks)",
          f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
          "2 x the 1-worker rate",
          f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8)"),

@@ -55,6 +55,9 @@ class StackSession:
         self.buddy_client = GroundClient(stack.zenoh_port, client_id, **options)
         self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
         self.cable_length_m = self._cable_length()
+        self.reset_request: dict[str, Any] = {}
+        """Fields the emulator reset carries besides its action (start, seed, plant: DESIGN.md
+        vstb/sim/control); empty, the emulator's own start state. Monte Carlo sets each run's draw here."""
 
     def _cable_length(self) -> float:
         state = self.buddy_client.sim_control("state")
@@ -84,7 +87,7 @@ class StackSession:
         held = self._await_held("hold the clock before the reset", lambda s: True)
         restarts, last_old_tick = held["gateway"]["restarts"], held["tick"] + 1
         mark = tc.mark()
-        answer = client.sim_control("reset")
+        answer = client.sim_control("reset", **self.reset_request)
         if answer.get("status") != "ok":
             raise ProcedureFailure("reset the emulator", "ok", str(answer)[:300], self.log_path)
         with contextlib.suppress(GroundClientError):  # the held tick runs; the reset applies after it
@@ -105,6 +108,8 @@ class StackSession:
         tc.reset()  # releases tick 1; the clock holds at tick 2
         self._await("see the new run's first ticks", lambda: tc.caught_up(1))
         tc.resync_clock()
+        if "plant" in self.reset_request:  # the run's cable may not be the emulator's own
+            self.cable_length_m = self._cable_length()
 
     def repeatability_counters(self) -> dict[str, int]:
         """The testbed counters of a run that can no longer repeat: IMU packets the gateway gave up on

@@ -79,6 +79,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--terrain", default="marsyard", metavar="NAME", help="flat, slope[:DEG], rocks, sand, marsyard"
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--terrain-rotation", type=float, default=0.0, metavar="RAD",
+                   help="turn the terrain about the site origin (rad, +x toward +y)")
     p.add_argument(
         "--start", default="0,0,0", metavar="X,Y,HEADING", help="start pose, site frame (m, m, rad)"
     )
@@ -145,7 +147,7 @@ def build(args: argparse.Namespace):
             raise SimArgError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 0")
     try:
         faults = FaultSchedule([parse_fault(f) for f in args.fault])
-        terrain = make_terrain(args.terrain, seed=args.seed)
+        terrain = make_terrain(args.terrain, seed=args.seed).rotated(args.terrain_rotation)
         umbilical = Umbilical(anchor_x_m=anchor[0], anchor_y_m=anchor[1], length_m=args.cable_length)
         config = EmulatorConfig(
             clock=args.clock,
@@ -222,6 +224,68 @@ class PlantBuilder:
         args = argparse.Namespace(**vars(self.args))
         args.start = ",".join(repr(float(v)) for v in start)  # repr: the exact float back
         return build(args)[0]  # SimArgError (a ValueError) for a start it cannot take
+
+    def run_start(self, start: tuple[float, float, float], seed: int, params: dict):
+        """(plant, obstacles, ImuConfig) of a reset that carries plant parameters (`RESET_PLANT_FIELDS`):
+        what `build` makes from these arguments with those fields in place of their options, so a reset
+        begins exactly the run a fresh emulator started with them would. SimArgError names a bad field."""
+        args = argparse.Namespace(**vars(self.args))
+        args.start = ",".join(repr(float(v)) for v in start)
+        for name, value in params.items():
+            if name not in RESET_PLANT_FIELDS:
+                raise SimArgError(f"reset: unknown plant field {name!r}: use {', '.join(RESET_PLANT_FIELDS)}")
+            option, kind = RESET_PLANT_FIELDS[name]
+            setattr(args, option, _reset_value(name, value, kind))
+        try:
+            plant, config, _faults, obstacles, _port = build(args)
+        except SimArgError as exc:
+            raise SimArgError(f"reset: plant {', '.join(sorted(params))}: {exc}") from None
+        return plant, obstacles, config.imu
+
+
+RESET_PLANT_FIELDS: dict[str, tuple[str, str | int]] = {
+    "terrain": ("terrain", "text"),
+    "terrain_seed": ("seed", "int"),
+    "terrain_rotation_rad": ("terrain_rotation", "number"),
+    "cable_length_m": ("cable_length", "number"),
+    "slip": ("slip", "number"),
+    "sand_slip": ("sand_slip", "number"),
+    "wheel_radius_error": ("wheel_radius_error", "number"),
+    "steer_offset_rad": ("steer_offset", len(geometry.STEERED)),
+    "gyro_bias_rad_s": ("gyro_bias", 3),
+    "gyro_noise_rad_s": ("gyro_noise", "number"),
+}
+"""A reset's `plant` fields: each stands for one option of `vstb sim` (its attribute here) and is a
+text, an integer, a number, or that many numbers (a list). The rest of a run comes from the command line."""
+
+
+def _reset_value(name: str, value: object, kind: str | int) -> object:
+    """A reset field as its option's value (numbers exact: lists become repr-joined text)."""
+    from firmware_model.errors import quote
+
+    def number(v: object) -> float:
+        try:
+            ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(float(v))
+        except OverflowError:  # an integer too large for a float
+            ok = False
+        if not ok:
+            raise SimArgError(f"reset: plant field {name!r} must be a finite number, got {quote(v)}")
+        return float(v)  # type: ignore[arg-type]
+
+    if kind == "text":
+        if not isinstance(value, str):
+            raise SimArgError(f"reset: plant field {name!r} must be a text, got {quote(value)}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**32:
+            raise SimArgError(
+                f"reset: plant field {name!r} must be an integer in 0..2**32-1, got {quote(value)}")
+        return value
+    if kind == "number":
+        return number(value)
+    if not isinstance(value, list | tuple) or len(value) != kind:
+        raise SimArgError(f"reset: plant field {name!r} must be a list of {kind} numbers, got {quote(value)}")
+    return ",".join(repr(number(v)) for v in value)
 
 
 def _crash(code: int) -> None:

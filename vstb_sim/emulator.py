@@ -19,7 +19,9 @@ applied at the start of the next tick, so a lockstep run stays repeatable.
 the start pose (truth, odometry, wheel and steer states, umbilical, terrain from the seed), fresh
 controller nodes, sensors reseeded, the faults and obstacles the emulator started with, and tick 0.
 The gateway hears the tick go back and takes its "testbed restarted" path (latched, re-baselined), so
-nothing moves until someone resets and commands it.
+nothing moves until someone resets and commands it. A reset may carry `plant` fields (the terrain, its
+seed and rotation, slip, calibration errors, cable, gyro: vstb_sim.cli.RESET_PLANT_FIELDS) for that run
+only: the plant factory's `run_start` builds them, and a reset without them is the command line's again.
 """
 
 from __future__ import annotations
@@ -185,6 +187,7 @@ class Emulator:
         self._start_faults = list(self.faults.faults)
         self._start_obstacles = list(self.obstacles)
         """What a reset restores: the faults and obstacles the emulator started with."""
+        self._start_imu = self.config.imu
         self.truth_sink = truth_sink
         self._crash = crash
         self.stats = EmulatorStats()
@@ -381,9 +384,20 @@ class Emulator:
         seed = request.get("seed", self.config.seed)
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
             raise SimInputError(f"reset: 'seed' must be an integer in 0..2**32-1, got {str(seed)[:40]}")
-        plant = self._plant_factory(pose, seed)  # type: ignore[arg-type]  # a ValueError rejects the reset
-        self._requests.put({"action": "reset", "plant": plant, "seed": seed})
-        return {"status": "ok", "applies_after_tick": self.tick, "start": list(pose), "seed": seed}
+        params = request.get("plant")
+        obstacles, imu = None, None  # None: the emulator's own (its command line's)
+        if params is None:
+            plant = self._plant_factory(pose, seed)  # type: ignore[arg-type]  # a ValueError rejects the reset
+        else:
+            run_start = getattr(self._plant_factory, "run_start", None)
+            if not isinstance(params, dict) or run_start is None:
+                raise SimInputError(f"reset: 'plant' must be an object of plant fields (and the plant "
+                                    f"factory must take them), got {quote(params)}")
+            plant, obstacles, imu = run_start(pose, seed, params)  # a ValueError rejects the reset
+        self._requests.put({"action": "reset", "plant": plant, "seed": seed, "obstacles": obstacles,
+                            "imu": imu})
+        reply = {"status": "ok", "applies_after_tick": self.tick, "start": list(pose), "seed": seed}
+        return reply if params is None else {**reply, "plant": params}
 
     def _start_pose(self) -> list[float]:
         start = getattr(self._plant_factory, "start", (0.0, 0.0, 0.0))
@@ -402,9 +416,10 @@ class Emulator:
             elif req["action"] == "add_obstacle":
                 self.add_obstacle(*req["obstacle"])
             elif req["action"] == "reset":
-                self._apply_reset(req["plant"], req["seed"])
+                self._apply_reset(req["plant"], req["seed"], req["obstacles"], req["imu"])
 
-    def _apply_reset(self, plant: Plant, seed: int) -> None:
+    def _apply_reset(self, plant: Plant, seed: int, obstacles: list | None = None,
+                     imu: ImuConfig | None = None) -> None:
         """Begin a new run at tick 0 from the state the emulator started in (see the module docstring).
         Requests queued after the reset still apply; those before it were applied to the old run."""
         old, self.plant = self.plant, plant
@@ -416,11 +431,13 @@ class Emulator:
         self.steers = make_steer_nodes(self.config.nodes, self.config.limits)
         self._drive_by_msg = {DRIVE_CMD[n.wheel]: n for n in self.drives}
         self._steer_by_msg = {STEER_CMD[n.corner]: n for n in self.steers}
+        self.config.imu = self._start_imu if imu is None else imu
         self._imu = ImuModel(self.config.imu, seed, self.config.tick_s)
         self._vo = VoModel(self.config.vo, seed)
         self._heartbeat_counter = dict.fromkeys(NODE_HEARTBEAT, 0)
         self.faults = FaultSchedule(list(self._start_faults))
-        self.obstacles = list(self._start_obstacles)  # the fresh plant has the terrain's own bodies
+        # the fresh plant has the terrain's own bodies; a reset's terrain brings its own hazards
+        self.obstacles = list(self._start_obstacles if obstacles is None else obstacles)
         self.resets += 1
 
     def add_obstacle(self, x_m: float, y_m: float, radius_m: float) -> None:

@@ -154,7 +154,9 @@ class PhysicsPlant(PlantBase):
             z_mid = 0.5 * (min(heights) + max(heights))
             ground = c.createMultiBody(0, shape, basePosition=[0, 0, z_mid])
         else:
-            normal = [-math.sin(t.slope_rad), 0.0, math.cos(t.slope_rad)]
+            a = t.slope_azimuth_rad  # uphill (cos a, sin a) in the site frame, (cos a, -sin a) here
+            normal = [-math.sin(t.slope_rad) * math.cos(a), math.sin(t.slope_rad) * math.sin(a),
+                      math.cos(t.slope_rad)]
             shape = c.createCollisionShape(pybullet.GEOM_PLANE, planeNormal=normal)
             ground = c.createMultiBody(0, shape)
         c.changeDynamics(ground, -1, lateralFriction=t.ground_friction)

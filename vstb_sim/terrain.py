@@ -6,11 +6,14 @@ The physics plant turns it into collision shapes; the kinematic plant samples `e
 wheels for z, roll and pitch. Same name and seed, same terrain.
 
 Names: flat, slope[:DEG] (uphill toward site +x, 0 < DEG <= 20, default 15), rocks, sand,
-marsyard (the default: gentle undulations, small rocks, a sand patch).
+marsyard (the default: gentle undulations, small rocks, a sand patch). `Terrain.rotated(angle)` turns a
+terrain about the site origin: a rover starting there at heading 0 then faces the terrain as it would
+at heading -angle on the unturned one (Monte Carlo's start heading, without moving the onboard estimate).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from dataclasses import dataclass
@@ -60,7 +63,7 @@ class Terrain:
     name: str
     seed: int
     slope_rad: float = 0.0
-    """Uphill toward site +x."""
+    """Uphill toward `slope_azimuth_rad`."""
     undulations: tuple[Undulation, ...] = ()
     rocks: tuple[Rock, ...] = ()
     sand: tuple[SandPatch, ...] = ()
@@ -74,10 +77,13 @@ class Terrain:
     4.2 cm/s)."""
     extent_m: float = 60.0
     """Side of the square area the terrain covers, centred on the site origin (m)."""
+    slope_azimuth_rad: float = 0.0
+    """The slope's uphill direction in the site frame (rad from +x toward +y; 0: site +x)."""
 
     def ground_elevation_m(self, x_m: float, y_m: float) -> float:
         """Elevation of the bare ground (no rocks), m up."""
-        h = x_m * math.tan(self.slope_rad)
+        a = self.slope_azimuth_rad
+        h = (x_m if a == 0.0 else x_m * math.cos(a) + y_m * math.sin(a)) * math.tan(self.slope_rad)
         for u in self.undulations:
             h += u.amplitude_m * math.sin(u.kx_rad_m * x_m + u.ky_rad_m * y_m + u.phase_rad)
         return h
@@ -98,6 +104,27 @@ class Terrain:
     def hazard_rocks(self) -> tuple[Rock, ...]:
         """Rocks tall enough for the hazcams to report."""
         return tuple(r for r in self.rocks if r.protrusion_m >= HAZARD_PROTRUSION_M)
+
+    def rotated(self, angle_rad: float) -> Terrain:
+        """This terrain turned by `angle_rad` about the site origin (from +x toward +y): the slope's
+        uphill direction, the undulations' wave vectors, the rocks and the sand patches. The elevation
+        at the turned point is the elevation at the point before (to rounding). 0 returns it unchanged."""
+        if not math.isfinite(angle_rad):
+            raise SimInputError(f"terrain rotation must be a finite angle (rad), got {angle_rad!r}")
+        if angle_rad == 0.0:
+            return self
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        undulations = tuple(
+            dataclasses.replace(u, kx_rad_m=c * u.kx_rad_m - s * u.ky_rad_m,
+                                ky_rad_m=s * u.kx_rad_m + c * u.ky_rad_m)
+            for u in self.undulations
+        )
+        rocks = tuple(dataclasses.replace(r, x_m=c * r.x_m - s * r.y_m, y_m=s * r.x_m + c * r.y_m)
+                      for r in self.rocks)
+        sand = tuple(dataclasses.replace(p, x_m=c * p.x_m - s * p.y_m, y_m=s * p.x_m + c * p.y_m)
+                     for p in self.sand)
+        return dataclasses.replace(self, slope_azimuth_rad=self.slope_azimuth_rad + angle_rad,
+                                   undulations=undulations, rocks=rocks, sand=sand)
 
 
 def fit_stance(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 import time
@@ -165,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         "matrix": str(Path(args.matrix).resolve()), "dispersions": str(Path(args.dispersions).resolve()),
         "dispersions_name": dispersions.name, "plant": args.plant, "seed": args.seed,
         "cluster": "replay" if args.replay is not None else args.cluster,
+        "load_average": list(os.getloadavg()),
     }
     progress = Progress(len(specs))
     partial = out_dir / "runs.jsonl"
@@ -179,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.replay is not None:
         wall_start = time.monotonic()
-        record = run_task(specs[0])
+        record = run_task(specs[0], reuse=False)  # a replay is the run alone, on a fresh stack
         on_record(record, 1, 1)
         retried, wall_s, meta["workers"] = 0, time.monotonic() - wall_start, 0
         records = [record]
@@ -205,8 +207,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {paths['json']}")
         return 0 if r["passed"] else 1
     print(f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, "
-          f"{s['inconclusive']} inconclusive, {s['retried']} retried, "
-          f"wall {s['wall_s']:.1f} s")
+          f"{s['inconclusive']} inconclusive, {s['retried']} retried, {s['stacks_started']} stacks started, "
+          f"wall {s['wall_s']:.1f} s (load average {' '.join(f'{v:.2f}' for v in meta['load_average'])} "
+          f"at the start, {' '.join(f'{v:.2f}' for v in os.getloadavg())} at the end)")
     for row in report["by_terrain"]:
         lo, hi = row["ci95"]
         print(f"  {row['id']:<10} {row['passed']:>4}/{row['runs']:<4} {100 * (row['rate'] or 0):5.1f} % "

@@ -38,6 +38,7 @@ def build_report(
             "inconclusive": inconclusive,
             "retried": retried,
             "testbed_reruns": sum(int(r.get("testbed_reruns") or 0) for r in records),
+            "stacks_started": sum(int(r.get("stacks_started") or 0) for r in records),
             "wall_s": wall_s,
             "sim_s": sum(float(r.get("sim_s") or 0.0) for r in records),
         },
@@ -84,7 +85,8 @@ def to_markdown(report: dict[str, Any]) -> str:
         f"{s['runs']} runs, {s['passed']} passed, {s['failed']} failed, {s['inconclusive']} inconclusive "
         f"(the testbed failed twice, not the rover: left out of the rates), {s['retried']} retried "
         f"(a worker died while running them), {s['testbed_reruns']} rerun after a testbed failure "
-        f"(a starved machine); wall {s['wall_s']:.1f} s, sim {s['sim_s']:.1f} s; "
+        f"(a starved machine or a stack that died), {s.get('stacks_started', 0)} stacks started "
+        f"(workers keep theirs between runs); wall {s['wall_s']:.1f} s, sim {s['sim_s']:.1f} s; "
         f"seed {meta.get('seed')}, cluster {meta.get('cluster')} ({meta.get('workers')} workers).",
         "",
         "A scenario meets its required rate only if the lower bound of its 95 % Wilson interval does.",

@@ -7,28 +7,27 @@
 `cluster="local"` starts a LocalCluster on 127.0.0.1 (one worker process per core unless `workers`,
 one thread each, dashboard off, so nothing listens beyond loopback); `tcp://HOST:PORT` uses a running
 `dask scheduler`. Each task is `run_task(spec)`, which logs a start event to the scheduler (the client
-counts a run's starts: more than one is a retry after a worker died) and runs the spec on a fresh stack
-in a temporary folder of that worker. Dask re-runs the tasks of a dead worker elsewhere
-(`distributed.scheduler.allowed-failures`, 3 by default); a run whose workers all died is reported failed,
-with the reason. Runs are submitted in run order: each starts a fresh stack (the emulator takes its
-terrain, slip and calibration only at start), so grouping by terrain would save nothing, and in run
-order the runs done so far are a fair sample of the job (`runs.jsonl` while it runs).
+counts a run's starts: more than one is a retry after a worker died) and runs the spec on the stack that
+worker process keeps (runs.execute_run: the emulator reset carries the whole draw, terrain included, so
+no run needs a stack of its own and no grouping by terrain is needed). Dask re-runs the tasks of a dead
+worker elsewhere (`distributed.scheduler.allowed-failures`, 3 by default); a run whose workers all died
+is reported failed, with the reason. Runs are submitted in run order, so the runs done so far are a
+fair sample of the job (`runs.jsonl` while it runs).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
-import tempfile
 import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from procedures.errors import ProcedureArgumentError, ProcedureError
-from procedures.montecarlo.runs import RunSpec, execute_run
+from procedures.montecarlo.runs import RunSpec, close_kept_stacks, execute_run
 
 EVENT_TOPIC = "vstb-montecarlo-start"
 """Scheduler event topic: one event per run attempt, {"job", "run_id", "pid", "worker"}."""
@@ -40,8 +39,9 @@ class ClusterError(ProcedureError, RuntimeError):
     """The Dask cluster could not be started or reached; the message says which and why."""
 
 
-def run_task(spec: RunSpec, job: str = "") -> dict[str, Any]:
-    """What a Dask worker runs for one spec of job `job`: log the attempt, run it in a temporary folder."""
+def run_task(spec: RunSpec, job: str = "", reuse: bool = True) -> dict[str, Any]:
+    """What a Dask worker runs for one spec of job `job`: log the attempt, run it on the worker's kept
+    stack (`reuse`) or on a fresh one (--replay)."""
     try:
         from distributed import get_worker
 
@@ -51,8 +51,7 @@ def run_task(spec: RunSpec, job: str = "") -> dict[str, Any]:
         where = worker.address
     except ValueError:  # not on a worker (called directly)
         where = f"pid {os.getpid()}"
-    with tempfile.TemporaryDirectory(prefix=f"vstb-mc-{spec.run_id}-") as tmp:
-        record = execute_run(spec, Path(tmp))
+    record = execute_run(spec, reuse=reuse)
     record["worker"] = where
     return record
 
@@ -109,7 +108,7 @@ def _lost(spec: RunSpec, reason: str) -> dict[str, Any]:
         "truth_pose": None, "pointing_error_rad": None, "position_error_m": None, "steer_deg": None,
         "steer_cmd_deg": None, "steer_min_deg": None, "wheel_deg": None, "sim_s": 0.0, "wall_s": 0.0,
         "log": None, "mcap": None, "worker": None, "testbed_reruns": 0, "rerun_because": None,
-        "inconclusive": False,
+        "inconclusive": False, "stacks_started": 0, "stack_died": False, "stack_run": 0,
     }
 
 
@@ -177,6 +176,9 @@ def run_job(
             cluster=cluster,
         )
     finally:
+        # the workers' kept stacks end with the job, not when a nanny kills a slow-closing worker
+        with contextlib.suppress(Exception):
+            client.run(close_kept_stacks)
         if own:
             client.close()
             if local is not None:

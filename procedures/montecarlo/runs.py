@@ -1,14 +1,19 @@
-"""One Monte Carlo run: a (test, draw) pair, on a stack of its own started from the draw's state.
+"""One Monte Carlo run: a (test, draw) pair, on the stack its worker keeps, reset to the draw's state.
 
 A run is plain data (`RunSpec`: the test case itself, its draw, the plant) so a Dask worker needs no
-file of the client's; `execute_run` is what a worker calls. It starts a fresh stack on the draw's
-terrain, seed, start heading, cable, gyro and (kinematic plant) calibration errors, runs the test with
-the campaign's `TestRunner` on the goal moved by the draw's jitter, and returns a JSON-able record
-with the verdict, the truth pose, the pointing and position errors and the steer and wheel use. The
-MCAP of a failed run comes back in the record (`mcap` bytes) so the client can keep it.
+file of the client's; `execute_run` is what a worker calls. A worker process keeps one stack per plant
+alive between runs (a nominal one: flat, seed 0; starting it costs seconds) and begins every run with
+the emulator reset that carries the whole draw (`reset_request`: terrain, its seed and its turn for the
+start heading, cable, gyro, and slip and calibration errors where the plant takes them): the run is the
+same whatever ran before it on that stack, and the same as on a fresh stack (`reuse=False`, what
+--replay does). It runs the test with the campaign's `TestRunner` on the goal moved by the draw's
+jitter, and returns a JSON-able record with the verdict, the truth pose, the pointing and position
+errors and the steer and wheel use. A failed run's part of the stack's MCAP comes back in the record
+(`mcap` bytes, logslice) so the client can keep it. A stack that dies is stopped and the next run
+starts a new one.
 
     specs = plan_runs(select_tests(matrix), dispersions, runs=200, seed=1, plant="kinematic")
-    record = execute_run(specs[17], Path("/tmp/run-17"))
+    record = execute_run(specs[17])
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import contextlib
 import dataclasses
 import math
 import multiprocessing.util
+import shutil
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -31,6 +38,7 @@ from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import RoverPoint, pointing_error_rad
 from procedures.matrix import Matrix
 from procedures.montecarlo.dispersions import Dispersions, Draw
+from procedures.montecarlo.logslice import LogTail, run_log
 from procedures.session import GATEWAY_ARGS, StackSession
 
 GEOMETRY_EXPECTATIONS = frozenset(
@@ -43,11 +51,13 @@ REGION_NEAR_M = 1.2
 """A goal closer than this (m, rover frame) is in Figure 12's near-origin region, whatever its bearing."""
 REGIONS = ("front", "front_right", "right", "back_right", "back", "back_left", "left", "front_left")
 """Figure 12's eight directions, 45 deg sectors from +x (forward) toward +y (right)."""
-TESTBED_FAILURES = ("the stack did not come up", "testbed silent", "imu_stale")
-"""Reasons that say the testbed failed, not the rover: a stack that did not start, and the gateway's
-faults when the emulator stops answering or its IMU packets stop coming (gateway.tick's reasons;
-procedures meet the gateway only on zenoh, so the text is matched here). With no fault injected (Monte
-Carlo injects none) they come from a starved machine. Such a run is rerun once, then inconclusive."""
+TESTBED_FAILURES = ("the stack did not come up", "testbed silent", "imu_stale",
+                    "expected the testbed clock to advance")
+"""Reasons that say the testbed failed, not the rover: a stack that did not start, the gateway's faults
+when the emulator stops answering or its IMU packets stop coming (gateway.tick's reasons; procedures
+meet the gateway only on zenoh, so the text is matched here), and the conductor seeing no sim-time
+progress for its wall-clock bound (procedures.api). With no fault injected (Monte Carlo injects none)
+they come from a starved machine. Such a run is rerun once on a new stack, then inconclusive."""
 LOCKSTEP_WAIT_S = 4.0
 """Wall seconds the emulator waits for the gateway's tick, and the gateway for a tick's IMU packet (defaults
 0.5 and 1 s). At load 40 here the defaults were missed now and then: the plant stepped on the old
@@ -60,23 +70,79 @@ START_TIMEOUT_S = 180.0
 def testbed_failed(record: dict[str, Any]) -> bool:
     """True for a failed run whose reason is the testbed's, not the rover's (TESTBED_FAILURES)."""
     return not record["passed"] and any(text in (record["reason"] or "") for text in TESTBED_FAILURES)
+
+
 PLANT_ONLY_FIELDS = ("slip", "sand_slip", "wheel_radius_error", "steer_offset_rad")
-"""Draw fields the kinematic plant takes; the physics plant slips by itself and has no calibration errors."""
+"""Draw fields only the kinematic plant takes: the physics plant slips by itself (its friction and sand)
+and has no calibration errors."""
+LOG_FLUSH_WAIT_S = 0.6
+"""Wall wait before a failed run's log is read from the live MCAP: the gateway's recorder flushes at
+least every 0.25 s, so the run's last messages are in the file by then."""
+NOMINAL_TERRAIN = "flat"
+"""The terrain a kept stack starts on; every run's reset brings its own."""
+
+
+@dataclass
+class KeptStack:
+    """A stack of this worker process: its session, the tail of its MCAP, its folder, runs done on it."""
+
+    session: StackSession
+    tail: LogTail
+    work_dir: Path
+    plant: str
+    runs: int = 0
+
+    def stop(self) -> None:
+        """Close the clients, stop the processes (the MCAP is closed), keep the folder until `remove`."""
+        with contextlib.suppress(Exception):
+            self.session.close()
+        with _LIVE_LOCK:
+            _LIVE_STACKS.discard(self.session.stack)
+
+    def remove(self) -> None:
+        shutil.rmtree(self.work_dir, ignore_errors=True)
 
 
 _LIVE_STACKS: set[Stack] = set()
 _LIVE_LOCK = threading.Lock()
+_KEPT: dict[str, KeptStack] = {}
+"""This process's kept stack per plant (a Dask worker runs one task at a time; _RUN_LOCK for others)."""
+_RUN_LOCK = threading.Lock()
+STACKS_STARTED = [0]
+"""Stacks this process started for runs (kept or fresh): what reuse saves, counted."""
 
 
 def stop_live_stacks() -> None:
-    """Stop every stack a run of this process still has: a worker closing (its cluster shut down, the
-    client interrupted) abandons the task's thread, and the stack's processes would outlive it."""
+    """Stop every stack a run of this process still has, kept or in use: a worker closing (its cluster
+    shut down, the client interrupted) abandons the task's thread, and the stack's processes would
+    outlive it."""
     with _LIVE_LOCK:
         stacks = list(_LIVE_STACKS)
         _LIVE_STACKS.clear()
+        kept = list(_KEPT.values())
+        _KEPT.clear()
     for stack in stacks:
         with contextlib.suppress(Exception):
             stack.stop()
+    for k in kept:
+        k.stop()
+        k.remove()
+
+
+def close_kept_stacks() -> int:
+    """Stop this process's kept stacks (the next run starts a new one); how many there were."""
+    with _RUN_LOCK:
+        return sum(_drop_kept(plant) for plant in list(_KEPT))
+
+
+def _drop_kept(plant: str) -> bool:
+    """Stop and forget the kept stack for `plant`, if there is one."""
+    with _LIVE_LOCK:
+        kept = _KEPT.pop(plant, None)
+    if kept is not None:
+        kept.stop()
+        kept.remove()
+    return kept is not None
 
 
 atexit.register(stop_live_stacks)
@@ -154,33 +220,70 @@ def jittered(test: TestCase, draw: Draw) -> TestCase:
     return dataclasses.replace(test, goal_rover_m=goal)
 
 
-def stack_for(spec: RunSpec, run_dir: Path) -> Stack:
-    """The stack of a run, started from its draw's state (exact floats, so a replay is the same run)."""
-    d = spec.draw
-    sim_args = [
-        f"--lockstep-timeout={LOCKSTEP_WAIT_S!r}",
-        "--gyro-bias=" + ",".join(repr(v) for v in d.gyro_bias_rad_s),
-        f"--gyro-noise={d.gyro_noise_rad_s!r}",
-    ]
-    if spec.plant == "kinematic":
-        sim_args += [
-            f"--slip={d.slip!r}",
-            f"--sand-slip={d.sand_slip!r}",
-            f"--wheel-radius-error={d.wheel_radius_error!r}",
-            "--steer-offset=" + ",".join(repr(v) for v in d.steer_offset_rad),
-        ]
+def nominal_stack(plant: str, work_dir: Path) -> Stack:
+    """The stack a worker keeps for `plant`: flat ground, seed 0, its own cable and gyro; every run's
+    reset brings its draw. Lockstep waits as long as LOCKSTEP_WAIT_S."""
     return Stack(
-        plant=spec.plant,
-        terrain=d.terrain,
-        seed=d.terrain_seed,
-        start_pose=(0.0, 0.0, d.start_heading_rad),
-        cable_length_m=d.umbilical_length_m,
-        sim_args=sim_args,
+        plant=plant,
+        terrain=NOMINAL_TERRAIN,
+        seed=0,
+        sim_args=[f"--lockstep-timeout={LOCKSTEP_WAIT_S!r}"],
         gateway_args=[*GATEWAY_ARGS, f"--imu-wait={LOCKSTEP_WAIT_S!r}"],
-        run_dir=run_dir,
-        log_dir=run_dir,
+        run_dir=work_dir,
+        log_dir=work_dir,
         start_timeout_s=START_TIMEOUT_S,
     )
+
+
+def reset_request(spec: RunSpec) -> dict[str, Any]:
+    """The emulator reset that begins this run (exact floats, JSON-able): the draw's terrain and seed
+    (the sensors' seed too), the terrain turned by minus the start heading (the rover starts at heading
+    0, facing the terrain as it would at that heading: the onboard estimate starts at 0 on every run, so
+    the stack need not restart), the cable, the gyro, and the slip and calibration errors on the plants
+    that take them (PLANT_ONLY_FIELDS)."""
+    d = spec.draw
+    plant: dict[str, Any] = {
+        "terrain": d.terrain,
+        "terrain_seed": d.terrain_seed,
+        "terrain_rotation_rad": -d.start_heading_rad,
+        "cable_length_m": d.umbilical_length_m,
+        "gyro_bias_rad_s": list(d.gyro_bias_rad_s),
+        "gyro_noise_rad_s": d.gyro_noise_rad_s,
+        "slip": d.slip,
+        "sand_slip": d.sand_slip,
+        "wheel_radius_error": d.wheel_radius_error,
+        "steer_offset_rad": list(d.steer_offset_rad),
+    }
+    if spec.plant != "kinematic":
+        plant = {k: v for k, v in plant.items() if k not in PLANT_ONLY_FIELDS}
+    return {"start": [0.0, 0.0, 0.0], "seed": d.terrain_seed, "plant": plant}
+
+
+class StackStartError(ProcedureError, RuntimeError):
+    """A run's stack did not come up twice; the message says why (a testbed failure, TESTBED_FAILURES)."""
+
+
+def _start_stack(plant: str, run_id: int) -> KeptStack:
+    """A new stack for `plant` in a folder of its own, with its session; tried twice."""
+    reason = ""
+    for attempt in (1, 2):
+        work_dir = Path(tempfile.mkdtemp(prefix=f"vstb-mc-stack-{plant}-"))
+        stack = nominal_stack(plant, work_dir)
+        with _LIVE_LOCK:
+            _LIVE_STACKS.add(stack)
+        STACKS_STARTED[0] += 1
+        try:
+            stack.start()
+            session = StackSession(stack, client_id=f"montecarlo-{plant}")
+            assert stack.log_path is not None
+            return KeptStack(session, LogTail(stack.log_path), work_dir, plant)
+        except (StackError, ProcedureError, OSError) as exc:
+            stack.stop()
+            with _LIVE_LOCK:
+                _LIVE_STACKS.discard(stack)
+            shutil.rmtree(work_dir, ignore_errors=True)
+            reason = f"the stack did not come up (attempt {attempt}) for run {run_id}: {exc}"
+    raise StackStartError(reason)
 
 
 def _wheel_deg(telemetry: dict[str, Any] | None) -> float | None:
@@ -188,31 +291,35 @@ def _wheel_deg(telemetry: dict[str, Any] | None) -> float | None:
     return float(value) if isinstance(value, int | float) else None
 
 
-def execute_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
-    """Run one (test, draw) pair on a fresh stack in `run_dir`; its record (never raises for a failed run).
+def execute_run(spec: RunSpec, reuse: bool = True) -> dict[str, Any]:
+    """Run one (test, draw) pair on this process's kept stack (`reuse`) or on a fresh one that is stopped
+    after it; its record (never raises for a failed run).
 
-    A stack that does not come up is retried once (the testbed failing to boot, not the rover failing);
-    a second failure is the run's verdict, with the reason. Likewise a run whose gateway stopped the
-    rover because the emulator fell silent or its IMU went stale (a starved machine: lockstep makes the
-    rerun the same run) is run once more; `testbed_reruns` and `rerun_because` say so. A second testbed
-    failure makes the run `inconclusive`: it says nothing about the flight software, and the rates leave
-    it out (the report lists it, with its replay command).
+    A run whose stack died under it, or that failed for a testbed reason (a stack that did not come up,
+    the gateway stopping the rover because the emulator fell silent or its IMU went stale: a starved
+    machine, TESTBED_FAILURES) is run once more, on a new stack; `testbed_reruns` and `rerun_because` say
+    so. A second testbed failure makes the run
+    `inconclusive`: it says nothing about the flight software, and the rates leave it out (the report
+    lists it, with its replay command).
     """
     wall_start = time.monotonic()
-    record = _execute_once(spec, run_dir / "attempt-1")
-    record["testbed_reruns"], record["rerun_because"] = 0, None
-    if testbed_failed(record):
-        first = record["reason"]
-        record = _execute_once(spec, run_dir / "attempt-2")
-        record["testbed_reruns"], record["rerun_because"] = 1, first
-    record["inconclusive"] = testbed_failed(record)
+    with _RUN_LOCK:
+        record = _execute_once(spec, reuse)
+        record["testbed_reruns"], record["rerun_because"] = 0, None
+        if testbed_failed(record) or record["stack_died"]:
+            first = record["reason"] if not record["stack_died"] else f"the stack died: {record['reason']}"
+            stacks = record["stacks_started"]
+            _drop_kept(spec.plant)  # a testbed that failed once is not trusted with the rerun
+            record = _execute_once(spec, reuse)
+            record["testbed_reruns"], record["rerun_because"] = 1, first
+            record["stacks_started"] += stacks
+    record["inconclusive"] = testbed_failed(record) or record["stack_died"]
     record["wall_s"] = time.monotonic() - wall_start
     return record
 
 
-def _execute_once(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     """One attempt at a run (execute_run's body)."""
-    run_dir.mkdir(parents=True, exist_ok=True)
     wall_start = time.monotonic()
     test = jittered(spec.test, spec.draw)
     record: dict[str, Any] = {
@@ -224,7 +331,7 @@ def _execute_once(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         "terrain": spec.draw.terrain_kind,
         "region": goal_region(spec.test.goal_rover_m) if spec.test.goal_rover_m else None,
         "draw": spec.draw.as_dict(),
-        "plant_errors_applied": spec.plant == "kinematic",
+        "draw_fields_applied": draw_fields_used(spec.plant),
         "goal_rover": test.goal_rover_m.as_list() if test.goal_rover_m else None,
         "passed": False,
         "reason": "",
@@ -239,35 +346,44 @@ def _execute_once(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         "wall_s": 0.0,
         "log": None,
         "mcap": None,
+        "stacks_started": 0,
+        "stack_died": False,
+        "stack_run": 0,
     }
-    session: StackSession | None = None
-    for attempt in (1, 2):
-        stack = stack_for(spec, run_dir / f"stack-{attempt}")
-        with _LIVE_LOCK:
-            _LIVE_STACKS.add(stack)
+    kept = _KEPT.get(spec.plant) if reuse else None
+    if kept is None:
         try:
-            stack.start()
-            session = StackSession(stack, client_id=f"montecarlo-{spec.run_id}")
-            break
-        except (StackError, ProcedureError, OSError) as exc:
-            stack.stop()
+            kept = _start_stack(spec.plant, spec.run_id)
+        except StackStartError as exc:
+            record["reason"] = str(exc)
+            record["wall_s"] = time.monotonic() - wall_start
+            return record
+        record["stacks_started"] = 1
+        if reuse:
             with _LIVE_LOCK:
-                _LIVE_STACKS.discard(stack)
-            record["reason"] = f"the stack did not come up (attempt {attempt}): {exc}"
-    if session is None:
-        record["wall_s"] = time.monotonic() - wall_start
-        return record
+                _KEPT[spec.plant] = kept
+    session = kept.session
+    session.reset_request = reset_request(spec)
+    kept.tail.read()  # what earlier runs logged is not this run's
+    start_ns = time.time_ns()
+    kept.runs += 1
+    record["stack_run"] = kept.runs
     try:
         wheel_start = _wheel_deg(session.conductor.telemetry)
         result = TestRunner(session).run(test, spec.scenario_title)
         wheel_end = _wheel_deg(session.conductor.telemetry)
     finally:
-        record["sim_s"] = session.close()
-        with _LIVE_LOCK:
-            _LIVE_STACKS.discard(session.stack)
+        died = not session.alive()
+        if died or not reuse:  # a dead stack is not kept: the next run starts a new one
+            with _LIVE_LOCK:
+                if _KEPT.get(spec.plant) is kept:
+                    del _KEPT[spec.plant]
+            kept.stop()
+    record["stack_died"] = died
     record["passed"] = result.passed
     record["reason"] = result.reason
     record["truth_pose"] = result.truth_pose
+    record["sim_s"] = result.sim_s
     obs = result.observation
     if obs is not None and obs.goal_truth is not None:
         end = test.expect.get("points")
@@ -283,8 +399,13 @@ def _execute_once(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     if wheel_start is not None and wheel_end is not None:
         record["wheel_deg"] = wheel_end - wheel_start
     record["log"] = result.log
-    if not result.passed and result.log and Path(result.log).is_file():
-        record["mcap"] = Path(result.log).read_bytes()
+    if not result.passed:
+        if not (died or not reuse):
+            time.sleep(LOG_FLUSH_WAIT_S)  # the live file: let the recorder flush the run's last messages
+        with contextlib.suppress(Exception):  # a log that cannot be read must not lose the verdict
+            record["mcap"] = run_log(kept.tail.read(), kept.tail, since_ns=start_ns)
+    if died or not reuse:
+        kept.remove()
     record["wall_s"] = time.monotonic() - wall_start
     return record
 
@@ -293,4 +414,3 @@ def draw_fields_used(plant: str) -> list[str]:
     """The draw's fields that reach the emulator on this plant (for the report)."""
     fields = [f.name for f in dataclasses.fields(Draw) if f.name not in ("seed", "run_index")]
     return [f for f in fields if plant == "kinematic" or f not in PLANT_ONLY_FIELDS]
-

@@ -1,6 +1,7 @@
 """`vstb montecarlo` on Dask: two local workers give what the same runs give one after another, a replay
-gives the same run bit for bit, a worker killed mid-job loses no run and counts the retry, and a
-scheduler plus two workers in their own network namespaces (joined by veth pairs) complete a job.
+(a fresh stack) gives the same run bit for bit as a stack kept and reset between runs, a worker killed
+mid-job loses no run and counts the retry, and a scheduler plus two workers in their own network
+namespaces (joined by veth pairs) complete a job.
 
 Runs are the kinematic plant's short T3.8 tests (short-sharp arcs near the origin), on the default
 dispersions, so each run drives a metre or so. Every process and namespace started here is ended by
@@ -25,7 +26,7 @@ import pytest
 from procedures.matrix import DEFAULT_MATRIX, load_matrix
 from procedures.montecarlo.dispersions import load_dispersions
 from procedures.montecarlo.runner import EVENT_TOPIC, open_client, run_job, run_task
-from procedures.montecarlo.runs import plan_runs, select_tests
+from procedures.montecarlo.runs import STACKS_STARTED, close_kept_stacks, plan_runs, select_tests
 from vstb.cli import main as vstb_main
 
 pytestmark = [pytest.mark.netns]
@@ -88,12 +89,26 @@ def _delete_namespaces_of(pid: int) -> None:
             subprocess.run(["ip", "netns", "del", name], check=False)
 
 
+@pytest.fixture(autouse=True)
+def _no_kept_stack() -> Iterator[None]:
+    """Each test begins and ends without a stack kept by this process."""
+    close_kept_stacks()
+    yield
+    close_kept_stacks()
+
+
 def test_two_local_workers_equal_sequential_runs_and_replay_is_exact(tmp_path: Path) -> None:
     _needs_root()
     matrix_path = small_matrix(tmp_path)
     specs = _specs(matrix_path)
     assert [s.test.scenario_id for s in specs] == ["T3.8"] * RUNS
+    started = STACKS_STARTED[0]
     sequential = [run_task(spec) for spec in specs]
+    # one stack, kept and reset to each run's draw (terrain, seed, cable, gyro, slip, calibration)
+    assert STACKS_STARTED[0] - started == 1
+    assert [r["stack_run"] for r in sequential] == [1, 2, 3, 4]
+    assert [r["stacks_started"] for r in sequential] == [1, 0, 0, 0]
+    assert len({r["draw"]["terrain_seed"] for r in sequential}) == RUNS
 
     client, cluster = open_client("local", 2)
     try:
@@ -123,7 +138,10 @@ def test_two_local_workers_equal_sequential_runs_and_replay_is_exact(tmp_path: P
     replayed = json.loads((out / "montecarlo.json").read_text())["runs"]
     assert len(replayed) == 1
     assert status == (0 if job.records[2]["passed"] else 1)
+    # the replay ran on a fresh stack; the sequential run 2 was the third run of a kept one
+    assert replayed[0]["stacks_started"] == 1 and replayed[0]["stack_run"] == 1
     assert _pose_and_verdict(replayed[0]) == _pose_and_verdict(job.records[2])
+    assert _pose_and_verdict(replayed[0]) == _pose_and_verdict(sequential[2])
 
 
 def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path: Path) -> None:

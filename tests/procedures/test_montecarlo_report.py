@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -47,7 +48,7 @@ def test_a_scenario_meets_its_rate_only_if_the_lower_bound_does() -> None:
     assert not short(relaxed)
     assert not short(_report({}))  # no required rate: nothing to fall short of
     assert report["summary"] == {"runs": 70, "passed": 69, "failed": 1, "inconclusive": 0, "retried": 1,
-                                 "testbed_reruns": 0, "wall_s": 12.0, "sim_s": 4200.0}
+                                 "testbed_reruns": 0, "stacks_started": 0, "wall_s": 12.0, "sim_s": 4200.0}
     terrains = {row["id"]: (row["runs"], row["passed"]) for row in report["by_terrain"]}
     assert terrains == {"flat": (25, 25), "sand": (25, 24), "slope": (20, 20)}
 
@@ -107,26 +108,50 @@ def test_bad_input_exits_2_before_any_run(tmp_path: Path, capsys: pytest.Capture
     assert not (tmp_path / "out" / "montecarlo.json").exists()
 
 
-def test_a_run_stopped_by_a_silent_emulator_is_run_once_more_and_says_so(tmp_path: Path, monkeypatch) -> None:
+def test_a_run_stopped_by_a_silent_emulator_is_run_once_more_on_a_new_stack_and_says_so(monkeypatch) -> None:
     from procedures.montecarlo import runs
 
-    attempts: list[Path] = []
+    attempts: list[bool] = []
+    dropped: list[str] = []
 
-    def once(spec, run_dir: Path) -> dict:
-        attempts.append(run_dir)
-        silent = len(attempts) == 1 or spec == "always silent"
+    def once(spec, reuse: bool) -> dict:
+        attempts.append(reuse)
+        silent = len(attempts) == 1 or spec.name == "always silent"
         reason = "outcome: expected completed; seen faulted (testbed silent)" if silent else ""
-        return {"passed": not silent, "reason": reason, "wall_s": 1.0}
+        return {"passed": not silent, "reason": reason, "wall_s": 1.0, "stack_died": False,
+                "stacks_started": 1}
 
     monkeypatch.setattr(runs, "_execute_once", once)
-    record = runs.execute_run("spec", tmp_path)  # type: ignore[arg-type]
+    monkeypatch.setattr(runs, "_drop_kept", dropped.append)
+    record = runs.execute_run(SimpleNamespace(name="spec", plant="kinematic"))  # type: ignore[arg-type]
     assert record["passed"] and record["testbed_reruns"] == 1
     assert "testbed silent" in record["rerun_because"]
-    assert [p.name for p in attempts] == ["attempt-1", "attempt-2"]
+    assert attempts == [True, True] and record["stacks_started"] == 2
+    assert dropped == ["kinematic"]  # the stack that failed is not the one the rerun gets
     attempts.clear()
-    record = runs.execute_run("always silent", tmp_path)  # type: ignore[arg-type]
-    assert not record["passed"] and len(attempts) == 2  # a second silence is the verdict, not a third try
+    record = runs.execute_run(SimpleNamespace(name="always silent", plant="kinematic"),  # type: ignore[arg-type]
+                              reuse=False)
+    assert not record["passed"] and attempts == [False, False]  # a second silence is the verdict
     assert record["inconclusive"]  # and it says nothing about the rover
+
+
+def test_a_run_whose_stack_died_is_rerun_on_a_new_stack_and_counted(monkeypatch) -> None:
+    from procedures.montecarlo import runs
+
+    attempts: list[int] = []
+
+    def once(spec, reuse: bool) -> dict:
+        attempts.append(1)
+        died = len(attempts) == 1  # the first attempt's stack died under it (a rover-looking reason)
+        return {"passed": not died, "reason": "on_waydisc (truth): 0.8 m" if died else "", "wall_s": 1.0,
+                "stack_died": died, "stacks_started": 1}
+
+    monkeypatch.setattr(runs, "_execute_once", once)
+    monkeypatch.setattr(runs, "_drop_kept", lambda plant: False)
+    record = runs.execute_run(SimpleNamespace(name="spec", plant="kinematic"))  # type: ignore[arg-type]
+    assert len(attempts) == 2 and record["passed"] and not record["inconclusive"]
+    assert record["testbed_reruns"] == 1 and record["rerun_because"].startswith("the stack died: on_waydisc")
+    assert record["stacks_started"] == 2
 
 
 def test_inconclusive_runs_are_listed_but_left_out_of_the_rates() -> None:
