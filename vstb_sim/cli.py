@@ -108,11 +108,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--wheel-radius-error", type=float, default=0.0, metavar="FRACTION",
-        help="kinematic plant: true wheel radius / nominal - 1 (the flight software does not know it)",
+        help="true wheel radius / nominal - 1 (the flight software does not know it)",
     )
     p.add_argument(
         "--steer-offset", default=None, metavar="A,B,C,D",
-        help="kinematic plant: each corner's true angle minus its encoder's (rad, geometry.STEERED order)",
+        help="each corner's true angle minus its encoder's (rad, geometry.STEERED order)",
     )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this much sim time")
     p.set_defaults(func=run)
@@ -170,21 +170,27 @@ def build(args: argparse.Namespace):
         )
     hazards = [(r.x_m, r.y_m, r.radius_m) for r in terrain.hazard_rocks()]
     if args.plant == "physics" and (args.slip or args.sand_slip):
-        raise SimArgError("--slip/--sand-slip are for --plant kinematic; the physics plant slips by itself")
+        raise SimArgError(
+            "--slip/--sand-slip are for --plant kinematic: the physics plant's slip comes out of its contact "
+            "(terrain friction, sand resistance), and a fixed slip fraction has no honest counterpart there "
+            "(less friction slips a wheel only where traction runs out, on slopes and in sand, not on firm "
+            "flat ground)")
     steer_offset = (
         _floats(args.steer_offset, len(geometry.STEERED), "--steer-offset", "one angle per corner (rad)")
         if args.steer_offset is not None else (0.0,) * len(geometry.STEERED)
     )
-    if args.plant == "physics" and (args.wheel_radius_error or any(steer_offset)):
-        raise SimArgError(
-            "--wheel-radius-error/--steer-offset are for --plant kinematic (not modelled in pybullet)"
-        )
     if args.plant == "physics":
+        from vstb_sim.kinematic import check_calibration
         from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S, PhysicsPlant
 
         step = args.physics_step or DEFAULT_PHYSICS_STEP_S
         try:
-            plant = PhysicsPlant(terrain, start=start, umbilical=umbilical, physics_step_s=step)  # type: ignore[arg-type]
+            check_calibration("PhysicsPlant", args.wheel_radius_error, steer_offset)
+        except ValueError as exc:
+            raise SimArgError(str(exc)) from None
+        try:
+            plant = PhysicsPlant(terrain, start=start, umbilical=umbilical, physics_step_s=step,  # type: ignore[arg-type]
+                                 wheel_radius_error=args.wheel_radius_error, steer_offset_rad=steer_offset)
         except ValueError as exc:
             raise SimArgError(f"--physics-step {args.physics_step}: {exc}") from None
         if abs(round(config.tick_s / step) * step - config.tick_s) > 1e-9:

@@ -43,6 +43,23 @@ MAX_STEER_OFFSET_RAD = 0.5
 """A steer offset beyond this (rad, ~29 deg) is a broken actuator, not a calibration error."""
 
 
+def check_calibration(plant: str, wheel_radius_error: float, steer_offset_rad: tuple[float, ...]) -> None:
+    """SimInputError naming `plant` and the field unless the calibration errors are plausible ones
+    (both plants take them)."""
+    if not (math.isfinite(wheel_radius_error) and abs(wheel_radius_error) < MAX_WHEEL_RADIUS_ERROR):
+        raise SimInputError(
+            f"{plant} wheel_radius_error must be within +-{MAX_WHEEL_RADIUS_ERROR}, "
+            f"got {wheel_radius_error!r}"
+        )
+    if len(steer_offset_rad) != len(geometry.STEERED) or not all(
+        math.isfinite(v) and abs(v) <= MAX_STEER_OFFSET_RAD for v in steer_offset_rad
+    ):
+        raise SimInputError(
+            f"{plant} steer_offset_rad must be {len(geometry.STEERED)} angles within "
+            f"+-{MAX_STEER_OFFSET_RAD} rad, got {steer_offset_rad!r}"
+        )
+
+
 def wheel_commands_for_arc(
     speed_m_s: float, curvature_1_m: float
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -116,18 +133,7 @@ class KinematicPlant(PlantBase):
         for name, value in (("slip", slip), ("sand_slip", sand_slip)):
             if not (0.0 <= value < 1.0):
                 raise SimInputError(f"KinematicPlant {name} must be in [0, 1), got {value!r}")
-        if not (math.isfinite(wheel_radius_error) and abs(wheel_radius_error) < MAX_WHEEL_RADIUS_ERROR):
-            raise SimInputError(
-                f"KinematicPlant wheel_radius_error must be within +-{MAX_WHEEL_RADIUS_ERROR}, "
-                f"got {wheel_radius_error!r}"
-            )
-        if len(steer_offset_rad) != len(geometry.STEERED) or not all(
-            math.isfinite(v) and abs(v) <= MAX_STEER_OFFSET_RAD for v in steer_offset_rad
-        ):
-            raise SimInputError(
-                f"KinematicPlant steer_offset_rad must be {len(geometry.STEERED)} angles within "
-                f"+-{MAX_STEER_OFFSET_RAD} rad, got {steer_offset_rad!r}"
-            )
+        check_calibration("KinematicPlant", wheel_radius_error, steer_offset_rad)
         self.wheel_radius_m = geometry.WHEEL_RADIUS_M * (1.0 + wheel_radius_error)
         offsets = dict(zip(geometry.STEERED, steer_offset_rad, strict=True))
         self._steer_offset = tuple(offsets.get(w, 0.0) for w in geometry.WHEELS)

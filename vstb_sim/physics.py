@@ -7,6 +7,14 @@ torque limit; steer joints are position-controlled along the shared steer actuat
 per-wheel change: the wheel's friction drops and a compaction resistance acts against its motion.
 The taut umbilical pulls the chassis toward the anchor with a stiff spring.
 
+Two calibration errors the flight software never sees, as on the kinematic plant: `steer_offset_rad`
+(each corner's steer joint stands that much off the angle its encoder reports: the joint's target is
+the actuator's angle plus the offset, the reported angle the joint's minus it) and `wheel_radius_error`
+(each wheel rolls like one of `(1 + error)` times the nominal radius: its joint turns `1 + error` times
+the rate its encoder reports, on the nominal collision wheel, with the torque that radius needs; the
+ride height stays the nominal wheel's, `error * radius` off: under 4 mm at 1.5 %). Slip is not a
+parameter here: it comes out of the contact (terrain friction, sand resistance).
+
 pybullet's world here is z up with y to the left; the site frame is z down with y to the right.
 `_to_site` turns one into the other (a half turn about x), at the boundary and nowhere else.
 """
@@ -21,6 +29,7 @@ from pybullet_utils import bullet_client
 from firmware_model import geometry
 from vstb_sim.actuators import ActuatorBank, ActuatorLimits
 from vstb_sim.errors import SimInputError
+from vstb_sim.kinematic import check_calibration
 from vstb_sim.plant import (
     GRAVITY_M_S2,
     PlantBase,
@@ -100,9 +109,16 @@ class PhysicsPlant(PlantBase):
         extra_rocks: tuple[tuple[float, float, float, float], ...] = (),
         obstacles: tuple[tuple[float, float, float], ...] = (),
         settle_s: float = 1.0,
+        wheel_radius_error: float = 0.0,
+        steer_offset_rad: tuple[float, ...] = (0.0,) * len(geometry.STEERED),
     ) -> None:
         if not (0.0 < physics_step_s <= 0.02):
             raise SimInputError(f"physics_step_s must be in (0, 0.02] s, got {physics_step_s!r}")
+        check_calibration("PhysicsPlant", wheel_radius_error, steer_offset_rad)
+        self._wheel_scale = 1.0 + wheel_radius_error
+        """Joint rate per encoder rate: the nominal collision wheel rolls as the true one does."""
+        self._steer_offset = tuple(float(v) for v in steer_offset_rad)
+        """Per corner (geometry.STEERED order): the joint's angle minus the encoder's (rad)."""
         self.terrain = terrain or make_terrain("flat")
         self.umbilical = umbilical or Umbilical()
         self.actuators = ActuatorBank(limits or ActuatorLimits())
@@ -282,13 +298,13 @@ class PhysicsPlant(PlantBase):
             self._wheel_trim = [0.0] * 6
             return
         wanted = sum(abs(rates[i]) for i in turning)
-        got = sum(joints[i][1] * math.copysign(1.0, rates[i]) for i in turning)
+        got = sum(joints[i][1] / self._wheel_scale * math.copysign(1.0, rates[i]) for i in turning)
         self._rate_trim += RATE_TRIM_GAIN_PER_S * (wanted - got) / wanted * dt_s
         self._rate_trim = min(RATE_TRIM_MAX, max(-RATE_TRIM_MAX, self._rate_trim))
         bound = WHEEL_TRIM_LIMIT_RAD_S / RATE_TRIM_GAIN_PER_S
         for i in range(6):
             if i in turning:
-                error = rates[i] * (1.0 + self._rate_trim) - joints[i][1]
+                error = rates[i] * (1.0 + self._rate_trim) - joints[i][1] / self._wheel_scale
                 self._wheel_trim[i] = min(bound, max(-bound, self._wheel_trim[i] + error * dt_s))
             else:
                 self._wheel_trim[i] = 0.0
@@ -310,14 +326,16 @@ class PhysicsPlant(PlantBase):
             self._brake_angle = [
                 js[0] if b is None else b for js, b in zip(joints, self._brake_angle, strict=True)
             ]
+        scale = self._wheel_scale  # joint space: the nominal wheel turning as fast as the true one rolls
         for i, rate in enumerate(rates):
             stalled = self.actuators.drives[i].stalled
             if driven[i]:
                 self._brake_angle[i] = None
                 positions.append(0.0)
-                velocities.append(rate * (1.0 + self._rate_trim) + RATE_TRIM_GAIN_PER_S * self._wheel_trim[i])
+                velocities.append(scale * (rate * (1.0 + self._rate_trim)
+                                           + RATE_TRIM_GAIN_PER_S * self._wheel_trim[i]))
                 gains.append(0.0)
-                forces.append(DRIVE_TORQUE_LIMIT_NM)
+                forces.append(DRIVE_TORQUE_LIMIT_NM / scale)
             elif park or stalled:  # braked (a jammed wheel is locked): held at its angle
                 if self._brake_angle[i] is None:
                     self._brake_angle[i] = c.getJointState(self._rover, self._drive_idx[i])[0]
@@ -330,7 +348,7 @@ class PhysicsPlant(PlantBase):
                 positions.append(0.0)
                 velocities.append(0.0)
                 gains.append(0.0)
-                forces.append(DRIVE_TORQUE_LIMIT_NM)
+                forces.append(DRIVE_TORQUE_LIMIT_NM / scale)
         drive_targets = (positions, velocities, gains, forces)
         if drive_targets != self._last_drive_targets:  # pybullet keeps motor targets between steps
             c.setJointMotorControlArray(
@@ -353,7 +371,7 @@ class PhysicsPlant(PlantBase):
                 self._rover,
                 self._steer_idx,
                 pybullet.POSITION_CONTROL,
-                targetPositions=angles,
+                targetPositions=[a + o for a, o in zip(angles, self._steer_offset, strict=True)],
                 forces=steer_forces,
                 positionGains=[STEER_POSITION_GAIN] * 4,
             )
@@ -514,10 +532,11 @@ class PhysicsPlant(PlantBase):
             body_rate_rad_s=self._body_rate(),
             mean_body_rate_rad_s=mean_rate,
             specific_force_m_s2=specific_force_body(accel_site, heading, pitch, roll),  # type: ignore[arg-type]
-            wheel_angle_rad=tuple(js[0] - z for js, z in zip(joints, self._wheel_angle_zero, strict=True)),
-            wheel_rate_rad_s=tuple(js[1] for js in joints),
-            wheel_torque_nm=tuple(js[3] for js in joints),
-            steer_angle_rad=tuple(s[0] for s in steer_joints),
+            wheel_angle_rad=tuple((js[0] - z) / self._wheel_scale
+                                  for js, z in zip(joints, self._wheel_angle_zero, strict=True)),
+            wheel_rate_rad_s=tuple(js[1] / self._wheel_scale for js in joints),
+            wheel_torque_nm=tuple(js[3] * self._wheel_scale for js in joints),
+            steer_angle_rad=tuple(s[0] - o for s, o in zip(steer_joints, self._steer_offset, strict=True)),
             steer_rate_rad_s=tuple(s[1] for s in steer_joints),
             wheel_slip=tuple(slips),
             wheel_contact=tuple(contacts),

@@ -72,9 +72,9 @@ def testbed_failed(record: dict[str, Any]) -> bool:
     return not record["passed"] and any(text in (record["reason"] or "") for text in TESTBED_FAILURES)
 
 
-PLANT_ONLY_FIELDS = ("slip", "sand_slip", "wheel_radius_error", "steer_offset_rad")
-"""Draw fields only the kinematic plant takes: the physics plant slips by itself (its friction and sand)
-and has no calibration errors."""
+PLANT_ONLY_FIELDS = ("slip", "sand_slip")
+"""Draw fields only the kinematic plant takes: the physics plant's slip comes out of its contact (terrain
+friction, sand resistance); a fixed slip fraction has no honest counterpart there (vstb sim refuses it)."""
 LOG_FLUSH_WAIT_S = 0.6
 """Wall wait before a failed run's log is read from the live MCAP: the gateway's recorder flushes at
 least every 0.25 s, so the run's last messages are in the file by then."""

@@ -220,8 +220,8 @@ def test_vstb_sim_gives_the_kinematic_plant_its_calibration_errors() -> None:
     assert [by_wheel[c] for c in geometry.STEERED] == [0.001, -0.002, 0.003, -0.004]
 
 
-@pytest.mark.parametrize("extra", [["--wheel-radius-error", "0.01"], ["--steer-offset=0.01,0,0,0"]])
-def test_vstb_sim_refuses_calibration_errors_on_the_physics_plant(extra: list[str]) -> None:
+@pytest.mark.parametrize("extra", [["--slip", "0.1"], ["--sand-slip", "0.2"]])
+def test_vstb_sim_refuses_a_slip_fraction_on_the_physics_plant_saying_why(extra: list[str]) -> None:
     sim_cli, args = _sim_args("--plant", "physics", "--terrain", "flat", *extra)
-    with pytest.raises(sim_cli.SimArgError, match="kinematic"):
+    with pytest.raises(sim_cli.SimArgError, match="no honest counterpart"):
         sim_cli.build(args)
