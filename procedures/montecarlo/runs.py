@@ -52,18 +52,26 @@ REGION_NEAR_M = 1.2
 REGIONS = ("front", "front_right", "right", "back_right", "back", "back_left", "left", "front_left")
 """Figure 12's eight directions, 45 deg sectors from +x (forward) toward +y (right)."""
 TESTBED_FAILURES = ("the stack did not come up", "testbed silent", "imu_stale",
-                    "expected the testbed clock to advance")
+                    "expected the testbed clock to advance", "command authority lost",
+                    "hold the clock before the reset")
 """Reasons that say the testbed failed, not the rover: a stack that did not start, the gateway's faults
 when the emulator stops answering or its IMU packets stop coming (gateway.tick's reasons; procedures
-meet the gateway only on zenoh, so the text is matched here), and the conductor seeing no sim-time
-progress for its wall-clock bound (procedures.api). With no fault injected (Monte Carlo injects none)
-they come from a starved machine. Such a run is rerun once on a new stack, then inconclusive."""
+meet the gateway only on zenoh, so the text is matched here), the conductor seeing no sim-time progress
+for its wall-clock bound, or losing its authority (a keepalive missed: the pace goes with it, so the
+gateway no longer holds the clock between runs) (procedures.api, session). With no fault injected
+(Monte Carlo injects none) they come from a starved machine. Such a run is rerun once on a new stack,
+then inconclusive."""
 LOCKSTEP_WAIT_S = 4.0
 """Wall seconds the emulator waits for the gateway's tick, and the gateway for a tick's IMU packet (defaults
 0.5 and 1 s). At load 40 here the defaults were missed now and then: the plant stepped on the old
 setpoints, and a run's truth pose moved by 0.1 mm between repeats. A batch job wants the same run every
 time; below the gateway's 5 s silence bound, a dead process is still caught."""
 START_TIMEOUT_S = 180.0
+AUTHORITY_TIMEOUT_S = 30.0
+"""The gateway's authority timeout on a Monte Carlo stack (default 5 s). At load 30 here a conductor's
+keepalive came later than 5 s: its authority, and the pace with it, expired mid-job and every later run
+on that stack failed holding the clock. Nobody else commands a batch stack; a dead conductor is still
+freed after 30 s."""
 """A run's stack start bound: at load 45 on two cores the gateway's imports alone passed the default 60 s."""
 
 
@@ -229,6 +237,7 @@ def nominal_stack(plant: str, work_dir: Path) -> Stack:
         seed=0,
         sim_args=[f"--lockstep-timeout={LOCKSTEP_WAIT_S!r}"],
         gateway_args=[*GATEWAY_ARGS, f"--imu-wait={LOCKSTEP_WAIT_S!r}"],
+        authority_timeout_s=AUTHORITY_TIMEOUT_S,
         run_dir=work_dir,
         log_dir=work_dir,
         start_timeout_s=START_TIMEOUT_S,
@@ -373,8 +382,10 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
         result = TestRunner(session).run(test, spec.scenario_title)
         wheel_end = _wheel_deg(session.conductor.telemetry)
     finally:
-        died = not session.alive()
-        if died or not reuse:  # a dead stack is not kept: the next run starts a new one
+        # a dead stack is not kept, nor one whose conductor lost its authority (and the pace with it):
+        # the next run starts a new one
+        died = not session.alive() or session.conductor.authority_lost is not None
+        if died or not reuse:
             with _LIVE_LOCK:
                 if _KEPT.get(spec.plant) is kept:
                     del _KEPT[spec.plant]
