@@ -74,14 +74,20 @@ def _from_start(telemetry: list[dict], command: str = "ARC_TO",
 
 
 def _deadman_stop_sim_s(frames: list, killed_at: float) -> float | None:
-    """Sim s from the last tick the gateway answered before `killed_at` to the first SYNC closing a
-    burst in which all six DRIVE_STATUS report rate 0 with the deadman bit; None if not yet."""
+    """Sim s from the last tick the gateway answered to the first SYNC after `killed_at` closing a burst in
+    which all six DRIVE_STATUS report rate 0 with the deadman bit; None if not yet.
+
+    The last tick answered is the one before the last GATEWAY_HEARTBEAT on the bus, wherever the tap's
+    arrival clock puts it: a tap thread that lags on a loaded machine stamps heartbeats sent before the
+    kill after it (one such lag of ~1.2 s wall once read as 9.6 s sim from the last command to the stop).
+    Six wheels stopped on their deadman cannot happen while the gateway still commands them, so a
+    snapshot that has not caught up yet cannot end the search early."""
     answered_ms = None
     rates: dict[int, tuple[float, int]] = {}
     last_sync_ms = None
     for t, msg in frames:
         i = msg.arbitration_id
-        if i == HEARTBEAT_ID and t < killed_at:
+        if i == HEARTBEAT_ID:
             answered_ms = last_sync_ms
         elif i in DRIVE_STATUS_IDS:
             d = CODEC.decode(msg)
