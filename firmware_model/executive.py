@@ -371,10 +371,12 @@ def _finite_or_none(status: DriveStatus | SteerStatus | None,
 
 
 def _sanitized(sensors: Sensors) -> Sensors:
-    """Non-finite readings count as silence (None), so they can never poison the estimate."""
+    """Non-finite readings, and gyro rates beyond the IMU's full scale, count as silence (None), so they can
+    never poison the estimate."""
     drive = tuple(_finite_or_none(s, ("angle_rad", "rate_rad_s", "current_a")) for s in sensors.drive)
     steer = tuple(_finite_or_none(s, ("angle_rad", "current_a")) for s in sensors.steer)
-    imu = tuple(s for s in sensors.imu if math.isfinite(s.time_s) and all(map(math.isfinite, s.gyro_rad_s))
+    imu = tuple(s for s in sensors.imu if math.isfinite(s.time_s)
+                and all(math.isfinite(g) and abs(g) <= geometry.IMU_GYRO_RANGE_RAD_S for g in s.gyro_rad_s)
                 and math.isfinite(s.roll_rad) and math.isfinite(s.pitch_rad))
     if len(drive) != len(geometry.WHEELS) or len(steer) != len(geometry.STEERED):
         raise SensorsError(f"Sensors needs {len(geometry.WHEELS)} drive and {len(geometry.STEERED)} steer "

@@ -47,6 +47,9 @@ TOP_SPEED_M_S = 0.042
 TOP_WHEEL_RATE_RAD_S = TOP_SPEED_M_S / WHEEL_RADIUS_M
 IMU_RATE_HZ = 8.0
 """MSL integrates delta gyro at 8 Hz (paper section 1)."""
+IMU_GYRO_RANGE_RAD_S = math.radians(1000.0)
+"""Full-scale angular rate (rad/s) of the rover's IMU (an LN-200S-class gyro, +-1000 deg/s): a reading
+beyond it is not a measurement, and the gateway and the estimate drop it."""
 
 CONTROL_TICK_S = 0.125
 """One control tick of the mobility model and the emulator in lockstep (8 Hz, one IMU packet a tick)."""

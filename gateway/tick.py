@@ -468,6 +468,9 @@ class Gateway:
         telemetry["hold_busy"] = self._hold_busy
         telemetry["testbed"] = self._testbed
         telemetry["gateway"] = self.stats.as_dict()
+        imu_stats = getattr(self.imu, "stats", None)
+        if imu_stats is not None:
+            telemetry["gateway"]["imu_link"] = imu_stats.as_dict()
         if self.recorder is not None:
             telemetry["gateway"]["recorder_dropped"] = self.recorder.stats.dropped
         return telemetry

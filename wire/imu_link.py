@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import socket
 from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_model import geometry
 from firmware_model.interface import ImuSample, VoFix
 from wire.errors import WireError
 
@@ -49,6 +51,18 @@ MAV_TYPE = mavlink2.MAV_TYPE_GROUND_ROVER
 
 class ImuLinkError(WireError, OSError):
     """The IMU link cannot bind or send; the message says what to do."""
+
+
+def _is_rate(value: float) -> bool:
+    return math.isfinite(value) and abs(value) <= geometry.IMU_GYRO_RANGE_RAD_S
+
+
+def _is_angle(value: float) -> bool:
+    return math.isfinite(value) and abs(value) <= geometry.TWO_PI
+
+
+def _is_site_coord(value: float) -> bool:
+    return math.isfinite(value) and abs(value) <= geometry.MAX_SITE_COORD_M
 
 
 def _check_port(port: int) -> int:
@@ -156,6 +170,10 @@ class ImuLinkStats:
     """Candidate frames (marker, complete length) whose CRC or header check failed: dropped."""
     ignored_types: int = 0
     """Frames of other message types, including UNKNOWN_<id> (no CRC check possible)."""
+    implausible: int = 0
+    """Well-formed frames whose values no sensor could send (non-finite; a rate beyond the gyro's full
+    scale; roll, pitch or yaw beyond +-2 pi; a VO fix beyond the site): counted and dropped, so a forged
+    or corrupted packet cannot spin the heading estimate (one such rate once made it ~1e17 rad)."""
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -265,35 +283,33 @@ class ImuReceiver:
 
     def _accept(self, message: mavlink2.MAVLink_message, msg_type: str, out: list[ImuSample | VoFix]) -> None:
         if msg_type == "ATTITUDE":
-            self.stats.attitude += 1
             attitude = (float(message.roll), float(message.pitch))
+            if not all(_is_angle(a) for a in attitude):
+                self.stats.implausible += 1
+                return
+            self.stats.attitude += 1
             self._latest_attitude = attitude
             self._attitude_by_ms[int(message.time_boot_ms)] = attitude
             if len(self._attitude_by_ms) > 16:
                 del self._attitude_by_ms[next(iter(self._attitude_by_ms))]
         elif msg_type == "HIGHRES_IMU":
+            gyro = (float(message.xgyro), float(message.ygyro), float(message.zgyro))
+            accel = (float(message.xacc), float(message.yacc), float(message.zacc))
+            if not (all(_is_rate(g) for g in gyro) and all(map(math.isfinite, accel))):
+                self.stats.implausible += 1
+                return
             time_usec = int(message.time_usec)
             roll, pitch = self._attitude_by_ms.pop((time_usec // 1000) & 0xFFFFFFFF, self._latest_attitude)
             self.stats.imu += 1
-            out.append(
-                ImuSample(
-                    time_s=time_usec * 1e-6,
-                    gyro_rad_s=(float(message.xgyro), float(message.ygyro), float(message.zgyro)),
-                    accel_m_s2=(float(message.xacc), float(message.yacc), float(message.zacc)),
-                    roll_rad=roll,
-                    pitch_rad=pitch,
-                )
-            )
+            out.append(ImuSample(time_s=time_usec * 1e-6, gyro_rad_s=gyro, accel_m_s2=accel,
+                                 roll_rad=roll, pitch_rad=pitch))
         elif msg_type == "VISION_POSITION_ESTIMATE":
+            x, y, yaw = float(message.x), float(message.y), float(message.yaw)
+            if not (all(_is_site_coord(c) for c in (x, y)) and _is_angle(yaw)):
+                self.stats.implausible += 1
+                return
             self.stats.vo += 1
-            out.append(
-                VoFix(
-                    time_s=int(message.usec) * 1e-6,
-                    x_m=float(message.x),
-                    y_m=float(message.y),
-                    heading_rad=float(message.yaw),
-                )
-            )
+            out.append(VoFix(time_s=int(message.usec) * 1e-6, x_m=x, y_m=y, heading_rad=yaw))
         elif msg_type == "HEARTBEAT":
             self.stats.heartbeat += 1
         else:

@@ -6,9 +6,12 @@ import math
 
 import pytest
 
+from firmware_model import geometry
 from firmware_model.commands import parse_command
 from firmware_model.executive import MobilityModel, ModelConfig
-from firmware_model.interface import Obstacle, UmbilicalStatus, VoFix
+from firmware_model.interface import ImuSample, Obstacle, Sensors, UmbilicalStatus, VoFix
+
+from .conftest import run_until_idle
 
 
 def submit(model, name, **args):
@@ -248,3 +251,25 @@ def test_a_non_finite_vo_fix_is_dropped_and_the_estimate_stays_finite(plant, bad
     model.tick(plant.sensors())
     pose = model.telemetry()["pose"]
     assert (pose["x"], pose["y"]) == pytest.approx((1.0, 2.0), abs=1e-6)
+
+
+def test_a_gyro_rate_beyond_full_scale_is_not_a_reading_and_a_turn_still_turns(plant):
+    """Found by the stack fuzz: a wild HIGHRES_IMU (finite, ~1e20 rad/s) 1 ms after the last sample took
+    the heading estimate to ~1e17 rad, where heading + 1.0 == heading, so a TURN of 1 rad "reached" its
+    heading on its first tick without turning. A rate beyond the IMU's full scale now counts as silence."""
+    model = MobilityModel()
+    for _ in range(3):
+        model.tick(plant.sensors())
+    heading0 = model.telemetry()["pose"]["heading"]
+    for rate in (1e20, -geometry.IMU_GYRO_RANGE_RAD_S * 1.001, math.inf):
+        good = plant.sensors()
+        wild = ImuSample(good.time_s + 1e-3, (0.0, 0.0, rate), (0.0, 0.0, 9.81), 0.0, 0.0)
+        model.tick(Sensors(good.time_s, good.tick, good.drive, good.steer, good.imu + (wild,),
+                           good.umbilical, good.hazards, good.vo_fixes))
+        plant.tick += 1
+        assert model.telemetry()["pose"]["heading"] == pytest.approx(heading0, abs=1e-9), rate
+    assert model.submit(parse_command("TURN", {"delta_heading_rad": 1.0})).accepted
+    events = run_until_idle(model, plant)
+    done = [e for e in events if e.kind == "completed"]
+    assert done and done[-1].reason == "heading_reached"
+    assert plant.heading == pytest.approx(1.0, abs=math.radians(0.5))

@@ -327,6 +327,23 @@ def test_wild_mavlink_datagrams_leave_the_estimate_finite_and_the_rover_still(li
     assert _still(live, before_truth) < 1e-6
 
 
+
+def test_a_gyro_rate_beyond_full_scale_leaves_the_heading_estimate_where_it_was(live) -> None:
+    """The stack fuzz found it: a finite but wild HIGHRES_IMU stamped just after the last sample spun the
+    estimate to ~1e17 rad (a later TURN of 1 rad then "reached" its heading at once). The gateway's IMU
+    link counts it as implausible and drops it; the estimate does not move."""
+    status = live.client.status()
+    heading0, implausible0 = status["pose"]["heading"], status["gateway"]["imu_link"]["implausible"]
+    time_usec = round(status["time_s"] * 1e6) + 1000
+    wild = _MAV.highres_imu_encode(time_usec, 0, 0, 9.81, 0, 0, 1e20, 0, 0, 0, 0, 0, 0, 0, 0x3F).pack(_MAV)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(wild, ("127.0.0.1", live.stack.imu_port))
+    tick0 = status["tick"]
+    assert live.wait(lambda: live.client.status()["tick"] >= tick0 + 4, 10.0), "the gateway stopped ticking"
+    status = live.client.status()
+    assert status["gateway"]["imu_link"]["implausible"] == implausible0 + 1
+    assert abs(status["pose"]["heading"] - heading0) < 1e-3, (heading0, status["pose"]["heading"])
+
 # ---------------------------------------------------------------- nothing listens beyond loopback
 
 INET_TABLES = ("tcp", "tcp6", "udp", "udp6", "raw", "raw6")

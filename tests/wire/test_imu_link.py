@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_model import geometry
 from firmware_model.interface import ImuSample, VoFix
 from wire.imu_link import ImuLinkError, ImuReceiver, ImuSender, MavlinkForward
 
@@ -182,3 +183,29 @@ def test_raw_frames_keep_only_accepted_packets(free_port) -> None:
 def test_a_forward_port_must_be_a_port() -> None:
     with pytest.raises(ImuLinkError, match="not a port number"):
         MavlinkForward(70000)
+
+
+def test_values_no_sensor_could_send_are_counted_and_dropped(link: tuple[ImuSender, ImuReceiver]) -> None:
+    """A gyro rate beyond full scale, a non-finite acceleration, an attitude beyond 2 pi and a VO fix beyond
+    the site are well-formed MAVLink but not measurements: each is counted in `implausible` and dropped,
+    and a good packet after them still arrives."""
+    sender, receiver = link
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    full_scale = geometry.IMU_GYRO_RANGE_RAD_S
+    bad = [
+        mav.highres_imu_encode(1000, 0, 0, 0, 0, 0, 1e20, 0, 0, 0, 0, 0, 0, 0, 0x3F),
+        mav.highres_imu_encode(1000, 0, 0, 0, 0, -1.01 * full_scale, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F),
+        mav.highres_imu_encode(1000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F),
+        mav.attitude_encode(1, 1e30, 0.0, 0.0, 0, 0, 0),
+        mav.vision_position_estimate_encode(1000, 2.0 * geometry.MAX_SITE_COORD_M, 0.0, 0, 0, 0, 0.0),
+        mav.vision_position_estimate_encode(1000, 1.0, 1.0, 0, 0, 0, 100.0),
+    ]
+    for message in bad:
+        sender.send_raw(message.pack(mav))
+    in_range = mav.highres_imu_encode(2000, 0, 0, -3.71, 0, 0, 0.99 * full_scale, 0, 0, 0, 0, 0, 0, 0, 0x3F)
+    sender.send_raw(in_range.pack(mav))
+    got = _drain(receiver, len(bad) + 1)
+    assert receiver.stats.implausible == len(bad)
+    assert len(got) == 1 and isinstance(got[0], ImuSample)
+    assert got[0].gyro_rad_s[2] == pytest.approx(0.99 * full_scale, rel=1e-6)
+    assert receiver.stats.imu == 1 and receiver.stats.attitude == 0 and receiver.stats.vo == 0
