@@ -18,12 +18,15 @@ PHYSICS_SUBSET = [
     "T3.2/negative waydisc",
     "T3.3/front-right",
     "T3.7/front-left",
+    "T3.8/near origin, front-right, pointing",
+    "T3.11/goal behind, driving forward",
     "T4.4/front-right",
     "T4.12/front, stops short",
     "S6.1/panic mid-drive",
 ]
 """One of each kind on the physics plant: rejection, ARC_TO pointing, turn in place, ARC_UNTIL_TO pointing,
-standoff, panic stop."""
+standoff, panic stop; and the two that motivated tuned branches: T3.8's short sharp arc (the full_distance
+odometry allowance) and T3.11's goal behind (the re-plan clearance near the goal)."""
 
 
 def _failures(result: CampaignResult) -> str:
