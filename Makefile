@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint vcan test-vcan montecarlo clean
+.PHONY: demo test test-loaded bench lint vcan test-vcan montecarlo clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest --junitxml=out/test-results.xml $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
+
+# The whole suite beside `make bench`'s busy-loop load (BUSY CPU-bound processes for as long as it runs):
+# the suite has no timed test, so it must pass on a starved CPU too.
+BUSY ?= 2
+test-loaded: $(STAMP)
+	$(PY) -m benchmarks.loaded -n $(BUSY) -- $(PY) -m pytest -p no:cacheprovider $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
 
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md

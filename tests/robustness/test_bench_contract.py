@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 import pytest
 
@@ -142,3 +143,22 @@ def test_the_table_has_the_starved_load_and_the_tick_path_rows() -> None:
     assert starved[1].startswith("3 of 80000") and starved[3] == "goal 0"
     path = next(r for r in rows if r[0].startswith("one lockstep tick"))
     assert path[1].startswith("4.00 ms") and path[3].startswith("0.032")
+
+
+def test_the_loaded_runner_passes_the_exit_status_and_ends_its_busy_loops(capsys) -> None:
+    """`make test-loaded`: the command's exit status comes back, and every busy loop it started is gone."""
+    import os
+    import re
+
+    from benchmarks import loaded
+
+    code = loaded.main(["-n", "2", "--", sys.executable, "-c", "import sys; sys.exit(3)"])
+    out = capsys.readouterr().out
+    assert code == 3
+    pids = [int(p) for p in re.search(r"PIDs ([\d, ]+);", out).group(1).split(", ")]
+    assert len(pids) == 2
+    for pid in pids:
+        assert not os.path.exists(f"/proc/{pid}"), f"busy loop {pid} still there (reaped by busy_load)"
+    with pytest.raises(SystemExit) as exc:
+        loaded.main(["-n", "2"])
+    assert exc.value.code == 2 and "no command given" in capsys.readouterr().err
