@@ -159,7 +159,12 @@ class GroundServer:
         # Events are few and procedures wait on them: block rather than drop under congestion.
         self._events_pub = session.declare_publisher(
             keys.events, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+        # Telemetry in real time may be dropped under congestion: a slow ground client must never stall
+        # the tick. Under pace the testbed waits for the ground anyway, and a conductor that lost a tick's
+        # telemetry saw a different run (the soak found one waiting 20 s for a tick it never got).
         self._telemetry_pub = session.declare_publisher(keys.telemetry, encoding=JSON)
+        self._telemetry_paced_pub = session.declare_publisher(
+            keys.telemetry, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
         self._holder_pub = session.declare_publisher(keys.holder, encoding=JSON)
         by_client: dict[str, Callable[[str, dict[str, Any]], dict[str, Any]]] = {
             keys.cmd: self._on_cmd,
@@ -186,8 +191,10 @@ class GroundServer:
         self._publish(self._events_pub, event)
 
     def publish_telemetry(self, telemetry: dict[str, Any], payload: bytes | None = None) -> None:
-        """Publish telemetry; `payload`, when given, is it already encoded (the tick encodes it once)."""
-        self._publish(self._telemetry_pub, telemetry, payload)
+        """Publish telemetry; `payload`, when given, is it already encoded (the tick encodes it once).
+        Under pace (`telemetry["pace"]`) it is never dropped for congestion."""
+        publisher = self._telemetry_paced_pub if telemetry.get("pace") else self._telemetry_pub
+        self._publish(publisher, telemetry, payload)
 
     def _publish_holder(self) -> None:
         """Who holds authority, valid for the authority timeout (the holder's keepalives renew it)."""
@@ -316,7 +323,8 @@ class GroundServer:
 
     def close(self) -> None:
         """Undeclare everything (the session itself belongs to the caller)."""
-        for entity in (*self._entities, self._events_pub, self._telemetry_pub, self._holder_pub):
+        for entity in (*self._entities, self._events_pub, self._telemetry_pub, self._telemetry_paced_pub,
+                       self._holder_pub):
             with contextlib.suppress(Exception):  # already closed with the session
                 entity.undeclare()
         self._entities.clear()

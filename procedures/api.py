@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import functools
 import math
 import threading
 import time
@@ -49,6 +50,10 @@ PACE_CATCH_UP_WALL_S = STALL_WALL_S
 """Under pace: wall bound on waiting for the held tick's telemetry and truth. Never advance without
 them: a wait that advanced past a tick it had not seen would read a different state in each run (the
 same seed must give the same run), so a stream that stays behind this long fails the wait instead."""
+PACE_RECOVER_WALL_S = 2.0
+"""Under pace: wall seconds a wait lets the held tick's telemetry or truth stay missing before it asks for
+them (gateway status, emulator state): a publication lost on a loaded machine then costs a counted
+`lost` sample, not a wait that stalls until its safety net."""
 STOPPED_RATE_RAD_S = 0.005
 """A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
@@ -134,6 +139,10 @@ class Conductor:
         """Every telemetry sample's (time_s, largest |wheel rate| rad/s), when telemetry carries rates."""
         self.wheel_trace: list[tuple[float, float]] = []
         """Every telemetry sample's (time_s, wheel_deg): the six-wheel rotation counter from the encoders."""
+        self.lost: dict[str, int] = {"telemetry": 0, "truth": 0}
+        """Ticks whose telemetry or truth never reached us (a gap in the tick numbers of a stream): what
+        we judged is not all the run showed, so the campaign counts the test as not repeatable."""
+        self._last_tick: dict[str, int | None] = {"telemetry": None, "truth": None}
         self._event_mark = 0
         self.paced = False
         """True once authority was taken with pace: idle sim time then advances on our requests."""
@@ -177,6 +186,16 @@ class Conductor:
         if isinstance(time_s, (int, float)) and (self.sim_time_s is None or time_s > self.sim_time_s):
             self.sim_time_s = float(time_s)
 
+    def _count_gap(self, stream: str, message: dict[str, Any]) -> None:
+        """(Lock held) count the ticks a stream skipped; a tick that goes back is a reset testbed."""
+        tick = message.get("tick")
+        if not isinstance(tick, int) or isinstance(tick, bool):
+            return
+        last = self._last_tick[stream]
+        if last is not None and tick > last + 1:
+            self.lost[stream] += tick - last - 1
+        self._last_tick[stream] = tick
+
     def _on_event(self, event: dict[str, Any]) -> None:
         with self._cond:
             self.events.append(event)
@@ -185,6 +204,7 @@ class Conductor:
 
     def _on_telemetry(self, telemetry: dict[str, Any]) -> None:
         with self._cond:
+            self._count_gap("telemetry", telemetry)
             self.telemetry = telemetry
             rates = _drive_rates(telemetry)
             if rates and isinstance(telemetry.get("time_s"), (int, float)):
@@ -199,6 +219,7 @@ class Conductor:
 
     def _on_truth(self, truth: dict[str, Any]) -> None:
         with self._cond:
+            self._count_gap("truth", truth)
             self.truth = truth
             with contextlib.suppress(KeyError, TypeError, ValueError):
                 self.truth_trace.append(
@@ -244,6 +265,7 @@ class Conductor:
             last_sim = sim_start
             last_pace_wall = wall_start
             held: tuple[int, float] | None = None
+            recovered = False
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -289,6 +311,11 @@ class Conductor:
                     if held is not None and self._caught_up(held[0], unheard_ok=True):
                         held = self._unlocked(self._advance_one)
                         last_pace_wall = time.monotonic()
+                        recovered = False
+                        continue
+                    if held is not None and not recovered and now_wall - held[1] > PACE_RECOVER_WALL_S:
+                        recovered = True
+                        self._unlocked(functools.partial(self._fetch_missing, held[0]))
                         continue
                     if held is not None and now_wall - held[1] > PACE_CATCH_UP_WALL_S:
                         raise WallClockTimeout(
@@ -324,6 +351,23 @@ class Conductor:
             return None
         ok = reply.get("status") == "ok" and reply.get("held") and isinstance(reply.get("tick"), int)
         return (reply["tick"], time.monotonic()) if ok else None
+
+    def _fetch_missing(self, last_tick: int) -> None:
+        """Ask for what the held tick's streams should have brought: the gateway's status (the telemetry of
+        `last_tick`) and the emulator's state (the truth of the tick after it). Only a newer tick than
+        we have is taken, through the same callbacks, so the ticks in between count as lost."""
+        with contextlib.suppress(GroundClientError):
+            status = self.client.status()
+            tel_tick = (self.telemetry or {}).get("tick")
+            if isinstance(status.get("tick"), int) and (
+                    not isinstance(tel_tick, int) or status["tick"] > tel_tick):
+                self._on_telemetry(status)
+        with contextlib.suppress(GroundClientError):
+            truth = self.client.sim_control("state").get("truth")
+            truth_tick = (self.truth or {}).get("tick")
+            if isinstance(truth, dict) and isinstance(truth.get("tick"), int) and (
+                    not isinstance(truth_tick, int) or truth["tick"] > truth_tick):
+                self._on_truth(truth)
 
     def _caught_up(self, last_tick: int, unheard_ok: bool = False) -> bool:
         """(Lock held) the telemetry of `last_tick` and the truth of the held tick after it are in, so

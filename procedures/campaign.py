@@ -165,7 +165,7 @@ class TestRunner:
         after = self.session.repeatability_counters()
         slips = {k: after[k] - before[k] for k in before if after[k] > before[k]}
         return [f"not repeatable: {', '.join(f'{k} +{v}' for k, v in slips.items())} during the test "
-                "(wall-clock waits ran out on a loaded machine)"] if slips else []
+                "(wall-clock waits ran out, or publications were lost, on a loaded machine)"] if slips else []
 
     def _await_ending(self, command_id: int, mark: int, budget_s: float) -> dict[str, Any]:
         """The command's ending event; fail early, saying so, when telemetry shows it over but no event came.

@@ -107,12 +107,15 @@ class StackSession:
         tc.resync_clock()
 
     def repeatability_counters(self) -> dict[str, int]:
-        """The testbed counters of a run that can no longer repeat: IMU packets the gateway gave up on
-        (`imu_late`) and lockstep ticks the emulator stepped without the gateway (`missed_ticks`)."""
+        """The counters of a run that can no longer repeat: IMU packets the gateway gave up on (`imu_late`),
+        lockstep ticks the emulator stepped without the gateway (`missed_ticks`), and ticks whose
+        telemetry or truth never reached the conductor (`telemetry_lost`, `truth_lost`)."""
         gateway = self.conductor.client.status().get("gateway") or {}
         stats = self.buddy_client.sim_control("state").get("stats") or {}
         return {"imu_late": int(gateway.get("imu_late", 0)),
-                "missed_ticks": int(stats.get("missed_ticks", 0))}
+                "missed_ticks": int(stats.get("missed_ticks", 0)),
+                "telemetry_lost": self.conductor.lost["telemetry"],
+                "truth_lost": self.conductor.lost["truth"]}
 
     def _await(self, step: str, predicate) -> None:
         if not wait_for(predicate, RESET_STEP_WALL_S):

@@ -69,7 +69,10 @@ class SimZenoh:
                                     config_file=config_file)
         self.publish_errors = 0
         self.holder = HolderView()
-        self._truth = self.session.declare_publisher(keys.truth, encoding=JSON)
+        # Every tick's truth, never dropped for congestion: the emulator is a simulation, so it may wait
+        # for a slow subscriber, and a conductor that lost a tick's truth judged (or paced) another run.
+        self._truth = self.session.declare_publisher(keys.truth, encoding=JSON,
+                                                     congestion_control=zenoh.CongestionControl.BLOCK)
         self._holder_sub = self.session.declare_subscriber(keys.holder, self._on_holder)
         self._control = self.session.declare_queryable(keys.any_client(keys.sim_control), self._on_query)
         emulator.truth_sink = self.publish_truth
