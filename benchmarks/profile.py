@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.errors import BenchError
+from firmware_model.errors import finite_number
 
 ROLE_PATTERNS = (("gateway", "vstb.cli gateway"), ("emulator", "vstb.cli sim"),
                  ("conductor", "vstb.cli campaign"))
@@ -322,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--plant", default="kinematic", choices=("kinematic", "physics"))
     parser.add_argument("--only", default="T3.3", help="campaign subset (as vstb campaign --only)")
     parser.add_argument("--out", default="out/profile", help="folder for stacks.txt, budget.json, budget.md")
-    parser.add_argument("--rate", type=float, default=200.0, help="py-spy samples per second")
+    parser.add_argument("--rate", type=finite_number, default=200.0, help="py-spy samples per second")
     args = parser.parse_args(argv)
     result = run_profile(Path(args.out), plant=args.plant, only=args.only, rate_hz=args.rate)
     print(to_markdown(result["budget_us_per_tick"], result["meta"]))

@@ -21,6 +21,9 @@ that caught those still works.
 
 from __future__ import annotations
 
+import argparse
+import math
+
 
 class VstbError(Exception):
     """Anything the VSTB project refuses or cannot do, with a message that names what was wrong."""
@@ -45,3 +48,19 @@ def quote(value: object, limit: int = QUOTE_MAX_CHARS) -> str:
     if len(text) <= limit:
         return text
     return f"{text[:limit]}... ({len(text)} chars)"
+
+
+def finite_number(text: str) -> float:
+    """The argparse `type` of every number option of every vstb command: a finite float.
+
+    `float()` takes "inf" and "nan", and a NaN then passes every `<= 0` check after it (issue 16: the
+    gateway's authority never expired, `vstb sim --duration inf` crashed later); argparse names the
+    option with this message and exits 2.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {quote(text)}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {quote(text)}")
+    return value

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from firmware_model.errors import finite_number
 from gateway.errors import GatewayError
 from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
 from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
@@ -99,13 +100,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="folder for this run's MCAP (or a path ending in .mcap)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: tick on SYNC; realtime: tick on the gateway's own timer (hardware)")
-    parser.add_argument("--authority-timeout", type=float, default=DEFAULT_AUTHORITY_TIMEOUT_S, metavar="S",
+    parser.add_argument("--authority-timeout", type=finite_number, default=DEFAULT_AUTHORITY_TIMEOUT_S,
+                        metavar="S",
                         help="wall seconds of holder silence before command authority expires")
-    parser.add_argument("--silence", type=float, default=DEFAULT_SILENCE_S, metavar="S",
+    parser.add_argument("--silence", type=finite_number, default=DEFAULT_SILENCE_S, metavar="S",
                         help="wall seconds without SYNC/status before all motion is stopped")
     parser.add_argument("--start", default="0,0,0", metavar="X,Y,HEADING",
                         help="where the rover starts, site frame (m, m, rad): the estimate's initial pose")
-    parser.add_argument("--imu-wait", type=float, default=DEFAULT_IMU_WAIT_S, metavar="S",
+    parser.add_argument("--imu-wait", type=finite_number, default=DEFAULT_IMU_WAIT_S, metavar="S",
                         help="wall seconds to wait for the IMU packet a SYNC announces")
     parser.add_argument("--mavlink-forward", metavar="udp:127.0.0.1:PORT", default=None,
                         help="forward every MAVLink frame of the IMU link to a ground station on this "

@@ -16,6 +16,7 @@ import sys
 import threading
 
 from firmware_model import geometry
+from firmware_model.errors import finite_number
 from vstb_sim.errors import SimError
 from vstb_sim.umbilical import DEFAULT_CABLE_LENGTH_M
 from wire.transport import SPEC_HELP
@@ -82,37 +83,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--start", default="0,0,0", metavar="X,Y,HEADING", help="start pose, site frame (m, m, rad)"
     )
-    p.add_argument("--cable-length", type=float, default=DEFAULT_CABLE_LENGTH_M, metavar="M")
+    p.add_argument("--cable-length", type=finite_number, default=DEFAULT_CABLE_LENGTH_M, metavar="M")
     p.add_argument("--anchor", default="0,0", metavar="X,Y", help="umbilical anchor, site frame (m)")
     p.add_argument("--obstacle", action="append", default=[], metavar="X,Y,R", help="hazard (m), repeatable")
     p.add_argument(
         "--fault", action="append", default=[], metavar="KIND[:NODE]@T_S[+DUR_S]", help="repeatable"
     )
-    p.add_argument("--vo-interval", type=float, default=5.0, metavar="S", help="VO fix interval, 0 = off")
-    p.add_argument("--imu-rate", type=float, default=geometry.IMU_RATE_HZ, metavar="HZ")
-    p.add_argument("--gyro-noise", type=float, default=2e-4, metavar="RAD_S", help="1-sigma per sample")
+    p.add_argument("--vo-interval", type=finite_number, default=5.0, metavar="S",
+                   help="VO fix interval, 0 = off")
+    p.add_argument("--imu-rate", type=finite_number, default=geometry.IMU_RATE_HZ, metavar="HZ")
+    p.add_argument("--gyro-noise", type=finite_number, default=2e-4, metavar="RAD_S",
+                   help="1-sigma per sample")
     p.add_argument("--gyro-bias", default="0,0,0", metavar="X,Y,Z", help="rad/s in RNAV")
-    p.add_argument("--accel-noise", type=float, default=0.01, metavar="M_S2")
-    p.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S", help="wall wait for the tick")
+    p.add_argument("--accel-noise", type=finite_number, default=0.01, metavar="M_S2")
+    p.add_argument("--lockstep-timeout", type=finite_number, default=0.5, metavar="S",
+                   help="wall wait for the tick")
     p.add_argument(
-        "--physics-step", type=float, default=None, metavar="S", help="pybullet step (default 1/120)"
+        "--physics-step", type=finite_number, default=None, metavar="S", help="pybullet step (default 1/120)"
     )
-    p.add_argument("--hazcam-range", type=float, default=4.0, metavar="M")
+    p.add_argument("--hazcam-range", type=finite_number, default=4.0, metavar="M")
     p.add_argument(
-        "--slip", type=float, default=0.0, metavar="FRACTION", help="kinematic plant: slip everywhere"
-    )
-    p.add_argument(
-        "--sand-slip", type=float, default=0.0, metavar="FRACTION", help="kinematic plant: in sand"
+        "--slip", type=finite_number, default=0.0, metavar="FRACTION", help="kinematic plant: slip everywhere"
     )
     p.add_argument(
-        "--wheel-radius-error", type=float, default=0.0, metavar="FRACTION",
+        "--sand-slip", type=finite_number, default=0.0, metavar="FRACTION", help="kinematic plant: in sand"
+    )
+    p.add_argument(
+        "--wheel-radius-error", type=finite_number, default=0.0, metavar="FRACTION",
         help="kinematic plant: true wheel radius / nominal - 1 (the flight software does not know it)",
     )
     p.add_argument(
         "--steer-offset", default=None, metavar="A,B,C,D",
         help="kinematic plant: each corner's true angle minus its encoder's (rad, geometry.STEERED order)",
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this much sim time")
+    p.add_argument("--duration", type=finite_number, default=None, metavar="S",
+                   help="stop after this much sim time")
     p.set_defaults(func=run)
 
 

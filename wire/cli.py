@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 
+from firmware_model.errors import finite_number
 from wire.codec import DbcError
 from wire.imu_link import ImuLinkError
 from wire.loopback import LoopbackError, run_loopback
@@ -36,10 +37,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"{SPEC_HELP} (default auto: vcan0, else a private namespace)",
     )
     loopback.add_argument(
-        "--rate", type=float, default=8000.0, help="offered frames/s, both ways (default 8000)"
+        "--rate", type=finite_number, default=8000.0, help="offered frames/s, both ways (default 8000)"
     )
     loopback.add_argument(
-        "--seconds", type=float, default=2.0, help="how long to offer that rate (s, default 2)"
+        "--seconds", type=finite_number, default=2.0, help="how long to offer that rate (s, default 2)"
     )
     loopback.set_defaults(func=run_loopback_command)
 

@@ -19,6 +19,7 @@ import signal
 import sys
 from dataclasses import asdict, dataclass, field
 
+from firmware_model.errors import finite_number
 from firmware_model.geometry import CONTROL_TICK_S, STEERED, WHEELS
 from firmware_model.interface import ImuSample
 from wire.codec import (
@@ -225,9 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--imu-port", type=int, required=True, help="UDP port of the gateway's IMU receiver")
     parser.add_argument("--ticks", type=int, required=True, help="answer this many ticks, then exit")
     parser.add_argument(
-        "--idle-timeout", type=float, default=5.0, help="exit after this long without a frame (s)"
+        "--idle-timeout", type=finite_number, default=5.0, help="exit after this long without a frame (s)"
     )
-    parser.add_argument("--initial-angle", type=float, default=0.0, help="wheel angle at start (rad)")
+    parser.add_argument("--initial-angle", type=finite_number, default=0.0, help="wheel angle at start (rad)")
     args = parser.parse_args(argv)
     try:
         stats = run(args.can, args.imu_port, args.ticks, args.idle_timeout, args.initial_angle)

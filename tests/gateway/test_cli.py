@@ -28,10 +28,16 @@ def test_a_second_gateway_on_a_taken_port_exits_1_naming_it(tmp_path, capsys):
 @pytest.mark.parametrize("option", ["--authority-timeout", "--silence", "--imu-wait"])
 @pytest.mark.parametrize("value", ["nan", "inf", "-1", "0"])
 def test_a_non_finite_or_non_positive_time_option_exits_2_naming_it(tmp_path, capsys, option, value):
-    code = vstb_main(["gateway", "--can", "virtual:times", "--imu", f"udp:127.0.0.1:{free_port()}",
-                      "--zenoh", str(free_port()), "--log", str(tmp_path), option, value])
-    assert code == 2
-    assert f"{option} {float(value)}: must be a finite number of seconds > 0" in capsys.readouterr().err
+    argv = ["gateway", "--can", "virtual:times", "--imu", f"udp:127.0.0.1:{free_port()}",
+            "--zenoh", str(free_port()), "--log", str(tmp_path), option, value]
+    if value in ("nan", "inf"):  # refused by the option's type (firmware_model.errors.finite_number)
+        with pytest.raises(SystemExit) as exited:
+            vstb_main(argv)
+        assert exited.value.code == 2
+        assert f"argument {option}: must be a finite number, got '{value}'" in capsys.readouterr().err
+    else:
+        assert vstb_main(argv) == 2
+        assert f"{option} {float(value)}: must be a finite number of seconds > 0" in capsys.readouterr().err
     assert list(tmp_path.rglob("*.mcap")) == []
 
 
