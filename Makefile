@@ -25,12 +25,15 @@ bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
 
 # Flakiness, measured: the kinematic campaign SOAK_KIN times and the physics one SOAK_PHYS times (--jobs 2,
-# same seed); lists every test whose verdict (or end truth pose) differs between runs. out/soak/soak.md.
+# same seed); lists every test whose verdict (or end truth pose, or end tick) differs between runs.
+# out/soak/soak.md. SOAK_ONLY="T4.4 T4.8" runs only those scenarios/tests (as vstb campaign --only).
 .PHONY: soak
 SOAK_KIN ?= 20
 SOAK_PHYS ?= 5
+SOAK_ONLY ?=
 soak: $(STAMP)
-	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak
+	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak \
+		$(if $(strip $(SOAK_ONLY)),--only $(SOAK_ONLY))
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

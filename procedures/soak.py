@@ -1,9 +1,10 @@
 """Flakiness, measured: run the campaign many times with the same seed and report every test whose
-verdict differs between runs, and every test whose end truth pose differs (a run that did not repeat,
-even where the verdict held).
+verdict differs between runs, and every test whose end truth pose or end tick (the sim time its
+verdict was taken at) differs: a run that did not repeat, even where the verdict held.
 
     python -m procedures.soak --kinematic 20 --physics 5 --jobs 2      # what `make soak` runs
     python -m procedures.soak --kinematic 3 --physics 0 --only T4.4    # a quick look
+    make soak SOAK_KIN=2 SOAK_PHYS=1 SOAK_ONLY="T4.4 T4.8"              # the same through make
 
 Writes `OUT/soak.json` and `OUT/soak.md` beside each campaign's own folder (`OUT/kinematic-01`, ...)
 and exits 1 when a verdict differed between runs (0 when none did), 2 for a bad argument.
@@ -35,6 +36,8 @@ class TestRecord:
     verdicts: list[bool] = field(default_factory=list)
     reasons: list[str] = field(default_factory=list)
     poses: list[Any] = field(default_factory=list)
+    end_sim_s: list[float] = field(default_factory=list)
+    """The sim time each run's verdict was taken at (its run starts at 0 after the testbed reset)."""
 
     @property
     def flaky(self) -> bool:
@@ -43,6 +46,10 @@ class TestRecord:
     @property
     def pose_varies(self) -> bool:
         return len({json.dumps(p, sort_keys=True) for p in self.poses}) > 1
+
+    @property
+    def end_varies(self) -> bool:
+        return len(set(self.end_sim_s)) > 1
 
 
 @dataclass
@@ -62,6 +69,7 @@ class PlantSoak:
             record.verdicts.append(r.passed)
             record.reasons.append(r.reason.split("; log:")[0])
             record.poses.append(r.truth_pose)
+            record.end_sim_s.append(r.sim_s)
 
     def summary(self) -> dict[str, Any]:
         records = list(self.tests.values())
@@ -75,6 +83,8 @@ class PlantSoak:
             "always_failed": [{"test": r.test_id, "reason": r.reasons[0]}
                               for r in records if r.verdicts and not any(r.verdicts)],
             "truth_pose_varies": [r.test_id for r in records if r.pose_varies],
+            "end_tick_varies": [{"test": r.test_id, "end_sim_s": sorted(set(r.end_sim_s))}
+                                for r in records if r.end_varies],
             "wall_s": self.wall_s,
         }
 
@@ -123,6 +133,7 @@ def markdown(summaries: list[dict[str, Any]], command: str) -> str:
                   f"- flaky verdicts (differ between runs): {len(s['flaky'])}",
                   f"- failed in every run: {len(s['always_failed'])}",
                   f"- end truth pose differs between runs: {len(s['truth_pose_varies'])}",
+                  f"- verdict taken on another tick between runs: {len(s['end_tick_varies'])}",
                   f"- wall per run (s): {s['wall_s']}", ""]
         for f in s["flaky"]:
             lines.append(f"  - flaky {f['test']}: passed {f['passed']} of {f['of']}; "
@@ -131,6 +142,9 @@ def markdown(summaries: list[dict[str, Any]], command: str) -> str:
             lines.append(f"  - always failed {f['test']}: {f['reason']}")
         for t in s["truth_pose_varies"]:
             lines.append(f"  - truth pose varies: {t}")
+        for t in s["end_tick_varies"]:
+            ends = ", ".join(map(str, t["end_sim_s"]))
+            lines.append(f"  - end tick varies: {t['test']}: verdict at sim {ends} s")
         lines.append("")
     return "\n".join(lines)
 
