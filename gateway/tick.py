@@ -291,6 +291,11 @@ class Gateway:
         self._was_held = False
         self._last_hold_heartbeat = 0.0
         self._ticked = threading.Condition(self._model_lock)
+        self._event_seq = 0
+        """The `seq` of the last event published: every event carries its number, and status and
+        advance replies the latest, so a pacing conductor knows which events it has yet to hear."""
+        self._emit_lock = threading.Lock()
+        """Events are numbered and published in one order (the tick thread and ground requests emit)."""
 
     # ---- lifecycle ------------------------------------------------------------------------------
 
@@ -400,7 +405,8 @@ class Gateway:
             why = f"tick {target} not reached: no tick ran for {RELEASE_WAIT_S:.0f} s (wall)"
             return {"status": "rejected", "reason": why, "tick": self._done_tick}
         held = self._await_next_sync(target)
-        return {"status": "ok", "tick": self._done_tick, "time_s": self._time_s, "held": held}
+        return {"status": "ok", "tick": self._done_tick, "time_s": self._time_s, "held": held,
+                "event_seq": self._event_seq}
 
     def _await_next_sync(self, tick: int) -> bool:
         """After `tick` ran: wait (briefly, wall) for the next SYNC; True if the gateway now holds it,
@@ -467,6 +473,7 @@ class Gateway:
         telemetry["pace"] = self._pace
         telemetry["hold_busy"] = self._hold_busy
         telemetry["testbed"] = self._testbed
+        telemetry["event_seq"] = self._event_seq
         telemetry["gateway"] = self.stats.as_dict()
         if self.recorder is not None:
             telemetry["gateway"]["recorder_dropped"] = self.recorder.stats.dropped
@@ -831,17 +838,23 @@ class Gateway:
     # ---- events -------------------------------------------------------------------------------
 
     def _emit(self, events: list[Event]) -> None:
-        for event in events:
-            obj = _event_dict(event)
-            if self.publisher is not None:
-                self.publisher.publish_event(obj)
-            if self.recorder is not None:
-                self.recorder.record_event(obj)
-                if event.command_id is not None:
-                    self.recorder.record("/commands", {"kind": event.kind, "time_s": event.time_s,
-                                                       "command_id": event.command_id,
-                                                       "command": event.command, "reason": event.reason,
-                                                       "client": None, "args": None, "reply": None})
+        with self._emit_lock:
+            for event in events:
+                self._event_seq += 1
+                self._emit_one(event, self._event_seq)
+
+    def _emit_one(self, event: Event, seq: int) -> None:
+        """Publish and record one event as number `seq` (the event's own numbers, see `_event_seq`)."""
+        obj = {**_event_dict(event), "seq": seq}
+        if self.publisher is not None:
+            self.publisher.publish_event(obj)
+        if self.recorder is not None:
+            self.recorder.record_event(obj)
+            if event.command_id is not None:
+                self.recorder.record("/commands", {"kind": event.kind, "time_s": event.time_s,
+                                                   "command_id": event.command_id,
+                                                   "command": event.command, "reason": event.reason,
+                                                   "client": None, "args": None, "reply": None})
 
     # ---- sending ------------------------------------------------------------------------------
 

@@ -46,9 +46,11 @@ PACE_ADVANCE_TICKS = 1
 sees every tick's state, as it would unpaced: released several at a time, a wait sees only the last of
 them, and a time it reads (a stop, an ending) comes out late by the ticks it skipped."""
 PACE_CATCH_UP_WALL_S = STALL_WALL_S
-"""Under pace: wall bound on waiting for the held tick's telemetry and truth. Never advance without
-them: a wait that advanced past a tick it had not seen would read a different state in each run (the
-same seed must give the same run), so a stream that stays behind this long fails the wait instead."""
+"""Under pace: wall bound on waiting for the held tick's telemetry, truth and events. Never advance
+without them: a wait that advanced past a tick it had not seen would read a different state in each run
+(the same seed must give the same run), so a stream that stays behind this long fails the wait instead.
+Events count too: zenoh calls each subscriber back on its own thread, so under load a command's ending
+can come in after later ticks' telemetry; a wait for it that advanced meanwhile ended ticks later."""
 STOPPED_RATE_RAD_S = 0.005
 """A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
@@ -135,6 +137,8 @@ class Conductor:
         self.wheel_trace: list[tuple[float, float]] = []
         """Every telemetry sample's (time_s, wheel_deg): the six-wheel rotation counter from the encoders."""
         self._event_mark = 0
+        self.event_seq: int | None = None
+        """The highest event number (`seq`, the gateway numbers its events) heard so far."""
         self.paced = False
         """True once authority was taken with pace: idle sim time then advances on our requests."""
         self.stall_wall_s = STALL_WALL_S
@@ -143,6 +147,9 @@ class Conductor:
         client.on_telemetry(self._on_telemetry)
         client.on_truth(self._on_truth)
         client.on_authority_lost(self._on_authority_lost)
+        self._event_floor = self._published_events()
+        """Events up to this number were published before we subscribed: never waited for. None when
+        the gateway did not answer (then nothing is waited for until an event is heard)."""
 
     @classmethod
     def connect(
@@ -180,6 +187,10 @@ class Conductor:
     def _on_event(self, event: dict[str, Any]) -> None:
         with self._cond:
             self.events.append(event)
+            seq = event.get("seq")
+            if isinstance(seq, int) and not isinstance(seq, bool) and (self.event_seq is None
+                                                                        or seq > self.event_seq):
+                self.event_seq = seq
             self._advance_time(event)
             self._cond.notify_all()
 
@@ -243,7 +254,7 @@ class Conductor:
             last_progress_wall = wall_start
             last_sim = sim_start
             last_pace_wall = wall_start
-            held: tuple[int, float] | None = None
+            held: tuple[int, float, int | None] | None = None
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -286,15 +297,18 @@ class Conductor:
                         held = self._unlocked(self._held_after)
                         continue
                     # checked under the lock right after condition(): it has seen what we wait for
-                    if held is not None and self._caught_up(held[0], unheard_ok=True):
+                    if held is not None and self._caught_up(held[0], unheard_ok=True) and \
+                            self._events_in(held[2]):
                         held = self._unlocked(self._advance_one)
                         last_pace_wall = time.monotonic()
                         continue
                     if held is not None and now_wall - held[1] > PACE_CATCH_UP_WALL_S:
                         raise WallClockTimeout(
                             description,
-                            f"the telemetry of tick {held[0]} and the truth of tick {held[0] + 1}",
-                            f"not in after {now_wall - held[1]:.1f} s of wall time; {describe()}",
+                            f"the telemetry of tick {held[0]}, the truth of tick {held[0] + 1} and "
+                            f"event {held[2]}",
+                            f"not in after {now_wall - held[1]:.1f} s of wall time (heard event "
+                            f"{self.event_seq}); {describe()}",
                             self.log_path,
                         )
                 self._cond.wait(POLL_WALL_S)
@@ -307,23 +321,44 @@ class Conductor:
         finally:
             self._cond.acquire()
 
-    def _held_after(self) -> tuple[int, float] | None:
-        """(last tick run, now) if the gateway holds the next one (pace, idle rover), else None."""
+    def _held_after(self) -> tuple[int, float, int | None] | None:
+        """(last tick run, now, last event published) if the gateway holds the next tick (pace, idle
+        rover), else None."""
         try:
             status = self.client.status()
         except GroundClientError:  # a slow answer: the stall safety net decides
             return None
         last_tick = status.get("tick")
-        return (last_tick, time.monotonic()) if status.get("held") and isinstance(last_tick, int) else None
+        if not (status.get("held") and isinstance(last_tick, int)):
+            return None
+        return last_tick, time.monotonic(), _event_seq_of(status)
 
-    def _advance_one(self) -> tuple[int, float] | None:
+    def _advance_one(self) -> tuple[int, float, int | None] | None:
         """Release PACE_ADVANCE_TICKS held ticks; like _held_after for the tick after them."""
         try:
             reply = self.client.advance(PACE_ADVANCE_TICKS)
         except GroundClientError:
             return None
         ok = reply.get("status") == "ok" and reply.get("held") and isinstance(reply.get("tick"), int)
-        return (reply["tick"], time.monotonic()) if ok else None
+        return (reply["tick"], time.monotonic(), _event_seq_of(reply)) if ok else None
+
+    def _published_events(self) -> int | None:
+        """The number of the gateway's last published event now (0 when it numbers none), None when
+        it does not answer."""
+        try:
+            return _event_seq_of(self.client.status()) or 0
+        except GroundClientError:
+            return None
+
+    def _events_in(self, published: int | None) -> bool:
+        """(Lock held) every event up to number `published` (a status or advance reply's) is in, so a
+        wait's condition on events saw this tick's before we advance. None: the gateway numbers none.
+        Without a floor (the gateway did not answer at start) nothing is waited for until one is heard."""
+        if published is None:
+            return True
+        if self._event_floor is None and self.event_seq is None:
+            return True
+        return max(self.event_seq or 0, self._event_floor or 0) >= published
 
     def _caught_up(self, last_tick: int, unheard_ok: bool = False) -> bool:
         """(Lock held) the telemetry of `last_tick` and the truth of the held tick after it are in, so
@@ -373,7 +408,7 @@ class Conductor:
             except GroundClientError:
                 status = {}
             if status.get("held") and isinstance(status.get("tick"), int):
-                held = (int(status["tick"]), time.monotonic())
+                held = (int(status["tick"]), time.monotonic(), _event_seq_of(status))
                 break
             if status.get("pace") is not True:
                 return  # a gateway not pacing (realtime, or pace turned off): nothing will hold
@@ -384,12 +419,13 @@ class Conductor:
                                        f"status {str(status)[:200]}", self.log_path)
             time.sleep(POLL_WALL_S)
         with self._cond:
-            while not self._caught_up(held[0]):
+            while not (self._caught_up(held[0]) and self._events_in(held[2])):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise WallClockTimeout(
                         "settle on the held tick",
-                        f"the telemetry of tick {held[0]} and the truth of tick {held[0] + 1}",
+                        f"the telemetry of tick {held[0]}, the truth of tick {held[0] + 1} and event "
+                        f"{held[2]} (heard {self.event_seq})",
                         f"not in after {PACE_CATCH_UP_WALL_S:.0f} s of wall time; {self._describe_state()}",
                         self.log_path,
                     )
@@ -827,6 +863,12 @@ class Conductor:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _event_seq_of(reply: dict[str, Any]) -> int | None:
+    """The gateway's last published event number in a status or advance reply, if it gives one."""
+    seq = reply.get("event_seq")
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
 
 
 def _drive_rates(telemetry: dict[str, Any]) -> list[float]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -22,7 +23,10 @@ from firmware_model import geometry
 from firmware_model.config import ModelConfig
 from firmware_model.executive import MobilityModel
 from firmware_model.interface import DriveStatus, Sensors, SteerStatus
+from gateway.stack import Stack
+from procedures.api import Conductor
 from procedures.campaign import run_campaign
+from procedures.session import GATEWAY_ARGS, SIM_ARGS
 from vstb_sim.emulator import Emulator, EmulatorConfig
 from vstb_sim.errors import SimInputError
 from vstb_sim.faults import FaultSchedule, parse_fault
@@ -38,6 +42,13 @@ it: the tests whose runs depended on what ran before them and on the wall clock.
 CLOCK_FIELDS = ("held",)
 """Telemetry about the paced clock, not the rover: whether the tick had been held (a command can arrive
 just before or just after the gateway holds the next tick: the same tick runs either way)."""
+COUNTER_FIELDS = ("command_id", "seq")
+"""What counts the gateway's commands and events across the tests of a stack (not the run's own)."""
+PHYSICS_SUBSET = ["T4.8"]
+"""Two physics tests on one stack, the second after a reset: T4.8/back once ended three ticks later in
+one run of two (its ending event came in after later ticks' telemetry, and the wait advanced)."""
+LATE_EVENT_WALL_S = 1.0
+"""How late the late-events conductor hears each event (wall): many round trips of a paced advance."""
 FIRST_TICK = 2
 """The tick a test's run starts on after the testbed reset (StackSession.reset_testbed); ticks 0 and 1
 are the reset itself, logged on either side of the reset event."""
@@ -175,7 +186,7 @@ def test_a_restarted_testbed_is_a_new_run_for_the_model_at_its_start_pose_and_st
 
 def _masked(message: dict) -> dict:
     """A telemetry or event message without what counts the gateway's commands across tests (ids)."""
-    out = {k: v for k, v in message.items() if k not in CLOCK_FIELDS and k != "command_id"}
+    out = {k: v for k, v in message.items() if k not in CLOCK_FIELDS and k not in COUNTER_FIELDS}
     if isinstance(out.get("active"), dict):
         out["active"] = {k: v for k, v in out["active"].items() if k != "id"}
     if isinstance(out.get("queue"), list):
@@ -266,3 +277,42 @@ def test_one_worker_and_two_workers_give_bit_identical_runs(campaign) -> None:
     one, two = campaign("jobs1", 1), campaign("jobs2", 2)
     assert len(two.logs) == 2  # two stacks: each test ran after different tests than with one worker
     assert_same_runs(one, two, "--jobs 1 against --jobs 2")
+
+
+def test_the_same_seed_twice_gives_bit_identical_runs_on_the_physics_plant(tmp_path: Path) -> None:
+    need_namespaces()
+    runs = [run_campaign(None, tmp_path / name, plant="physics", seed=5, jobs=1, only=PHYSICS_SUBSET)
+            for name in ("physics-a", "physics-b")]
+    assert [r.test.test_id for r in runs[0].results] == ["T4.8/back", "T4.8/back-left"]
+    assert_same_runs(runs[0], runs[1], "physics, --jobs 1 twice")
+
+
+# ---- live: a paced wait and events that come in late ---------------------------------------------------
+
+
+class _LateEvents(Conductor):
+    """A conductor that hears every event LATE_EVENT_WALL_S late, telemetry and truth on time: what a
+    loaded machine does to zenoh's events callback thread (each subscriber has its own)."""
+
+    def _on_event(self, event: dict) -> None:
+        time.sleep(LATE_EVENT_WALL_S)
+        super()._on_event(event)
+
+
+def test_a_paced_wait_for_an_ending_does_not_advance_before_the_ending_event_is_in(tmp_path: Path) -> None:
+    """The command ends on tick c and the gateway holds tick c + 1 (an idle rover). A wait for the ending
+    must not release the held tick while the ending's event is on its way: it would end some ticks
+    later in each run, as many as round trips fit into the delay (T4.8/back in the physics soak)."""
+    need_namespaces()
+    with Stack(plant="kinematic", terrain="flat", seed=3, run_dir=tmp_path, gateway_args=GATEWAY_ARGS,
+               sim_args=SIM_ARGS) as stack, \
+            _LateEvents.connect(stack.zenoh_port, client_id="late-tc", log_path=str(stack.log_path)) as tc:
+        reply = tc.send_and_assert("NAV_GOAL", {"x_m": 3.0, "y_m": 0.5})
+        assert reply.command_id is not None
+        ended = tc.await_completion(reply.command_id, timeout_sim_s=10.0)
+        status = tc.client.status()
+    ended_tick = round(float(ended["time_s"]) / geometry.CONTROL_TICK_S)
+    assert status["held"] is True
+    assert status["tick"] == ended_tick, (
+        f"the command ended on tick {ended_tick}, and the wait released the ticks up to {status['tick']}")
+    assert ended["seq"] <= status["event_seq"]
