@@ -39,6 +39,7 @@ from logs import schemas
 from logs.errors import LogError, LogInputError
 from wire.keys import DEFAULT_KEYS, KeyNameError, RigKeys
 from wire.request import RequestError, parse_request
+from wire.zenoh_auth import AuthFile, AuthFileError, Credential
 from wire.zenoh_config import LOOPBACK, ZenohConfigError, open_session
 
 DEFAULT_PORT = 8765
@@ -70,9 +71,10 @@ class FoxgloveRelay:
     zenoh on 127.0.0.1:`zenoh_port` (the gateway's --zenoh). `close()` stops both."""
 
     def __init__(self, zenoh_port: int | None, port: int = DEFAULT_PORT, *, keys: RigKeys = DEFAULT_KEYS,
-                 zenoh_config: str | None = None) -> None:
+                 zenoh_config: str | None = None, credential: Credential | None = None) -> None:
         """Relay rig `keys.rig`, reached on tcp/127.0.0.1:`zenoh_port`, or as `zenoh_config` (a zenoh JSON5
-        file, e.g. a shared zenohd) says."""
+        file, e.g. a shared zenohd) says; `credential` signs in to a gateway started with --auth (an
+        observer is enough: the relay only listens)."""
         if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
             raise LogInputError(f"Foxglove port {port!r} is not a port number (0..65535)")
         self.stats = RelayStats()
@@ -95,7 +97,8 @@ class FoxgloveRelay:
             raise FoxgloveRelayError(f"cannot serve Foxglove on {LOOPBACK}:{port}: {exc}; "
                                      "is another relay running? choose another --port") from exc
         try:
-            self._session = open_session(connect_port=zenoh_port, keys=keys, config_file=zenoh_config)
+            self._session = open_session(connect_port=zenoh_port, keys=keys, config_file=zenoh_config,
+                                         credential=credential)
         except Exception:
             self._server.stop()
             raise
@@ -207,10 +210,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="a zenoh JSON5 config to connect with instead (e.g. a shared zenohd router)")
     parser.add_argument("--rig", default=DEFAULT_KEYS.rig, metavar="NAME",
                         help=f"the rig to watch: keys vstb/NAME/... (default {DEFAULT_KEYS.rig})")
+    parser.add_argument("--auth", default=None, metavar="FILE",
+                        help="the gateway's --auth file: sign in as its first observer (or --user)")
+    parser.add_argument("--user", default=None, metavar="NAME", help="with --auth: sign in as this user")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, metavar="PORT",
                         help=f"WebSocket port on 127.0.0.1 (default {DEFAULT_PORT}, Foxglove's default; "
                         "0 = any free port)")
     parser.set_defaults(func=run)
+
+
+def _credential(args: argparse.Namespace) -> Credential | None:
+    """Who the relay signs in as: --user, else the first observer of --auth; None without --auth."""
+    if args.auth is None:
+        if args.user is not None:
+            raise LogInputError("--user needs --auth FILE (the users and passwords are in it)")
+        return None
+    users = AuthFile.load(args.auth)
+    return users.user(args.user) if args.user is not None else users.first("observer")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -219,8 +235,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             relay = FoxgloveRelay(args.zenoh, args.port, keys=RigKeys(args.rig),
-                                  zenoh_config=args.zenoh_config)
-        except (LogInputError, KeyNameError, ZenohConfigError) as exc:  # a bad option: usage, exit 2
+                                  zenoh_config=args.zenoh_config, credential=_credential(args))
+        except (LogInputError, KeyNameError, ZenohConfigError, AuthFileError) as exc:  # a bad option: exit 2
             print(f"vstb foxglove: error: {exc}", file=sys.stderr, flush=True)
             return 2
         except Exception as exc:  # the port taken, zenoh unreachable: name it, exit 1

@@ -195,7 +195,11 @@ def _wear_command(args: argparse.Namespace) -> int:
             terrains=args.terrain,
             progress=print,
             jobs=args.jobs,
+            auth=args.auth,
         )
+    except AuthFileError as exc:
+        print(f"vstb wear-study: {exc}", file=sys.stderr)
+        return 2
     except (ProcedureError, StackError) as exc:
         print(f"vstb wear-study: {exc}", file=sys.stderr)
         return 1
@@ -214,11 +218,16 @@ def run_demo(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     args.matrix, args.only = None, None
-    result = _campaign(args, out / "campaign")
+    try:
+        result = _campaign(args, out / "campaign")
+    except AuthFileError as exc:
+        print(f"vstb demo: {exc}", file=sys.stderr)
+        return 2
     wear_ok = True
     try:
         study = run_wear_study(
-            out_dir=out / "wear", plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs
+            out_dir=out / "wear", plant=args.plant, seed=args.seed, progress=print, jobs=args.jobs,
+            auth=args.auth,
         )
     except (ProcedureError, StackError) as exc:
         print(f"vstb demo: wear study failed: {exc}", file=sys.stderr)
@@ -242,6 +251,16 @@ def _common(parser: argparse.ArgumentParser, out_default: str) -> None:
         help="emulator plant (default physics)",
     )
     parser.add_argument("--seed", type=int, default=0, help="emulator seed (default 0)")
+
+
+def _auth(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--auth",
+        metavar="FILE",
+        default=None,
+        help="USER:PASSWORD:ROLE lines: every stack's zenoh router requires sign-in and applies "
+        "the roles (README 'Authentication'); the conductor signs in as the first conductor",
+    )
 
 
 def _jobs(text: str) -> int:
@@ -274,13 +293,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"the {SPEC_HELP}, for every stack the campaign starts "
         "(default: vcan0 if present, else a private namespace)",
     )
-    campaign.add_argument(
-        "--auth",
-        metavar="FILE",
-        default=None,
-        help="USER:PASSWORD:ROLE lines: every stack's zenoh router requires sign-in and applies "
-        "the roles (README 'Authentication'); the conductor signs in as the first conductor",
-    )
+    _auth(campaign)
     campaign.set_defaults(func=run_campaign_command)
 
     wear = subparsers.add_parser(
@@ -299,11 +312,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="terrains to run Tables 1 and 2 on, each in turn: flat, sand, slope:DEG, marsyard, rocks "
         f"(default {' '.join(DEFAULT_TERRAINS)})",
     )
+    _auth(wear)
     wear.set_defaults(func=run_wear_command)
 
     demo = subparsers.add_parser("demo", help="the whole default campaign, then the wear study")
     _common(demo, "out/demo")
     demo.add_argument("--jobs", type=_jobs, default=2, help="parallel campaign workers (default 2)")
+    _auth(demo)
     demo.set_defaults(func=run_demo)
 
     clean = subparsers.add_parser(

@@ -37,7 +37,8 @@ from procedures.api import Conductor
 from procedures.errors import ProcedureError
 from procedures.frames import RoverPoint, rover_to_site
 from procedures.interrupt import Interrupted, as_interrupted, stop_stacks
-from procedures.session import GATEWAY_ARGS
+from procedures.session import GATEWAY_ARGS, client_options
+from wire.zenoh_auth import AuthFile
 
 STEER_LIMIT_NOTE = (
     "steer = sum over the 4 corner actuators, wheel = sum over the 6 wheels (degrees, from the encoders); "
@@ -245,8 +246,9 @@ def terrain_slug(terrain: str) -> str:
     return terrain.replace(":", "-")
 
 
-def run_method(method: Method, out_dir: Path, plant: str, seed: int, terrain: str) -> MethodResult:
-    """Run one method on a fresh stack and measure it from its MCAP."""
+def run_method(method: Method, out_dir: Path, plant: str, seed: int, terrain: str,
+               auth: str | None = None) -> MethodResult:
+    """Run one method on a fresh stack and measure it from its MCAP (`auth`: as run_wear_study's)."""
     wall_start = time.monotonic()
     name = f"{method.case}-{method.method}"
     slug = terrain_slug(terrain)
@@ -257,11 +259,14 @@ def run_method(method: Method, out_dir: Path, plant: str, seed: int, terrain: st
         run_dir=out_dir / "runs" / slug / name,
         log_dir=out_dir / "logs" / slug / name,
         gateway_args=GATEWAY_ARGS,
+        auth=auth,
     )
     endings: list[dict[str, Any]] = []
     with stack:
         log_path = str(stack.log_path)
-        with Conductor.connect(stack.zenoh_port, client_id=f"wear-{name}", log_path=log_path) as tc:
+        options = client_options(stack)  # signed in as the auth file's first conductor, if any
+        client_id = options["credential"].user if "credential" in options else f"wear-{name}"
+        with Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=log_path, **options) as tc:
             if method.goal_rover_m is not None:
                 goal = rover_to_site(method.goal_rover_m, tc.estimate())
                 reply = tc.send_and_assert("NAV_GOAL", {"x_m": goal.x, "y_m": goal.y})
@@ -462,21 +467,26 @@ def run_wear_study(
     terrains: tuple[str, ...] | list[str] = DEFAULT_TERRAINS,
     progress: Callable[[str], None] | None = None,
     jobs: int = 1,
+    auth: str | None = None,
 ) -> WearStudyResult:
     """Run every method on every terrain (`jobs` at a time, each on its own stack), write wear.json,
-    wear.md and the track PNGs into out_dir; return the result."""
+    wear.md and the track PNGs into out_dir; return the result. `auth` (an --auth file,
+    wire.zenoh_auth) makes every stack's router require sign-in, as for run_campaign; a bad file is
+    an AuthFileError before any stack starts."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     terrains = tuple(terrains)
     if not terrains:
         raise WearStudyError("wear study: no terrain given")
+    if auth is not None:
+        AuthFile.load(auth)
     wall_start = time.monotonic()
 
     def one(job: tuple[str, Method]) -> MethodResult:
         terrain, method = job
         if progress is not None:
             progress(f"wear study: {terrain} / {method.case} / {method.method}")
-        return run_method(method, out, plant, seed, terrain)
+        return run_method(method, out, plant, seed, terrain, auth=auth)
 
     jobs_list = [(terrain, method) for terrain in terrains for method in METHODS]
     pool = ThreadPoolExecutor(max_workers=max(1, jobs))
