@@ -475,6 +475,9 @@ class Gateway:
         telemetry["testbed"] = self._testbed
         telemetry["event_seq"] = self._event_seq
         telemetry["gateway"] = self.stats.as_dict()
+        imu_stats = getattr(self.imu, "stats", None)
+        if imu_stats is not None:
+            telemetry["gateway"]["imu_link"] = imu_stats.as_dict()
         if self.recorder is not None:
             telemetry["gateway"]["recorder_dropped"] = self.recorder.stats.dropped
         return telemetry
