@@ -7,13 +7,16 @@ verdict was taken at) differs: a run that did not repeat, even where the verdict
     make soak SOAK_KIN=2 SOAK_PHYS=1 SOAK_ONLY="T4.4 T4.8"              # the same through make
 
 Writes `OUT/soak.json` and `OUT/soak.md` beside each campaign's own folder (`OUT/kinematic-01`, ...)
-and exits 1 when a verdict differed between runs (0 when none did), 2 for a bad argument.
+and exits 1 when a verdict differed between runs (0 when none did), 2 for a bad argument. SIGINT/SIGTERM
+(Ctrl-C on `make soak`, `timeout`) stop the running campaign's stacks (its partial report marked
+`interrupted`) and exit 130/143; soak.json and soak.md keep the campaigns finished until then.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -22,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from procedures.campaign import run_campaign
+from procedures.interrupt import run_interruptible
 from procedures.results import CampaignResult
 
 PLANTS = ("kinematic", "physics")
@@ -149,7 +153,7 @@ def markdown(summaries: list[dict[str, Any]], command: str) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, exit_now: Callable[[int], None] = os._exit) -> int:
     parser = argparse.ArgumentParser(prog="python -m procedures.soak", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--kinematic", type=int, default=20, metavar="N", help="kinematic campaign runs")
@@ -174,10 +178,13 @@ def main(argv: list[str] | None = None) -> int:
         (out / "soak.md").write_text(text)
         return text
 
-    soaks = soak({"kinematic": args.kinematic, "physics": args.physics}, out, jobs=args.jobs, seed=args.seed,
-                 only=args.only, after_run=write)
-    print(write(soaks))
-    return 1 if any(s.summary()["flaky"] for s in soaks) else 0
+    def body() -> int:
+        soaks = soak({"kinematic": args.kinematic, "physics": args.physics}, out, jobs=args.jobs,
+                     seed=args.seed, only=args.only, after_run=write)
+        print(write(soaks))
+        return 1 if any(s.summary()["flaky"] for s in soaks) else 0
+
+    return run_interruptible("soak", body, exit_now=exit_now)
 
 
 if __name__ == "__main__":

@@ -4,10 +4,13 @@ made here)."""
 
 from __future__ import annotations
 
+import signal
 from types import SimpleNamespace
 
 import pytest
 
+from procedures import soak as soak_module
+from procedures.interrupt import Interrupted
 from procedures.soak import PlantSoak, main, markdown
 
 
@@ -19,7 +22,8 @@ def _run(verdicts: dict[str, tuple[bool, str, float]], end_sim_s: dict[str, floa
     results = [SimpleNamespace(test=SimpleNamespace(test_id=test_id), passed=passed, reason=reason,
                                truth_pose={"x": x, "y": 0.0, "heading": 0.0}, sim_s=ends.get(test_id, 10.0))
                for test_id, (passed, reason, x) in verdicts.items()]
-    return SimpleNamespace(results=results, wall_s=12.34)
+    return SimpleNamespace(results=results, wall_s=12.34,
+                           summary={"passed": sum(r.passed for r in results), "total": len(results)})
 
 
 def test_the_soak_report_names_each_flaky_test_with_its_failures_and_counts_the_rest() -> None:
@@ -49,3 +53,24 @@ def test_a_soak_with_nothing_to_run_or_a_bad_count_exits_2(argv, capsys) -> None
         main(argv)
     assert exc.value.code == 2
     assert "must be" in capsys.readouterr().err
+
+
+def test_an_interrupted_soak_exits_143_and_keeps_the_figures_of_the_campaigns_it_finished(
+        tmp_path, capsys, monkeypatch) -> None:
+    calls: list[str] = []
+
+    def campaign(_matrix, out_dir, **_kw):
+        calls.append(str(out_dir))
+        if len(calls) == 2:  # SIGTERM during the second campaign: its stacks stopped, its report partial
+            stopped = Interrupted(signal.SIGTERM)
+            stopped.report = f"{out_dir}/report.json"
+            raise stopped
+        return _run({"T1/a": (True, "", 1.0)})
+
+    monkeypatch.setattr(soak_module, "run_campaign", campaign)
+    exits: list[int] = []
+    code = main(["--kinematic", "3", "--physics", "0", "--out", str(tmp_path)], exit_now=exits.append)
+    assert code == 143 and exits == [143] and len(calls) == 2
+    assert "vstb soak: " in capsys.readouterr().err
+    text = (tmp_path / "soak.md").read_text()
+    assert "kinematic: 1 runs of 1 tests" in text and "verdicts: 1 passed of 1" in text
