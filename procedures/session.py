@@ -11,11 +11,14 @@ from procedures.api import Conductor, ProcedureFailure, TestBuddies
 from procedures.client import GroundClient, GroundClientError
 from wire.zenoh_auth import AuthFile
 
-GATEWAY_ARGS = ("--silence", "5", "--pace", "--imu-wait", "5")
+GATEWAY_ARGS = ("--silence", "5", "--pace", "--imu-wait", "5", "--authority-timeout", "20")
 """The gateway stops everything after this much wall-clock testbed silence. In lockstep a busy shared
 CPU can stall the emulator past the 1 s default without anything being wrong; 5 s still catches a
 dead emulator. The IMU wait is as long: an IMU packet given up on counts in the next tick, and that
-run then differs from every other run of its seed (gateway stats `imu_late`)."""
+run then differs from every other run of its seed (gateway stats `imu_late`). The conductor keeps its
+authority for 20 s without a keepalive (default 5 s): at load 30 on two cores a starved conductor lost it
+mid-test (S6.1, the console's procedure); authority only decides who may command, never whether the
+rover stops (panic, deadman and silence do not depend on it), and these stacks have one conductor."""
 SIM_ARGS = ("--lockstep-timeout", "5")
 """The emulator steps on without the gateway's answer after this much wall time (a missed tick: the
 controllers keep their last setpoint). On a loaded machine the gateway's hold heartbeats can come

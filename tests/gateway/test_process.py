@@ -55,7 +55,10 @@ def test_the_mcap_holds_every_frame_the_bus_carried_and_sigint_closes_it(tmp_pat
         spec = f"udp_multicast:239.74.163.2@{ns.name}"
         listener = Listener(spec)
         try:
-            with Stack(netns=ns.name, start_sim=False, run_dir=tmp_path) as stack:
+            # a 10 s silence bound: a loaded machine that stalls the scripted testbed past the 1 s default
+            # makes the gateway stop everything with one more heartbeat, which is not what this counts
+            with Stack(netns=ns.name, start_sim=False, run_dir=tmp_path,
+                       gateway_args=["--silence", "10"]) as stack:
                 assert stack.can_spec == spec
                 bus = open_bus(spec)
                 testbed = ScriptedTestbed(bus, stack.imu_port)
