@@ -35,9 +35,11 @@ LIVE_STEPS = 1200
 """UI pauses of 0.05 s a live wait may take before it fails (a safety net, not a speed requirement)."""
 LIVE_WALL_S = 90.0
 """Wall seconds a live wait may take before it fails, so a broken run fails before pytest's timeout."""
-GATEWAY_ARGS = ("--silence", "5")
+GATEWAY_ARGS = ("--silence", "5", "--authority-timeout", "20")
 """As the campaign runs it: on a loaded machine a 1 s stall of the emulator would latch the gateway's
-silence stop and refuse every command; these tests are not about silence."""
+silence stop and refuse every command, and a starved keepalive would lose the console's authority
+(seen at load 30: the procedure's NAV_GOAL refused, "no command authority"); these tests are about
+neither."""
 
 PANIC_STOP_BOUND_S = 1.0
 """Sim seconds from the panic to every wheel stopped: the bound of the matrix's panic scenario."""
