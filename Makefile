@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint vcan test-vcan montecarlo clean
+.PHONY: demo test test-loaded bench lint vcan test-vcan montecarlo clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,16 +21,25 @@ test: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest --junitxml=out/test-results.xml $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
 
+# The whole suite beside `make bench`'s busy-loop load (BUSY CPU-bound processes for as long as it runs):
+# the suite has no timed test, so it must pass on a starved CPU too.
+BUSY ?= 2
+test-loaded: $(STAMP)
+	$(PY) -m benchmarks.loaded -n $(BUSY) -- $(PY) -m pytest -p no:cacheprovider $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
+
 bench: $(STAMP)
 	$(VENV)/bin/vstb bench --json out/bench.json --markdown out/bench.md
 
 # Flakiness, measured: the kinematic campaign SOAK_KIN times and the physics one SOAK_PHYS times (--jobs 2,
-# same seed); lists every test whose verdict (or end truth pose) differs between runs. out/soak/soak.md.
+# same seed); lists every test whose verdict (or end truth pose, or end tick) differs between runs.
+# out/soak/soak.md. SOAK_ONLY="T4.4 T4.8" runs only those scenarios/tests (as vstb campaign --only).
 .PHONY: soak
 SOAK_KIN ?= 20
 SOAK_PHYS ?= 5
+SOAK_ONLY ?=
 soak: $(STAMP)
-	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak
+	$(PY) -m procedures.soak --kinematic $(SOAK_KIN) --physics $(SOAK_PHYS) --jobs 2 --out out/soak \
+		$(if $(strip $(SOAK_ONLY)),--only $(SOAK_ONLY))
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
