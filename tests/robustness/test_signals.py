@@ -181,9 +181,9 @@ def test_a_sigkilled_campaign_leaves_no_process_and_vstb_clean_deletes_its_names
         done = subprocess.run([sys.executable, "-m", "vstb.cli", "clean"], capture_output=True, text=True,
                               cwd=str(REPO), env=env, timeout=60)
         assert done.returncode == 0, done.stderr
-        for name in namespaces:
-            assert name in done.stdout
-        assert _namespaces_of(campaign.proc.pid) == []
+        # gone after `vstb clean`, which lists what it deleted; on a shared machine another vstb command's
+        # start-up sweep may have deleted it first (unlisted then): either way none is left
+        assert _namespaces_of(campaign.proc.pid) == [], done.stdout
     finally:
         campaign.kill()
         for name in _namespaces_of(campaign.proc.pid):
