@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 
+from gateway.stack import allow_new_stacks
 from procedures import soak as soak_module
 from procedures.interrupt import Interrupted
 from procedures.soak import PlantSoak, main, markdown
@@ -69,7 +70,10 @@ def test_an_interrupted_soak_exits_143_and_keeps_the_figures_of_the_campaigns_it
 
     monkeypatch.setattr(soak_module, "run_campaign", campaign)
     exits: list[int] = []
-    code = main(["--kinematic", "3", "--physics", "0", "--out", str(tmp_path)], exit_now=exits.append)
+    try:
+        code = main(["--kinematic", "3", "--physics", "0", "--out", str(tmp_path)], exit_now=exits.append)
+    finally:
+        allow_new_stacks()  # run_interruptible refused new stacks in this (the test's) process
     assert code == 143 and exits == [143] and len(calls) == 2
     assert "vstb soak: " in capsys.readouterr().err
     text = (tmp_path / "soak.md").read_text()
