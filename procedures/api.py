@@ -735,6 +735,7 @@ class Conductor:
         each stream's own clock, so a truth stream that arrives a little behind the telemetry is
         compared sample for sample, not against a stale pose.
         """
+        self.settle()  # "now" is the held tick under pace, not whichever stream's message came in first
         with self._cond:
             start_time = self.sim_time_s if self.sim_time_s is not None else 0.0
         end_time = start_time + duration_sim_s
@@ -824,6 +825,8 @@ class Conductor:
         rate in telemetry within `rate_tol_rad_s`, or, where telemetry has no rates, the six-wheel
         encoder counter (`wear.wheel_deg`) moving less than `tick_tol_deg` between two samples.
         """
+        if since_s is None:
+            self.settle()  # "now" is the held tick under pace (see assert_no_motion)
         with self._cond:
             since = since_s if since_s is not None else (self.sim_time_s or 0.0)
 
