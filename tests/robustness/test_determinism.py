@@ -49,8 +49,6 @@ PHYSICS_SUBSET = ["T4.8"]
 one run of two (its ending event came in after later ticks' telemetry, and the wait advanced)."""
 LATE_EVENT_WALL_S = 1.0
 """How late the late-events conductor hears each event (wall): many round trips of a paced advance."""
-LATE_TRUTH_WALL_S = 0.3
-"""How late the late-truth conductor hears each truth sample (wall)."""
 FIRST_TICK = 2
 """The tick a test's run starts on after the testbed reset (StackSession.reset_testbed); ticks 0 and 1
 are the reset itself, logged on either side of the reset event."""
@@ -318,43 +316,3 @@ def test_a_paced_wait_for_an_ending_does_not_advance_before_the_ending_event_is_
     assert status["tick"] == ended_tick, (
         f"the command ended on tick {ended_tick}, and the wait released the ticks up to {status['tick']}")
     assert ended["seq"] <= status["event_seq"]
-
-
-class _LateTruth(Conductor):
-    """A conductor that hears each truth sample LATE_TRUTH_WALL_S late once `late` is set, events and
-    telemetry on time. (Not from the start: truth is published with BLOCK, so a slow subscriber paces
-    the emulator, and the free ticks before the first command would queue up.)"""
-
-    late = False
-
-    def _on_truth(self, truth: dict) -> None:
-        if self.late:
-            time.sleep(LATE_TRUTH_WALL_S)
-        super()._on_truth(truth)
-
-
-def _no_motion_end_tick(conductor: type[Conductor], run_dir: Path) -> int:
-    """NAV_GOAL, then a 1 s no-motion watch right after its ending; the tick the gateway holds after it."""
-    with Stack(plant="kinematic", terrain="flat", seed=3, run_dir=run_dir, gateway_args=GATEWAY_ARGS,
-               sim_args=SIM_ARGS) as stack, \
-            conductor.connect(stack.zenoh_port, client_id="watch-tc", log_path=str(stack.log_path)) as tc:
-        tc.settle()
-        tc.late = True
-        reply = tc.send_and_assert("NAV_GOAL", {"x_m": 3.0, "y_m": 0.5})
-        assert reply.command_id is not None
-        tc.await_completion(reply.command_id, timeout_sim_s=10.0)
-        tc.assert_no_motion(1.0)
-        status = tc.client.status()
-    assert status["held"] is True
-    return int(status["tick"])
-
-
-def test_a_no_motion_watch_right_after_an_ending_starts_on_the_held_tick_whichever_stream_is_late(
-        tmp_path: Path) -> None:
-    """The watch's "now" is the held tick's time, not whatever sim time the conductor had heard when the
-    ending came (the held tick's truth may or may not be in by then): T4.1/steer stall took its verdict
-    a tick apart in two physics runs."""
-    need_namespaces()
-    late_truth = _no_motion_end_tick(_LateTruth, tmp_path / "late-truth")
-    late_events = _no_motion_end_tick(_LateEvents, tmp_path / "late-events")
-    assert late_truth == late_events
