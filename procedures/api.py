@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import bisect
 import contextlib
-import functools
 import math
 import threading
 import time
@@ -52,10 +51,6 @@ without them: a wait that advanced past a tick it had not seen would read a diff
 (the same seed must give the same run), so a stream that stays behind this long fails the wait instead.
 Events count too: zenoh calls each subscriber back on its own thread, so under load a command's ending
 can come in after later ticks' telemetry; a wait for it that advanced meanwhile ended ticks later."""
-PACE_RECOVER_WALL_S = 2.0
-"""Under pace: wall seconds a wait lets the held tick's telemetry or truth stay missing before it asks for
-them (gateway status, emulator state): a publication lost on a loaded machine then costs a counted
-`lost` sample, not a wait that stalls until its safety net."""
 STOPPED_RATE_RAD_S = 0.005
 """A wheel turning slower than this has stopped: 3% of the VSTB top wheel rate (0.168 rad/s), above the
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
@@ -276,7 +271,6 @@ class Conductor:
             last_sim = sim_start
             last_pace_wall = wall_start
             held: tuple[int, float, int | None] | None = None
-            recovered = False
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -323,11 +317,6 @@ class Conductor:
                             self._events_in(held[2]):
                         held = self._unlocked(self._advance_one)
                         last_pace_wall = time.monotonic()
-                        recovered = False
-                        continue
-                    if held is not None and not recovered and now_wall - held[1] > PACE_RECOVER_WALL_S:
-                        recovered = True
-                        self._unlocked(functools.partial(self._fetch_missing, held[0]))
                         continue
                     if held is not None and now_wall - held[1] > PACE_CATCH_UP_WALL_S:
                         raise WallClockTimeout(
@@ -386,23 +375,6 @@ class Conductor:
         if self._event_floor is None and self.event_seq is None:
             return True
         return max(self.event_seq or 0, self._event_floor or 0) >= published
-
-    def _fetch_missing(self, last_tick: int) -> None:
-        """Ask for what the held tick's streams should have brought: the gateway's status (the telemetry of
-        `last_tick`) and the emulator's state (the truth of the tick after it). Only a newer tick than
-        we have is taken, through the same callbacks, so the ticks in between count as lost."""
-        with contextlib.suppress(GroundClientError):
-            status = self.client.status()
-            tel_tick = (self.telemetry or {}).get("tick")
-            if isinstance(status.get("tick"), int) and (
-                    not isinstance(tel_tick, int) or status["tick"] > tel_tick):
-                self._on_telemetry(status)
-        with contextlib.suppress(GroundClientError):
-            truth = self.client.sim_control("state").get("truth")
-            truth_tick = (self.truth or {}).get("tick")
-            if isinstance(truth, dict) and isinstance(truth.get("tick"), int) and (
-                    not isinstance(truth_tick, int) or truth["tick"] > truth_tick):
-                self._on_truth(truth)
 
     def _caught_up(self, last_tick: int, unheard_ok: bool = False) -> bool:
         """(Lock held) the telemetry of `last_tick` and the truth of the held tick after it are in, so

@@ -1,14 +1,17 @@
-"""The conductor under pace when publications are lost: it counts the ticks a stream skipped, and a held
-tick whose telemetry or truth never came is fetched by query instead of stalling the wait (the soak found
-a wait stuck 20 s at a held tick whose telemetry zenoh had dropped under load)."""
+"""The conductor under pace: a wait sees every tick; it counts the ticks a stream skipped (the soak found
+a conductor that had missed ~200 telemetry samples zenoh dropped under load, then sat 20 s at a held
+tick whose telemetry never came; paced telemetry and truth are now published without drops), and a held
+tick whose telemetry never comes fails the wait naming what is missing, never advances past it."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Any
 
+import pytest
+
 from firmware_model.geometry import CONTROL_TICK_S
-from procedures.api import Conductor
+from procedures.api import Conductor, WallClockTimeout
 
 
 class PacedTestbed:
@@ -20,8 +23,6 @@ class PacedTestbed:
         self.drop_telemetry: set[int] = set()
         self.drop_truth: set[int] = set()
         self.advances = 0
-        self.state_queries = 0
-        """Emulator state queries: only the conductor's fetch of a missing truth makes them."""
         self._callbacks: dict[str, Callable[[dict[str, Any]], None]] = {}
 
     # the GroundClient surface the Conductor uses
@@ -41,7 +42,8 @@ class PacedTestbed:
         return None
 
     def telemetry(self) -> dict[str, Any]:
-        return {"tick": self.tick, "time_s": self.tick * CONTROL_TICK_S, "held": True}
+        return {"tick": self.tick, "time_s": self.tick * CONTROL_TICK_S, "held": True,
+                "pose": {"x": 0.0, "y": 0.0, "heading": 0.0}}
 
     def truth(self) -> dict[str, Any]:
         held = self.tick + 1
@@ -49,11 +51,6 @@ class PacedTestbed:
 
     def status(self) -> dict[str, Any]:
         return self.telemetry()
-
-    def sim_control(self, action: str, **_: Any) -> dict[str, Any]:
-        assert action == "state"
-        self.state_queries += 1
-        return {"status": "ok", "truth": self.truth()}
 
     def advance(self, ticks: int) -> dict[str, Any]:
         assert ticks == 1
@@ -94,7 +91,6 @@ def test_a_wait_under_pace_sees_every_tick_and_counts_nothing_lost() -> None:
     assert tc.wait_until("tick 10", tenth, timeout_sim_s=5.0)
     assert sorted(set(seen)) == list(range(11))
     assert tc.lost == {"telemetry": 0, "truth": 0}
-    assert testbed.state_queries == 0
 
 
 def test_a_skipped_tick_is_counted_as_lost_and_a_reset_is_not() -> None:
@@ -107,32 +103,14 @@ def test_a_skipped_tick_is_counted_as_lost_and_a_reset_is_not() -> None:
     assert tc.lost == {"telemetry": 2, "truth": 4}
 
 
-def test_under_pace_every_dropped_publication_is_fetched_and_none_lost() -> None:
-    testbed = PacedTestbed()
-    testbed.drop_telemetry = {3}
-    testbed.drop_truth = {6}
-    tc = _conductor(testbed)
-    tc.stall_wall_s = 60.0
-    seen: list[int] = []
-
-    def eighth() -> bool:
-        seen.append(tc.telemetry["tick"])
-        return tc.telemetry["tick"] >= 8
-
-    assert tc.wait_until("tick 8", eighth, timeout_sim_s=5.0)
-    assert sorted(set(seen)) == list(range(9)), "the condition saw every tick"
-    assert testbed.state_queries == 2 and tc.lost == {"telemetry": 0, "truth": 0}
-
-
-def test_a_held_tick_whose_telemetry_never_came_is_fetched_not_waited_out() -> None:
-    """Tick 4's telemetry (the last before the hold) is dropped: without the fetch the wait could not
-    advance again and would stall until its 20 s safety net."""
+def test_a_held_tick_whose_telemetry_never_comes_fails_the_wait_and_is_not_advanced_past() -> None:
+    """Tick 4's telemetry (the last before the hold) never comes: advancing anyway would let the wait
+    judge a run it did not see, so it fails, naming the tick, after its wall-clock bound."""
     testbed = PacedTestbed()
     testbed.drop_telemetry = {4}
-    testbed.drop_truth = {5}
     tc = _conductor(testbed)
-    tc.stall_wall_s = 60.0
-    assert tc.wait_until("tick 6", lambda: (tc.telemetry or {}).get("tick", 0) >= 6, timeout_sim_s=5.0)
-    assert testbed.state_queries == 1
-    assert tc.lost == {"telemetry": 0, "truth": 0}  # the fetch brought the very ticks that were missing
-    assert testbed.advances == 6
+    tc.stall_wall_s = 2.0
+    with pytest.raises(WallClockTimeout) as failure:
+        tc.wait_until("tick 6", lambda: (tc.telemetry or {}).get("tick", 0) >= 6, timeout_sim_s=5.0)
+    assert testbed.advances == 4, "advanced past the tick whose telemetry never came"
+    assert "tick 6" in str(failure.value)
