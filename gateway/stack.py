@@ -330,10 +330,11 @@ class Stack:
             argv = [sys.executable, "-m", "vstb.cli", "gateway", "--can", self.can_spec,
                     "--imu", f"udp:127.0.0.1:{self.imu_port}", "--zenoh", str(self.zenoh_port),
                     "--log", str(self.log_dir), "--clock", self.clock]
-            if self.authority_timeout_s is not None:
+            argv += self.gateway_args
+            if self.authority_timeout_s is not None:  # after gateway_args: the explicit bound wins
                 argv += ["--authority-timeout", str(self.authority_timeout_s)]
             with self._creating():
-                self.gateway = _Process("gateway", argv + self.gateway_args, self.run_dir, self._env())
+                self.gateway = _Process("gateway", argv, self.run_dir, self._env())
             ready = self.gateway.wait_ready(self.start_timeout_s)
             fields = dict(part.split("=", 1) for part in ready.split() if "=" in part)
             if "log" not in fields:

@@ -22,9 +22,11 @@ from vstb_sim.zenoh_io import NOT_HOLDER
 def stack(tmp_path_factory) -> Iterator[Stack]:
     run_dir = tmp_path_factory.mktemp("live-api")
     # --silence 10 and a 60 s authority: the defaults (1 s, 5 s of wall) trip when a loaded machine stalls the
-    # emulator or the conductor's keepalive (procedures/campaign.py says the same of the silence)
+    # emulator or the conductor's keepalive (procedures/campaign.py says the same of the silence); the 5 s
+    # in gateway_args is there to be overridden by authority_timeout_s (see the test below)
     with Stack(plant="kinematic", terrain="flat", seed=3, run_dir=run_dir,
-               gateway_args=["--silence", "10"], authority_timeout_s=60.0) as running:
+               gateway_args=["--silence", "10", "--authority-timeout", "5"],
+               authority_timeout_s=60.0) as running:
         yield running
 
 
@@ -48,6 +50,11 @@ def _set_goal(tc: Conductor, goal: RoverPoint) -> SitePoint:
     assert reply.command_id is not None
     tc.await_completion(reply.command_id, timeout_sim_s=10.0)
     return rover_to_site(goal, tc.truth_pose())
+
+
+def test_the_stacks_own_authority_timeout_wins_over_one_in_its_gateway_args(tc: Conductor) -> None:
+    # Monte Carlo stacks pass the campaign's gateway arguments (20 s) and ask for 30 s; they used to get 20
+    assert tc.client.authority_timeout_s == 60.0
 
 
 def test_arc_to_ends_pointing_at_the_goal(tc: Conductor) -> None:
