@@ -38,6 +38,8 @@ class Interrupted(BaseException):  # noqa: N818 - like KeyboardInterrupt: an end
     def __init__(self, signum: int) -> None:
         self.signum = int(signum)
         self.report: str | None = None
+        self.stacks_stopped_elsewhere = 0
+        """Stacks stopped for this command in other processes (a Monte Carlo job's Dask workers)."""
         super().__init__(f"interrupted by {self.signal_name}")
 
     @property
@@ -116,6 +118,7 @@ def run_interruptible(
             signal.signal(sig, signal.SIG_IGN)
         interrupted = as_interrupted(exc)
         stopped = stop_stacks(interrupted)  # a second time is harmless: the runner may not have got there
+        stopped += interrupted.stacks_stopped_elsewhere
         report = f"partial report: {interrupted.report}" if interrupted.report else "no report was written"
         print(f"vstb {command}: {interrupted}: {stopped} stack(s) stopped; {report}", file=sys.stderr)
         sys.stdout.flush()

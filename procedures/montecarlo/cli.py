@@ -17,10 +17,11 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from procedures.errors import ProcedureError
+from procedures.interrupt import run_interruptible
 from procedures.matrix import DEFAULT_MATRIX, Matrix, MatrixError, parse_matrix
 from procedures.montecarlo.dispersions import DEFAULT_DISPERSIONS, load_dispersions
 from procedures.montecarlo.report import build_report, short, write_reports
-from procedures.montecarlo.runner import ClusterError, check_cluster, run_job, run_task
+from procedures.montecarlo.runner import ClusterError, JobInterrupted, check_cluster, run_job, run_task
 from procedures.montecarlo.runs import plan_runs, run_spec, select_tests
 from procedures.tomlfile import read_toml
 
@@ -138,6 +139,12 @@ def _keep_log(record: dict[str, Any], out_dir: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`vstb montecarlo`; SIGINT/SIGTERM stop every stack of the job and write a partial report marked
+    `interrupted` (procedures.interrupt)."""
+    return run_interruptible("montecarlo", lambda: _montecarlo(args))
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
     try:
         if args.required_rate is not None and not 0.0 <= args.required_rate <= 1.0:
             raise MatrixError(f"--required-rate {args.required_rate}: expected a rate in [0, 1]")
@@ -192,6 +199,16 @@ def run(args: argparse.Namespace) -> int:
         except ClusterError as exc:
             print(f"vstb montecarlo: error: {exc}", file=sys.stderr)
             return 2
+        except JobInterrupted as stop:
+            meta["interrupted"] = stop.signal_name
+            meta["planned_runs"] = len(specs)
+            meta["workers"] = stop.job.workers
+            partial_report = build_report(
+                stop.job.records, retried=0, wall_s=stop.job.wall_s,
+                required={s.id: required(s.id) for s in matrix.scenarios}, meta=meta,
+            )
+            stop.report = str(write_reports(partial_report, out_dir, plots=False)["json"])
+            raise
         records, retried, wall_s, meta["workers"] = job.records, job.retried, job.wall_s, job.workers
     report = build_report(
         records, retried=retried, wall_s=wall_s, required={s.id: required(s.id) for s in matrix.scenarios},

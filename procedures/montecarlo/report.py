@@ -41,6 +41,7 @@ def build_report(
             "stacks_started": sum(int(r.get("stacks_started") or 0) for r in records),
             "wall_s": wall_s,
             "sim_s": sum(float(r.get("sim_s") or 0.0) for r in records),
+            **({"interrupted": meta["interrupted"]} if meta.get("interrupted") else {}),
         },
         "meta": meta,
         "by_scenario": group(records, lambda r: r["scenario_id"], lambda key: required.get(key)),
@@ -89,6 +90,8 @@ def to_markdown(report: dict[str, Any]) -> str:
         f"(workers keep theirs between runs); wall {s['wall_s']:.1f} s, sim {s['sim_s']:.1f} s; "
         f"seed {meta.get('seed')}, cluster {meta.get('cluster')} ({meta.get('workers')} workers).",
         "",
+        *([f"**Interrupted by {s['interrupted']}**: {s['runs']} of {meta.get('planned_runs')} runs came back "
+           "before it; the rest were cancelled.", ""] if s.get("interrupted") else []),
         "A scenario meets its required rate only if the lower bound of its 95 % Wilson interval does.",
         "",
         "## By scenario",

@@ -20,14 +20,18 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import signal
+import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 from procedures.errors import ProcedureArgumentError, ProcedureError
-from procedures.montecarlo.runs import RunSpec, close_kept_stacks, execute_run
+from procedures.interrupt import Interrupted, as_interrupted
+from procedures.montecarlo.runs import RunSpec, close_kept_stacks, execute_run, stop_live_stacks
+from wire.netns import sweep_stale_namespaces
 
 EVENT_TOPIC = "vstb-montecarlo-start"
 """Scheduler event topic: one event per run attempt, {"job", "run_id", "pid", "worker"}."""
@@ -68,6 +72,15 @@ class JobResult:
     cluster: str = "local"
 
 
+class JobInterrupted(Interrupted):
+    """SIGINT or SIGTERM stopped the job: `job` holds the runs that came back before it (every worker's
+    stacks stopped, the runs still queued cancelled)."""
+
+    def __init__(self, signum: int, job: JobResult) -> None:
+        super().__init__(signum)
+        self.job = job
+
+
 ProgressFn = Callable[[dict[str, Any], int, int], None]
 """Called with (record, done, total) as each run comes back."""
 
@@ -86,18 +99,35 @@ def open_client(cluster: str, workers: int | None) -> tuple[Any, Any]:
     check_cluster(cluster)
     try:
         if cluster == "local":
-            local = LocalCluster(
-                n_workers=workers or os.cpu_count() or 1,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                worker_dashboard_address=None,
-            )
+            with _children_ignore_sigint():
+                local = LocalCluster(
+                    n_workers=workers or os.cpu_count() or 1,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    worker_dashboard_address=None,
+                )
             return Client(local), local
         return Client(cluster, timeout="30s"), None
     except (OSError, TimeoutError) as exc:
         raise ClusterError(f"--cluster {cluster}: cannot start or reach the Dask cluster: {exc}") from exc
+
+
+@contextlib.contextmanager
+def _children_ignore_sigint() -> Iterator[None]:
+    """Worker processes started inside ignore SIGINT (an ignored signal stays ignored across exec, and
+    Python keeps it so): a Ctrl-C reaches the whole process group, and the job's own handler, in this
+    process, stops the workers' stacks and the cluster; a worker ending on its own KeyboardInterrupt
+    would leave its stacks' namespaces and print a traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _lost(spec: RunSpec, reason: str) -> dict[str, Any]:
@@ -128,6 +158,7 @@ def run_job(
 
     own = client is None
     local = None
+    stopped = False  # by a signal: the stacks were stopped already (close_kept_stacks would wait on a run)
     if own:
         client, local = open_client(cluster, workers)
     try:
@@ -147,17 +178,31 @@ def run_job(
             for spec in ordered
         }
         records: dict[int, dict[str, Any]] = {}
-        for future in as_completed(list(futures)):
-            spec = futures[future]
-            try:
-                record = future.result()
-            except Exception as exc:  # KilledWorker, or a bug on the worker: the run failed, say why
-                record = _lost(spec, f"the run did not complete on the cluster: {type(exc).__name__}: {exc}")
-            if spec.run_id in records:  # as_completed yields each future once; guard the invariant
-                continue
-            records[spec.run_id] = record
-            if progress is not None:
-                progress(record, len(records), len(specs))
+        try:
+            for future in as_completed(list(futures)):
+                spec = futures[future]
+                try:
+                    record = future.result()
+                except Exception as exc:  # KilledWorker, or a bug on the worker: the run failed, say why
+                    why = f"{type(exc).__name__}: {exc}"
+                    record = _lost(spec, f"the run did not complete on the cluster: {why}")
+                if spec.run_id in records:  # as_completed yields each future once; guard the invariant
+                    continue
+                records[spec.run_id] = record
+                if progress is not None:
+                    progress(record, len(records), len(specs))
+        except (Interrupted, KeyboardInterrupt) as exc:
+            interrupted = as_interrupted(exc)
+            client.cancel(list(futures))
+            # the workers' stacks, also the one a run is using (close_kept_stacks would wait for that run)
+            stacks = 0
+            with contextlib.suppress(Exception):
+                stacks = sum(int(n or 0) for n in client.run(stop_live_stacks).values())
+            done = [records[s.run_id] for s in ordered if s.run_id in records]
+            job = JobResult(records=done, retried=0, wall_s=time.monotonic() - wall_start, cluster=cluster)
+            stop = JobInterrupted(interrupted.signum, job)
+            stop.stacks_stopped_elsewhere = stacks
+            raise stop from None
         wall_s = time.monotonic() - wall_start
         attempts: dict[int, int] = {}
         for _, event in client.get_events(EVENT_TOPIC):
@@ -175,11 +220,19 @@ def run_job(
             workers=n_workers,
             cluster=cluster,
         )
+    except (Interrupted, KeyboardInterrupt):
+        stopped = True
+        raise
     finally:
-        # the workers' kept stacks end with the job, not when a nanny kills a slow-closing worker
-        with contextlib.suppress(Exception):
-            client.run(close_kept_stacks)
+        if not stopped:
+            # the workers' kept stacks end with the job, not when a nanny kills a slow-closing worker
+            with contextlib.suppress(Exception):
+                client.run(close_kept_stacks)
         if own:
             client.close()
             if local is not None:
                 local.close()
+        if stopped and own:
+            # a local worker ended by the signal itself (Ctrl-C reaches the whole process group) could not
+            # delete its stacks' namespaces; its pid is dead now, so they are stale
+            sweep_stale_namespaces()

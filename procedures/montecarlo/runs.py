@@ -120,21 +120,22 @@ STACKS_STARTED = [0]
 """Stacks this process started for runs (kept or fresh): what reuse saves, counted."""
 
 
-def stop_live_stacks() -> None:
-    """Stop every stack a run of this process still has, kept or in use: a worker closing (its cluster
-    shut down, the client interrupted) abandons the task's thread, and the stack's processes would
-    outlive it."""
+def stop_live_stacks() -> int:
+    """Stop every stack a run of this process still has, kept or in use (how many): a worker closing
+    (its cluster shut down, the client interrupted) abandons the task's thread, and the stack's
+    processes would outlive it."""
     with _LIVE_LOCK:
         stacks = list(_LIVE_STACKS)
         _LIVE_STACKS.clear()
         kept = list(_KEPT.values())
         _KEPT.clear()
+    for k in kept:  # its session first: it gives the authority back while the gateway still answers
+        k.stop()
+        k.remove()
     for stack in stacks:
         with contextlib.suppress(Exception):
             stack.stop()
-    for k in kept:
-        k.stop()
-        k.remove()
+    return len(set(stacks) | {k.session.stack for k in kept})
 
 
 def close_kept_stacks() -> int:

@@ -234,6 +234,75 @@ def test_a_sigterm_during_vstb_demo_stops_its_stacks_and_writes_the_partial_camp
         demo.kill()
 
 
+def _descendants(root: int) -> list[int]:
+    """Running PIDs below `root`: children, grandchildren and on."""
+    parents = {}
+    for entry in os.listdir("/proc"):
+        stat = _stat(int(entry)) if entry.isdigit() else None
+        if stat is not None and stat[0] != "Z":
+            parents[int(entry)] = stat[1]
+    found, frontier = [], [root]
+    while frontier:
+        here = frontier.pop()
+        kids = [pid for pid, parent in parents.items() if parent == here]
+        found += kids
+        frontier += kids
+    return found
+
+
+@pytest.mark.netns
+def test_ctrl_c_on_a_monte_carlo_job_stops_its_workers_stacks_and_writes_a_partial_report(
+    tmp_path: Path,
+) -> None:
+    need_namespaces()
+    out, stdout_path, stderr_path = tmp_path / "mc", tmp_path / "mc.stdout", tmp_path / "mc.stderr"
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    env.pop("VSTB_PARENT_PID", None)
+    with open(stdout_path, "wb") as stdout, open(stderr_path, "wb") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vstb.cli", "montecarlo", "--runs", "20", "--workers", "1", "--plant",
+             "kinematic", "--no-plots", "--out", str(out)],
+            stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, cwd=str(REPO), env=env,
+            start_new_session=True,  # its own process group, as a job started from a terminal is
+        )
+    below: list[int] = []
+    workers: set[int] = set()
+    try:
+        def first_run_back() -> bool:
+            nonlocal below
+            if proc.poll() is not None:
+                return True
+            below = _descendants(proc.pid)
+            return "[1/" in stdout_path.read_text(errors="replace")
+
+        assert _poll(first_run_back, START_BOUND_S, 0.5), f"no run back: {stderr_path.read_text()[-3000:]}"
+        assert proc.poll() is None, stderr_path.read_text()[-3000:]
+        stack = [pid for pid in below if b"vstb.cli" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        assert len(stack) == 2, "the worker's kept stack: a gateway and an emulator"
+        workers = {_stat(pid)[1] for pid in stack}  # type: ignore[index]
+        assert [n for w in workers for n in _namespaces_of(w)], "the stack runs in its worker's namespace"
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C does: the whole process group gets it
+        proc.wait(timeout=STOP_BOUND_S)
+        assert proc.returncode == 130
+        assert _poll(lambda: not any(_alive(p) for p in below), STOP_BOUND_S), [
+            (p, _stat(p)) for p in below if _alive(p)]
+        assert [n for w in workers for n in _namespaces_of(w)] == []
+        err = stderr_path.read_text(errors="replace")
+        assert "Traceback" not in err, err
+        assert "vstb montecarlo: interrupted by SIGINT: 1 stack(s) stopped" in err, err
+        report = json.loads((out / "montecarlo.json").read_text())
+        assert report["summary"]["interrupted"] == "SIGINT"
+        assert 1 <= report["summary"]["runs"] < 20 and report["meta"]["planned_runs"] == 20
+        assert "Interrupted by SIGINT" in (out / "montecarlo.md").read_text()
+    finally:
+        for pid in [proc.pid, *below]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        for name in [n for w in workers for n in _namespaces_of(w)]:
+            subprocess.run(["ip", "netns", "del", name], check=False)
+
+
 @pytest.mark.netns
 def test_the_sweep_deletes_only_namespaces_whose_maker_is_dead() -> None:
     need_namespaces()
