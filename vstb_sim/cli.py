@@ -2,7 +2,8 @@
 
 Prints one flushed line `vstb sim ready can=... imu=... zenoh=... clock=... plant=... pid=...` once
 the bus, the IMU link and zenoh are up, so launchers can wait for it. SIGINT/SIGTERM stop it cleanly
-at a tick boundary. A bad argument exits 2 with a message naming it.
+at a tick boundary. A bad argument or file exits 2 with a message naming it; any other start-up failure
+(a bus or a zenoh session that cannot open) exits 1, also naming it.
 """
 
 from __future__ import annotations
@@ -308,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
     from vstb_sim.emulator import Emulator
     from wire.imu_link import ImuSender
     from wire.transport import open_bus, resolve_spec
+    from wire.zenoh_config import ZenohConfigError, load_config_file
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -315,6 +317,11 @@ def run(args: argparse.Namespace) -> int:
         with contextlib.ExitStack() as cleanup:
             try:
                 plant, config, faults, obstacles, imu_port = build(args)
+                if args.zenoh_config is not None:
+                    try:  # an unusable config file is a usage error; a session that cannot open is not
+                        load_config_file(args.zenoh_config)
+                    except ZenohConfigError as exc:
+                        raise SimArgError(str(exc)) from exc
                 cleanup.callback(plant.close)
                 can_spec = resolve_spec(args.can, netns=args.netns)
                 bus = open_bus(can_spec)
@@ -334,9 +341,12 @@ def run(args: argparse.Namespace) -> int:
                     ground = SimZenoh(emulator, args.zenoh, RigKeys(args.rig or DEFAULT_RIG), credential,
                                       args.zenoh_config)
                     cleanup.callback(ground.close)
-            except Exception as exc:  # every startup failure: name it, exit 2, close what was opened
+            except (ValueError, TypeError) as exc:  # a bad option or file (SimArgError, BusSpecError): exit 2
                 print(f"vstb sim: error: {exc}", file=sys.stderr, flush=True)
                 return 2
+            except Exception as exc:  # every other startup failure: name it, exit 1, close what was opened
+                print(f"vstb sim: error: {exc}", file=sys.stderr, flush=True)
+                return 1
             print(
                 f"{READY_PREFIX} can={can_spec} imu=udp:127.0.0.1:{imu_port} zenoh={args.zenoh} "
                 f"clock={args.clock} plant={args.plant} terrain={args.terrain} seed={args.seed} "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -73,6 +74,27 @@ def test_bad_arguments_exit_2_naming_the_problem(args, needle, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "vstb sim: error:" in err and needle in err
+
+
+def test_a_zenoh_session_that_cannot_open_exits_1_naming_it_not_the_usage_code(capsys):
+    # nothing listens on the port: a start-up failure of the run, not a bad argument (that is exit 2)
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    argv = ["sim", "--can", "virtual:x", "--plant", "kinematic", "--imu", "udp:127.0.0.1:45999",
+            "--zenoh", str(port)]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "vstb sim: error: cannot open zenoh session" in err and str(port) in err
+
+
+def test_an_unusable_zenoh_config_file_is_a_usage_error(tmp_path, capsys):
+    config = tmp_path / "bad.json5"
+    config.write_text("{not json5")
+    argv = ["sim", "--can", "virtual:x", "--plant", "kinematic", "--imu", "udp:127.0.0.1:45999",
+            "--zenoh-config", str(config)]
+    assert main(argv) == 2
+    assert f"--zenoh-config {config}" in capsys.readouterr().err
 
 
 def test_ready_line_then_clean_sigterm(processes):
