@@ -120,5 +120,5 @@ class VoModel:
             time_s=state.time_s,
             x_m=state.x_m + g(0.0, self.config.position_noise_m),
             y_m=state.y_m + g(0.0, self.config.position_noise_m),
-            heading_rad=math.atan2(math.sin(heading), math.cos(heading)),
+            heading_rad=geometry.wrap_angle(heading),
         )
