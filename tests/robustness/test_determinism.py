@@ -259,12 +259,18 @@ def assert_same_runs(a, b, what: str) -> None:
                 f"{y[first][:300] if first is not None else ''}")
 
 
-@pytest.fixture
-def campaign(tmp_path: Path):
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory: pytest.TempPathFactory):
+    """The SUBSET campaign of seed 11 run as `name` with `jobs` workers, each name run once per module (a
+    test alone runs what it needs; together they share the first --jobs 1 run)."""
     need_namespaces()
+    runs: dict[str, object] = {}
+    folder = tmp_path_factory.mktemp("determinism")
 
     def run(name: str, jobs: int):
-        return run_campaign(None, tmp_path / name, plant="kinematic", seed=11, jobs=jobs, only=SUBSET)
+        if name not in runs:
+            runs[name] = run_campaign(None, folder / name, plant="kinematic", seed=11, jobs=jobs, only=SUBSET)
+        return runs[name]
 
     return run
 
@@ -274,7 +280,7 @@ def test_the_same_seed_twice_gives_bit_identical_runs_with_one_worker(campaign) 
 
 
 def test_one_worker_and_two_workers_give_bit_identical_runs(campaign) -> None:
-    one, two = campaign("jobs1", 1), campaign("jobs2", 2)
+    one, two = campaign("jobs1-a", 1), campaign("jobs2", 2)
     assert len(two.logs) == 2  # two stacks: each test ran after different tests than with one worker
     assert_same_runs(one, two, "--jobs 1 against --jobs 2")
 
