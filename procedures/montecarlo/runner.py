@@ -199,7 +199,11 @@ def run_job(
             with contextlib.suppress(Exception):
                 stacks = sum(int(n or 0) for n in client.run(stop_live_stacks).values())
             done = [records[s.run_id] for s in ordered if s.run_id in records]
-            job = JobResult(records=done, retried=0, wall_s=time.monotonic() - wall_start, cluster=cluster)
+            workers = 0
+            with contextlib.suppress(Exception):
+                workers = len(client.scheduler_info().get("workers", {}))
+            job = JobResult(records=done, retried=0, wall_s=time.monotonic() - wall_start, workers=workers,
+                            cluster=cluster)
             stop = JobInterrupted(interrupted.signum, job)
             stop.stacks_stopped_elsewhere = stacks
             raise stop from None

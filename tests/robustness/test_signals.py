@@ -293,6 +293,7 @@ def test_ctrl_c_on_a_monte_carlo_job_stops_its_workers_stacks_and_writes_a_parti
         report = json.loads((out / "montecarlo.json").read_text())
         assert report["summary"]["interrupted"] == "SIGINT"
         assert 1 <= report["summary"]["runs"] < 20 and report["meta"]["planned_runs"] == 20
+        assert report["meta"]["workers"] == 1
         assert "Interrupted by SIGINT" in (out / "montecarlo.md").read_text()
     finally:
         for pid in [proc.pid, *below]:
