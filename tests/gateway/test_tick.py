@@ -93,12 +93,14 @@ def test_panic_puts_estop_on_the_bus_before_the_next_tick_and_latches(make_rig):
     assert got and got[-1].arbitration_id == ESTOP  # no tick ran in between: the handler sent it
     assert codec.decode(got[-1]).signals["SOURCE"] == ESTOP_SOURCE["panic_request"]
     assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    tick = rig.testbed.tick
     frames = rig.testbed.step()
     assert _names(frames)[0] == "ESTOP" and [f.arbitration_id for f in frames[1:]] == TICK_ORDER
     assert all(codec.decode(f).signals["ENABLE"] == 0 for f in frames if f.arbitration_id in COMMAND_IDS)
-    kinds = [e["kind"] for e in rig.published.events]
-    assert "panic" in kinds and "faulted" in kinds
-    assert rig.published.telemetry[-1]["estop"] is True
+    # a tick's events and telemetry are published after its command frames, on which step() returned
+    assert wait_for(lambda: {"panic", "faulted"} <= {e["kind"] for e in rig.published.events}, 10.0)
+    assert wait_for(lambda: any(t.get("tick") == tick for t in list(rig.published.telemetry)), 10.0)
+    assert next(t for t in rig.published.telemetry if t.get("tick") == tick)["estop"] is True
     reset = rig.gateway.reset("tc")
     assert reset == {"status": "reset"}
     got = rig.testbed.collect(lambda m: m.arbitration_id == ESTOP_RESET, timeout_s=2.0)
