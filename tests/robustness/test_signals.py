@@ -9,6 +9,7 @@ are in the note/README, not asserted).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -18,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 from gateway.stack import Stack, StackError, allow_new_stacks, live_stacks, stop_all_stacks
@@ -236,18 +238,17 @@ def test_a_sigterm_during_vstb_demo_stops_its_stacks_and_writes_the_partial_camp
 
 def _descendants(root: int) -> list[int]:
     """Running PIDs below `root`: children, grandchildren and on."""
-    parents = {}
-    for entry in os.listdir("/proc"):
-        stat = _stat(int(entry)) if entry.isdigit() else None
-        if stat is not None and stat[0] != "Z":
-            parents[int(entry)] = stat[1]
-    found, frontier = [], [root]
-    while frontier:
-        here = frontier.pop()
-        kids = [pid for pid, parent in parents.items() if parent == here]
-        found += kids
-        frontier += kids
-    return found
+    with contextlib.suppress(psutil.NoSuchProcess):
+        return [p.pid for p in psutil.Process(root).children(recursive=True)]
+    return []
+
+
+def _is_vstb_cli(pid: int) -> bool:
+    """A `vstb.cli` process (False once it has gone: a short-lived child may end while we look)."""
+    try:
+        return b"vstb.cli" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
 
 
 @pytest.mark.netns
@@ -277,7 +278,7 @@ def test_ctrl_c_on_a_monte_carlo_job_stops_its_workers_stacks_and_writes_a_parti
 
         assert _poll(first_run_back, START_BOUND_S, 0.5), f"no run back: {stderr_path.read_text()[-3000:]}"
         assert proc.poll() is None, stderr_path.read_text()[-3000:]
-        stack = [pid for pid in below if b"vstb.cli" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        stack = [pid for pid in below if _is_vstb_cli(pid)]
         assert len(stack) == 2, "the worker's kept stack: a gateway and an emulator"
         workers = {_stat(pid)[1] for pid in stack}  # type: ignore[index]
         assert [n for w in workers for n in _namespaces_of(w)], "the stack runs in its worker's namespace"
