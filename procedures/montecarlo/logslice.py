@@ -7,7 +7,7 @@ own, with just the schemas and channels they use, so a failed run's log can be s
 alone (`vstb logs review`, Foxglove) however many runs the stack did before it.
 
     tail = LogTail(stack.log_path)
-    tail.read()                        # skip what earlier runs logged
+    tail.skip()                        # past what earlier runs logged
     ... run ...
     data = run_log(tail.read(), tail, since_ns=run_start_ns)
 """
@@ -20,8 +20,9 @@ import struct
 from pathlib import Path
 
 from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 MAGIC_BYTES = 8
@@ -42,34 +43,63 @@ class LogTail:
     def read(self) -> list[Message]:
         """The messages of the records completed since the last read, in file order; the schemas and
         channels among them are kept (a later run's messages may use them)."""
+        messages: list[Message] = []
+        self._consume(messages)
+        return messages
+
+    def skip(self) -> None:
+        """Move past the records completed since the last read, keeping their schemas and channels but
+        not building their messages (the start of a run: what earlier runs logged; several times cheaper
+        than `read`, which a passed run's thousands of messages would cost for nothing)."""
+        self._consume(None)
+
+    def _consume(self, messages: list[Message] | None) -> None:
         try:
             with open(self.path, "rb") as f:
                 f.seek(self.offset)
                 data = f.read()
         except FileNotFoundError:
-            return []
+            return
         end = 0
         while end + _RECORD_HEAD.size <= len(data):
             _, length = _RECORD_HEAD.unpack_from(data, end)
             if end + _RECORD_HEAD.size + length > len(data):
                 break  # still being written
             end += _RECORD_HEAD.size + length
-        messages: list[Message] = []
         records = StreamReader(io.BytesIO(data[:end]), skip_magic=True, emit_chunks=True,
                                record_size_limit=1 << 30).records
         try:
             for record in records:
-                for item in breakup_chunk(record) if isinstance(record, Chunk) else [record]:
+                if isinstance(record, Chunk):
+                    items = breakup_chunk(record) if messages is not None else _chunk_definitions(record)
+                else:
+                    items = [record]
+                for item in items:
                     if isinstance(item, Schema):
                         self.schemas[item.id] = item
                     elif isinstance(item, Channel):
                         self.channels[item.id] = item
-                    elif isinstance(item, Message):
+                    elif messages is not None and isinstance(item, Message):
                         messages.append(item)
         except EndOfFile:  # the end of the complete records (or the footer's closing magic)
             pass
         self.offset += end
-        return messages
+
+
+def _chunk_definitions(chunk: Chunk) -> list[Schema | Channel]:
+    """The schemas and channels inside a chunk; its messages are stepped over unread."""
+    stream, length = get_chunk_data_stream(chunk)
+    found: list[Schema | Channel] = []
+    while stream.count < length:
+        opcode = stream.read1()
+        size = stream.read8()
+        if opcode == Opcode.SCHEMA:
+            found.append(Schema.read(stream))
+        elif opcode == Opcode.CHANNEL:
+            found.append(Channel.read(stream))
+        else:
+            stream.read(size)
+    return found
 
 
 def run_log(messages: list[Message], tail: LogTail, since_ns: int = 0) -> bytes:

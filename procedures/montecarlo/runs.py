@@ -374,7 +374,7 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
                 _KEPT[spec.plant] = kept
     session = kept.session
     session.reset_request = reset_request(spec)
-    kept.tail.read()  # what earlier runs logged is not this run's
+    kept.tail.skip()  # what earlier runs logged is not this run's
     start_ns = time.time_ns()
     kept.runs += 1
     record["stack_run"] = kept.runs

@@ -73,3 +73,35 @@ def test_a_record_still_being_written_waits_for_the_next_read(tmp_path: Path) ->
     rest = tail.read()
     times = [m.log_time for m in first + rest if m.log_time >= T0]
     assert times == [T0 + i for i in range(60)]  # each message once, none lost at the cut
+
+
+def _flushed(recorder: Recorder, messages: int) -> None:
+    """Wait (bounded) until the writer thread has written `messages` and flushed them to disk."""
+    deadline = time.monotonic() + 30
+    while recorder.stats.written < messages:
+        assert time.monotonic() < deadline, recorder.stats
+        time.sleep(0.01)
+    flushes = recorder.stats.flushes
+    while recorder.stats.flushes < flushes + 1:
+        assert time.monotonic() < deadline, recorder.stats
+        time.sleep(0.01)
+
+
+def test_skip_steps_over_earlier_runs_but_keeps_their_channels(tmp_path: Path) -> None:
+    path = tmp_path / "stack.mcap"
+    recorder = Recorder(path, chunk_size=1024, flush_interval_s=0.05)
+    tail = LogTail(path)
+    try:
+        _events(recorder, run=0, count=50)
+        _flushed(recorder, 50)  # run 0's events (the /tf the recorder opens with is written at open)
+        tail.skip()  # run 0 passed: its messages are not read, the channels (in its chunks) are kept
+        assert "/events" in {c.topic for c in tail.channels.values()}
+        assert tail.schemas
+        _events(recorder, run=1, count=5)
+    finally:
+        recorder.close()
+    second = tail.read()
+    assert [m.log_time for m in second if m.log_time >= T0] == [T0 + 10**9 + i for i in range(5)]
+    log_path = tmp_path / "run1.mcap"
+    log_path.write_bytes(run_log(second, tail, since_ns=T0 + 10**9))
+    assert [e["i"] for e in read_log(log_path).events] == list(range(5))
