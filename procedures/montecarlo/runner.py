@@ -85,6 +85,12 @@ ProgressFn = Callable[[dict[str, Any], int, int], None]
 """Called with (record, done, total) as each run comes back."""
 
 
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+"""Dask config for the local workers: no statistical profiler (it samples every thread of the worker every
+10 ms, ~5 % of a Monte Carlo worker's CPU, for a dashboard that is off). A remote worker takes it from
+its environment: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False (README "Monte Carlo")."""
+
+
 def check_cluster(cluster: str) -> str:
     """'local' or tcp://HOST:PORT; ProcedureArgumentError (bad input) otherwise."""
     if cluster == "local" or CLUSTER_ADDRESS.match(cluster):
@@ -94,12 +100,13 @@ def check_cluster(cluster: str) -> str:
 
 def open_client(cluster: str, workers: int | None) -> tuple[Any, Any]:
     """(client, local cluster or None); ClusterError if it cannot start or be reached."""
+    import dask
     from distributed import Client, LocalCluster
 
     check_cluster(cluster)
     try:
         if cluster == "local":
-            with _children_ignore_sigint():
+            with _children_ignore_sigint(), dask.config.set(WORKER_CONFIG):
                 local = LocalCluster(
                     n_workers=workers or os.cpu_count() or 1,
                     threads_per_worker=1,

@@ -123,6 +123,9 @@ def test_two_local_workers_equal_sequential_runs_and_replay_is_exact(tmp_path: P
             for conn in psutil.Process(pid).net_connections(kind="inet"):
                 if conn.status == psutil.CONN_LISTEN or not conn.raddr:
                     assert conn.laddr.ip.startswith(LOOPBACK), (pid, conn)
+        # the workers run without Dask's statistical profiler (it samples their threads every 10 ms)
+        profiling = client.run(lambda dask_worker: "profile" in dask_worker.periodic_callbacks)
+        assert list(profiling.values()) == [False, False]
         job = run_job(specs, client=client)
     finally:
         client.close()
