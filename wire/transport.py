@@ -349,6 +349,9 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
     def __init__(self, channel: str, port: int = UDP_MULTICAST_PORT, hop_limit: int = 1) -> None:
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=False)
         self._tag = f"vstb-{os.getpid()}-{id(self):x}"
+        self._echo_mark = msgpack.packb("channel") + msgpack.packb(self._tag)
+        """How this bus's own frames carry its tag, length prefix included: found in a datagram, it is an
+        echo, dropped before it is unpacked (half of what a lockstep peer receives is its own frames)."""
         self.channel_info = f"udp_multicast:{channel}"
         self.vstb_receive_buffer = enlarge_receive_buffer(self._multicast._socket)
         self.malformed = 0
@@ -384,6 +387,9 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
             if not result:
                 return None, False
             data, _sender, timestamp = result
+            if self._echo_mark in data:
+                self.own_echoes += 1
+                continue
             try:
                 fields = msgpack.unpackb(data, raw=False)
                 if fields.get("is_fd"):
@@ -395,7 +401,7 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
             except Exception:  # msgpack, TypeError, ValueError: anything malformed is dropped
                 self.malformed += 1
                 continue
-            if channel == self._tag:
+            if channel == self._tag:  # our tag with another msgpack header (a str8 for a fixstr): ours still
                 self.own_echoes += 1
                 continue
             return message, False
