@@ -329,7 +329,7 @@ def test_the_sweep_deletes_only_namespaces_whose_maker_is_dead() -> None:
 @pytest.mark.netns
 def test_after_stop_all_stacks_no_stack_starts_and_its_namespace_is_deleted(tmp_path: Path) -> None:
     need_namespaces()
-    before = set(os.listdir(NETNS_DIR)) if os.path.isdir(NETNS_DIR) else set()
+    before = set(_namespaces_of(os.getpid()))  # this process's only: other test processes make theirs
     stop_all_stacks("the test stopped every stack")
     try:
         stack = Stack(plant="kinematic", run_dir=tmp_path / "run")
@@ -337,8 +337,8 @@ def test_after_stop_all_stacks_no_stack_starts_and_its_namespace_is_deleted(tmp_
             stack.start()
         assert stack.pids == {}
         assert live_stacks() == []
-        after = set(os.listdir(NETNS_DIR)) if os.path.isdir(NETNS_DIR) else set()
-        assert after - before == set(), "the namespace the refused Stack made is deleted"
+        made = set(_namespaces_of(os.getpid())) - before
+        assert made == set(), "the namespace the refused Stack made is deleted"
     finally:
         allow_new_stacks()
 
