@@ -22,6 +22,13 @@ async def submit(pilot: Any, line: str) -> None:
     await pilot.press("enter")
 
 
+
+def _unwrapped(text: str) -> str:
+    """Screen text without row breaks, panel borders and spaces, so a message wrapped across rows reads
+    whole."""
+    return "".join(ch for ch in text if not ch.isspace() and ch not in "│▊▎")
+
+
 def make_app(link: Any, **kwargs: Any) -> ConsoleApp:
     return ConsoleApp(link, load_command_specs(), endpoint="tcp/127.0.0.1:1", **kwargs)
 
@@ -264,4 +271,7 @@ async def test_procedure_runs_on_the_watched_link_with_its_steps(
         await pilot.pause(0.3)
         app.query_one("#procedure-file", Input).value = str(tmp_path / "missing.py")
         await pilot.click("#procedure-run")
-        await screen.until(pilot, lambda: "missing.py: no" in screen.text(app), "the load error")
+        # the message names the file; a long tmp path (pytest-xdist adds a folder) wraps it across rows,
+        # between the panel's borders: read the screen without rows, borders and spaces
+        await screen.until(pilot, lambda: "missing.py:nosuchfile" in _unwrapped(screen.text(app)),
+                           "the load error")
