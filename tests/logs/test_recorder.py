@@ -127,3 +127,23 @@ def test_an_encoded_payload_is_written_as_is_and_the_log_says_its_format(tmp_pat
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert messages == [payload]
     assert metadata["run"] == {"log_format": LOG_FORMAT, "clock": "lockstep"} and LOG_FORMAT == "2"
+
+
+def test_a_dataclass_is_recorded_as_its_fields_nested_ones_too(tmp_path):
+    from dataclasses import asdict
+
+    from firmware_model.interface import ImuSample, Obstacle
+
+    sample = ImuSample(1.5, (0.1, -0.2, 0.3), (0.0, 0.1, 9.81), roll_rad=0.01, pitch_rad=-0.02)
+    message = {"sample": sample, "seen": [Obstacle(x_m=1.0, y_m=-2.0, radius_m=0.25)], "raw": b"\x01\xff"}
+    path = tmp_path / "run.mcap"
+    with Recorder(path) as rec:
+        rec.record("/imu", sample)
+        rec.record("/telemetry", message)
+    assert rec.stats.errors == 0
+    with open(path, "rb") as f:
+        got = {ch.topic: json.loads(m.data) for _s, ch, m in make_reader(f).iter_messages()
+               if ch.topic in ("/imu", "/telemetry")}
+    assert got["/imu"] == json.loads(json.dumps(asdict(sample)))
+    assert got["/telemetry"] == {"sample": got["/imu"], "seen": [{"x_m": 1.0, "y_m": -2.0, "radius_m": 0.25}],
+                                 "raw": "01ff"}
