@@ -16,10 +16,15 @@ demo: $(STAMP)
 	$(VENV)/bin/vstb demo
 
 # pytest-randomly shuffles the order and prints "Using --randomly-seed=N" first; `make test SEED=N` repeats it.
+# TEST_WORKERS pytest-xdist processes share the files (a file's tests stay together, with their module
+# fixtures): most tests wait on processes they started, so 2 on 2 cores took 10 min where 1 took 16 (README).
+# TEST_WORKERS=0 runs the suite in this one process.
+TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest --junitxml=out/test-results.xml $(if $(SEED),-p randomly --randomly-seed=$(SEED),)
+	$(PY) -m pytest --junitxml=out/test-results.xml -n $(TEST_WORKERS) --dist loadfile \
+		$(if $(SEED),-p randomly --randomly-seed=$(SEED),)
 
 # The whole suite beside `make bench`'s busy-loop load (BUSY CPU-bound processes for as long as it runs):
 # the suite has no timed test, so it must pass on a starved CPU too.
