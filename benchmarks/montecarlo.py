@@ -4,6 +4,11 @@ result transfer: the 1-worker job's wall time not spent inside its runs) as a fr
 goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions, kinematic plant) in both jobs.
 Each worker keeps one stack and resets it to each run's draw, so a job starts one stack per worker (the
 first run on a worker carries that start).
+
+Then the CPU per control tick of one kept stack over the first runs of `make montecarlo`'s own plan
+(`benchmarks.mctick`), against the budget that job's 5 minutes leave: every CPU busy for 300 s, shared
+by its ticks (200 runs x the measured mean sim per run / the control tick). The job is CPU-bound here,
+so this ratio is what stands between it and its 5 minutes.
 """
 
 from __future__ import annotations
@@ -12,10 +17,17 @@ import os
 from pathlib import Path
 from typing import Any
 
+from benchmarks.mctick import measure as measure_tick_cpu
+from firmware_model.geometry import CONTROL_TICK_S
 from procedures.matrix import DEFAULT_MATRIX, load_matrix
 from procedures.montecarlo.dispersions import load_dispersions
 from procedures.montecarlo.runner import run_job
 from procedures.montecarlo.runs import plan_runs, select_tests
+
+JOB_RUNS = 200
+"""`make montecarlo`'s runs (MC_RUNS in the Makefile) ..."""
+JOB_BUDGET_S = 300.0
+"""... and the wall time the issue gives it on this machine (s)."""
 
 BENCH_SCENARIO = "T3.8"
 """Short-sharp arcs near the origin: the shortest runs, so the bench measures the machinery, not driving."""
@@ -29,7 +41,11 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     load_before = os.getloadavg()[0]
     one = run_job(specs, cluster="local", workers=1)
     two = run_job(specs, cluster="local", workers=2)
+    tick = measure_tick_cpu(4 if quick else 12)
     inside_s = sum(float(r["wall_s"]) for r in one.records)
+    cpus = os.cpu_count() or 1
+    job_ticks = JOB_RUNS * (tick["sim_s"] / tick["runs"]) / CONTROL_TICK_S
+    budget_us = cpus * JOB_BUDGET_S / job_ticks * 1e6
     rate_1 = runs / one.wall_s * 3600.0
     rate_2 = runs / two.wall_s * 3600.0
     return {
@@ -44,6 +60,11 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "dask_overhead_fraction": max(0.0, one.wall_s - inside_s) / inside_s,
         "mean_run_wall_s": inside_s / runs,
         "stacks_started": [sum(int(r.get("stacks_started") or 0) for r in job.records) for job in (one, two)],
+        "tick_runs": tick["runs"],
+        "tick_cpu_us": tick["cpu_us_per_tick_total"],
+        "tick_cpu_us_by_process": tick["cpu_us_per_tick"],
+        "tick_budget_us": budget_us,
+        "tick_over_budget": tick["cpu_us_per_tick_total"] / budget_us,
         "load_average": [load_before, os.getloadavg()[0]],
         "cpus": os.cpu_count(),
     }
@@ -56,7 +77,7 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
         return []
     load = f"load {m['load_average'][0]:.1f}-{m['load_average'][1]:.1f} on {m['cpus']} CPUs"
     stacks = " / ".join(str(n) for n in m.get("stacks_started", []))
-    return [
+    rows = [
         (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs, {stacks} stacks)",
          f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
          "2 x the 1-worker rate",
@@ -65,3 +86,13 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
          f"{100 * m['dask_overhead_fraction']:.2f} % of {m['mean_run_wall_s']:.1f} s per run",
          "the run's own time", f"{m['dask_overhead_fraction']:.3g} (goal <= 0.02)"),
     ]
+    if "tick_cpu_us" in m:
+        parts = m["tick_cpu_us_by_process"]
+        rows.append((
+            f"Monte Carlo: CPU per control tick, one kept stack ({m['tick_runs']} runs of make montecarlo)",
+            f"{m['tick_cpu_us'] / 1000:.2f} ms (gateway {parts.get('gateway', 0) / 1000:.2f}, emulator "
+            f"{parts.get('emulator', 0) / 1000:.2f}, conductor {parts.get('conductor', 0) / 1000:.2f})",
+            f"{m['tick_budget_us'] / 1000:.2f} ms: {JOB_RUNS} runs in {JOB_BUDGET_S / 60:.0f} min on "
+            f"{m['cpus']} CPUs, all busy",
+            f"{m['tick_over_budget']:.3g} (goal <= 1; two stacks sharing 2 CPUs add ~30 %)"))
+    return rows
