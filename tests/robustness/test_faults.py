@@ -134,14 +134,22 @@ def test_the_emulator_killed_mid_drive_makes_the_gateway_stop_and_say_why(fresh_
     assert faulted["command_id"] == command_id, faulted
     assert faulted["reason"] == "testbed silent", faulted  # the gateway faults the model, naming the cause
 
-    def after() -> list:
-        return [f for _, f in live.tap.snapshot()[killed_frames:]]
+    def from_estop() -> list:
+        """The tap's frames from the first ESTOP after the kill (the gateway sends it, then zero drive
+        commands; the tap may not have read those yet when it has the ESTOP)."""
+        frames = [f for _, f in live.tap.snapshot()[killed_frames:]]
+        first = next((i for i, f in enumerate(frames) if f.arbitration_id == ESTOP_ID), None)
+        return [] if first is None else frames[first:]
 
-    assert live.wait(lambda: any(f.arbitration_id == ESTOP_ID for f in after()), 10.0), "no ESTOP on the bus"
-    estops = [CODEC.decode(f) for f in after() if f.arbitration_id == ESTOP_ID]
-    assert estops[0].signals["SOURCE"] == ESTOP_SOURCE["testbed_silent"], estops
-    drive_cmds = [CODEC.decode(f) for f in after() if f.arbitration_id in DRIVE_CMD_IDS]
-    assert drive_cmds and all(d.signals["RATE_CMD"] == 0.0 for d in drive_cmds)
+    def stop_frames() -> list:
+        frames = from_estop()
+        return frames if any(f.arbitration_id in DRIVE_CMD_IDS for f in frames) else []
+
+    frames = live.wait(stop_frames, 10.0)
+    assert frames, f"no ESTOP followed by drive commands on the bus: {from_estop()}"
+    assert CODEC.decode(frames[0]).signals["SOURCE"] == ESTOP_SOURCE["testbed_silent"], frames[0]
+    drive_cmds = [CODEC.decode(f) for f in frames if f.arbitration_id in DRIVE_CMD_IDS]
+    assert all(d.signals["RATE_CMD"] == 0.0 for d in drive_cmds), drive_cmds
     assert live.stack.alive() == {"gateway": True, "sim": False}
     status = live.client.status()
     assert status["gateway"]["silences"] >= 1
