@@ -84,8 +84,14 @@ PLANT_ONLY_FIELDS = ("slip", "sand_slip")
 """Draw fields only the kinematic plant takes: the physics plant's slip comes out of its contact (terrain
 friction, sand resistance); a fixed slip fraction has no honest counterpart there (vstb sim refuses it)."""
 LOG_FLUSH_WAIT_S = 0.6
-"""Wall wait before a failed run's log is read from the live MCAP: the gateway's recorder flushes at
-least every 0.25 s, so the run's last messages are in the file by then."""
+"""The longest wall wait for a failed run's last messages in the live MCAP: the gateway's recorder
+flushes at least every 0.25 s, so they are in the file by then."""
+LOG_POLL_S = 0.05
+"""How often the live MCAP is read while waiting for them (s)."""
+LOG_AFTER_END_NS = 20_000_000
+"""A message logged this long after the run's end (ns) shows the run's own are all in the file: the
+recorder writes in the order it was given, and a producer stamps a message just before it gives it
+(a held gateway logs its hold heartbeat every 0.1 s)."""
 NOMINAL_TERRAIN = "flat"
 """The terrain a kept stack starts on; every run's reset brings its own."""
 
@@ -381,6 +387,7 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     try:
         wheel_start = _wheel_deg(session.conductor.telemetry)
         result = TestRunner(session).run(test, spec.scenario_title)
+        end_ns = time.time_ns()
         wheel_end = _wheel_deg(session.conductor.telemetry)
     finally:
         # a dead stack is not kept, nor one whose conductor lost its authority (and the pace with it):
@@ -412,14 +419,27 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
         record["wheel_deg"] = wheel_end - wheel_start
     record["log"] = result.log
     if not result.passed:
-        if not (died or not reuse):
-            time.sleep(LOG_FLUSH_WAIT_S)  # the live file: let the recorder flush the run's last messages
         with contextlib.suppress(Exception):  # a log that cannot be read must not lose the verdict
-            record["mcap"] = run_log(kept.tail.read(), kept.tail, since_ns=start_ns)
+            live = not (died or not reuse)
+            messages = _messages_until(kept.tail, end_ns) if live else kept.tail.read()
+            record["mcap"] = run_log(messages, kept.tail, since_ns=start_ns)
     if died or not reuse:
         kept.remove()
     record["wall_s"] = time.monotonic() - wall_start
     return record
+
+
+def _messages_until(tail: LogTail, end_ns: int) -> list:
+    """The live log's new messages, read until one logged LOG_AFTER_END_NS after `end_ns` (the run's end)
+    is among them, and so every message of the run; at most LOG_FLUSH_WAIT_S of wall (a stack that logs
+    nothing more)."""
+    messages = tail.read()
+    deadline = time.monotonic() + LOG_FLUSH_WAIT_S
+    after = end_ns + LOG_AFTER_END_NS
+    while not any(m.log_time > after for m in messages[-64:]) and time.monotonic() < deadline:
+        time.sleep(LOG_POLL_S)
+        messages += tail.read()
+    return messages
 
 
 def draw_fields_used(plant: str) -> list[str]:

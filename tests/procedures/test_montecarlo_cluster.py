@@ -11,6 +11,7 @@ PID or name, also when a test fails. None of these tests is timed: waits are gen
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -23,6 +24,7 @@ from pathlib import Path
 import psutil
 import pytest
 
+from logs.review import read_log
 from procedures.matrix import DEFAULT_MATRIX, load_matrix
 from procedures.montecarlo.dispersions import load_dispersions
 from procedures.montecarlo.runner import EVENT_TOPIC, open_client, run_job, run_task
@@ -145,6 +147,24 @@ def test_two_local_workers_equal_sequential_runs_and_replay_is_exact(tmp_path: P
     assert replayed[0]["stacks_started"] == 1 and replayed[0]["stack_run"] == 1
     assert _pose_and_verdict(replayed[0]) == _pose_and_verdict(job.records[2])
     assert _pose_and_verdict(replayed[0]) == _pose_and_verdict(sequential[2])
+
+
+def test_a_failed_run_on_a_kept_stack_brings_back_its_own_log_up_to_its_verdict(tmp_path: Path) -> None:
+    _needs_root()
+    first, second = _specs(small_matrix(tmp_path))[:2]
+    before = run_task(first)  # whatever its verdict, it leaves its log in the stack's MCAP
+    strict = dataclasses.replace(second.test, tolerances={k: 1e-9 for k in second.test.tolerances})
+    failed = run_task(dataclasses.replace(second, test=strict))
+    assert failed["stack_run"] == 2 and failed["stacks_started"] == 0  # the kept stack, its second run
+    assert not failed["passed"] and "expected" in failed["reason"], failed["reason"]
+    path = tmp_path / "run.mcap"
+    path.write_bytes(failed["mcap"])
+    log = read_log(path)
+    # the run's own verdict, its last message, is in; the verdict of the run before it is not
+    assert before["test_id"] != failed["test_id"]
+    assert [(v["test"], v["passed"]) for v in log.verdicts] == [(failed["test_id"], False)], log.verdicts
+    assert any(e["kind"] == "accepted" for e in log.events), log.events[:5]
+    assert (before["mcap"] is None) == before["passed"]  # a log comes back for a failed run only
 
 
 def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path: Path) -> None:
