@@ -57,12 +57,14 @@ vcan: $(STAMP)
 test-vcan: $(STAMP)
 	bash ci/vcan_vm.sh
 
-# Monte Carlo V&V: MC_RUNS (test, draw) runs of the ARC_TO / ARC_UNTIL_TO tests on the default Mars Yard
-# dispersions, kinematic plant, one local Dask worker per core -> out/montecarlo (README "Monte Carlo").
-MC_RUNS ?= 200
+# Monte Carlo V&V: MC_RUNS (test, draw) runs (default: vstb montecarlo's, 200) of the ARC_TO / ARC_UNTIL_TO
+# tests on the default Mars Yard dispersions, kinematic plant, one local Dask worker per core
+# -> out/montecarlo (README "Monte Carlo").
+MC_RUNS ?=
 MC_SEED ?= 0
 montecarlo: $(STAMP)
-	$(VENV)/bin/vstb montecarlo --runs $(MC_RUNS) --seed $(MC_SEED) --plant kinematic --out out/montecarlo
+	$(VENV)/bin/vstb montecarlo $(if $(MC_RUNS),--runs $(MC_RUNS),) --seed $(MC_SEED) --plant kinematic \
+		--out out/montecarlo
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

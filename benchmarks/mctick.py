@@ -12,9 +12,9 @@ after another on one kept stack in this process, as a Dask worker does, then rea
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
-import sys
 import time
 from typing import Any
 
@@ -74,9 +74,13 @@ def measure(runs: int, seed: int = 0) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    runs = int(args[0]) if args else 12
-    print(json.dumps(measure(runs), indent=2))
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.mctick", description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="?", type=int, default=12, metavar="RUNS",
+                        help="runs of make montecarlo's plan (default 12)")
+    args = parser.parse_args(argv)
+    if args.runs < 1:
+        parser.error(f"RUNS must be at least 1, got {args.runs}")
+    print(json.dumps(measure(args.runs), indent=2))
     return 0
 
 

@@ -20,14 +20,13 @@ from typing import Any
 from benchmarks.mctick import measure as measure_tick_cpu
 from firmware_model.geometry import CONTROL_TICK_S
 from procedures.matrix import DEFAULT_MATRIX, load_matrix
+from procedures.montecarlo.cli import DEFAULT_RUNS
 from procedures.montecarlo.dispersions import load_dispersions
 from procedures.montecarlo.runner import run_job
 from procedures.montecarlo.runs import plan_runs, select_tests
 
-JOB_RUNS = 200
-"""`make montecarlo`'s runs (MC_RUNS in the Makefile) ..."""
 JOB_BUDGET_S = 300.0
-"""... and the wall time the issue gives it on this machine (s)."""
+"""The wall time the issue gives `make montecarlo`'s DEFAULT_RUNS runs on this machine (s)."""
 
 BENCH_SCENARIO = "T3.8"
 """Short-sharp arcs near the origin: the shortest runs, so the bench measures the machinery, not driving."""
@@ -44,7 +43,7 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     tick = measure_tick_cpu(4 if quick else 12)
     inside_s = sum(float(r["wall_s"]) for r in one.records)
     cpus = os.cpu_count() or 1
-    job_ticks = JOB_RUNS * (tick["sim_s"] / tick["runs"]) / CONTROL_TICK_S
+    job_ticks = DEFAULT_RUNS * (tick["sim_s"] / tick["runs"]) / CONTROL_TICK_S
     budget_us = cpus * JOB_BUDGET_S / job_ticks * 1e6
     rate_1 = runs / one.wall_s * 3600.0
     rate_2 = runs / two.wall_s * 3600.0
@@ -92,7 +91,7 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
             f"Monte Carlo: CPU per control tick, one kept stack ({m['tick_runs']} runs of make montecarlo)",
             f"{m['tick_cpu_us'] / 1000:.2f} ms (gateway {parts.get('gateway', 0) / 1000:.2f}, emulator "
             f"{parts.get('emulator', 0) / 1000:.2f}, conductor {parts.get('conductor', 0) / 1000:.2f})",
-            f"{m['tick_budget_us'] / 1000:.2f} ms: {JOB_RUNS} runs in {JOB_BUDGET_S / 60:.0f} min on "
+            f"{m['tick_budget_us'] / 1000:.2f} ms: {DEFAULT_RUNS} runs in {JOB_BUDGET_S / 60:.0f} min on "
             f"{m['cpus']} CPUs, all busy",
             f"{m['tick_over_budget']:.3g} (goal <= 1; two stacks sharing 2 CPUs add ~30 %)"))
     return rows

@@ -44,8 +44,20 @@ class LogTail:
     def read(self) -> list[Message]:
         """The messages of the records completed since the last read, in file order; the schemas and
         channels among them are kept (a later run's messages may use them)."""
+        data, end = self._complete()
         messages: list[Message] = []
-        self._consume(messages)
+        records = StreamReader(io.BytesIO(data[:end]), skip_magic=True, emit_chunks=True,
+                               record_size_limit=1 << 30).records
+        try:
+            for record in records:
+                for item in breakup_chunk(record) if isinstance(record, Chunk) else [record]:
+                    if isinstance(item, Message):
+                        messages.append(item)
+                    else:
+                        self._keep(item)
+        except EndOfFile:  # the end of the complete records (or the footer's closing magic)
+            pass
+        self.offset += end
         return messages
 
     def skip(self) -> None:
@@ -53,43 +65,36 @@ class LogTail:
         not building their messages (the start of a run: what earlier runs logged). Only chunks and
         definitions are parsed, every other record is stepped over by its head: a 38 MB campaign log in
         0.9 s of CPU against `read`'s 5.5 s."""
-        self._consume(None)
+        data, end = self._complete()
+        for item in _definitions(data, end):
+            self._keep(item)
+        self.offset += end
 
-    def _consume(self, messages: list[Message] | None) -> None:
+    def _complete(self) -> tuple[bytes, int]:
+        """The file from the offset on, and where its last complete record ends (a record still being
+        written is left for the next read)."""
         try:
             with open(self.path, "rb") as f:
                 f.seek(self.offset)
                 data = f.read()
         except FileNotFoundError:
-            return
+            return b"", 0
         end = 0
         while end + _RECORD_HEAD.size <= len(data):
             _, length = _RECORD_HEAD.unpack_from(data, end)
             if end + _RECORD_HEAD.size + length > len(data):
-                break  # still being written
+                break
             end += _RECORD_HEAD.size + length
-        if messages is None:
-            self._keep(_definitions(data, end))
-        else:
-            records = StreamReader(io.BytesIO(data[:end]), skip_magic=True, emit_chunks=True,
-                                   record_size_limit=1 << 30).records
-            try:
-                for record in records:
-                    for item in breakup_chunk(record) if isinstance(record, Chunk) else [record]:
-                        if isinstance(item, Message):
-                            messages.append(item)
-                        else:
-                            self._keep([item])
-            except EndOfFile:  # the end of the complete records (or the footer's closing magic)
-                pass
-        self.offset += end
+        return data, end
 
-    def _keep(self, items: list) -> None:
-        for item in items:
-            if isinstance(item, Schema):
-                self.schemas[item.id] = item
-            elif isinstance(item, Channel):
-                self.channels[item.id] = item
+    def _keep(self, item: object) -> None:
+        if isinstance(item, Schema):
+            self.schemas[item.id] = item
+        elif isinstance(item, Channel):
+            self.channels[item.id] = item
+
+
+_DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)
 
 
 def _definitions(data: bytes, end: int) -> list[Schema | Channel]:
@@ -110,9 +115,6 @@ def _definitions(data: bytes, end: int) -> list[Schema | Channel]:
             found.append(Channel.read(body))
         at += size
     return found
-
-
-_DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)
 
 
 def run_log(messages: list[Message], tail: LogTail, since_ns: int = 0) -> bytes:

@@ -420,8 +420,7 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     record["log"] = result.log
     if not result.passed:
         with contextlib.suppress(Exception):  # a log that cannot be read must not lose the verdict
-            live = not (died or not reuse)
-            messages = _messages_until(kept.tail, end_ns) if live else kept.tail.read()
+            messages = _messages_until(kept.tail, end_ns) if reuse and not died else kept.tail.read()
             record["mcap"] = run_log(messages, kept.tail, since_ns=start_ns)
     if died or not reuse:
         kept.remove()
