@@ -79,6 +79,7 @@ from wire.codec import (
     EncodeError,
     fault_names,
 )
+from wire.transport import send_frames
 
 TESTBED_SILENT = "testbed silent"
 TESTBED_RESTARTED = "testbed restarted"
@@ -907,15 +908,13 @@ class Gateway:
         self._send(frames)
 
     def _send(self, frames: list[can.Message]) -> None:
-        """Send frames in order under the send lock, recording each on /can/tx."""
+        """Send frames in order under the send lock (one burst on the namespace wire, wire.transport.
+        send_frames), recording each that went out on /can/tx."""
         recorder = self.recorder
         with self._send_lock:
-            for frame in frames:
-                try:
-                    self.bus.send(frame)
-                except (can.CanError, OSError):
-                    self.stats.send_errors += 1
-                    continue
+            sent = send_frames(self.bus, frames)
+            self.stats.send_errors += len(frames) - len(sent)
+            for frame in sent:
                 self.stats.frames_tx += 1
                 if recorder is not None:
                     t_ns = time.time_ns()

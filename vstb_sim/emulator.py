@@ -69,6 +69,7 @@ from wire.codec import (
     limits,
     wrap_drive_angle,
 )
+from wire.transport import send_frames
 
 CRASH_EXIT_CODE = 70
 """Exit status of an injected emulator crash (os._exit, no cleanup)."""
@@ -205,6 +206,8 @@ class Emulator:
         self._snapshot_lock = threading.Lock()
         self._wall_start: float | None = None
         self._hold_seen = False
+        self._burst: list[can.Message] = []
+        """The frames of the tick's sensor burst, sent together after SYNC."""
         self.tx_log: list[can.Message] | None = None
         """If set to a list, every frame sent is appended (tests compare runs frame for frame)."""
 
@@ -217,6 +220,7 @@ class Emulator:
     def begin_tick(self) -> None:
         """Steps 1-3: apply queued requests and due faults, then the sensor burst closed by SYNC."""
         self._apply_requests()  # first: a reset starts this tick at tick 0
+        self._burst.clear()  # frames of a tick that raised midway are not this tick's
         t = self.time_s
         if self.faults.any_active("crash", t):
             self._crash(CRASH_EXIT_CODE)
@@ -273,6 +277,7 @@ class Emulator:
                 "SIM_TIME_MS": round(t * 1000.0) % SIM_TIME_MS_MODULO,
             },
         )
+        self._send_burst()
         self._publish_truth(state)
 
     def finish_tick(self, wall_deadline: float | None = None) -> bool:
@@ -533,6 +538,7 @@ class Emulator:
             self.stats.vo_sent += 1
 
     def _send(self, name: str, signals: dict) -> None:
+        """Encode a frame into this tick's burst (sent by `_send_burst`, closed by SYNC)."""
         try:
             msg = self.codec.encode(name, signals, timestamp=self.time_s)
         except EncodeError as exc:  # e.g. NaN from a physics blow-up: say which, drop it, keep ticking
@@ -540,13 +546,17 @@ class Emulator:
             if self.stats.encode_errors <= 10:
                 print(f"vstb sim: tick {self.tick}: frame not sent: {exc}", file=sys.stderr, flush=True)
             return
-        try:
-            self.bus.send(msg)
-            self.stats.frames_tx += 1
-        except can.CanError:
-            self.stats.send_errors += 1
+        self._burst.append(msg)
         if self.tx_log is not None:
             self.tx_log.append(msg)
+
+    def _send_burst(self) -> None:
+        """Put the tick's frames on the bus in order: one datagram on the namespace wire, a frame each on
+        CAN (wire.transport.send_frames)."""
+        sent = len(send_frames(self.bus, self._burst))
+        self.stats.frames_tx += sent
+        self.stats.send_errors += len(self._burst) - sent
+        self._burst.clear()
 
     def _publish_truth(self, state: PlantState) -> None:
         truth = {

@@ -18,6 +18,7 @@ beacon listener on a UDP port. vcan0 is detected by reading /sys/class/net.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import ipaddress
 import math
@@ -25,6 +26,7 @@ import os
 import socket
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import can
@@ -344,6 +346,12 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
     Multicast on `lo` loops a socket's own frames back to it; SocketCAN does not (by default), so
     this bus tags what it sends (the packed `channel` field) and drops its own echoes. A datagram
     that does not unpack as a CAN frame is counted in `malformed` and dropped, never raised.
+
+    A datagram holds one frame (python-can's format: a msgpack map, what `send` writes) or a burst
+    (`send_burst`: a msgpack array of such maps, in order). A burst wakes the peers once instead of once
+    a frame: in lockstep every tick is two bursts, and on a shared machine the wake-ups, not the bytes,
+    were what a tick cost (docs/benchmarks.md, "CPU per tick of a Monte Carlo run"). Received, a burst's
+    frames come out of `recv` one at a time, in order, with the datagram's timestamp.
     """
 
     def __init__(self, channel: str, port: int = UDP_MULTICAST_PORT, hop_limit: int = 1) -> None:
@@ -354,32 +362,49 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
         echo, dropped before it is unpacked (half of what a lockstep peer receives is its own frames)."""
         self.channel_info = f"udp_multicast:{channel}"
         self.vstb_receive_buffer = enlarge_receive_buffer(self._multicast._socket)
+        largest = msgpack.packb(self._fields(can.Message(timestamp=-1e300, arbitration_id=0x1FFFFFFF,
+                                                         is_extended_id=True, data=bytes(8))),
+                                use_bin_type=True)
+        self.burst_frames = (self._multicast.max_buffer - BURST_HEADER_BYTES) // len(largest)
+        """The most frames one burst datagram holds: what fits the receivers' buffer (python-can's
+        max_buffer) at the largest packed frame; a longer burst goes as several datagrams."""
+        self._pending: collections.deque[can.Message] = collections.deque()
+        """Frames of a received burst not yet returned by `recv`."""
         self.malformed = 0
-        """Datagrams dropped because they did not unpack as a CAN frame."""
+        """Datagrams, or frames of a burst, dropped because they did not unpack as a CAN frame."""
         self.own_echoes = 0
-        """Own frames looped back by multicast and dropped."""
+        """Own datagrams looped back by multicast and dropped."""
+        self.bursts_rx = 0
+        """Burst datagrams received from other buses."""
+
+    def _fields(self, msg: can.Message) -> dict:
+        return {
+            "timestamp": msg.timestamp,
+            "arbitration_id": msg.arbitration_id,
+            "is_extended_id": msg.is_extended_id,
+            "is_remote_frame": msg.is_remote_frame,
+            "is_error_frame": msg.is_error_frame,
+            "channel": self._tag,
+            "dlc": msg.dlc,
+            "data": bytes(msg.data),
+            "is_fd": False,
+            "bitrate_switch": False,
+            "error_state_indicator": False,
+        }
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send `msg` to every other bus in the namespace (the caller's message is not modified)."""
-        data = msgpack.packb(
-            {
-                "timestamp": msg.timestamp,
-                "arbitration_id": msg.arbitration_id,
-                "is_extended_id": msg.is_extended_id,
-                "is_remote_frame": msg.is_remote_frame,
-                "is_error_frame": msg.is_error_frame,
-                "channel": self._tag,
-                "dlc": msg.dlc,
-                "data": bytes(msg.data),
-                "is_fd": False,
-                "bitrate_switch": False,
-                "error_state_indicator": False,
-            },
-            use_bin_type=True,
-        )
-        self._multicast.send(data, timeout)
+        self._multicast.send(msgpack.packb(self._fields(msg), use_bin_type=True), timeout)
+
+    def send_burst(self, msgs: Sequence[can.Message], timeout: float | None = None) -> None:
+        """Send `msgs`, in order, as one datagram (at most `burst_frames` of them). Raises like `send`."""
+        if len(msgs) > self.burst_frames:
+            raise ValueError(f"a burst holds at most {self.burst_frames} frames, got {len(msgs)}")
+        self._multicast.send(msgpack.packb([self._fields(m) for m in msgs], use_bin_type=True), timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._pending:
+            return self._pending.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
@@ -391,17 +416,66 @@ class PrivateUdpMulticastBus(UdpMulticastBus):
                 self.own_echoes += 1
                 continue
             try:
-                fields = msgpack.unpackb(data, raw=False)
-                if fields.get("is_fd"):
-                    raise ValueError("CAN FD frame on a CAN 2.0 bus")
-                channel = fields.get("channel")
-                fields["timestamp"] = timestamp
-                fields["channel"] = self.channel_info
-                message = can.Message(check=True, **fields)
-            except Exception:  # msgpack, TypeError, ValueError: anything malformed is dropped
+                unpacked = msgpack.unpackb(data, raw=False)
+            except Exception:  # msgpack's errors: a datagram that is not msgpack at all is dropped
                 self.malformed += 1
                 continue
-            if channel == self._tag:  # our tag with another msgpack header (a str8 for a fixstr): ours still
-                self.own_echoes += 1
+            if isinstance(unpacked, list):
+                self.bursts_rx += 1
+                for fields in unpacked:
+                    message = self._message(fields, timestamp)
+                    if message is not None:
+                        self._pending.append(message)
+                if self._pending:
+                    return self._pending.popleft(), False
                 continue
-            return message, False
+            message = self._message(unpacked, timestamp)
+            if message is not None:
+                return message, False
+
+    def _message(self, fields: object, timestamp: float) -> can.Message | None:
+        """One unpacked frame as a can.Message, or None (counted) if it is malformed or our own."""
+        try:
+            if not isinstance(fields, dict):
+                raise TypeError(f"a frame is a msgpack map, got {type(fields).__name__}")
+            if fields.get("is_fd"):
+                raise ValueError("CAN FD frame on a CAN 2.0 bus")
+            channel = fields.get("channel")
+            fields["timestamp"] = timestamp
+            fields["channel"] = self.channel_info
+            message = can.Message(check=True, **fields)
+        except Exception:  # TypeError, ValueError: anything malformed is dropped
+            self.malformed += 1
+            return None
+        if channel == self._tag:  # our tag with another msgpack header (a str8 for a fixstr): ours still
+            self.own_echoes += 1
+            return None
+        return message
+
+
+BURST_HEADER_BYTES = 5
+"""A msgpack array header is at most 5 bytes (array32)."""
+
+
+def send_frames(bus: can.BusABC, frames: Sequence[can.Message]) -> list[can.Message]:
+    """Send `frames` in order; the ones that went out. On the namespace wire they go as bursts of up to
+    `burst_frames` (PrivateUdpMulticastBus.send_burst, a datagram each: all of it or none); on any other
+    bus (SocketCAN, an adapter, virtual) a frame each, as CAN carries them. What fails is skipped and the
+    rest still goes."""
+    sent: list[can.Message] = []
+    if isinstance(bus, PrivateUdpMulticastBus):
+        for start in range(0, len(frames), bus.burst_frames):
+            burst = frames[start:start + bus.burst_frames]
+            try:
+                bus.send_burst(burst)
+            except (can.CanError, OSError):
+                continue
+            sent.extend(burst)
+        return sent
+    for frame in frames:
+        try:
+            bus.send(frame)
+        except (can.CanError, OSError):
+            continue
+        sent.append(frame)
+    return sent

@@ -8,6 +8,7 @@ import subprocess
 import threading
 
 import can
+import msgpack
 import pytest
 
 from wire.netns import NetnsError, PrivateNamespace, enter_netns, thread_in_private_netns
@@ -19,6 +20,7 @@ from wire.transport import (
     open_bus,
     parse_spec,
     resolve_spec,
+    send_frames,
     vcan0_present,
 )
 
@@ -158,6 +160,75 @@ def test_malformed_datagram_counted_and_dropped(private_netns: PrivateNamespace)
         assert bus.malformed == 2  # type: ignore[attr-defined]
     finally:
         bus.shutdown()
+
+
+def _frames(n: int, first_id: int = 0x200) -> list[can.Message]:
+    return [can.Message(arbitration_id=first_id + i, data=bytes([i % 256] * (i % 9)), is_extended_id=False)
+            for i in range(n)]
+
+
+def test_a_burst_arrives_as_its_frames_in_order_and_without_echo(private_netns: PrivateNamespace) -> None:
+    spec = f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}"
+    a, b = open_bus(spec), open_bus(spec)
+    try:
+        assert isinstance(a, PrivateUdpMulticastBus) and isinstance(b, PrivateUdpMulticastBus)
+        frames = _frames(3 * a.burst_frames + 2)  # four datagrams: the last holds two frames
+        assert send_frames(a, frames) == frames
+        got = [b.recv(timeout=2.0) for _ in frames]
+        assert [(m.arbitration_id, bytes(m.data)) for m in got if m] == [
+            (f.arbitration_id, bytes(f.data)) for f in frames]
+        assert b.bursts_rx == 4 and b.malformed == 0
+        assert b.recv(timeout=0.1) is None
+        assert a.recv(timeout=0.1) is None and a.own_echoes == 4
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_burst_fits_the_receive_buffer_and_a_longer_one_is_refused(private_netns: PrivateNamespace) -> None:
+    bus = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+    try:
+        assert isinstance(bus, PrivateUdpMulticastBus)
+        largest = [can.Message(timestamp=1e18, arbitration_id=0x1FFFFFFF, is_extended_id=True, data=bytes(8))
+                   for _ in range(bus.burst_frames)]
+        packed = msgpack.packb([bus._fields(m) for m in largest], use_bin_type=True)
+        assert bus.burst_frames >= 16 and len(packed) <= bus._multicast.max_buffer
+        too_many = f"at most {bus.burst_frames} frames, got {bus.burst_frames + 1}"
+        with pytest.raises(ValueError, match=too_many):
+            bus.send_burst(largest + largest[:1])
+    finally:
+        bus.shutdown()
+
+
+def test_a_burst_with_a_malformed_frame_keeps_the_others(private_netns: PrivateNamespace) -> None:
+    bus = open_bus(f"udp_multicast:{DEFAULT_GROUP}@{private_netns.name}")
+    try:
+        good = {"timestamp": 0.0, "arbitration_id": 0x31, "is_extended_id": False, "dlc": 1, "data": b"\x05"}
+        burst = [good, {"arbitration_id": "not a number"}, 7, dict(good, arbitration_id=0x32)]
+        with enter_netns(private_netns.name):
+            raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            raw.sendto(msgpack.packb(burst, use_bin_type=True), (DEFAULT_GROUP, UDP_MULTICAST_PORT))
+        finally:
+            raw.close()
+        got = [bus.recv(timeout=2.0) for _ in range(2)]
+        assert [m.arbitration_id for m in got if m] == [0x31, 0x32]
+        assert bus.malformed == 2 and bus.recv(timeout=0.1) is None
+    finally:
+        bus.shutdown()
+
+
+def test_send_frames_on_a_bus_without_bursts_sends_a_frame_each() -> None:
+    a = open_bus("virtual:test-send-frames")
+    b = open_bus("virtual:test-send-frames")
+    try:
+        frames = _frames(40)
+        assert send_frames(a, frames) == frames
+        got = [b.recv(timeout=1.0) for _ in frames]
+        assert [m.arbitration_id for m in got if m] == [f.arbitration_id for f in frames]
+    finally:
+        a.shutdown()
+        b.shutdown()
 
 
 def test_namespaces_isolate_buses(private_netns: PrivateNamespace) -> None:
