@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from firmware_model.geometry import wrap_angle
+from firmware_model.geometry import CONTROL_TICK_S, wrap_angle
 from procedures.client import CommandReply, GroundClient, GroundClientError
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import Pose, SitePoint, pointing_error_rad
@@ -45,6 +45,9 @@ PACE_ADVANCE_TICKS = 1
 """Under pace: ticks a wait releases at a time from a held (idle) testbed. One, so the wait's condition
 sees every tick's state, as it would unpaced: released several at a time, a wait sees only the last of
 them, and a time it reads (a stop, an ending) comes out late by the ticks it skipped."""
+BULK_TICK_MARGIN = 0.01
+"""Ticks of slack when wait_sim_s counts the ticks it can release at once: a duration a whole number of
+ticks long, with float rounding, is not taken for one more."""
 PACE_CATCH_UP_WALL_S = STALL_WALL_S
 """Under pace: wall bound on waiting for the held tick's telemetry, truth and events. Never advance
 without them: a wait that advanced past a tick it had not seen would read a different state in each run
@@ -251,6 +254,7 @@ class Conductor:
         condition: Callable[[], T | None],
         timeout_sim_s: float = DEFAULT_TIMEOUT_SIM_S,
         seen: Callable[[], str] | None = None,
+        held: tuple[int, float, int | None] | None = None,
     ) -> T:
         """Wait until `condition()` returns something other than None or False, and return it.
 
@@ -260,7 +264,8 @@ class Conductor:
         describes the last state for the failure message. Under pace, when sim time has not moved
         for PACE_IDLE_WALL_S and the gateway holds (idle rover), the wait advances the testbed by
         PACE_ADVANCE_TICKS at a time, each once the condition has seen the previous tick, instead of
-        waiting on the wall clock.
+        waiting on the wall clock. `held` (settle's or an advance's: the last tick run, when, the last
+        event) says the clock is held already, so the wait advances from it without watching for that.
         """
         describe = seen or self._describe_state  # AuthorityLostError once the held authority is lost
         wall_start = time.monotonic()
@@ -270,7 +275,6 @@ class Conductor:
             last_progress_wall = wall_start
             last_sim = sim_start
             last_pace_wall = wall_start
-            held: tuple[int, float, int | None] | None = None
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -351,8 +355,12 @@ class Conductor:
 
     def _advance_one(self) -> tuple[int, float, int | None] | None:
         """Release PACE_ADVANCE_TICKS held ticks; like _held_after for the tick after them."""
+        return self._advance(PACE_ADVANCE_TICKS)
+
+    def _advance(self, ticks: int) -> tuple[int, float, int | None] | None:
+        """Release `ticks` held ticks; like _held_after for the tick after them."""
         try:
-            reply = self.client.advance(PACE_ADVANCE_TICKS)
+            reply = self.client.advance(ticks)
         except GroundClientError:
             return None
         ok = reply.get("status") == "ok" and reply.get("held") and isinstance(reply.get("tick"), int)
@@ -411,12 +419,13 @@ class Conductor:
         assert self.telemetry is not None
         return self.telemetry
 
-    def settle(self) -> None:
+    def settle(self) -> tuple[int, float, int | None] | None:
         """Under pace with the clock held: wait until the held tick's telemetry and truth are in, so what
-        is read next (the sim time, a pose) is the same in every run, not whichever message came first.
-        Elsewhere (unpaced, or a rover driving) nothing to wait for."""
+        is read next (the sim time, a pose) is the same in every run, not whichever message came first;
+        the held clock (last tick run, when, last event: as `wait_until` takes it). Elsewhere (unpaced,
+        or a rover driving) nothing to wait for: None."""
         if not self.paced:
-            return
+            return None
         deadline = time.monotonic() + PACE_CATCH_UP_WALL_S
         while True:  # an idle rover's clock holds at the next SYNC, which may be on its way
             try:
@@ -427,9 +436,9 @@ class Conductor:
                 held = (int(status["tick"]), time.monotonic(), _event_seq_of(status))
                 break
             if status.get("pace") is not True:
-                return  # a gateway not pacing (realtime, or pace turned off): nothing will hold
+                return None  # a gateway not pacing (realtime, or pace turned off): nothing will hold
             if (status.get("active") or status.get("queue")) and not status.get("hold_busy"):
-                return  # driving, unheld: nothing repeatable to settle on
+                return None  # driving, unheld: nothing repeatable to settle on
             if time.monotonic() > deadline:
                 raise WallClockTimeout("settle on the held tick", "the gateway to hold an idle rover's clock",
                                        f"status {str(status)[:200]}", self.log_path)
@@ -446,12 +455,21 @@ class Conductor:
                         self.log_path,
                     )
                 self._cond.wait(min(remaining, POLL_WALL_S))
+        return held
 
     def wait_sim_s(self, duration_sim_s: float) -> None:
-        """Let `duration_sim_s` of testbed time pass (from the held tick, under pace)."""
-        self.settle()
+        """Let `duration_sim_s` of testbed time pass (from the held tick, under pace).
+
+        From a held clock whose sim time moves CONTROL_TICK_S a tick, the ticks before the last one the
+        wait can end on are released in one advance (none of them can end it): the same ticks run, at one
+        ground request instead of one a tick; the last ones go one at a time as in any wait."""
+        held = self.settle()
         with self._cond:
             start = self.sim_time_s
+        certainly_short = math.ceil(duration_sim_s / CONTROL_TICK_S - BULK_TICK_MARGIN) - 1
+        if held is not None and start is not None and certainly_short >= 1 and \
+                math.isclose(start, (held[0] + 1) * CONTROL_TICK_S, abs_tol=1e-6):  # a clock of that tick
+            held = self._advance(certainly_short)
         self.wait_until(
             f"let {duration_sim_s:.2f} s of sim time pass",
             lambda: (
@@ -460,6 +478,7 @@ class Conductor:
                 and self.sim_time_s - start >= duration_sim_s
             ),
             duration_sim_s + 5.0,
+            held=held,
         )
 
     # ---- poses -----------------------------------------------------------------------

@@ -5,6 +5,7 @@ tick whose telemetry never comes fails the wait naming what is missing, never ad
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -18,11 +19,14 @@ class PacedTestbed:
     """A stand-in GroundClient over a paced testbed that holds after every tick it runs: `advance` runs
     one, then publishes its telemetry and the next (held) tick's truth unless told to drop them."""
 
-    def __init__(self) -> None:
+    def __init__(self, tick_s: float = CONTROL_TICK_S) -> None:
         self.tick = 0
+        self.tick_s = tick_s
+        """Sim time a tick (s): the conductor's CONTROL_TICK_S unless a test says otherwise."""
         self.drop_telemetry: set[int] = set()
         self.drop_truth: set[int] = set()
         self.advances = 0
+        self.advance_sizes: list[int] = []
         self._callbacks: dict[str, Callable[[dict[str, Any]], None]] = {}
 
     # the GroundClient surface the Conductor uses
@@ -42,25 +46,27 @@ class PacedTestbed:
         return None
 
     def telemetry(self) -> dict[str, Any]:
-        return {"tick": self.tick, "time_s": self.tick * CONTROL_TICK_S, "held": True,
+        return {"tick": self.tick, "time_s": self.tick * self.tick_s, "held": True, "pace": True,
                 "pose": {"x": 0.0, "y": 0.0, "heading": 0.0}}
 
     def truth(self) -> dict[str, Any]:
         held = self.tick + 1
-        return {"tick": held, "time_s": held * CONTROL_TICK_S, "x": 0.0, "y": 0.0, "heading": 0.0}
+        return {"tick": held, "time_s": held * self.tick_s, "x": 0.0, "y": 0.0, "heading": 0.0}
 
     def status(self) -> dict[str, Any]:
         return self.telemetry()
 
     def advance(self, ticks: int) -> dict[str, Any]:
-        assert ticks == 1
+        assert ticks >= 1
         self.advances += 1
-        self.tick += 1
-        if self.tick not in self.drop_telemetry:
-            self._callbacks["telemetry"](self.telemetry())
-        if self.tick + 1 not in self.drop_truth:
-            self._callbacks["truth"](self.truth())
-        return {"status": "ok", "held": True, "tick": self.tick, "time_s": self.tick * CONTROL_TICK_S}
+        self.advance_sizes.append(ticks)
+        for _ in range(ticks):
+            self.tick += 1
+            if self.tick not in self.drop_telemetry:
+                self._callbacks["telemetry"](self.telemetry())
+            if self.tick + 1 not in self.drop_truth:
+                self._callbacks["truth"](self.truth())
+        return {"status": "ok", "held": True, "tick": self.tick, "time_s": self.tick * self.tick_s}
 
     def start(self) -> None:
         """The first telemetry and held truth, as a conductor that just took authority sees them."""
@@ -114,3 +120,30 @@ def test_a_held_tick_whose_telemetry_never_comes_fails_the_wait_and_is_not_advan
         tc.wait_until("tick 6", lambda: (tc.telemetry or {}).get("tick", 0) >= 6, timeout_sim_s=5.0)
     assert testbed.advances == 4, "advanced past the tick whose telemetry never came"
     assert "tick 6" in str(failure.value)
+
+
+@pytest.mark.parametrize("duration_s", [CONTROL_TICK_S, 0.5, 1.0, 1.0 + CONTROL_TICK_S / 2, 2.3])
+def test_wait_sim_s_from_a_held_clock_releases_its_ticks_at_once_and_ends_where_one_at_a_time_does(
+        duration_s: float) -> None:
+    """Every tick but the last one or two in one advance: the same ticks run, the same sim time at the end."""
+    one_at_a_time = PacedTestbed()
+    tc = _conductor(one_at_a_time)
+    start = tc.sim_time_s
+    tc.wait_until("the same time, a tick at a time", lambda: tc.sim_time_s - start >= duration_s,
+                  timeout_sim_s=duration_s + 5.0)
+    assert set(one_at_a_time.advance_sizes) == {1}
+    bulk = PacedTestbed()
+    tc = _conductor(bulk)
+    tc.wait_sim_s(duration_s)
+    assert bulk.tick == one_at_a_time.tick == math.ceil(duration_s / CONTROL_TICK_S - 1e-9)
+    assert sum(bulk.advance_sizes) == bulk.tick and all(size == 1 for size in bulk.advance_sizes[1:])
+    assert bulk.advances <= 2, f"released a tick at a time after the first: {bulk.advance_sizes}"
+    assert tc.lost == {"telemetry": 0, "truth": 0}
+
+
+def test_wait_sim_s_on_a_clock_of_another_tick_length_goes_a_tick_at_a_time() -> None:
+    """A testbed whose tick is not CONTROL_TICK_S long: the conductor cannot count its ticks ahead."""
+    testbed = PacedTestbed(tick_s=CONTROL_TICK_S * 2)
+    tc = _conductor(testbed)
+    tc.wait_sim_s(1.0)
+    assert testbed.advance_sizes == [1] * math.ceil(1.0 / (CONTROL_TICK_S * 2))
