@@ -505,6 +505,8 @@ class Gateway:
                     roll_rad=float(obj.get("roll", 0.0)), pitch_rad=float(obj.get("pitch", 0.0)))
         else:
             self.recorder.record(topic, obj)
+            if topic == "/verdicts":  # a test ended: whoever reads its log reads it now
+                self.recorder.flush_soon()
 
     # ---- the loop -------------------------------------------------------------------------------
 

@@ -125,6 +125,7 @@ class Recorder:
         self._queue_max = queue_max
         self._queue: collections.deque[tuple] = collections.deque()
         self._stop = threading.Event()
+        self._flush_requested = False
         self._closed = False
         self._close_lock = threading.Lock()
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -240,12 +241,20 @@ class Recorder:
         self.stats.written += count
         return count
 
+    def flush_soon(self) -> None:
+        """Have the writer thread put everything queued so far into the file at its next pass (within
+        ~5 ms), not at the next flush interval: for a record that ends something a reader of the live
+        file waits for (a test's verdict)."""
+        self._flush_requested = True
+
     def _run(self) -> None:
         last_flush = time.monotonic()
         while not self._stop.is_set():
+            asked = self._flush_requested
+            self._flush_requested = False
             wrote = self._drain()
             now = time.monotonic()
-            if now - last_flush >= self._flush_interval_s:
+            if asked or now - last_flush >= self._flush_interval_s:
                 self._writer.flush()
                 self.stats.flushes += 1
                 last_flush = now

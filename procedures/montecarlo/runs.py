@@ -84,14 +84,13 @@ PLANT_ONLY_FIELDS = ("slip", "sand_slip")
 """Draw fields only the kinematic plant takes: the physics plant's slip comes out of its contact (terrain
 friction, sand resistance); a fixed slip fraction has no honest counterpart there (vstb sim refuses it)."""
 LOG_FLUSH_WAIT_S = 0.6
-"""The longest wall wait for a failed run's last messages in the live MCAP: the gateway's recorder
-flushes at least every 0.25 s, so they are in the file by then."""
-LOG_POLL_S = 0.05
-"""How often the live MCAP is read while waiting for them (s)."""
-LOG_AFTER_END_NS = 20_000_000
-"""A message logged this long after the run's end (ns) shows the run's own are all in the file: the
-recorder writes in the order it was given, and a producer stamps a message just before it gives it
-(a held gateway logs its hold heartbeat every 0.1 s)."""
+"""The longest wall wait for a failed run's verdict in the live MCAP: the gateway's recorder puts a
+verdict into the file at once (Recorder.flush_soon), and flushes at least every 0.25 s anyway."""
+LOG_POLL_S = 0.01
+"""How often the live MCAP is read while waiting for it (s)."""
+VERDICT_TOPIC = "/verdicts"
+"""Where the gateway logs a test's verdict: the last record of a run (everything the run logged was
+queued to the recorder before it, and the recorder writes in order)."""
 NOMINAL_TERRAIN = "flat"
 """The terrain a kept stack starts on; every run's reset brings its own."""
 
@@ -387,7 +386,6 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     try:
         wheel_start = _wheel_deg(session.conductor.telemetry)
         result = TestRunner(session).run(test, spec.scenario_title)
-        end_ns = time.time_ns()
         wheel_end = _wheel_deg(session.conductor.telemetry)
     finally:
         # a dead stack is not kept, nor one whose conductor lost its authority (and the pace with it):
@@ -420,7 +418,8 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     record["log"] = result.log
     if not result.passed:
         with contextlib.suppress(Exception):  # a log that cannot be read must not lose the verdict
-            messages = _messages_until(kept.tail, end_ns) if reuse and not died else kept.tail.read()
+            live = reuse and not died
+            messages = _messages_until_verdict(kept.tail, start_ns) if live else kept.tail.read()
             record["mcap"] = run_log(messages, kept.tail, since_ns=start_ns)
     if died or not reuse:
         kept.remove()
@@ -428,17 +427,23 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     return record
 
 
-def _messages_until(tail: LogTail, end_ns: int) -> list:
-    """The live log's new messages, read until one logged LOG_AFTER_END_NS after `end_ns` (the run's end)
-    is among them, and so every message of the run; at most LOG_FLUSH_WAIT_S of wall (a stack that logs
-    nothing more)."""
+def _messages_until_verdict(tail: LogTail, start_ns: int) -> list:
+    """The live log's new messages, read until the run's verdict (logged at or after `start_ns`) is among
+    them, and so every message of the run; at most LOG_FLUSH_WAIT_S of wall (a verdict that never came)."""
     messages = tail.read()
+    found = _has_verdict(messages, tail, start_ns)
     deadline = time.monotonic() + LOG_FLUSH_WAIT_S
-    after = end_ns + LOG_AFTER_END_NS
-    while not any(m.log_time > after for m in messages[-64:]) and time.monotonic() < deadline:
+    while not found and time.monotonic() < deadline:
         time.sleep(LOG_POLL_S)
-        messages += tail.read()
+        new = tail.read()
+        messages += new
+        found = _has_verdict(new, tail, start_ns)
     return messages
+
+
+def _has_verdict(messages: list, tail: LogTail, start_ns: int) -> bool:
+    verdicts = {i for i, channel in tail.channels.items() if channel.topic == VERDICT_TOPIC}
+    return any(m.channel_id in verdicts and m.log_time >= start_ns for m in messages)
 
 
 def draw_fields_used(plant: str) -> list[str]:

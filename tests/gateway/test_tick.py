@@ -296,3 +296,14 @@ def test_a_reset_after_a_return_waits_for_every_motion_node(make_rig):
     rig.testbed.step()
     assert rig.gateway.reset("tc") == {"status": "reset"}
     assert rig.gateway.testbed_state == "up"
+
+
+def test_a_verdict_is_flushed_into_the_live_log_at_once_and_truth_waits_for_the_interval(make_rig) -> None:
+    """A verdict ends a test, and a reader of the live log (a Monte Carlo worker) waits for it."""
+    rig = make_rig()
+    asked: list[str] = []
+    rig.recorder.flush_soon = lambda: asked.append("flush")  # type: ignore[method-assign]
+    rig.gateway.record_external("truth", {"time_s": 0.125, "tick": 1, "x": 0.0, "y": 0.0, "heading": 0.0})
+    assert asked == []
+    rig.gateway.record_external("/verdicts", {"test": "T3.4", "passed": False, "reason": "missed"})
+    assert asked == ["flush"]

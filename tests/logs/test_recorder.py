@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
+import time
 
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
 
 from logs import schemas
 from logs.recorder import Recorder
@@ -147,3 +152,39 @@ def test_a_dataclass_is_recorded_as_its_fields_nested_ones_too(tmp_path):
     assert got["/imu"] == json.loads(json.dumps(asdict(sample)))
     assert got["/telemetry"] == {"sample": got["/imu"], "seen": [{"x_m": 1.0, "y_m": -2.0, "radius_m": 0.25}],
                                  "raw": "01ff"}
+
+
+def _messages_in_live_file(path) -> list[bytes]:
+    """The message payloads a reader of the still-open file finds (complete records only)."""
+    records = StreamReader(io.BytesIO(path.read_bytes()), skip_magic=False, emit_chunks=False).records
+    found: list[bytes] = []
+    try:
+        for record in records:
+            if isinstance(record, Message):
+                found.append(bytes(record.data))
+    except EndOfFile:  # the live file ends mid-record or without a footer
+        pass
+    return found
+
+
+def test_flush_soon_puts_what_was_queued_into_the_live_file_before_the_interval(tmp_path):
+    """A verdict ends a test: the gateway asks for it to be in the file at once, so a reader of the live
+    log (a Monte Carlo worker bringing a failed run's log back) need not wait out the flush interval."""
+    path = tmp_path / "live.mcap"
+    verdict = {"test": "T3.4", "passed": False}
+
+    def verdicts_in_file() -> list[dict]:
+        return [m for m in map(json.loads, _messages_in_live_file(path)) if m.get("test") == "T3.4"]
+
+    recorder = Recorder(path, flush_interval_s=60.0)
+    try:
+        recorder.record("/verdicts", verdict)
+        time.sleep(0.2)
+        assert verdicts_in_file() == [], "written before the interval without being asked"
+        recorder.flush_soon()
+        deadline = time.monotonic() + 5.0
+        while not verdicts_in_file() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert verdicts_in_file() == [verdict]
+    finally:
+        recorder.close()
