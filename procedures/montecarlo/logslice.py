@@ -2,14 +2,15 @@
 
 `LogTail` follows that file from where it last read, record by complete record (the gateway's
 recorder flushes whole chunks; a record still being written is left for the next read), and keeps the
-schemas and channels it has seen. `run_log(messages, ...)` writes a run's messages as an MCAP of its
-own, with just the schemas and channels they use, so a failed run's log can be sent back and read
-alone (`vstb logs review`, Foxglove) however many runs the stack did before it.
+schemas and channels it has seen. `run_log(records, tail, since_ns)` makes the records a run logged an
+MCAP of its own, so a failed run's log can be sent back and read alone (`vstb logs review`, Foxglove)
+however many runs the stack did before it. It copies the recorder's chunks as they are, without
+parsing their messages: only a chunk that began before the run is opened, for its messages of the run.
 
     tail = LogTail(stack.log_path)
     tail.skip()                        # past what earlier runs logged
     ... run ...
-    data = run_log(tail.read(), tail, since_ns=run_start_ns)
+    data = run_log(tail.take(), tail, since_ns=run_start_ns)
 """
 
 from __future__ import annotations
@@ -19,17 +20,19 @@ import os
 import struct
 from pathlib import Path
 
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
-from mcap.writer import CompressionType, Writer
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
+from mcap.writer import MCAP0_MAGIC
 
 MAGIC_BYTES = 8
 """An MCAP file begins with 8 bytes of magic, then records: opcode (1 byte), length (8, little endian),
 content."""
 _RECORD_HEAD = struct.Struct("<BQ")
+_CHANNEL_ID = struct.Struct("<H")
+"""A MessageIndex record's content begins with the channel id it indexes (uint16, the MCAP spec)."""
+RUN_LOG_LIBRARY = "vstb montecarlo run log"
 
 
 class LogTail:
@@ -41,38 +44,29 @@ class LogTail:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
 
-    def read(self) -> list[Message]:
-        """The messages of the records completed since the last read, in file order; the schemas and
-        channels among them are kept (a later run's messages may use them)."""
-        data, end = self._complete()
-        messages: list[Message] = []
-        records = StreamReader(io.BytesIO(data[:end]), skip_magic=True, emit_chunks=True,
-                               record_size_limit=1 << 30).records
-        try:
-            for record in records:
-                for item in breakup_chunk(record) if isinstance(record, Chunk) else [record]:
-                    if isinstance(item, Message):
-                        messages.append(item)
-                    else:
-                        self._keep(item)
-        except EndOfFile:  # the end of the complete records (or the footer's closing magic)
-            pass
-        self.offset += end
-        return messages
-
-    def skip(self) -> None:
-        """Move past the records completed since the last read, keeping their schemas and channels but
-        not building their messages (the start of a run: what earlier runs logged). Only chunks and
-        definitions are parsed, every other record is stepped over by its head: a 38 MB campaign log in
-        0.9 s of CPU against `read`'s 5.5 s."""
+    def take(self) -> bytes:
+        """The records completed since the last read, as they are in the file (chunks whole, with their
+        message indexes), up to the end of the data section of a closed file; their schemas and channels
+        are kept (a later run's messages use them). Only chunks and definitions are parsed, every other
+        record is stepped over by its head."""
         data, end = self._complete()
         for item in _definitions(data, end):
             self._keep(item)
         self.offset += end
+        return data[:end]
+
+    def skip(self) -> None:
+        """Move past the records completed since the last read (the start of a run: what earlier runs
+        logged), keeping their schemas and channels: a 38 MB campaign log in 0.9 s of CPU."""
+        self.take()
+
+    def channel_ids(self, topic: str) -> set[int]:
+        """The ids of the channels seen on `topic`."""
+        return {i for i, channel in self.channels.items() if channel.topic == topic}
 
     def _complete(self) -> tuple[bytes, int]:
-        """The file from the offset on, and where its last complete record ends (a record still being
-        written is left for the next read)."""
+        """The file from the offset on, and where its last complete data record ends (a record still
+        being written is left for the next read; a closed file's data section ends at DataEnd)."""
         try:
             with open(self.path, "rb") as f:
                 f.seek(self.offset)
@@ -81,8 +75,8 @@ class LogTail:
             return b"", 0
         end = 0
         while end + _RECORD_HEAD.size <= len(data):
-            _, length = _RECORD_HEAD.unpack_from(data, end)
-            if end + _RECORD_HEAD.size + length > len(data):
+            opcode, length = _RECORD_HEAD.unpack_from(data, end)
+            if opcode == Opcode.DATA_END or end + _RECORD_HEAD.size + length > len(data):
                 break
             end += _RECORD_HEAD.size + length
         return data, end
@@ -97,49 +91,81 @@ class LogTail:
 _DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)
 
 
-def _definitions(data: bytes, end: int) -> list[Schema | Channel]:
-    """The schemas and channels in the records of `data[:end]`, at the top level or inside a chunk; every
-    other record (messages, their indexes) is stepped over by its head, unread."""
-    found: list[Schema | Channel] = []
+def _records(data: bytes, end: int):
+    """(opcode, content start, content end) of each record of `data[:end]`."""
     at = 0
     while at + _RECORD_HEAD.size <= end:
         opcode, size = _RECORD_HEAD.unpack_from(data, at)
         at += _RECORD_HEAD.size
-        body = ReadDataStream(io.BytesIO(data[at:at + size])) if opcode in _DEFINITION_OPCODES else None
+        yield opcode, at, at + size
+        at += size
+
+
+def _read(data: bytes, start: int, stop: int) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(data[start:stop]))
+
+
+def _definitions(data: bytes, end: int) -> list[Schema | Channel]:
+    """The schemas and channels in the records of `data[:end]`, at the top level or inside a chunk; every
+    other record (messages, their indexes) is stepped over by its head, unread."""
+    found: list[Schema | Channel] = []
+    for opcode, start, stop in _records(data, end):
+        if opcode not in _DEFINITION_OPCODES:
+            continue
+        body = _read(data, start, stop)
         if opcode == Opcode.CHUNK:
             stream, length = get_chunk_data_stream(Chunk.read(body))
             found += _definitions(stream.read(length), length)
         elif opcode == Opcode.SCHEMA:
             found.append(Schema.read(body))
-        elif opcode == Opcode.CHANNEL:
+        else:
             found.append(Channel.read(body))
-        at += size
     return found
 
 
-def run_log(messages: list[Message], tail: LogTail, since_ns: int = 0) -> bytes:
-    """An MCAP (bytes) of the messages logged at or after `since_ns`, with the schemas and channels of
-    `tail` they use (ids renumbered), ordered by log time."""
-    out = io.BytesIO()
-    writer = Writer(out, compression=CompressionType.LZ4)
-    writer.start(library="vstb montecarlo run log")
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    for message in sorted((m for m in messages if m.log_time >= since_ns), key=lambda m: m.log_time):
-        channel = tail.channels.get(message.channel_id)
-        if channel is None:  # a message without its channel cannot be read: leave it out
-            continue
-        if message.channel_id not in channel_ids:
-            schema_id = 0
-            if channel.schema_id:
-                if channel.schema_id not in schema_ids:
-                    schema = tail.schemas[channel.schema_id]
-                    schema_ids[channel.schema_id] = writer.register_schema(schema.name, schema.encoding,
-                                                                           schema.data)
-                schema_id = schema_ids[channel.schema_id]
-            channel_ids[message.channel_id] = writer.register_channel(
-                channel.topic, channel.message_encoding, schema_id, dict(channel.metadata))
-        writer.add_message(channel_ids[message.channel_id], message.log_time, message.data,
-                           message.publish_time, message.sequence)
-    writer.finish()
-    return out.getvalue()
+def logged_since(records: bytes, channel_ids: set[int], since_ns: int) -> bool:
+    """Whether `records` (a `take`) hold a message on one of `channel_ids` logged at or after `since_ns`,
+    by the message indexes the recorder writes after each chunk (no chunk is opened)."""
+    for opcode, start, stop in _records(records, len(records)):
+        if opcode == Opcode.MESSAGE_INDEX and _CHANNEL_ID.unpack_from(records, start)[0] in channel_ids:
+            stream = _read(records, start + _CHANNEL_ID.size, stop)
+            for _ in range(stream.read4() // 16):  # (log time uint64, offset uint64) pairs
+                log_time, _offset = stream.read8(), stream.read8()
+                if log_time >= since_ns:
+                    return True
+    return False
+
+
+def run_log(records: bytes, tail: LogTail, since_ns: int = 0) -> bytes:
+    """An MCAP (bytes) of what `records` (takes of `tail`) logged at or after `since_ns`: every schema and
+    channel `tail` knows (their ids as in the live file), then the chunks that began at or after
+    `since_ns` copied whole with their message indexes, and of a chunk that began before and ended after
+    it its messages of the run as plain message records. No summary section (the MCAP spec makes it
+    optional): a reader reads the file front to back."""
+    out = RecordBuilder()
+    Header(profile="", library=RUN_LOG_LIBRARY).write(out)
+    for schema in tail.schemas.values():
+        schema.write(out)
+    for channel in tail.channels.values():
+        channel.write(out)
+    copying_indexes = False
+    for opcode, start, stop in _records(records, len(records)):
+        if opcode == Opcode.CHUNK:
+            chunk = Chunk.read(_read(records, start, stop))
+            copying_indexes = chunk.message_start_time >= since_ns
+            if copying_indexes:
+                out.write(records[start - _RECORD_HEAD.size:stop])
+            elif chunk.message_end_time >= since_ns:
+                for item in breakup_chunk(chunk):
+                    if isinstance(item, Message) and item.log_time >= since_ns:
+                        item.write(out)
+        elif opcode == Opcode.MESSAGE_INDEX:
+            if copying_indexes:  # an index belongs to the chunk before it, and only to it as copied
+                out.write(records[start - _RECORD_HEAD.size:stop])
+        elif opcode == Opcode.MESSAGE:
+            message = Message.read(_read(records, start, stop), stop - start)
+            if message.log_time >= since_ns:
+                message.write(out)
+    DataEnd(data_section_crc=0).write(out)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(out)
+    return MCAP0_MAGIC + out.end() + MCAP0_MAGIC

@@ -8,9 +8,9 @@ start heading, cable, gyro, and slip and calibration errors where the plant take
 same whatever ran before it on that stack, and the same as on a fresh stack (`reuse=False`, what
 --replay does). It runs the test with the campaign's `TestRunner` on the goal moved by the draw's
 jitter, and returns a JSON-able record with the verdict, the truth pose, the pointing and position
-errors and the steer and wheel use. A failed run's part of the stack's MCAP comes back in the record
-(`mcap` bytes, logslice) so the client can keep it. A stack that dies is stopped and the next run
-starts a new one.
+errors and the steer and wheel use. A failed run's part of the stack's MCAP, up to its verdict, comes
+back in the record (`mcap` bytes, logslice.run_log) so the client can keep it. A stack that dies is
+stopped and the next run starts a new one.
 
     specs = plan_runs(select_tests(matrix), dispersions, runs=200, seed=1, plant="kinematic")
     record = execute_run(specs[17])
@@ -38,7 +38,7 @@ from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import RoverPoint, pointing_error_rad
 from procedures.matrix import Matrix
 from procedures.montecarlo.dispersions import Dispersions, Draw
-from procedures.montecarlo.logslice import LogTail, run_log
+from procedures.montecarlo.logslice import LogTail, logged_since, run_log
 from procedures.session import GATEWAY_ARGS, StackSession
 
 GEOMETRY_EXPECTATIONS = frozenset(
@@ -419,31 +419,24 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
     if not result.passed:
         with contextlib.suppress(Exception):  # a log that cannot be read must not lose the verdict
             live = reuse and not died
-            messages = _messages_until_verdict(kept.tail, start_ns) if live else kept.tail.read()
-            record["mcap"] = run_log(messages, kept.tail, since_ns=start_ns)
+            records = _records_until_verdict(kept.tail, start_ns) if live else kept.tail.take()
+            record["mcap"] = run_log(records, kept.tail, since_ns=start_ns)
     if died or not reuse:
         kept.remove()
     record["wall_s"] = time.monotonic() - wall_start
     return record
 
 
-def _messages_until_verdict(tail: LogTail, start_ns: int) -> list:
-    """The live log's new messages, read until the run's verdict (logged at or after `start_ns`) is among
-    them, and so every message of the run; at most LOG_FLUSH_WAIT_S of wall (a verdict that never came)."""
-    messages = tail.read()
-    found = _has_verdict(messages, tail, start_ns)
+def _records_until_verdict(tail: LogTail, start_ns: int) -> bytes:
+    """The live log's new records, taken until the run's verdict (logged at or after `start_ns`) is among
+    them, and so every record of the run; at most LOG_FLUSH_WAIT_S of wall (a verdict that never came)."""
+    parts = [tail.take()]
+    verdicts = tail.channel_ids(VERDICT_TOPIC)
     deadline = time.monotonic() + LOG_FLUSH_WAIT_S
-    while not found and time.monotonic() < deadline:
+    while not logged_since(parts[-1], verdicts, start_ns) and time.monotonic() < deadline:
         time.sleep(LOG_POLL_S)
-        new = tail.read()
-        messages += new
-        found = _has_verdict(new, tail, start_ns)
-    return messages
-
-
-def _has_verdict(messages: list, tail: LogTail, start_ns: int) -> bool:
-    verdicts = {i for i, channel in tail.channels.items() if channel.topic == VERDICT_TOPIC}
-    return any(m.channel_id in verdicts and m.log_time >= start_ns for m in messages)
+        parts.append(tail.take())
+    return b"".join(parts)
 
 
 def draw_fields_used(plant: str) -> list[str]:

@@ -18,11 +18,13 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
 import psutil
 import pytest
+from mcap.reader import make_reader
 
 from logs.review import read_log
 from procedures.matrix import DEFAULT_MATRIX, load_matrix
@@ -165,6 +167,9 @@ def test_a_failed_run_on_a_kept_stack_brings_back_its_own_log_up_to_its_verdict(
     assert [(v["test"], v["passed"]) for v in log.verdicts] == [(failed["test_id"], False)], log.verdicts
     assert any(e["kind"] == "accepted" for e in log.events), log.events[:5]
     assert (before["mcap"] is None) == before["passed"]  # a log comes back for a failed run only
+    with path.open("rb") as f:  # mcap's own reader (as Foxglove's) reads the summary-less file front to back
+        topics = Counter(channel.topic for _, channel, _ in make_reader(f).iter_messages())
+    assert topics["/verdicts"] == 1 and topics["/can/rx"] > 100 and topics["/telemetry"] > 10, topics
 
 
 def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path: Path) -> None:

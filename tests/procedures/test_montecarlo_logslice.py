@@ -1,6 +1,7 @@
-"""A failed run's log from a kept stack: the tail of a live MCAP read record by complete record (a record
-still being written waits for the next read), and one run's messages written as an MCAP of their own
-that the project's review reads alone."""
+"""A failed run's log from a kept stack: the tail of a live MCAP taken record by complete record (a record
+still being written waits for the next take), and one run's records made an MCAP of their own that the
+project's review reads alone: chunks of the run copied as they are, a chunk begun before it opened for
+its messages of the run."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from mcap.opcode import Opcode
 
 from logs.recorder import Recorder
 from logs.review import read_log
-from procedures.montecarlo.logslice import LogTail, run_log
+from procedures.montecarlo.logslice import LogTail, logged_since, run_log
 
 T0 = time.time_ns() + 3600 * 10**9
 """The runs' log times: an hour ahead, after the /tf message a Recorder logs when it opens."""
@@ -40,20 +41,24 @@ def test_each_run_gets_its_own_messages_from_the_live_file_and_its_log_reads_alo
     try:
         _events(recorder, run=0, count=40)
         recorder.close()  # closed here only to have every record on disk; a live file is below
-        first = tail.read()
-        assert [m.log_time for m in first if m.log_time >= T0] == [T0 + i for i in range(40)]
-        assert tail.read() == []  # nothing new
+        records = tail.take()
+        assert tail.take() == b""  # nothing new, and the closed file's summary is not a run's
     finally:
         recorder.close()
-    data = run_log(first, tail, since_ns=T0 + 10)
+    data = run_log(records, tail, since_ns=T0 + 10)
     out = tmp_path / "run.mcap"
     out.write_bytes(data)
     log = read_log(out)
     assert not log.truncated and log.messages == 30  # its events only, in a file with its own footer
     assert [e["i"] for e in log.events] == list(range(10, 40))
+    chunks = [records[at - 8:at - 8 + 9 + struct.unpack_from("<Q", records, at - 8 + 1)[0]]
+              for at, opcode in _records(b"\0" * 8 + records) if opcode == Opcode.CHUNK]  # after no magic
+    assert len(chunks) > 3 and all(c[0] == Opcode.CHUNK for c in chunks)
+    assert chunks[-1] in data, "a chunk wholly of the run is copied as it is"
+    assert chunks[0] not in data, "a chunk begun before the run is not"
 
 
-def test_a_record_still_being_written_waits_for_the_next_read(tmp_path: Path) -> None:
+def test_a_record_still_being_written_waits_for_the_next_take(tmp_path: Path) -> None:
     whole = tmp_path / "whole.mcap"
     recorder = Recorder(whole, chunk_size=1024)
     _events(recorder, run=0, count=60)
@@ -61,18 +66,35 @@ def test_a_record_still_being_written_waits_for_the_next_read(tmp_path: Path) ->
     data = whole.read_bytes()
     live = tmp_path / "live.mcap"
     tail = LogTail(live)
-    assert tail.read() == []  # not there yet
+    assert tail.take() == b""  # not there yet
     chunks = [at for at, opcode in _records(data) if opcode == Opcode.CHUNK]
     assert len(chunks) > 3
     cut = chunks[len(chunks) // 2] + 20  # inside a chunk in the middle of the data
     live.write_bytes(data[:cut])
-    first = tail.read()
-    assert tail.offset <= cut and len(first) < 61
+    first = tail.take()
+    assert tail.offset <= cut and len(first) < cut
     with live.open("ab") as f:
         f.write(data[cut:])
-    rest = tail.read()
-    times = [m.log_time for m in first + rest if m.log_time >= T0]
-    assert times == [T0 + i for i in range(60)]  # each message once, none lost at the cut
+    rest = tail.take()
+    out = tmp_path / "run.mcap"
+    out.write_bytes(run_log(first + rest, tail, since_ns=T0))
+    assert [e["i"] for e in read_log(out).events] == list(range(60))  # each once, none lost at the cut
+
+
+def test_a_verdict_is_found_by_the_message_indexes(tmp_path: Path) -> None:
+    path = tmp_path / "stack.mcap"
+    recorder = Recorder(path, chunk_size=1024)
+    _events(recorder, run=0, count=30)
+    recorder.record("/verdicts", {"test": "T3.4", "passed": False}, log_time_ns=T0 + 500)
+    _events(recorder, run=1, count=30)
+    recorder.close()
+    tail = LogTail(path)
+    records = tail.take()
+    verdicts = tail.channel_ids("/verdicts")
+    assert len(verdicts) == 1
+    assert logged_since(records, verdicts, T0 + 500)
+    assert not logged_since(records, verdicts, T0 + 501)
+    assert not logged_since(records, tail.channel_ids("/imu"), 0)  # nothing was logged there
 
 
 def _flushed(recorder: Recorder, messages: int) -> None:
@@ -100,8 +122,7 @@ def test_skip_steps_over_earlier_runs_but_keeps_their_channels(tmp_path: Path) -
         _events(recorder, run=1, count=5)
     finally:
         recorder.close()
-    second = tail.read()
-    assert [m.log_time for m in second if m.log_time >= T0] == [T0 + 10**9 + i for i in range(5)]
+    second = tail.take()
     log_path = tmp_path / "run1.mcap"
     log_path.write_bytes(run_log(second, tail, since_ns=T0 + 10**9))
     assert [e["i"] for e in read_log(log_path).events] == list(range(5))
