@@ -264,8 +264,10 @@ class Conductor:
         describes the last state for the failure message. Under pace, when sim time has not moved
         for PACE_IDLE_WALL_S and the gateway holds (idle rover), the wait advances the testbed by
         PACE_ADVANCE_TICKS at a time, each once the condition has seen the previous tick, instead of
-        waiting on the wall clock. `held` (settle's or an advance's: the last tick run, when, the last
-        event) says the clock is held already, so the wait advances from it without watching for that.
+        waiting on the wall clock; a wait whose condition is not met at once asks whether the clock is
+        held right away (one status request), so one that begins on a held clock (after a reset, after a
+        command ended) starts advancing without watching it idle first. `held` (settle's or an advance's:
+        the last tick run, when, the last event) says the clock is held already.
         """
         describe = seen or self._describe_state  # AuthorityLostError once the held authority is lost
         wall_start = time.monotonic()
@@ -275,6 +277,7 @@ class Conductor:
             last_progress_wall = wall_start
             last_sim = sim_start
             last_pace_wall = wall_start
+            first_look = held is None  # a wait that begins on a held clock need not watch it idle first
             while True:
                 result = condition()
                 if result is not None and result is not False:
@@ -312,7 +315,8 @@ class Conductor:
                     )
                 if self.paced:  # held: (tick before the held one, since when), from status or advance
                     idle_wall = min(now_wall - last_progress_wall, now_wall - last_pace_wall)
-                    if held is None and idle_wall > PACE_IDLE_WALL_S:
+                    if held is None and (first_look or idle_wall > PACE_IDLE_WALL_S):
+                        first_look = False
                         last_pace_wall = now_wall
                         held = self._unlocked(self._held_after)
                         continue

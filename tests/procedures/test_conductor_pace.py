@@ -147,3 +147,15 @@ def test_wait_sim_s_on_a_clock_of_another_tick_length_goes_a_tick_at_a_time() ->
     tc = _conductor(testbed)
     tc.wait_sim_s(1.0)
     assert testbed.advance_sizes == [1] * math.ceil(1.0 / (CONTROL_TICK_S * 2))
+
+
+def test_a_wait_that_begins_on_a_held_clock_advances_without_watching_it_idle_first(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """After a reset or a command's end the clock is held: the wait asks at once instead of first watching
+    for PACE_IDLE_WALL_S whether sim time moves (made endless here, so only asking at once can end it)."""
+    monkeypatch.setattr("procedures.api.PACE_IDLE_WALL_S", 1e9)
+    testbed = PacedTestbed()
+    tc = _conductor(testbed)
+    tc.stall_wall_s = 5.0
+    assert tc.wait_until("tick 3", lambda: (tc.telemetry or {}).get("tick", 0) >= 3, timeout_sim_s=5.0)
+    assert testbed.advance_sizes == [1, 1, 1]
