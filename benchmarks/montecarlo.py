@@ -3,7 +3,8 @@ efficiency (rate with 2) / (2 x rate with 1), goal >= 0.8, and Dask's overhead p
 result transfer: the 1-worker job's wall time not spent inside its runs) as a fraction of the run time,
 goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions, kinematic plant) in both jobs.
 Each worker keeps one stack and resets it to each run's draw, so a job starts one stack per worker (the
-first run on a worker carries that start).
+first run on a worker carries that start). The steady efficiency leaves those first runs out: a run's
+wall alone over its wall with two workers at once, what a long job converges to.
 
 Then the CPU per control tick of one kept stack over the first runs of `make montecarlo`'s own plan
 (`benchmarks.mctick`), against the budget that job's 5 minutes leave: every CPU busy for 300 s, shared
@@ -34,7 +35,7 @@ BENCH_SCENARIO = "T3.8"
 
 def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     """Run the same job on 1 and then 2 local workers; rates, efficiency and overhead."""
-    runs = 4 if quick else 8
+    runs = 4 if quick else 24
     tests = [t for t in select_tests(load_matrix(DEFAULT_MATRIX)) if t[0].scenario_id == BENCH_SCENARIO]
     specs = plan_runs(tests, load_dispersions(), runs, seed=1, plant="kinematic")
     load_before = os.getloadavg()[0]
@@ -46,6 +47,7 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     job_ticks = DEFAULT_RUNS * (tick["sim_s"] / tick["runs"]) / CONTROL_TICK_S
     budget_us = cpus * JOB_BUDGET_S / job_ticks * 1e6
     rate_1 = runs / one.wall_s * 3600.0
+    steady_1, steady_2 = _steady_run_wall_s(one.records), _steady_run_wall_s(two.records)
     rate_2 = runs / two.wall_s * 3600.0
     return {
         "runs": runs,
@@ -56,6 +58,8 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "runs_per_hour_1": rate_1,
         "runs_per_hour_2": rate_2,
         "scaling_efficiency": rate_2 / (2.0 * rate_1),
+        "steady_run_wall_s": [steady_1, steady_2],
+        "steady_scaling_efficiency": steady_1 / steady_2 if steady_1 and steady_2 else None,
         "dask_overhead_fraction": max(0.0, one.wall_s - inside_s) / inside_s,
         "mean_run_wall_s": inside_s / runs,
         "stacks_started": [sum(int(r.get("stacks_started") or 0) for r in job.records) for job in (one, two)],
@@ -67,6 +71,12 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "load_average": [load_before, os.getloadavg()[0]],
         "cpus": os.cpu_count(),
     }
+
+
+def _steady_run_wall_s(records: list[dict[str, Any]]) -> float | None:
+    """Mean wall of the runs that started no stack (s): a worker's pace once its stack is up."""
+    walls = [float(r["wall_s"]) for r in records if not r.get("stacks_started")]
+    return sum(walls) / len(walls) if walls else None
 
 
 def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
@@ -81,6 +91,11 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
          f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
          "2 x the 1-worker rate",
          f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8)"),
+        ("Monte Carlo: steady scaling efficiency (runs that started no stack)",
+         " / ".join(f"{w:.2f} s" for w in m["steady_run_wall_s"] if w is not None) + " per run, 1 / 2 workers"
+         if m.get("steady_scaling_efficiency") else "no run without a stack start",
+         "a run's wall alone",
+         f"{m['steady_scaling_efficiency']:.3g}" if m.get("steady_scaling_efficiency") else "-"),
         ("Monte Carlo: Dask overhead per run (scheduling + result transfer)",
          f"{100 * m['dask_overhead_fraction']:.2f} % of {m['mean_run_wall_s']:.1f} s per run",
          "the run's own time", f"{m['dask_overhead_fraction']:.3g} (goal <= 0.02)"),
