@@ -50,6 +50,11 @@ FALLBACK_AUTHORITY_TIMEOUT_S = 5.0
 this much wall time without an answered keepalive, the client counts authority as lost."""
 
 
+CLOSE_RELEASE_TIMEOUT_S = 1.0
+"""Wall bound on giving authority back on close (s): a gateway that answers at all answers within
+milliseconds, and one that is gone (its stack stopping under us, a Ctrl-C to the whole process group)
+must not hold the close for the query timeout; the gateway's authority timeout frees it anyway."""
+
 class GroundClientError(ProcedureError, RuntimeError):
     """A query got no usable answer: the message names the key, the request and what came back."""
 
@@ -182,11 +187,12 @@ class GroundClient:
             reason=str(answer.get("reason") or ""),
         )
 
-    def _authority(self, action: str, pace: bool | None = None) -> AuthorityReply:
+    def _authority(self, action: str, pace: bool | None = None,
+                   timeout_s: float | None = None) -> AuthorityReply:
         request: dict[str, Any] = {"client": self.client_id, "action": action}
         if pace is not None:
             request["pace"] = pace
-        answer = self._query(self.keys.authority, request)
+        answer = self._query(self.keys.authority, request, timeout_s)
         timeout_s = answer.get("timeout_s")
         number = isinstance(timeout_s, int | float) and not isinstance(timeout_s, bool)
         if number and math.isfinite(timeout_s) and timeout_s > 0:
@@ -231,13 +237,13 @@ class GroundClient:
             )
             self._keepalive_thread.start()
 
-    def _stop_keepalive(self) -> None:
+    def _stop_keepalive(self, join_s: float | None = None) -> None:
         with self._lock:
             thread = self._keepalive_thread
             self._keepalive_thread = None
         self._keepalive_stop.set()
         if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout=self.query_timeout_s + 1.0)
+            thread.join(timeout=self.query_timeout_s + 1.0 if join_s is None else join_s)
 
     def on_authority_lost(self, callback: AuthorityLostCallback) -> None:
         """Call `callback(reason)` once when authority held by this client is lost (keepalive thread)."""
@@ -348,8 +354,9 @@ class GroundClient:
             return
         self._closed = True
         if self._keepalive_thread is not None:
+            self._stop_keepalive(join_s=CLOSE_RELEASE_TIMEOUT_S)  # a daemon thread: one stuck in a query ends
             try:
-                self.release_authority()
+                self._authority("release", timeout_s=CLOSE_RELEASE_TIMEOUT_S)
             except GroundClientError as exc:
                 log.warning("could not release authority on close: %s", exc)
         self._stop_keepalive()
