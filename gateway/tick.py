@@ -289,6 +289,9 @@ class Gateway:
         """Held ticks up to this one are released (pace)."""
         self._done_tick = -1
         """The last tick whose tick work (frames, events, telemetry) is complete."""
+        self._ticks_done = 0
+        """Ticks whose work is complete since the gateway started: never reset, unlike `_done_tick`,
+        which a testbed restart sets back, so a wait for released ticks is not fooled by one."""
         self._was_held = False
         self._last_hold_heartbeat = 0.0
         self._ticked = threading.Condition(self._model_lock)
@@ -401,8 +404,9 @@ class Gateway:
         with self._model_lock:
             target = self._next_tick() + ticks - 1
             self._run_until = max(self._run_until, target)
+            ticks_done = self._ticks_done_at(target)
             self._ticked.notify_all()  # wake the loop if it waits on a held tick
-        if not self._await_tick(target):
+        if not self._await_tick(ticks_done):
             why = f"tick {target} not reached: no tick ran for {RELEASE_WAIT_S:.0f} s (wall)"
             return {"status": "rejected", "reason": why, "tick": self._done_tick}
         held = self._await_next_sync(target)
@@ -441,22 +445,29 @@ class Gateway:
         return self._held[0] if self._held is not None else self._tick + 1
 
     def _release(self, ticks: int) -> int | None:
-        """Under pace (model lock held): release `ticks` ticks from now; the last one, to wait for."""
+        """Under pace (model lock held): release `ticks` ticks from now; the `_ticks_done` count to wait
+        for (`_await_tick`)."""
         if not self._pace:
             return None
         target = self._next_tick() + ticks - 1
         self._run_until = max(self._run_until, target)
         self._ticked.notify_all()  # wake the loop if it waits on a held tick
-        return target
+        return self._ticks_done_at(target)
 
-    def _await_tick(self, tick: int) -> bool:
-        """Wait (bounded, wall) until `tick` has run; False if it did not."""
+    def _ticks_done_at(self, tick: int) -> int:
+        """(Model lock held) what `_ticks_done` will be once `tick` has run."""
+        return self._ticks_done + max(0, tick - self._done_tick)
+
+    def _await_tick(self, ticks_done: int) -> bool:
+        """Wait (bounded, wall) until `_ticks_done` reaches `ticks_done` (a `_release`); False if it did
+        not. Counted, not compared with tick numbers: a released tick that ran, and then a testbed
+        restart that set the tick numbers back (the reset's own release), is still a tick that ran."""
         deadline = self._clock() + RELEASE_WAIT_S
         with self._ticked:
-            seen = self._done_tick
-            while self._done_tick < tick:
-                if self._done_tick != seen:  # ticks are running: the bound is on a stall, not the total
-                    seen, deadline = self._done_tick, self._clock() + RELEASE_WAIT_S
+            seen = self._ticks_done
+            while self._ticks_done < ticks_done:
+                if self._ticks_done != seen:  # ticks are running: the bound is on a stall, not the total
+                    seen, deadline = self._ticks_done, self._clock() + RELEASE_WAIT_S
                 remaining = deadline - self._clock()
                 if remaining <= 0 or self._stop.is_set():
                     return False
@@ -789,6 +800,7 @@ class Gateway:
                 self.recorder.record_pose("estimate", pose["x"], pose["y"], pose["heading"], time_s=time_s)
         with self._ticked:
             self._done_tick = tick
+            self._ticks_done += 1
             self._ticked.notify_all()
 
     @staticmethod

@@ -136,3 +136,33 @@ def test_hold_busy_holds_a_running_command_until_the_holder_advances(make_rig):
     for _ in range(3):
         assert rig.testbed.step() and rig.testbed.missed_heartbeats == 0
     assert [s.tick for s in rig.model.seen] == list(range(7))
+
+
+def test_an_advance_whose_tick_ran_before_a_testbed_restart_is_answered_ok(make_rig):
+    """The reset's own advance: the released tick runs, then the emulator restarts at once and the
+    gateway's tick numbers start again. A waiter that looks only after the restart (a loaded machine)
+    must still see its tick as run; comparing tick numbers it waited 3 s and answered 'rejected'."""
+    rig = make_rig()
+    rig.gateway.set_pace(True)
+    _sync_and_see_held(rig.testbed)
+    looked = threading.Event()
+    restart_seen = threading.Event()
+    await_tick = rig.gateway._await_tick
+
+    def late_waiter(ticks_done: int) -> bool:
+        restart_seen.wait(timeout=10.0)
+        looked.set()
+        return await_tick(ticks_done)
+
+    rig.gateway._await_tick = late_waiter
+    replies: list[dict] = []
+    advancing = threading.Thread(target=lambda: replies.append(rig.gateway.advance(1)))
+    advancing.start()
+    _finish(rig.testbed)  # tick 0, released, runs
+    rig.testbed.tick = 0  # the testbed restarts: its next SYNC is tick 0 at sim time 0 again
+    _sync_and_see_held(rig.testbed)
+    assert rig.gateway.stats.restarts == 1
+    restart_seen.set()
+    advancing.join(timeout=10.0)
+    assert looked.is_set() and replies, replies
+    assert replies[0]["status"] == "ok", replies[0]
