@@ -462,20 +462,16 @@ def send_frames(bus: can.BusABC, frames: Sequence[can.Message]) -> list[can.Mess
     `burst_frames` (PrivateUdpMulticastBus.send_burst, a datagram each: all of it or none); on any other
     bus (SocketCAN, an adapter, virtual) a frame each, as CAN carries them. What fails is skipped and the
     rest still goes."""
-    sent: list[can.Message] = []
     if isinstance(bus, PrivateUdpMulticastBus):
-        for start in range(0, len(frames), bus.burst_frames):
-            burst = frames[start:start + bus.burst_frames]
-            try:
-                bus.send_burst(burst)
-            except (can.CanError, OSError):
-                continue
-            sent.extend(burst)
-        return sent
-    for frame in frames:
+        size, send = bus.burst_frames, bus.send_burst
+    else:
+        size, send = 1, lambda one: bus.send(one[0])
+    sent: list[can.Message] = []
+    for start in range(0, len(frames), size):
+        group = frames[start:start + size]
         try:
-            bus.send(frame)
+            send(group)
         except (can.CanError, OSError):
             continue
-        sent.append(frame)
+        sent.extend(group)
     return sent
