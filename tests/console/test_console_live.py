@@ -41,6 +41,10 @@ silence stop and refuse every command, and a starved keepalive would lose the co
 (seen at load 30: the procedure's NAV_GOAL refused, "no command authority"); these tests are about
 neither."""
 
+PANIC_DRIVE_M = 20.0
+"""The drive the panic test stops (m, two thirds of the 30 m cable): long enough that the panic lands
+mid-drive however fast the stack runs (a lockstep stack runs as fast as the machine: 5 m, two minutes of
+sim, took ~3 s of wall here, less than the headless console's reaction under load)."""
 PANIC_STOP_BOUND_S = 1.0
 """Sim seconds from the panic to every wheel stopped: the bound of the matrix's panic scenario."""
 
@@ -198,15 +202,15 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
         )
         try:
             await take_authority(pilot, screen)
-            await submit(pilot, "ARC arc_length_m=5 delta_heading_rad=0")
+            await submit(pilot, f"ARC arc_length_m={PANIC_DRIVE_M:g} delta_heading_rad=0")
             await screen.until(
                 pilot,
-                lambda: accepted_id(screen.text(app), "ARC arc_length_m=5") is not None,
+                lambda: accepted_id(screen.text(app), f"ARC arc_length_m={PANIC_DRIVE_M:g}") is not None,
                 "the drive accepted",
                 steps=LIVE_STEPS,
                 wall_s=LIVE_WALL_S,
             )
-            command_id = accepted_id(screen.text(app), "ARC arc_length_m=5")
+            command_id = accepted_id(screen.text(app), f"ARC arc_length_m={PANIC_DRIVE_M:g}")
             await screen.until(
                 pilot,
                 lambda: shown_pose(screen.text(app))[0] > 0.1,
@@ -240,7 +244,7 @@ async def test_the_panic_key_stops_a_drive_and_the_display_shows_the_latch(
             )
             text = screen.text(app)
             x_latched, tick_latched = shown_pose(text)[0], shown_tick(text)
-            assert x_latched < 4.9
+            assert x_latched < PANIC_DRIVE_M - 0.1
             await screen.until(
                 pilot,
                 lambda: shown_tick(screen.text(app)) > tick_latched + 40,
