@@ -336,13 +336,13 @@ class Gateway:
         else:
             with self._model_lock:
                 ack = self.model.submit(parsed)
-                target = self._release(1) if ack.accepted else None
+                ticks_done = self._release(1) if ack.accepted else None
             if ack.accepted:
                 reply = {"status": "accepted", "command_id": ack.command_id}
             else:
                 reply = {"status": "rejected", "reason": ack.reason}
-            if target is not None:
-                self._await_tick(target)
+            if ticks_done is not None:
+                self._await_tick(ticks_done)
         self.record_command_request(client, command, args, reply)
         return reply
 
@@ -351,11 +351,11 @@ class Gateway:
         self._send_estop(ESTOP_SOURCE_PANIC)
         with self._model_lock:
             events = self.model.panic(source or client)
-            target = self._release(1)
+            ticks_done = self._release(1)
             latched_s = self._time_s
         self._emit(events)
-        if target is not None:
-            self._await_tick(target)
+        if ticks_done is not None:
+            self._await_tick(ticks_done)
         return {"status": "latched", "time_s": latched_s}
 
     def reset(self, client: str) -> dict[str, Any]:
@@ -372,10 +372,10 @@ class Gateway:
         self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_RESET_SOURCE_REQUEST,
                                                   "COUNTER": self._next_estop_counter()})])
         with self._model_lock:
-            target = self._release(1)
+            ticks_done = self._release(1)
         self._emit(events)
-        if target is not None:
-            self._await_tick(target)
+        if ticks_done is not None:
+            self._await_tick(ticks_done)
         return {"status": "reset"}
 
     def _reset_refusal(self) -> str:
