@@ -86,16 +86,16 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
         return []
     load = f"load {m['load_average'][0]:.1f}-{m['load_average'][1]:.1f} on {m['cpus']} CPUs"
     stacks = " / ".join(str(n) for n in m.get("stacks_started", []))
+    steady = m.get("steady_scaling_efficiency")
+    steady_walls = (" / ".join(f"{w:.2f} s" for w in m["steady_run_wall_s"]) + " per run, 1 / 2 workers"
+                    if steady else "no run without a stack start")
     rows = [
         (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs, {stacks} stacks)",
          f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
          "2 x the 1-worker rate",
          f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8)"),
-        ("Monte Carlo: steady scaling efficiency (runs that started no stack)",
-         " / ".join(f"{w:.2f} s" for w in m["steady_run_wall_s"] if w is not None) + " per run, 1 / 2 workers"
-         if m.get("steady_scaling_efficiency") else "no run without a stack start",
-         "a run's wall alone",
-         f"{m['steady_scaling_efficiency']:.3g}" if m.get("steady_scaling_efficiency") else "-"),
+        ("Monte Carlo: steady scaling efficiency (runs that started no stack)", steady_walls,
+         "a run's wall alone", f"{steady:.3g}" if steady else "-"),
         ("Monte Carlo: Dask overhead per run (scheduling + result transfer)",
          f"{100 * m['dask_overhead_fraction']:.2f} % of {m['mean_run_wall_s']:.1f} s per run",
          "the run's own time", f"{m['dask_overhead_fraction']:.3g} (goal <= 0.02)"),

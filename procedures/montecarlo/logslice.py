@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+from collections.abc import Iterator
 from pathlib import Path
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
@@ -91,7 +92,7 @@ class LogTail:
 _DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)
 
 
-def _records(data: bytes, end: int):
+def _records(data: bytes, end: int) -> Iterator[tuple[int, int, int]]:
     """(opcode, content start, content end) of each record of `data[:end]`."""
     at = 0
     while at + _RECORD_HEAD.size <= end:
