@@ -178,7 +178,9 @@ def test_a_sigkilled_campaign_leaves_no_process_and_vstb_clean_deletes_its_names
         # PR_SET_PDEATHSIG / the parent watch end the children: nothing else signals them here
         assert _poll(lambda: not any(_alive(p) for p in campaign.children), STOP_BOUND_S), [
             (p, _stat(p)) for p in campaign.children]
-        assert set(namespaces) <= set(stale_namespaces())
+        # stale (its owner is dead), or deleted already by another vstb command's start-up sweep
+        stale = set(stale_namespaces())
+        assert set(_namespaces_of(campaign.proc.pid)) <= stale
         env = dict(os.environ, PYTHONPATH=str(REPO))
         done = subprocess.run([sys.executable, "-m", "vstb.cli", "clean"], capture_output=True, text=True,
                               cwd=str(REPO), env=env, timeout=60)
