@@ -166,30 +166,21 @@ def _mcap_workload(ticks: int) -> list[tuple]:
 
 
 def _bare_mcap(path: Path, items: list[tuple]) -> float:
-    """Seconds for the bare mcap Writer (same schemas, chunk size, compression) to write `items`."""
-    from mcap.writer import CompressionType, Writer
-
-    from logs import recorder, schemas
+    """Seconds for the recorder's MCAP writer alone (`logs.recorder.open_mcap_sink`: the same schemas,
+    chunk size and compression), in one thread, to write `items`."""
+    from logs import schemas
+    from logs.recorder import open_mcap_sink
 
     start = time.perf_counter()
-    with open(path, "wb") as f:
-        writer = Writer(f, chunk_size=recorder.DEFAULT_CHUNK_SIZE, compression=CompressionType.LZ4)
-        writer.start(profile="", library="bench-bare")
-        channels: dict[str, int] = {}
-        for topic in schemas.TOPICS:
-            encoding = "jsonschema" if topic.schema is not None else schemas.CAN_SCHEMA_ENCODING
-            sid = writer.register_schema(topic.schema_name, encoding, schemas.schema_bytes(topic))
-            message_encoding = "json" if topic.schema is not None else schemas.CAN_MESSAGE_ENCODING
-            channels[topic.name] = writer.register_channel(topic.name, message_encoding, sid)
-        can_channel = {"rx": channels["/can/rx"], "tx": channels["/can/tx"]}
-        for item in items:
-            t = time.time_ns()
-            if item[0] == "can":
-                writer.add_message(can_channel[item[1]], t, schemas.pack_can(item[2], item[3]), t)
-            else:
-                writer.add_message(channels[item[1]], t,
-                                   json.dumps(item[2], separators=(",", ":")).encode(), t)
-        writer.finish()
+    sink = open_mcap_sink(path)
+    can_channel = {"rx": sink.channels["/can/rx"], "tx": sink.channels["/can/tx"]}
+    for item in items:
+        t = time.time_ns()
+        if item[0] == "can":
+            can_channel[item[1]].log(schemas.pack_can(item[2], item[3]), log_time=t)
+        else:
+            sink.channels[item[1]].log(json.dumps(item[2], separators=(",", ":")).encode(), log_time=t)
+    sink.writer.close()
     return time.perf_counter() - start
 
 
@@ -630,7 +621,7 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     m = results.get("mcap")
     if m:
         rows.append(("MCAP: recorder (queue + writer thread), messages/s", f"{m['recorder_msgs_s']:,}",
-                     f"bare mcap writer {m['bare_msgs_s']:,}",
+                     f"its MCAP writer alone {m['bare_msgs_s']:,}",
                      ratio(m["recorder_msgs_s"], m["bare_msgs_s"], "share of bare")))
         rows.append(("MCAP: recorder against what a saturated bus needs", f"{m['recorder_msgs_s']:,}",
                      f"{m['needed_msgs_s']:,} messages/s needed",

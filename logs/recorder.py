@@ -2,9 +2,10 @@
 
 Producers (the CAN receive thread, the tick, zenoh handlers) call `record_*`, which only
 appends a small tuple to a bounded deque: no serialisation, no I/O, no lock on the hot path.
-The writer thread serialises (JSON or the 14-byte `vstb.can` record), writes into small
-chunks (32 KiB by default) and flushes at least every `flush_interval_s` (0.25 s default), so
-a `kill -9` loses at most the chunk being built plus what is still queued: well under ~1 s.
+The writer thread serialises (JSON or the 14-byte `vstb.can` record) and logs into foxglove-sdk's
+MCAP writer (`McapSink`), small chunks (32 KiB by default), flushed at least every
+`flush_interval_s` (0.25 s default), so a `kill -9` loses at most the chunk being built plus what is
+still queued: well under ~1 s.
 When the queue is full the record is dropped and counted in `stats.dropped` (the goal is 0).
 `close()` drains the queue and writes the summary (statistics, indexes) so readers can seek.
 """
@@ -20,7 +21,8 @@ from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from foxglove import Channel, Context, Schema, open_mcap
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions, MCAPWriter
 
 from logs import schemas
 from logs.errors import LogInputError
@@ -97,6 +99,35 @@ def encode_json(message: dict) -> bytes:
     return _PAYLOAD_ENCODER.encode(message).encode()
 
 
+@dataclass
+class McapSink:
+    """foxglove-sdk's MCAP writer (Rust) on a Context of its own, with a channel per `schemas.TOPICS`
+    topic: what the recorder's writer thread logs into (a message costs ~1.4 us there, ~6 us in the
+    pure-Python `mcap` Writer). A channel's schema and channel records go into the file with its first
+    message; the chunk being written is in the file already, its length filled in when it is done."""
+
+    context: Context
+    writer: MCAPWriter
+    channels: dict[str, Channel]
+
+
+def open_mcap_sink(path: str | os.PathLike[str], *, chunk_size: int = DEFAULT_CHUNK_SIZE,
+                   compression: MCAPCompression | None = MCAPCompression.Lz4) -> McapSink:
+    """Create (or overwrite) the MCAP at `path` with every topic's channel (compression None: none)."""
+    context = Context()
+    options = MCAPWriteOptions(compression=compression, chunk_size=chunk_size, profile="",
+                               compression_threads=0)
+    writer = open_mcap(path, allow_overwrite=True, context=context, writer_options=options)
+    channels: dict[str, Channel] = {}
+    for topic in schemas.TOPICS:
+        encoding = "jsonschema" if topic.schema is not None else schemas.CAN_SCHEMA_ENCODING
+        schema = Schema(name=topic.schema_name, encoding=encoding, data=schemas.schema_bytes(topic))
+        message_encoding = "json" if topic.schema is not None else schemas.CAN_MESSAGE_ENCODING
+        channels[topic.name] = Channel(topic.name, schema=schema, message_encoding=message_encoding,
+                                       context=context)
+    return McapSink(context, writer, channels)
+
+
 class Recorder:
     """An MCAP writer for one run with a bounded queue and a writer thread.
 
@@ -111,7 +142,7 @@ class Recorder:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
         queue_max: int = DEFAULT_QUEUE_MAX,
-        compression: CompressionType = CompressionType.LZ4,
+        compression: MCAPCompression | None = MCAPCompression.Lz4,
         metadata: dict[str, str] | None = None,
     ) -> None:
         if chunk_size < 1024:
@@ -128,21 +159,13 @@ class Recorder:
         self._flush_requested = False
         self._closed = False
         self._close_lock = threading.Lock()
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
-        self._writer.start(profile="", library="vstb-recorder")
-        self._channels: dict[str, int] = {}
-        for topic in schemas.TOPICS:
-            encoding = "jsonschema" if topic.schema is not None else schemas.CAN_SCHEMA_ENCODING
-            schema_id = self._writer.register_schema(topic.schema_name, encoding, schemas.schema_bytes(topic))
-            message_encoding = "json" if topic.schema is not None else schemas.CAN_MESSAGE_ENCODING
-            self._channels[topic.name] = self._writer.register_channel(
-                topic.name, message_encoding, schema_id)
+        self._sink = open_mcap_sink(self.path, chunk_size=chunk_size, compression=compression)
+        self._writer = self._sink.writer
+        self._channels = self._sink.channels
         run = {"log_format": LOG_FORMAT, **{str(k): str(v) for k, v in (metadata or {}).items()}}
-        self._writer.add_metadata("run", run)
+        self._writer.write_metadata("run", run)
         now = time.time_ns()
-        self._writer.add_message(self._channels["/tf"], now,
-                                 json.dumps(schemas.world_to_site(now)).encode(), now)
+        self._channels["/tf"].log(json.dumps(schemas.world_to_site(now)).encode(), log_time=now)
         self._writer.flush()
         self._attachments: list[tuple[str, str, bytes]] = []
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
@@ -225,7 +248,7 @@ class Recorder:
         else:
             _, channel, t, message = item
             payload = _ENCODER.encode(message).encode()
-        self._writer.add_message(channel, t, payload, t)
+        channel.log(payload, log_time=t)
 
     def _drain(self) -> int:
         count = 0
@@ -274,9 +297,9 @@ class Recorder:
             self._thread.join()
             self._drain()
             for name, media_type, data in self._attachments:
-                self._writer.add_attachment(time.time_ns(), 0, name, media_type, data)
-            self._writer.finish()
-            self._file.close()
+                self._writer.attach(log_time=time.time_ns(), create_time=0, name=name, media_type=media_type,
+                                    data=data)
+            self._writer.close()
             return self.stats
 
     @property

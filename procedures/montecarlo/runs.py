@@ -431,9 +431,11 @@ def _records_until_verdict(tail: LogTail, start_ns: int) -> bytes:
     """The live log's new records, taken until the run's verdict (logged at or after `start_ns`) is among
     them, and so every record of the run; at most LOG_FLUSH_WAIT_S of wall (a verdict that never came)."""
     parts = [tail.take()]
-    verdicts = tail.channel_ids(VERDICT_TOPIC)
     deadline = time.monotonic() + LOG_FLUSH_WAIT_S
-    while not logged_since(parts[-1], verdicts, start_ns) and time.monotonic() < deadline:
+    # the verdicts channel is in the log from its first verdict on (the recorder writes a channel when it
+    # is first used), so look it up again after every read
+    while not logged_since(parts[-1], tail.channel_ids(VERDICT_TOPIC), start_ns) and \
+            time.monotonic() < deadline:
         time.sleep(LOG_POLL_S)
         parts.append(tail.take())
     return b"".join(parts)

@@ -6,7 +6,7 @@ import io
 import json
 import time
 
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
@@ -162,8 +162,8 @@ def _messages_in_live_file(path) -> list[bytes]:
         for record in records:
             if isinstance(record, Message):
                 found.append(bytes(record.data))
-    except EndOfFile:  # the live file ends mid-record or without a footer
-        pass
+    except (EndOfFile, RecordLengthLimitExceeded):  # the live file ends mid-record or without a footer, or
+        pass  # in the chunk being written (its length is filled in when the chunk is done)
     return found
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import struct
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 from mcap.opcode import Opcode
 
@@ -126,3 +127,36 @@ def test_skip_steps_over_earlier_runs_but_keeps_their_channels(tmp_path: Path) -
     log_path = tmp_path / "run1.mcap"
     log_path.write_bytes(run_log(second, tail, since_ns=T0 + 10**9))
     assert [e["i"] for e in read_log(log_path).events] == list(range(5))
+
+
+def test_the_wait_for_a_verdict_sees_the_verdicts_channel_that_came_with_it(tmp_path: Path,
+                                                                            monkeypatch) -> None:
+    """A channel is in the log from its first message on: on a fresh stack, the /verdicts channel comes
+    with the first run's verdict, after the wait for it began. The wait ends at that verdict, not at its
+    wall bound."""
+    from procedures.montecarlo import runs
+
+    path = tmp_path / "stack.mcap"
+    recorder = Recorder(path, chunk_size=1024, flush_interval_s=0.05)
+    tail = LogTail(path)
+    polls: list[int] = []
+
+    def sleep(_s: float) -> None:
+        polls.append(1)
+        if len(polls) == 1:  # the run ends while the worker waits: its verdict, the log's first
+            recorder.record("/verdicts", {"test": "T3.4", "passed": False}, log_time_ns=T0 + 500)
+            recorder.flush_soon()
+            _flushed(recorder, 31)
+        time.sleep(0.001)
+
+    try:
+        _events(recorder, run=0, count=30)
+        _flushed(recorder, 30)
+        assert tail.take() and not tail.channel_ids("/verdicts")
+        monkeypatch.setattr(runs, "LOG_FLUSH_WAIT_S", 60.0)
+        monkeypatch.setattr(runs, "time", SimpleNamespace(monotonic=time.monotonic, sleep=sleep))
+        records = runs._records_until_verdict(tail, T0)
+    finally:
+        recorder.close()
+    assert len(polls) <= 3, f"{len(polls)} polls after the verdict was in the file"
+    assert logged_since(records, tail.channel_ids("/verdicts"), T0 + 500)
