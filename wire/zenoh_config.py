@@ -36,6 +36,12 @@ CONNECT_MODE = "client"
 """Mode of every other session: one TCP link to the listener, no listening socket of its own."""
 
 
+SCOUTING_DELAY_MS = 0
+"""How long `zenoh.open` waits for scouting to find peers (zenoh's default: 500 ms, which a router spends
+idle in every open). With multicast scouting and gossip off there is nothing to find: every gateway
+start, and so every stack start, waited half a second for nothing."""
+
+
 class ZenohConfigError(WireError, RuntimeError):
     """A session could not be configured or opened; the message says what to do."""
 
@@ -76,6 +82,7 @@ def make_config(listen_port: int | None = None, connect_port: int | None = None,
         "connect/endpoints": connect,
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
+        "scouting/delay": SCOUTING_DELAY_MS,
         "transport/shared_memory/enabled": False,
         "adminspace/enabled": False,
     }

@@ -48,6 +48,7 @@ def test_config_builder_settings() -> None:
     assert listen["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]
     assert listen["scouting"]["multicast"]["enabled"] is False
     assert listen["scouting"]["gossip"]["enabled"] is False
+    assert listen["scouting"]["delay"] == 0  # nothing to scout for: open does not wait for it
     connect = json.loads(str(make_config(connect_port=7447)))
     assert connect["mode"] == CONNECT_MODE == "client"
     assert connect["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
