@@ -1,5 +1,6 @@
 """`vstb bench` section `montecarlo`: runs per hour with 1 and 2 local Dask workers, the scaling
-efficiency (rate with 2) / (2 x rate with 1), goal >= 0.8, and Dask's overhead per run (scheduling plus
+efficiency (rate with 2) / (2 x rate with 1), goal >= 0.8, pooled over ROUNDS pairs of jobs (each
+round's own figure beside it), and Dask's overhead per run (scheduling plus
 result transfer: the 1-worker job's wall time not spent inside its runs) as a fraction of the run time,
 goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions, kinematic plant) in both jobs.
 Each worker keeps one stack and resets it to each run's draw, so a job starts one stack per worker (the
@@ -33,36 +34,52 @@ BENCH_SCENARIO = "T3.8"
 """Short-sharp arcs near the origin: the shortest runs, so the bench measures the machinery, not driving."""
 
 
+ROUNDS = 3
+"""Rounds of the pair of jobs (1 worker, 2 workers). One pair of 24 short runs moved by +-0.05 between
+repeats on this machine (its speed drifts by 10 % within minutes); the figure is pooled over the rounds,
+the jobs of a round in alternating order so a drift falls on both."""
+
+
 def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
-    """Run the same job on 1 and then 2 local workers; rates, efficiency and overhead."""
+    """Run the same job on 1 and on 2 local workers, ROUNDS times; rates, efficiency and overhead."""
     runs = 4 if quick else 24
+    rounds = 1 if quick else ROUNDS
     tests = [t for t in select_tests(load_matrix(DEFAULT_MATRIX)) if t[0].scenario_id == BENCH_SCENARIO]
     specs = plan_runs(tests, load_dispersions(), runs, seed=1, plant="kinematic")
     load_before = os.getloadavg()[0]
-    one = run_job(specs, cluster="local", workers=1)
-    two = run_job(specs, cluster="local", workers=2)
+    jobs: dict[int, list[Any]] = {1: [], 2: []}
+    for r in range(rounds):
+        for workers in ((1, 2) if r % 2 == 0 else (2, 1)):
+            jobs[workers].append(run_job(specs, cluster="local", workers=workers))
     tick = measure_tick_cpu(4 if quick else 12)
-    inside_s = sum(float(r["wall_s"]) for r in one.records)
+    one = [rec for job in jobs[1] for rec in job.records]
+    two = [rec for job in jobs[2] for rec in job.records]
+    wall_1, wall_2 = sum(job.wall_s for job in jobs[1]), sum(job.wall_s for job in jobs[2])
+    inside_s = sum(float(r["wall_s"]) for r in one)
     cpus = os.cpu_count() or 1
     job_ticks = DEFAULT_RUNS * (tick["sim_s"] / tick["runs"]) / CONTROL_TICK_S
     budget_us = cpus * JOB_BUDGET_S / job_ticks * 1e6
-    rate_1 = runs / one.wall_s * 3600.0
-    steady_1, steady_2 = _steady_run_wall_s(one.records), _steady_run_wall_s(two.records)
-    rate_2 = runs / two.wall_s * 3600.0
+    rate_1 = len(one) / wall_1 * 3600.0
+    rate_2 = len(two) / wall_2 * 3600.0
+    steady_1, steady_2 = _steady_run_wall_s(one), _steady_run_wall_s(two)
     return {
         "runs": runs,
-        "passed_1": sum(r["passed"] for r in one.records),
-        "passed_2": sum(r["passed"] for r in two.records),
-        "wall_1_s": one.wall_s,
-        "wall_2_s": two.wall_s,
+        "rounds": rounds,
+        "passed_1": sum(r["passed"] for r in jobs[1][0].records),
+        "passed_2": sum(r["passed"] for r in jobs[2][0].records),
+        "wall_1_s": wall_1 / rounds,
+        "wall_2_s": wall_2 / rounds,
         "runs_per_hour_1": rate_1,
         "runs_per_hour_2": rate_2,
         "scaling_efficiency": rate_2 / (2.0 * rate_1),
+        "scaling_efficiency_by_round": [a.wall_s / (2.0 * b.wall_s)
+                                        for a, b in zip(jobs[1], jobs[2], strict=True)],
         "steady_run_wall_s": [steady_1, steady_2],
         "steady_scaling_efficiency": steady_1 / steady_2 if steady_1 and steady_2 else None,
-        "dask_overhead_fraction": max(0.0, one.wall_s - inside_s) / inside_s,
-        "mean_run_wall_s": inside_s / runs,
-        "stacks_started": [sum(int(r.get("stacks_started") or 0) for r in job.records) for job in (one, two)],
+        "dask_overhead_fraction": max(0.0, wall_1 - inside_s) / inside_s,
+        "mean_run_wall_s": inside_s / len(one),
+        "stacks_started": [sum(int(r.get("stacks_started") or 0) for r in job.records) for job in
+                           (jobs[1][0], jobs[2][0])],
         "tick_runs": tick["runs"],
         "tick_cpu_us": tick["cpu_us_per_tick_total"],
         "tick_cpu_us_by_process": tick["cpu_us_per_tick"],
@@ -90,10 +107,12 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     steady_walls = (" / ".join(f"{w:.2f} s" for w in m["steady_run_wall_s"]) + " per run, 1 / 2 workers"
                     if steady else "no run without a stack start")
     rows = [
-        (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs, {stacks} stacks)",
+        (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs, {stacks} stacks "
+         f"a job, {m.get('rounds', 1)} rounds)",
          f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
          "2 x the 1-worker rate",
-         f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8)"),
+         f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8; by round "
+         f"{', '.join(f'{e:.2f}' for e in m.get('scaling_efficiency_by_round', []))})"),
         ("Monte Carlo: steady scaling efficiency (runs that started no stack)", steady_walls,
          "a run's wall alone", f"{steady:.3g}" if steady else "-"),
         ("Monte Carlo: Dask overhead per run (scheduling + result transfer)",
