@@ -125,17 +125,26 @@ def replay_command(args: argparse.Namespace, run_id: int) -> str:
     return shlex.join(parts)
 
 
+LOG_NOT_BROUGHT_BACK = "not brought back (its worker's stack log is gone)"
+
+
 def _keep_log(record: dict[str, Any], out_dir: Path) -> None:
-    """A failed run's MCAP (brought back from its worker) into out_dir/logs; the record points at it."""
+    """A failed run's MCAP (brought back from its worker) into out_dir/logs; the record, and the `log:`
+    its reason ends with (the worker's stack log, in a temporary folder gone with the stack, perhaps on
+    another host), point at it."""
     data = record.pop("mcap", None)
+    stack_log = record.get("log")
     if data:
         logs = out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         path = logs / f"run-{record['run_id']:05d}.mcap"
         path.write_bytes(data)
         record["log"] = str(path)
-    elif record.get("passed"):
+    else:
         record["log"] = None  # its worker's temporary folder is gone; a pass keeps no log
+    if stack_log and record.get("reason"):
+        record["reason"] = record["reason"].replace(f"log: {stack_log}",
+                                                    f"log: {record['log'] or LOG_NOT_BROUGHT_BACK}")
 
 
 def run(args: argparse.Namespace) -> int:

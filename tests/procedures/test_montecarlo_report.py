@@ -163,3 +163,26 @@ def test_inconclusive_runs_are_listed_but_left_out_of_the_rates() -> None:
     assert (row["runs"], row["passed"], row["inconclusive"], row["rate"]) == (9, 9, 1, 1.0)
     assert report["summary"]["failed"] == 0 and report["summary"]["inconclusive"] == 1
     assert "## Inconclusive runs (the testbed failed)" in to_markdown(report)
+
+
+def test_a_failed_runs_reason_points_at_its_log_brought_back_not_at_the_workers_stack_log(
+        tmp_path: Path) -> None:
+    """The campaign's reason ends with `log: <the stack's MCAP>`: on a worker, a temporary folder that goes
+    with the stack (and may be on another host). The report's line must name the file the client kept."""
+    from procedures.montecarlo.cli import LOG_NOT_BROUGHT_BACK, _keep_log
+
+    stack_log = "/tmp/vstb-mc-stack-kinematic-abc/gateway-1.mcap"
+    kept = {"run_id": 7, "passed": False, "log": stack_log, "mcap": b"MCAP bytes",
+            "reason": f"at_goal (truth): expected on the goal within 0.2 m; seen 0.3 m; log: {stack_log}"}
+    _keep_log(kept, tmp_path)
+    path = tmp_path / "logs" / "run-00007.mcap"
+    assert kept["log"] == str(path) and path.read_bytes() == b"MCAP bytes" and "mcap" not in kept
+    assert kept["reason"] == f"at_goal (truth): expected on the goal within 0.2 m; seen 0.3 m; log: {path}"
+
+    lost = {"run_id": 8, "passed": False, "log": stack_log, "mcap": None, "reason": f"x; log: {stack_log}"}
+    _keep_log(lost, tmp_path)
+    assert lost["log"] is None and lost["reason"] == f"x; log: {LOG_NOT_BROUGHT_BACK}"
+
+    passed = {"run_id": 9, "passed": True, "log": stack_log, "reason": ""}
+    _keep_log(passed, tmp_path)
+    assert passed["log"] is None and passed["reason"] == ""
