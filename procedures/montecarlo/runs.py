@@ -67,12 +67,12 @@ LOCKSTEP_WAIT_S = 4.0
 setpoints, and a run's truth pose moved by 0.1 mm between repeats. A batch job wants the same run every
 time; below the gateway's 5 s silence bound, a dead process is still caught."""
 START_TIMEOUT_S = 180.0
+"""A run's stack start bound: at load 45 on two cores the gateway's imports alone passed the default 60 s."""
 AUTHORITY_TIMEOUT_S = 30.0
 """The gateway's authority timeout on a Monte Carlo stack (default 5 s). At load 30 here a conductor's
 keepalive came later than 5 s: its authority, and the pace with it, expired mid-job and every later run
 on that stack failed holding the clock. Nobody else commands a batch stack; a dead conductor is still
 freed after 30 s."""
-"""A run's stack start bound: at load 45 on two cores the gateway's imports alone passed the default 60 s."""
 
 
 def testbed_failed(record: dict[str, Any]) -> bool:
