@@ -47,7 +47,7 @@ def test_arcs_and_mcap_sections_write_the_required_keys_and_a_table(tmp_path) ->
     lines = table.splitlines()
     assert sum(line.startswith("| ") for line in lines) == 1 + len(table_rows(results))  # header + rows
     assert lines.count("|---|---|---|---|") == 1
-    assert "arc_to, bisection, per call" in table and "bare mcap writer" in table
+    assert "arc_to, bisection, per call" in table and "its MCAP writer alone" in table
     assert "--quick" in table
 
 
