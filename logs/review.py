@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import can
-from mcap.exceptions import McapError
+from mcap.exceptions import McapError, RecordLengthLimitExceeded
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -44,6 +44,10 @@ _CORNER_OF_STATUS = {name: corner for corner, name in STEER_STATUS.items()}
 _ESTOP_ID = frame_id("ESTOP")
 _FAULT_LABELS = {bit: name.replace("_", " ") for name, bit in sorted(FAULT_BIT.items(), key=lambda kv: kv[1])}
 """FAULT bit -> the label the review prints ("estop latched"), in bit order."""
+
+CHUNK_BEING_WRITTEN = 0xFFFF_FFFF_FFFF_FFFF
+"""The length the recorder's MCAP writer (foxglove-sdk, Rust `mcap`) gives the chunk it is writing until
+it is done: what a log cut by kill -9 ends with."""
 
 
 class ReviewError(LogError, RuntimeError):
@@ -349,6 +353,10 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
             if data.read_bytes == 0 and data.file_bytes > 0 and "magic" in type(exc).__name__.lower():
                 raise ReviewError(f"{p} is not an MCAP file (bad magic)") from exc
             data.tail_error = f"{type(exc).__name__} at byte {data.read_bytes}"
+            being_written = f"CHUNK record has length {CHUNK_BEING_WRITTEN} "
+            if isinstance(exc, RecordLengthLimitExceeded) and being_written in str(exc):
+                data.tail_error = f"a chunk still being written when the log was cut, at byte " \
+                                  f"{data.read_bytes}"
         except Exception as exc:  # a record cut in the middle: struct.error, ValueError, ...
             data.tail_error = f"{type(exc).__name__} at byte {data.read_bytes}: {exc}"
     if data.read_bytes == 0 and data.messages == 0 and data.file_bytes > 0 and not data.chunks:

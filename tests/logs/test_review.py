@@ -157,6 +157,20 @@ def test_a_killed_writer_leaves_a_readable_log(tmp_path):
     assert r["frames_rx"] == 5000  # every flushed frame recovered; the last one was never written
 
 
+
+def test_a_log_cut_inside_the_chunk_being_written_says_so(tmp_path):
+    """The recorder's writer streams the chunk it builds into the file, its length 2**64 - 1 until it is
+    done; a log killed then ends with that chunk. The review keeps everything before it and names it."""
+    whole = tmp_path / "whole.mcap"
+    _write_run(whole)
+    data = whole.read_bytes()
+    data_end = data.rindex(bytes([0x0F]) + (4).to_bytes(8, "little"))  # DataEnd: opcode, length 4 (its CRC)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:data_end] + bytes([0x06]) + (2**64 - 1).to_bytes(8, "little") + bytes(40))
+    full, r = review(whole), review(cut)
+    assert r["truncated"] is True and r["recovered_messages"] == full["recovered_messages"]
+    assert r["tail_error"].startswith("a chunk still being written when the log was cut, at byte ")
+
 def test_review_cli_json_and_plots(tmp_path, capsys):
     log = tmp_path / "run.mcap"
     _write_run(log)
