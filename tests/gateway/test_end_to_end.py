@@ -237,8 +237,12 @@ def test_a_gateway_killed_with_sigkill_leaves_a_readable_log_and_the_motors_stop
     stack, tc, watch = rig
     reply = tc.command("ARC", arc_length_m=3.0, delta_heading_rad=0.0)
     assert reply["status"] == "accepted"
+    on_disk = stack.log_path.stat().st_size
     assert wait_for(lambda: tc.truth is not None and tc.truth["x"] > 0.1, WAIT_S)
     assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
+    # the recorder writes at least every flush interval (0.25 s); a kill -9 loses what it had not written
+    # yet, so kill once it wrote something after the command: what the review must find is then on disk
+    assert wait_for(lambda: stack.log_path.stat().st_size > on_disk, WAIT_S)
     assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
     # nobody commands the wheels now: each drive controller stops itself on its deadman
     assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & DEADMAN), WAIT_S)
