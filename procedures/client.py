@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import orjson
 import zenoh
 
 from procedures.errors import ProcedureError
@@ -54,6 +55,15 @@ CLOSE_RELEASE_TIMEOUT_S = 1.0
 """Wall bound on giving authority back on close (s): a gateway that answers at all answers within
 milliseconds, and one that is gone (its stack stopping under us, a Ctrl-C to the whole process group)
 must not hold the close for the query timeout; the gateway's authority timeout frees it anyway."""
+
+
+def _loads(payload: bytes) -> Any:
+    """A publication's JSON: orjson (~5 us for a tick's telemetry where the json module took ~33), or the
+    json module for what orjson refuses and it reads (NaN, from a publisher using the json module)."""
+    try:
+        return orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return json.loads(payload)
 
 class GroundClientError(ProcedureError, RuntimeError):
     """A query got no usable answer: the message names the key, the request and what came back."""
@@ -319,7 +329,7 @@ class GroundClient:
     def _subscribe(self, key: str, callback: JsonCallback) -> None:
         def on_sample(sample: Any) -> None:
             try:
-                message = json.loads(sample.payload.to_string())
+                message = _loads(sample.payload.to_bytes())
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:
                 log.warning("%s: dropped a sample that is not JSON: %s", key, exc)
                 return
