@@ -275,3 +275,16 @@ def test_buddies_walk_the_anchor_and_press_panic(fake_gateway) -> None:
         assert fake_gateway.requests[KEYS.sim_control][-1] == {"action": "move_anchor", "x": 3.0, "y": -1.0}
         assert buddies.press_panic()["status"] == "latched"
         assert fake_gateway.requests[KEYS.panic][-1] == {"client": "buddies", "source": "test buddy"}
+
+
+def test_a_publication_is_read_with_orjson_and_a_json_module_nan_still_reads() -> None:
+    """The conductor parses every tick's telemetry with orjson; a publisher that wrote NaN with the json
+    module (not JSON, which orjson refuses) is still read, and what is no JSON at all is still refused."""
+    from procedures.client import _loads
+
+    parsed = _loads(b'{"tick":3,"pose":{"x":0.00001,"y":1e+16}}')
+    assert parsed == {"tick": 3, "pose": {"x": 1e-05, "y": 1e16}}
+    nan = _loads(b'{"x": NaN, "y": Infinity}')
+    assert math.isnan(nan["x"]) and nan["y"] == math.inf
+    with pytest.raises(ValueError):
+        _loads(b'{"x": ')
