@@ -6,6 +6,7 @@ import io
 import json
 import time
 
+import pytest
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import make_reader
 from mcap.records import Message
@@ -132,6 +133,20 @@ def test_an_encoded_payload_is_written_as_is_and_the_log_says_its_format(tmp_pat
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert messages == [payload]
     assert metadata["run"] == {"log_format": LOG_FORMAT, "clock": "lockstep"} and LOG_FORMAT == "2"
+
+
+def test_a_nan_is_recorded_as_null_so_strict_json_readers_keep_the_message(tmp_path):
+    """The json module wrote NaN, which JSON has not (JavaScript's JSON.parse, and Foxglove, reject the
+    whole message); the recorder writes null, and keys that are not strings as strings."""
+    path = tmp_path / "nan.mcap"
+    with Recorder(path) as rec:
+        rec.record("/telemetry", {"time_s": 1.0, "pose": {"x": float("nan"), "y": float("inf")},
+                                  "ids": {3: "a"}})
+    assert rec.stats.errors == 0
+    with open(path, "rb") as f:
+        (data,) = [bytes(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/telemetry"])]
+    assert json.loads(data, parse_constant=lambda c: pytest.fail(f"{c} in {data!r}")) == \
+        {"time_s": 1.0, "pose": {"x": None, "y": None}, "ids": {"3": "a"}}
 
 
 def test_a_dataclass_is_recorded_as_its_fields_nested_ones_too(tmp_path):
