@@ -97,8 +97,6 @@ def _json_default_or_str(value: Any) -> Any:
         return str(value)
 
 
-
-
 def encode_json(message: dict) -> bytes:
     """A message as the compact UTF-8 JSON the recorder writes (dataclasses, bytes, sets as in `record`;
     anything else as its str(), like the ground's payloads), for a producer that sends the same object

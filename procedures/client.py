@@ -65,6 +65,7 @@ def _loads(payload: bytes) -> Any:
     except orjson.JSONDecodeError:
         return json.loads(payload)
 
+
 class GroundClientError(ProcedureError, RuntimeError):
     """A query got no usable answer: the message names the key, the request and what came back."""
 
