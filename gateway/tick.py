@@ -371,9 +371,11 @@ class Gateway:
         # in that tick under pace, every time, not in the next one when the tick loop is quicker
         self._send([self._encode("ESTOP_RESET", {"SOURCE": ESTOP_RESET_SOURCE_REQUEST,
                                                   "COUNTER": self._next_estop_counter()})])
+        # the reset's events before the tick they precede: released first, that tick's truth could be
+        # logged (and heard) before the reset that began its run
+        self._emit(events)
         with self._model_lock:
             ticks_done = self._release(1)
-        self._emit(events)
         if ticks_done is not None:
             self._await_tick(ticks_done)
         return {"status": "reset"}

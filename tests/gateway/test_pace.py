@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 from gateway.tick import HEARTBEAT_HOLD
 from wire.codec import DRIVE_CMD, Codec, frame_id
@@ -166,3 +167,34 @@ def test_an_advance_whose_tick_ran_before_a_testbed_restart_is_answered_ok(make_
     advancing.join(timeout=10.0)
     assert looked.is_set() and replies, replies
     assert replies[0]["status"] == "ok", replies[0]
+
+
+def test_a_reset_publishes_its_event_before_the_tick_it_releases_runs(make_rig):
+    """Under pace a reset releases one held tick. Its `reset` event comes first: released before it, that
+    tick (its telemetry, the emulator's truth after it) could be heard and logged before the reset that
+    began the run, and a log split at reset events lost a run's first truth (seen under load)."""
+    rig = make_rig()
+    rig.gateway.set_pace(True)
+    _sync_and_see_held(rig.testbed)
+    resets_seen_by_tick: list[int] = []
+    tick = rig.model.tick
+
+    def counting_tick(sensors):
+        resets_seen_by_tick.append(sum(e["kind"] == "reset" for e in rig.published.events))
+        return tick(sensors)
+
+    rig.model.tick = counting_tick
+    publish = rig.published.publish_event
+
+    def slow_publish(event: dict) -> None:  # a zenoh put that blocks a while (congestion, a loaded host)
+        time.sleep(0.2)
+        publish(event)
+
+    rig.published.publish_event = slow_publish
+    replies: list[dict] = []
+    resetting = threading.Thread(target=lambda: replies.append(rig.gateway.reset("tc")))
+    resetting.start()
+    _finish(rig.testbed)  # the tick the reset released
+    resetting.join(timeout=10.0)
+    assert replies and replies[0]["status"] == "reset", replies
+    assert resets_seen_by_tick == [1], "the released tick ran before the reset's event was published"
