@@ -16,6 +16,10 @@ finish() {
 mount -t proc proc /proc
 mount -t sysfs sysfs /sys
 mount -t tmpfs tmpfs /tmp
+case "$VSTB_REPO" in /tmp/*)  # a checkout under /tmp (a CI clone): the tmpfs just hid it, show it again
+    mkdir -p "$VSTB_REPO" && mount -r -t hostfs -o "$VSTB_REPO" none "$VSTB_REPO" \
+        || { say "cannot mount $VSTB_REPO"; poweroff -f; } ;;
+esac
 mount -t tmpfs tmpfs /run
 mkdir -p /dev/shm && mount -t tmpfs tmpfs /dev/shm
 mount -t hostfs -o "$VSTB_VCAN_OUT" none "$VSTB_VCAN_OUT" || { say "cannot mount $VSTB_VCAN_OUT"; poweroff -f; }
