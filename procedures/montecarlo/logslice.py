@@ -1,8 +1,8 @@
 """One run's part of a stack's MCAP: a reused stack logs every run into one file, still being written.
 
-`LogTail` follows that file from where it last read, record by complete record (the gateway's
-recorder flushes whole chunks; a record still being written is left for the next read), and keeps the
-schemas and channels it has seen. `run_log(records, tail, since_ns)` makes the records a run logged an
+`LogTail` follows that file from where it last read, record by complete record (a record still being
+written, or a chunk whose header the writer has not filled in yet, is left for the next read), and keeps
+the schemas and channels it has seen. `run_log(records, tail, since_ns)` makes the records a run logged an
 MCAP of its own, so a failed run's log can be sent back and read alone (`vstb logs review`, Foxglove)
 however many runs the stack did before it. It copies the recorder's chunks as they are, without
 parsing their messages: only a chunk that began before the run is opened, for its messages of the run.
@@ -31,6 +31,12 @@ MAGIC_BYTES = 8
 """An MCAP file begins with 8 bytes of magic, then records: opcode (1 byte), length (8, little endian),
 content."""
 _RECORD_HEAD = struct.Struct("<BQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")
+"""A Chunk's content begins: message start and end time, uncompressed size (uint64), its CRC, the length
+of the compression name (uint32); then the name, the compressed size (uint64) and the records."""
+_UNFILLED = 2**64 - 1
+"""What the recorder's writer (foxglove-sdk, Rust `mcap`) puts in a chunk's lengths while the chunk is
+being written; it fills them in when the chunk is done."""
 _CHANNEL_ID = struct.Struct("<H")
 """A MessageIndex record's content begins with the channel id it indexes (uint16, the MCAP spec)."""
 RUN_LOG_LIBRARY = "vstb montecarlo run log"
@@ -79,6 +85,8 @@ class LogTail:
             opcode, length = _RECORD_HEAD.unpack_from(data, end)
             if opcode == Opcode.DATA_END or end + _RECORD_HEAD.size + length > len(data):
                 break
+            if opcode == Opcode.CHUNK and not _chunk_filled_in(data, end + _RECORD_HEAD.size, length):
+                break
             end += _RECORD_HEAD.size + length
         return data, end
 
@@ -87,6 +95,20 @@ class LogTail:
             self.schemas[item.id] = item
         elif isinstance(item, Channel):
             self.channels[item.id] = item
+
+
+def _chunk_filled_in(data: bytes, start: int, length: int) -> bool:
+    """Whether the chunk whose content is `data[start:start + length]` has its header filled in. The
+    writer finishes a chunk in two writes, its record length and then its header (strace: 9 bytes, then
+    43): read between the two, a chunk has the right length and a header still saying 2**64-1."""
+    if length < _CHUNK_HEAD.size:
+        return False
+    _start, _end, uncompressed_size, _crc, name_length = _CHUNK_HEAD.unpack_from(data, start)
+    at = start + _CHUNK_HEAD.size + name_length
+    if uncompressed_size == _UNFILLED or at + 8 > start + length:
+        return False
+    (compressed_size,) = struct.unpack_from("<Q", data, at)
+    return compressed_size == start + length - (at + 8)
 
 
 _DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)

@@ -82,6 +82,34 @@ def test_a_record_still_being_written_waits_for_the_next_take(tmp_path: Path) ->
     assert [e["i"] for e in read_log(out).events] == list(range(60))  # each once, none lost at the cut
 
 
+def test_a_chunk_whose_header_is_not_filled_in_yet_waits_for_the_next_take(tmp_path: Path) -> None:
+    """The writer finishes a chunk with two writes, its record length and then its header: read between
+    them, the chunk's length is right and its header still says 2**64-1 (a Monte Carlo run once failed
+    with OverflowError reading such a chunk at its start)."""
+    whole = tmp_path / "whole.mcap"
+    recorder = Recorder(whole, chunk_size=1024)
+    _events(recorder, run=0, count=60)
+    recorder.close()
+    data = whole.read_bytes()
+    at = [at for at, opcode in _records(data) if opcode == Opcode.CHUNK][2]
+    content = at + 9
+    name_length = struct.unpack_from("<I", data, content + 28)[0]
+    header_end = content + 32 + name_length + 8
+    unfilled = (struct.pack("<QQQII", 0, 0, 2**64 - 1, 2**32 - 1, name_length)
+                + data[content + 32:content + 32 + name_length] + struct.pack("<Q", 2**64 - 1))
+    live = tmp_path / "live.mcap"
+    live.write_bytes(data[:content] + unfilled + data[header_end:])
+    tail = LogTail(live)
+    first = tail.take()
+    assert tail.offset == at and len(first) == at - 8  # up to that chunk, which is left for later
+    assert tail.take() == b""
+    live.write_bytes(data)  # the header filled in
+    rest = tail.take()
+    out = tmp_path / "run.mcap"
+    out.write_bytes(run_log(first + rest, tail, since_ns=T0))
+    assert [e["i"] for e in read_log(out).events] == list(range(60))
+
+
 def test_a_verdict_is_found_by_the_message_indexes(tmp_path: Path) -> None:
     path = tmp_path / "stack.mcap"
     recorder = Recorder(path, chunk_size=1024)
