@@ -237,18 +237,27 @@ def test_a_gateway_killed_with_sigkill_leaves_a_readable_log_and_the_motors_stop
     stack, tc, watch = rig
     reply = tc.command("ARC", arc_length_m=3.0, delta_heading_rad=0.0)
     assert reply["status"] == "accepted"
-    on_disk = stack.log_path.stat().st_size
     assert wait_for(lambda: tc.truth is not None and tc.truth["x"] > 0.1, WAIT_S)
     assert watch.all_wheels(lambda s: abs(s["RATE"]) > 0.05)
-    # the recorder writes at least every flush interval (0.25 s); a kill -9 loses what it had not written
-    # yet, so kill once it wrote something after the command: what the review must find is then on disk
-    assert wait_for(lambda: stack.log_path.stat().st_size > on_disk, WAIT_S)
+
+    seen: list[dict] = []
+
+    def drive_on_disk() -> bool:
+        """Whether the live log holds the command and some ticks of the drive: the recorder writes every
+        flush interval (0.25 s) and a kill -9 loses what it had not written yet. (The file's size is no
+        sign: a chunk begins with its header, 52 bytes and no message.)"""
+        seen.append(review(stack.log_path))
+        return bool(seen[-1]["commands"]) and seen[-1]["frames_by_id"].get(SYNC_KEY, 0) > 8
+
+    assert wait_for(drive_on_disk, WAIT_S)
+    before = seen[-1]
     assert stack.kill_gateway(signal.SIGKILL) == -signal.SIGKILL
     # nobody commands the wheels now: each drive controller stops itself on its deadman
     assert wait_for(lambda: watch.all_wheels(lambda s: s["RATE"] == 0.0 and s["FAULT"] & DEADMAN), WAIT_S)
     report = review(stack.log_path)
-    assert report["truncated"] is True and report["recovered_messages"] > 100
-    assert report["commands"][0]["command"] == "ARC" and report["frames_by_id"][SYNC_KEY] > 8
+    assert report["truncated"] is True and report["recovered_messages"] >= before["recovered_messages"] > 100
+    assert report["commands"][0]["command"] == "ARC"
+    assert report["frames_by_id"][SYNC_KEY] >= before["frames_by_id"][SYNC_KEY] > 8
 
 
 def test_stack_options_reach_both_processes_and_the_estimate_starts_at_the_start_pose(tmp_path):
