@@ -36,6 +36,9 @@ the gateway runs with --record-decoded (the raw /can/rx and /can/tx frames hold 
 `vstb review` with the DBC); 1: /can/decoded held every frame."""
 DEFAULT_QUEUE_MAX = 500_000
 """Records queued before dropping: about a minute of a saturated bus (8,000 frames/s)."""
+WRITER_PASS_S = 0.025
+"""How long the writer thread sleeps between passes over the queue (s), unless a flush is asked
+(`flush_soon`, close): a pass writes what ~8 ticks queued, one wakeup where a pass a tick cost one each."""
 
 _KIND_CAN = 0
 _KIND_JSON = 1
@@ -161,6 +164,7 @@ class Recorder:
         self._queue_max = queue_max
         self._queue: collections.deque[tuple] = collections.deque()
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._flush_requested = False
         self._closed = False
         self._close_lock = threading.Lock()
@@ -271,23 +275,24 @@ class Recorder:
 
     def flush_soon(self) -> None:
         """Have the writer thread put everything queued so far into the file at its next pass (within
-        ~5 ms), not at the next flush interval: for a record that ends something a reader of the live
+        at once), not at the next flush interval: for a record that ends something a reader of the live
         file waits for (a test's verdict)."""
         self._flush_requested = True
+        self._wake.set()
 
     def _run(self) -> None:
         last_flush = time.monotonic()
         while not self._stop.is_set():
             asked = self._flush_requested
             self._flush_requested = False
-            wrote = self._drain()
+            self._drain()
             now = time.monotonic()
             if asked or now - last_flush >= self._flush_interval_s:
                 self._writer.flush()
                 self.stats.flushes += 1
                 last_flush = now
-            if not wrote:
-                self._stop.wait(0.005)
+            self._wake.wait(WRITER_PASS_S)
+            self._wake.clear()
         self._drain()
 
     # ---- shutdown ---------------------------------------------------------------------------
@@ -299,6 +304,7 @@ class Recorder:
                 return self.stats
             self._closed = True
             self._stop.set()
+            self._wake.set()
             self._thread.join()
             self._drain()
             for name, media_type, data in self._attachments:
