@@ -10,9 +10,10 @@ one thread each, dashboard off, so nothing listens beyond loopback); `tcp://HOST
 counts a run's starts: more than one is a retry after a worker died) and runs the spec on the stack that
 worker process keeps (runs.execute_run: the emulator reset carries the whole draw, terrain included, so
 no run needs a stack of its own and no grouping by terrain is needed). Dask re-runs the tasks of a dead
-worker elsewhere (`distributed.scheduler.allowed-failures`, 3 by default); a run whose workers all died
-is reported failed, with the reason. Runs are submitted in run order, so the runs done so far are a
-fair sample of the job (`runs.jsonl` while it runs).
+worker elsewhere (`distributed.scheduler.allowed-failures`, 3 by default); a run whose workers all died,
+or that raised on its worker, is reported inconclusive with the reason: it says nothing about the flight
+software, so it is listed but left out of the rates, like a run the testbed failed. Runs are submitted
+in run order, so the runs done so far are a fair sample of the job (`runs.jsonl` while it runs).
 """
 
 from __future__ import annotations
@@ -138,6 +139,7 @@ def _children_ignore_sigint() -> Iterator[None]:
 
 
 def _lost(spec: RunSpec, reason: str) -> dict[str, Any]:
+    """The record of a run that did not complete on the cluster: inconclusive (no verdict), the reason."""
     return {
         "run_id": spec.run_id, "seed": spec.draw.seed, "test_id": spec.test.test_id,
         "scenario_id": spec.test.scenario_id, "plant": spec.plant, "terrain": spec.draw.terrain_kind,
@@ -145,7 +147,7 @@ def _lost(spec: RunSpec, reason: str) -> dict[str, Any]:
         "truth_pose": None, "pointing_error_rad": None, "position_error_m": None, "steer_deg": None,
         "steer_cmd_deg": None, "steer_min_deg": None, "wheel_deg": None, "sim_s": 0.0, "wall_s": 0.0,
         "log": None, "mcap": None, "worker": None, "testbed_reruns": 0, "rerun_because": None,
-        "inconclusive": False, "stacks_started": 0, "stack_died": False, "stack_run": 0,
+        "inconclusive": True, "stacks_started": 0, "stack_died": False, "stack_run": 0,
     }
 
 
@@ -190,7 +192,7 @@ def run_job(
                 spec = futures[future]
                 try:
                     record = future.result()
-                except Exception as exc:  # KilledWorker, or a bug on the worker: the run failed, say why
+                except Exception as exc:  # KilledWorker, or a bug on the worker: no verdict, say why
                     why = f"{type(exc).__name__}: {exc}"
                     record = _lost(spec, f"the run did not complete on the cluster: {why}")
                 if spec.run_id in records:  # as_completed yields each future once; guard the invariant

@@ -211,6 +211,31 @@ def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path:
     assert rerun["truth_pose"] is not None and rerun["worker"] is not None  # it ran to its end elsewhere
 
 
+def test_a_run_that_raises_on_its_worker_is_inconclusive_with_the_reason(monkeypatch) -> None:
+    """Not a verdict on the flight software (a log-tail bug once failed a run this way): listed, left
+    out of the rates, the exception named; the other runs unaffected."""
+    from procedures.montecarlo import runner
+    from procedures.montecarlo.report import build_report
+
+    specs = _specs(DEFAULT_MATRIX)[:2]
+    broken = specs[1].run_id
+
+    def task(spec, job="", reuse=True):  # pickled by value: the worker runs this, not run_task
+        if spec.run_id == broken:
+            raise OverflowError("cannot fit 'int' into an index-sized integer")
+        return {**runner._lost(spec, ""), "passed": True, "inconclusive": False, "reason": ""}
+
+    monkeypatch.setattr(runner, "run_task", task)
+    job = run_job(specs, cluster="local", workers=1)
+    by_id = {r["run_id"]: r for r in job.records}
+    assert by_id[broken]["inconclusive"] and not by_id[broken]["passed"]
+    assert by_id[broken]["reason"] == ("the run did not complete on the cluster: OverflowError: "
+                                       "cannot fit 'int' into an index-sized integer")
+    report = build_report(job.records, retried=job.retried, wall_s=job.wall_s, required={}, meta={})
+    assert report["summary"]["failed"] == 0 and report["summary"]["inconclusive"] == 1
+    assert report["summary"]["passed"] == 1
+
+
 # ---- multi-host: a scheduler and two workers, each in its own namespace -------------------------------
 
 
