@@ -227,7 +227,8 @@ def _montecarlo(args: argparse.Namespace) -> int:
     s = report["summary"]
     if args.replay is not None:
         r = records[0]
-        verdict = "PASS" if r["passed"] else "FAIL"
+        verdict = "PASS" if r["passed"] else "INCONCLUSIVE (the testbed failed)" if r.get("inconclusive") \
+            else "FAIL"
         print(f"run {r['run_id']} {r['test_id']} on {r['draw']['terrain']}: {verdict} "
               f"truth pose {r['truth_pose']}" + (f": {r['reason']}" if not r["passed"] else ""))
         print(f"wrote {paths['json']}")
