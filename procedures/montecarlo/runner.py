@@ -159,7 +159,7 @@ def run_job(
     client: Any = None,
     wait_workers: int = 0,
 ) -> JobResult:
-    """Run every spec as a Dask task; each run is reported exactly once (a lost one as failed).
+    """Run every spec as a Dask task; each run is reported exactly once (a lost one as inconclusive).
 
     `wait_workers`: first wait (at most WAIT_WORKERS_S) until that many workers have joined, so a
     cluster still coming up does not put every run on its first worker."""
