@@ -16,6 +16,7 @@ import bisect
 import json
 import math
 import os
+import struct
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,7 @@ from typing import Any
 
 import can
 from mcap.exceptions import McapError, RecordLengthLimitExceeded
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -46,8 +48,39 @@ _FAULT_LABELS = {bit: name.replace("_", " ") for name, bit in sorted(FAULT_BIT.i
 """FAULT bit -> the label the review prints ("estop latched"), in bit order."""
 
 CHUNK_BEING_WRITTEN = 0xFFFF_FFFF_FFFF_FFFF
-"""The length the recorder's MCAP writer (foxglove-sdk, Rust `mcap`) gives the chunk it is writing until
-it is done: what a log cut by kill -9 ends with."""
+"""The length the recorder's MCAP writer (foxglove-sdk, Rust `mcap`) gives the chunk it is writing, and
+its sizes in the chunk's header, until it is done: what a log cut by kill -9 ends with."""
+_RECORD_HEAD = struct.Struct("<BQ")
+"""An MCAP record: opcode (1 byte), length (8, little endian), content."""
+_CHUNK_HEAD = struct.Struct("<QQQII")
+"""A Chunk's content begins: message start and end time, uncompressed size (uint64), its CRC, the length
+of the compression name (uint32); then the name, the compressed size (uint64) and the records."""
+
+
+def chunk_header_filled_in(data: bytes, start: int, length: int) -> bool:
+    """Whether the chunk whose content is `data[start:start + length]` (at least its header there) has its
+    header filled in. The writer finishes a chunk in two writes, its record length and then its header
+    (strace: 9 bytes, then 43): read between the two, a chunk has its right length and a header whose
+    sizes still say CHUNK_BEING_WRITTEN."""
+    if length < _CHUNK_HEAD.size or start + _CHUNK_HEAD.size > len(data):
+        return False
+    _start, _end, uncompressed_size, _crc, name_length = _CHUNK_HEAD.unpack_from(data, start)
+    at = start + _CHUNK_HEAD.size + name_length
+    if uncompressed_size == CHUNK_BEING_WRITTEN or at + 8 > min(start + length, len(data)):
+        return False
+    (compressed_size,) = struct.unpack_from("<Q", data, at)
+    return compressed_size == start + length - (at + 8)
+
+
+def _header_being_filled_in(f: Any, offset: int) -> bool:
+    """Whether the record at `offset` of the open file `f` is a chunk with its length but not its header."""
+    f.seek(offset)
+    head = f.read(_RECORD_HEAD.size + 4096)
+    if len(head) < _RECORD_HEAD.size:
+        return False
+    opcode, length = _RECORD_HEAD.unpack_from(head, 0)
+    return opcode == Opcode.CHUNK and length != CHUNK_BEING_WRITTEN and \
+        not chunk_header_filled_in(head, _RECORD_HEAD.size, length)
 
 
 class ReviewError(LogError, RuntimeError):
@@ -359,6 +392,9 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
                                   f"{data.read_bytes}"
         except Exception as exc:  # a record cut in the middle: struct.error, ValueError, ...
             data.tail_error = f"{type(exc).__name__} at byte {data.read_bytes}: {exc}"
+            if _header_being_filled_in(f, data.read_bytes):
+                data.tail_error = f"a chunk whose header was being filled in when the log was cut, at byte " \
+                                  f"{data.read_bytes}"
     if data.read_bytes == 0 and data.messages == 0 and data.file_bytes > 0 and not data.chunks:
         raise ReviewError(f"{p} has no readable MCAP records ({data.tail_error or 'empty'})")
     data.truncated = not footer_seen

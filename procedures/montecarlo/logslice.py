@@ -27,16 +27,12 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schem
 from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
 from mcap.writer import MCAP0_MAGIC
 
+from logs.review import chunk_header_filled_in
+
 MAGIC_BYTES = 8
 """An MCAP file begins with 8 bytes of magic, then records: opcode (1 byte), length (8, little endian),
 content."""
 _RECORD_HEAD = struct.Struct("<BQ")
-_CHUNK_HEAD = struct.Struct("<QQQII")
-"""A Chunk's content begins: message start and end time, uncompressed size (uint64), its CRC, the length
-of the compression name (uint32); then the name, the compressed size (uint64) and the records."""
-_UNFILLED = 2**64 - 1
-"""What the recorder's writer (foxglove-sdk, Rust `mcap`) puts in a chunk's lengths while the chunk is
-being written; it fills them in when the chunk is done."""
 _CHANNEL_ID = struct.Struct("<H")
 """A MessageIndex record's content begins with the channel id it indexes (uint16, the MCAP spec)."""
 RUN_LOG_LIBRARY = "vstb montecarlo run log"
@@ -85,7 +81,7 @@ class LogTail:
             opcode, length = _RECORD_HEAD.unpack_from(data, end)
             if opcode == Opcode.DATA_END or end + _RECORD_HEAD.size + length > len(data):
                 break
-            if opcode == Opcode.CHUNK and not _chunk_filled_in(data, end + _RECORD_HEAD.size, length):
+            if opcode == Opcode.CHUNK and not chunk_header_filled_in(data, end + _RECORD_HEAD.size, length):
                 break
             end += _RECORD_HEAD.size + length
         return data, end
@@ -95,20 +91,6 @@ class LogTail:
             self.schemas[item.id] = item
         elif isinstance(item, Channel):
             self.channels[item.id] = item
-
-
-def _chunk_filled_in(data: bytes, start: int, length: int) -> bool:
-    """Whether the chunk whose content is `data[start:start + length]` has its header filled in. The
-    writer finishes a chunk in two writes, its record length and then its header (strace: 9 bytes, then
-    43): read between the two, a chunk has the right length and a header still saying 2**64-1."""
-    if length < _CHUNK_HEAD.size:
-        return False
-    _start, _end, uncompressed_size, _crc, name_length = _CHUNK_HEAD.unpack_from(data, start)
-    at = start + _CHUNK_HEAD.size + name_length
-    if uncompressed_size == _UNFILLED or at + 8 > start + length:
-        return False
-    (compressed_size,) = struct.unpack_from("<Q", data, at)
-    return compressed_size == start + length - (at + 8)
 
 
 _DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)

@@ -6,6 +6,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -170,6 +171,30 @@ def test_a_log_cut_inside_the_chunk_being_written_says_so(tmp_path):
     full, r = review(whole), review(cut)
     assert r["truncated"] is True and r["recovered_messages"] == full["recovered_messages"]
     assert r["tail_error"].startswith("a chunk still being written when the log was cut, at byte ")
+
+def test_a_log_cut_while_a_chunks_header_was_being_filled_in_says_so(tmp_path):
+    """The writer finishes a chunk with two writes, its record length and then its header: a log killed
+    between them ends with a chunk of the right length whose header still says 2**64 - 1."""
+    whole = tmp_path / "whole.mcap"
+    _write_run(whole)
+    data = whole.read_bytes()
+    at, chunks = 8, []
+    while at + 9 <= len(data):
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        if opcode == 0x06:
+            chunks.append(at)
+        at += 9 + length
+    last = chunks[-1]
+    name_length = struct.unpack_from("<I", data, last + 9 + 28)[0]
+    unfilled = struct.pack("<QQQII", 0, 0, 2**64 - 1, 2**32 - 1, name_length) \
+        + data[last + 9 + 32:last + 9 + 32 + name_length] + struct.pack("<Q", 2**64 - 1)
+    cut = tmp_path / "cut.mcap"
+    length = struct.unpack_from("<Q", data, last + 1)[0]
+    cut.write_bytes(data[:last + 9] + unfilled + data[last + 9 + len(unfilled):last + 9 + length])
+    r = review(cut)
+    assert r["truncated"] is True and r["recovered_messages"] > 0
+    assert r["tail_error"] == f"a chunk whose header was being filled in when the log was cut, at byte {last}"
+
 
 def test_review_cli_json_and_plots(tmp_path, capsys):
     log = tmp_path / "run.mcap"
