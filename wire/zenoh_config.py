@@ -42,6 +42,15 @@ idle in every open). With multicast scouting and gossip off there is nothing to 
 start, and so every stack start, waited half a second for nothing."""
 
 
+ZENOH_RUNTIME = "(rx: (handover: app), acc: (handover: app))"
+"""zenoh's runtime in every VSTB process, unless the environment sets ZENOH_RUNTIME already (zenoh reads
+it when a process opens its first session): its receive and accept tasks run on the app runtime's
+threads instead of threads of their own (6 zenoh threads a process instead of 9), so a sample changes
+threads once fewer on its way to a callback. A Monte Carlo tick took 5.6 % less CPU and 3.9 % less wall
+on average over 8 alternated pairs (less CPU in 7; docs/benchmarks.md, "Fourth round"). Callbacks still
+run on threads of their own (zenoh-python's default), never on a runtime thread."""
+
+
 class ZenohConfigError(WireError, RuntimeError):
     """A session could not be configured or opened; the message says what to do."""
 
@@ -111,8 +120,9 @@ def open_session(listen_port: int | None = None, connect_port: int | None = None
                  auth: AuthFile | None = None, keys: RigKeys = DEFAULT_KEYS,
                  credential: Credential | None = None,
                  config_file: str | Path | None = None) -> zenoh.Session:
-    """Open a zenoh session with `make_config` (or `config_file` as given); ZenohConfigError says
-    what failed and what to do."""
+    """Open a zenoh session with `make_config` (or `config_file` as given), on ZENOH_RUNTIME's runtime;
+    ZenohConfigError says what failed and what to do."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     if config_file is not None:
         if auth is not None or credential is not None:
             raise ZenohConfigError(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
 
@@ -192,3 +194,30 @@ def test_a_config_file_does_not_mix_with_auth(tmp_path) -> None:
     with pytest.raises(ZenohConfigError, match="do not mix"):
         open_session(connect_port=7447, config_file=tmp_path / "x.json5",
                      credential=Credential("tc", "pw", "conductor"))
+
+
+_THREADS_OF_A_ROUTER_AND_A_CLIENT = """
+import os, sys
+from wire.zenoh_config import open_session
+router = open_session(listen_port=int(sys.argv[1]))
+client = open_session(connect_port=int(sys.argv[1]))
+tasks = os.listdir("/proc/self/task")
+print(" ".join(open(f"/proc/self/task/{t}/comm").read().strip() for t in tasks))
+client.close()
+router.close()
+"""
+
+
+@pytest.mark.parametrize("environment, expected, absent", [
+    (None, {"app-0", "tx-0", "net-0"}, {"rx-0", "acc-0"}),  # rx and acc handed over to app
+    ("(rx: (worker_threads: 1))", {"rx-0", "acc-0"}, {"rx-1"}),  # the environment's own setting wins
+])
+def test_sessions_run_on_the_projects_zenoh_runtime_unless_the_environment_says_otherwise(
+        free_port: Callable[[], int], environment: str | None, expected: set[str], absent: set[str]) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if environment is not None:
+        env["ZENOH_RUNTIME"] = environment
+    out = subprocess.run([sys.executable, "-c", _THREADS_OF_A_ROUTER_AND_A_CLIENT, str(free_port())],
+                         env=env, capture_output=True, text=True, timeout=60, check=True).stdout
+    threads = set(out.split())
+    assert expected <= threads and not absent & threads, threads
