@@ -209,8 +209,8 @@ router.close()
 
 
 @pytest.mark.parametrize("environment, expected, absent", [
-    (None, {"app-0", "tx-0", "net-0"}, {"rx-0", "acc-0"}),  # rx and acc handed over to app
-    ("(rx: (worker_threads: 1))", {"rx-0", "acc-0"}, {"rx-1"}),  # the environment's own setting wins
+    (None, {"app-0"}, {"rx-0", "rx-1", "acc-0", "acc-1"}),  # rx and acc handed over to app
+    ("(rx: (worker_threads: 1))", {"acc-0"}, {"rx-1"}),  # the environment's own setting wins
 ])
 def test_sessions_run_on_the_projects_zenoh_runtime_unless_the_environment_says_otherwise(
         free_port: Callable[[], int], environment: str | None, expected: set[str], absent: set[str]) -> None:
