@@ -38,7 +38,7 @@ DEFAULT_QUEUE_MAX = 500_000
 """Records queued before dropping: about a minute of a saturated bus (8,000 frames/s)."""
 WRITER_PASS_S = 0.025
 """How long the writer thread sleeps between passes over the queue (s), unless a flush is asked
-(`flush_soon`, close): a pass writes what ~8 ticks queued, one wakeup where a pass a tick cost one each."""
+(`flush_soon`, close). At a Monte Carlo stack's ~3 ms a tick, one wakeup writes what ~8 ticks queued."""
 
 _KIND_CAN = 0
 _KIND_JSON = 1
@@ -274,9 +274,9 @@ class Recorder:
         return count
 
     def flush_soon(self) -> None:
-        """Have the writer thread put everything queued so far into the file at its next pass (within
-        at once), not at the next flush interval: for a record that ends something a reader of the live
-        file waits for (a test's verdict)."""
+        """Wake the writer thread to put everything queued so far into the file now, not at the next flush
+        interval: for a record that ends something a reader of the live file waits for (a test's
+        verdict)."""
         self._flush_requested = True
         self._wake.set()
 

@@ -3,7 +3,7 @@
 `LogTail` follows that file from where it last read, record by complete record (a record still being
 written, or a chunk whose header the writer has not filled in yet, is left for the next read), and keeps
 the schemas and channels it has seen. `run_log(records, tail, since_ns)` makes the records a run logged an
-MCAP of its own, so a failed run's log can be sent back and read alone (`vstb logs review`, Foxglove)
+MCAP of its own, so a failed run's log can be sent back and read alone (`vstb review`, Foxglove)
 however many runs the stack did before it. It copies the recorder's chunks as they are, without
 parsing their messages: only a chunk that began before the run is opened, for its messages of the run.
 
