@@ -589,7 +589,8 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
                          f"of a core)", "0 lost", "goal 0"))
     t = results.get("tick")
     if t:
-        rows.append(("one lockstep tick on the wire, p50 (kinematic Stack driving an arc)",
+        rows.append(("one lockstep tick on the wire, p50 (kinematic Stack driving an arc; on the namespace "
+                     "wire its commands and its status frames are one burst datagram each: spans ~0)",
                      f"{t['tick_total_p50_ms']:.2f} ms: gateway reaction {t['gateway_reaction_p50_ms']:.2f}"
                      f" + commands {t['command_burst_p50_ms']:.2f} + emulator step "
                      f"{t['emulator_step_p50_ms']:.2f} + status burst {t['status_burst_p50_ms']:.2f}",

@@ -13,6 +13,10 @@ clock for every frame). Tick k then splits into four segments, back to back:
   commands, steps the controllers and the plant, sends IMU/VO, encodes its first status frame);
 - `status_burst`: that first frame -> SYNC(k+1) (the emulator's status burst).
 
+On the namespace wire a tick's commands and the emulator's status frames each go as one burst datagram
+(docs/wire.md, "Bursts"), whose frames share its receive time: `command_burst` and `status_burst` are then
+~0 and the other two segments hold the whole tick. On SocketCAN every frame is a datagram of its own.
+
 Their sum is the wall time of one tick. The gateway's telemetry, MCAP and zenoh work after the
 heartbeat runs beside `emulator_step` (two processes, two cores), not on the path, unless the
 machine has no core to spare. The listener costs the senders one more multicast copy per frame.
