@@ -13,7 +13,6 @@ When the queue is full the record is dropped and counted in `stats.dropped` (the
 from __future__ import annotations
 
 import collections
-import json
 import os
 import threading
 import time
@@ -174,7 +173,7 @@ class Recorder:
         run = {"log_format": LOG_FORMAT, **{str(k): str(v) for k, v in (metadata or {}).items()}}
         self._writer.write_metadata("run", run)
         now = time.time_ns()
-        self._channels["/tf"].log(json.dumps(schemas.world_to_site(now)).encode(), log_time=now)
+        self._channels["/tf"].log(_encode(schemas.world_to_site(now)), log_time=now)
         self._writer.flush()
         self._attachments: list[tuple[str, str, bytes]] = []
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)

@@ -50,7 +50,7 @@ _FAULT_LABELS = {bit: name.replace("_", " ") for name, bit in sorted(FAULT_BIT.i
 CHUNK_BEING_WRITTEN = 0xFFFF_FFFF_FFFF_FFFF
 """The length the recorder's MCAP writer (foxglove-sdk, Rust `mcap`) gives the chunk it is writing, and
 its sizes in the chunk's header, until it is done: what a log cut by kill -9 ends with."""
-_RECORD_HEAD = struct.Struct("<BQ")
+RECORD_HEAD = struct.Struct("<BQ")
 """An MCAP record: opcode (1 byte), length (8, little endian), content."""
 _CHUNK_HEAD = struct.Struct("<QQQII")
 """A Chunk's content begins: message start and end time, uncompressed size (uint64), its CRC, the length
@@ -75,12 +75,12 @@ def chunk_header_filled_in(data: bytes, start: int, length: int) -> bool:
 def _header_being_filled_in(f: Any, offset: int) -> bool:
     """Whether the record at `offset` of the open file `f` is a chunk with its length but not its header."""
     f.seek(offset)
-    head = f.read(_RECORD_HEAD.size + 4096)
-    if len(head) < _RECORD_HEAD.size:
+    head = f.read(RECORD_HEAD.size + 4096)
+    if len(head) < RECORD_HEAD.size:
         return False
-    opcode, length = _RECORD_HEAD.unpack_from(head, 0)
+    opcode, length = RECORD_HEAD.unpack_from(head, 0)
     return opcode == Opcode.CHUNK and length != CHUNK_BEING_WRITTEN and \
-        not chunk_header_filled_in(head, _RECORD_HEAD.size, length)
+        not chunk_header_filled_in(head, RECORD_HEAD.size, length)
 
 
 class ReviewError(LogError, RuntimeError):

@@ -27,12 +27,11 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schem
 from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
 from mcap.writer import MCAP0_MAGIC
 
-from logs.review import chunk_header_filled_in
+from logs.review import RECORD_HEAD, chunk_header_filled_in
 
 MAGIC_BYTES = 8
 """An MCAP file begins with 8 bytes of magic, then records: opcode (1 byte), length (8, little endian),
 content."""
-_RECORD_HEAD = struct.Struct("<BQ")
 _CHANNEL_ID = struct.Struct("<H")
 """A MessageIndex record's content begins with the channel id it indexes (uint16, the MCAP spec)."""
 RUN_LOG_LIBRARY = "vstb montecarlo run log"
@@ -77,13 +76,13 @@ class LogTail:
         except FileNotFoundError:
             return b"", 0
         end = 0
-        while end + _RECORD_HEAD.size <= len(data):
-            opcode, length = _RECORD_HEAD.unpack_from(data, end)
-            if opcode == Opcode.DATA_END or end + _RECORD_HEAD.size + length > len(data):
+        while end + RECORD_HEAD.size <= len(data):
+            opcode, length = RECORD_HEAD.unpack_from(data, end)
+            if opcode == Opcode.DATA_END or end + RECORD_HEAD.size + length > len(data):
                 break
-            if opcode == Opcode.CHUNK and not chunk_header_filled_in(data, end + _RECORD_HEAD.size, length):
+            if opcode == Opcode.CHUNK and not chunk_header_filled_in(data, end + RECORD_HEAD.size, length):
                 break
-            end += _RECORD_HEAD.size + length
+            end += RECORD_HEAD.size + length
         return data, end
 
     def _keep(self, item: object) -> None:
@@ -99,9 +98,9 @@ _DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)
 def _records(data: bytes, end: int) -> Iterator[tuple[int, int, int]]:
     """(opcode, content start, content end) of each record of `data[:end]`."""
     at = 0
-    while at + _RECORD_HEAD.size <= end:
-        opcode, size = _RECORD_HEAD.unpack_from(data, at)
-        at += _RECORD_HEAD.size
+    while at + RECORD_HEAD.size <= end:
+        opcode, size = RECORD_HEAD.unpack_from(data, at)
+        at += RECORD_HEAD.size
         yield opcode, at, at + size
         at += size
 
@@ -159,14 +158,14 @@ def run_log(records: bytes, tail: LogTail, since_ns: int = 0) -> bytes:
             chunk = Chunk.read(_read(records, start, stop))
             copying_indexes = chunk.message_start_time >= since_ns
             if copying_indexes:
-                out.write(records[start - _RECORD_HEAD.size:stop])
+                out.write(records[start - RECORD_HEAD.size:stop])
             elif chunk.message_end_time >= since_ns:
                 for item in breakup_chunk(chunk):
                     if isinstance(item, Message) and item.log_time >= since_ns:
                         item.write(out)
         elif opcode == Opcode.MESSAGE_INDEX:
             if copying_indexes:  # an index belongs to the chunk before it, and only to it as copied
-                out.write(records[start - _RECORD_HEAD.size:stop])
+                out.write(records[start - RECORD_HEAD.size:stop])
         elif opcode == Opcode.MESSAGE:
             message = Message.read(_read(records, start, stop), stop - start)
             if message.log_time >= since_ns:
