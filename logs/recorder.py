@@ -1,4 +1,5 @@
-"""One MCAP file per run, written by a background thread so the control tick never blocks.
+"""One MCAP file per run, written by a background thread of lower priority so the control tick never
+blocks on it, nor waits for a CPU it holds.
 
 Producers (the CAN receive thread, the tick, zenoh handlers) call `record_*`, which only
 appends a small tuple to a bounded deque: no serialisation, no I/O, no lock on the hot path.
@@ -26,6 +27,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions, MCAPWriter
 
 from logs import schemas
 from logs.errors import LogInputError
+from wire.priority import lower_thread_priority
 
 DEFAULT_CHUNK_SIZE = 32 * 1024
 DEFAULT_FLUSH_INTERVAL_S = 0.25
@@ -38,6 +40,10 @@ DEFAULT_QUEUE_MAX = 500_000
 WRITER_PASS_S = 0.025
 """How long the writer thread sleeps between passes over the queue (s), unless a flush is asked
 (`flush_soon`, close). At a Monte Carlo stack's ~3 ms a tick, one wakeup writes what ~8 ticks queued."""
+WRITER_NICE = 10
+"""How much lower the writer thread's priority is than its recorder's creator's (Linux nice): writing
+the log is throughput work, so a busy CPU (two Monte Carlo stacks on two cores) runs the tick first and
+the writer in what is left; the bounded queue holds what waits (`stats.max_queue_depth`)."""
 
 _KIND_CAN = 0
 _KIND_JSON = 1
@@ -280,6 +286,7 @@ class Recorder:
         self._wake.set()
 
     def _run(self) -> None:
+        lower_thread_priority(WRITER_NICE)
         last_flush = time.monotonic()
         while not self._stop.is_set():
             asked = self._flush_requested

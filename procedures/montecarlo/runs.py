@@ -19,6 +19,7 @@ stopped and the next run starts a new one.
 from __future__ import annotations
 
 import atexit
+import concurrent.futures
 import contextlib
 import dataclasses
 import math
@@ -40,6 +41,7 @@ from procedures.matrix import Matrix
 from procedures.montecarlo.dispersions import Dispersions, Draw
 from procedures.montecarlo.logslice import LogTail, logged_since, run_log
 from procedures.session import GATEWAY_ARGS, StackSession
+from wire.priority import lower_thread_priority
 
 GEOMETRY_EXPECTATIONS = frozenset(
     {"points", "at_goal", "on_waydisc", "outside_waydisc", "on_goal_line", "not_past_goal_line",
@@ -73,6 +75,11 @@ AUTHORITY_TIMEOUT_S = 30.0
 keepalive came later than 5 s: its authority, and the pace with it, expired mid-job and every later run
 on that stack failed holding the clock. Nobody else commands a batch stack; a dead conductor is still
 freed after 30 s."""
+GROUND_NICE = 10
+"""How much lower than its stack's a worker's conductor threads run (Linux nice: the zenoh threads and
+subscriber callbacks of the run's session, its keepalive). A conductor only watches and answers at the
+held ticks (there the gateway waits for it anyway); with two workers' stacks on two cores, a busy CPU
+then runs a tick before a conductor's bookkeeping. docs/benchmarks.md, "Fifth round"."""
 
 
 def testbed_failed(record: dict[str, Any]) -> bool:
@@ -278,6 +285,17 @@ class StackStartError(ProcedureError, RuntimeError):
     """A run's stack did not come up twice; the message says why (a testbed failure, TESTBED_FAILURES)."""
 
 
+def _open_ground_session(stack: Stack, client_id: str) -> StackSession:
+    """The stack's session, opened on a thread of its own at GROUND_NICE: the threads the session starts
+    inherit that priority, while the calling thread, which starts the next stack (a process inherits its
+    starter's priority, and only privilege gives it back), keeps its own."""
+    with concurrent.futures.ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="ground-session-open",
+        initializer=lower_thread_priority, initargs=(GROUND_NICE,),
+    ) as opener:
+        return opener.submit(StackSession, stack, client_id=client_id).result()
+
+
 def _start_stack(plant: str, run_id: int) -> KeptStack:
     """A new stack for `plant` in a folder of its own, with its session; tried twice."""
     reason = ""
@@ -289,7 +307,7 @@ def _start_stack(plant: str, run_id: int) -> KeptStack:
         STACKS_STARTED[0] += 1
         try:
             stack.start()
-            session = StackSession(stack, client_id=f"montecarlo-{plant}")
+            session = _open_ground_session(stack, client_id=f"montecarlo-{plant}")
             assert stack.log_path is not None
             return KeptStack(session, LogTail(stack.log_path), work_dir, plant)
         except (StackError, ProcedureError, OSError) as exc:

@@ -13,7 +13,8 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from logs import schemas
-from logs.recorder import Recorder
+from logs.recorder import WRITER_NICE, Recorder
+from wire.priority import MAX_NICE, thread_nice
 
 
 def test_every_record_lands_on_its_topic_with_its_schema(tmp_path):
@@ -201,5 +202,20 @@ def test_flush_soon_puts_what_was_queued_into_the_live_file_before_the_interval(
         while not verdicts_in_file() and time.monotonic() < deadline:
             time.sleep(0.01)
         assert verdicts_in_file() == [verdict]
+    finally:
+        recorder.close()
+
+
+def test_the_writer_thread_runs_at_lower_priority_than_the_thread_that_records(tmp_path):
+    """The log is throughput work: on a busy CPU the tick that records goes first (WRITER_NICE)."""
+    own = thread_nice()
+    assert own is not None
+    recorder = Recorder(tmp_path / "nice.mcap")
+    try:
+        deadline = time.monotonic() + 5.0  # the writer lowers its priority as it starts
+        while thread_nice(recorder._thread.native_id) == own and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert thread_nice(recorder._thread.native_id) == min(MAX_NICE, own + WRITER_NICE)
+        assert thread_nice() == own
     finally:
         recorder.close()

@@ -28,10 +28,12 @@ from mcap.reader import make_reader
 
 from logs.review import read_log
 from procedures.matrix import DEFAULT_MATRIX, load_matrix
+from procedures.montecarlo import runs
 from procedures.montecarlo.dispersions import load_dispersions
 from procedures.montecarlo.runner import EVENT_TOPIC, open_client, run_job, run_task
 from procedures.montecarlo.runs import STACKS_STARTED, close_kept_stacks, plan_runs, select_tests
 from vstb.cli import main as vstb_main
+from wire.priority import MAX_NICE, thread_nice
 
 pytestmark = [pytest.mark.netns]
 SEED = 7
@@ -113,6 +115,16 @@ def test_two_local_workers_equal_sequential_runs_and_replay_is_exact(tmp_path: P
     assert [r["stack_run"] for r in sequential] == [1, 2, 3, 4]
     assert [r["stacks_started"] for r in sequential] == [1, 0, 0, 0]
     assert len({r["draw"]["terrain_seed"] for r in sequential}) == RUNS
+    # the conductor's threads yield to the stack: its keepalive runs GROUND_NICE lower, the gateway's and
+    # emulator's processes (and this thread, which starts them) at the priority they had
+    kept = runs._KEPT["kinematic"]
+    own = thread_nice()
+    assert own is not None
+    keepalive = kept.session.conductor.client._keepalive_thread
+    assert keepalive is not None and keepalive.is_alive()
+    assert thread_nice(keepalive.native_id) == min(MAX_NICE, own + runs.GROUND_NICE)
+    stack = kept.session.stack
+    assert [os.getpriority(os.PRIO_PROCESS, p.proc.pid) for p in (stack.gateway, stack.sim)] == [own, own]
 
     client, cluster = open_client("local", 2)
     try:
