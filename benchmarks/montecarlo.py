@@ -1,8 +1,10 @@
 """`vstb bench` section `montecarlo`: runs per hour with 1 and 2 local Dask workers, the scaling
 efficiency (rate with 2) / (2 x rate with 1), goal >= 0.8, pooled over ROUNDS pairs of jobs (each
-round's own figure beside it), and Dask's overhead per run (scheduling plus
-result transfer: the 1-worker job's wall time not spent inside its runs) as a fraction of the run time,
-goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions, kinematic plant) in both jobs.
+round's own figure beside it, and the 95 % interval of their mean: the goal counts as met only when the
+interval's lower end reaches it, as a scenario's rate in `vstb montecarlo`), and Dask's overhead per
+run (scheduling plus result transfer: the 1-worker job's wall time not spent inside its runs) as a
+fraction of the run time, goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions,
+kinematic plant) in both jobs.
 Each worker keeps one stack and resets it to each run's draw, so a job starts one stack per worker (the
 first run on a worker carries that start). The steady efficiency leaves those first runs out: a run's
 wall alone over its wall with two workers at once, what a long job converges to.
@@ -15,7 +17,9 @@ so this ratio is what stands between it and its 5 minutes.
 
 from __future__ import annotations
 
+import math
 import os
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +38,25 @@ BENCH_SCENARIO = "T3.8"
 """Short-sharp arcs near the origin: the shortest runs, so the bench measures the machinery, not driving."""
 
 
-ROUNDS = 3
-"""Rounds of the pair of jobs (1 worker, 2 workers). One pair of 24 short runs moved by +-0.05 between
-repeats on this machine (its speed drifts by 10 % within minutes); the figure is pooled over the rounds,
-the jobs of a round in alternating order so a drift falls on both."""
+ROUNDS = 5
+"""Rounds of the pair of jobs (1 worker, 2 workers), the jobs of a round in alternating order so a drift
+falls on both. This VM's speed drifts by 10-25 % within minutes: one round's figure moved by up to 0.37
+between rounds of one bench (2026-12-18), so a figure is given with the interval its rounds allow."""
+EFFICIENCY_GOAL = 0.8
+"""The issue's goal for the scaling efficiency (rate with 2 workers over twice the rate with 1)."""
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+"""Student's t two-sided 95 % quantiles by degrees of freedom (any table of the t distribution)."""
+
+
+def mean_ci95(values: list[float]) -> tuple[float, float, float] | None:
+    """(mean, lower, upper): the mean of `values` with its 95 % Student t interval; None for fewer than
+    two values (one round says nothing about the spread)."""
+    n = len(values)
+    if n < 2 or n - 1 not in T975:
+        return None
+    mean = statistics.fmean(values)
+    half = T975[n - 1] * statistics.stdev(values) / math.sqrt(n)
+    return mean, mean - half, mean + half
 
 
 def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
@@ -62,6 +81,8 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     rate_1 = len(one) / wall_1 * 3600.0
     rate_2 = len(two) / wall_2 * 3600.0
     steady_1, steady_2 = _steady_run_wall_s(one), _steady_run_wall_s(two)
+    by_round = [a.wall_s / (2.0 * b.wall_s) for a, b in zip(jobs[1], jobs[2], strict=True)]
+    interval = mean_ci95(by_round)
     return {
         "runs": runs,
         "rounds": rounds,
@@ -72,8 +93,9 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "runs_per_hour_1": rate_1,
         "runs_per_hour_2": rate_2,
         "scaling_efficiency": rate_2 / (2.0 * rate_1),
-        "scaling_efficiency_by_round": [a.wall_s / (2.0 * b.wall_s)
-                                        for a, b in zip(jobs[1], jobs[2], strict=True)],
+        "scaling_efficiency_by_round": by_round,
+        "scaling_efficiency_ci95": list(interval) if interval else None,
+        "scaling_efficiency_met": interval[1] >= EFFICIENCY_GOAL if interval else None,
         "steady_run_wall_s": [steady_1, steady_2],
         "steady_scaling_efficiency": steady_1 / steady_2 if steady_1 and steady_2 else None,
         "dask_overhead_fraction": max(0.0, wall_1 - inside_s) / inside_s,
@@ -106,13 +128,20 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     steady = m.get("steady_scaling_efficiency")
     steady_walls = (" / ".join(f"{w:.2f} s" for w in m["steady_run_wall_s"]) + " per run, 1 / 2 workers"
                     if steady else "no run without a stack start")
+    interval = m.get("scaling_efficiency_ci95")
+    if interval:
+        verdict = "met" if m.get("scaling_efficiency_met") else "not shown (its lower end is below)"
+        spread = (f"; mean of rounds {interval[0]:.2f}, 95 % interval {interval[1]:.2f}-{interval[2]:.2f}: "
+                  f"goal {verdict}")
+    else:
+        spread = "; one round: no interval, no verdict"
     rows = [
         (f"Monte Carlo runs per hour, 1 / 2 local Dask workers ({m['runs']} T3.8 runs, {stacks} stacks "
          f"a job, {m.get('rounds', 1)} rounds)",
          f"{m['runs_per_hour_1']:.0f} / {m['runs_per_hour_2']:.0f} ({load})",
          "2 x the 1-worker rate",
-         f"{m['scaling_efficiency']:.3g} (scaling efficiency, goal >= 0.8; by round "
-         f"{', '.join(f'{e:.2f}' for e in m.get('scaling_efficiency_by_round', []))})"),
+         f"{m['scaling_efficiency']:.3g} pooled (scaling efficiency, goal >= {EFFICIENCY_GOAL}; by round "
+         f"{', '.join(f'{e:.2f}' for e in m.get('scaling_efficiency_by_round', []))}{spread})"),
         ("Monte Carlo: steady scaling efficiency (runs that started no stack)", steady_walls,
          "a run's wall alone", f"{steady:.3g}" if steady else "-"),
         ("Monte Carlo: Dask overhead per run (scheduling + result transfer)",

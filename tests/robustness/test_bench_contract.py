@@ -162,3 +162,21 @@ def test_the_loaded_runner_passes_the_exit_status_and_ends_its_busy_loops(capsys
     with pytest.raises(SystemExit) as exc:
         loaded.main(["-n", "2"])
     assert exc.value.code == 2 and "no command given" in capsys.readouterr().err
+
+
+def test_the_efficiency_interval_is_students_t_and_the_goal_needs_its_lower_end() -> None:
+    from benchmarks.montecarlo import mean_ci95
+    from benchmarks.montecarlo import table_rows as mc_rows
+
+    mean, lo, hi = mean_ci95([1.0, 2.0, 3.0, 4.0, 5.0])  # sd 1.5811, t(4) 2.776: half-width 1.963
+    assert (mean, round(lo, 3), round(hi, 3)) == (3.0, 1.037, 4.963)
+    assert mean_ci95([0.9]) is None
+    base = {"load_average": [1.0, 1.0], "cpus": 2, "stacks_started": [1, 2], "runs": 24, "rounds": 5,
+            "runs_per_hour_1": 4000.0, "runs_per_hour_2": 6600.0, "scaling_efficiency": 0.825,
+            "scaling_efficiency_by_round": [0.85, 0.80, 0.82, 0.83, 0.82], "steady_scaling_efficiency": 0.9,
+            "steady_run_wall_s": [0.9, 1.0], "dask_overhead_fraction": 0.01, "mean_run_wall_s": 0.9}
+    wide = {**base, "scaling_efficiency_ci95": [0.80, 0.70, 0.90], "scaling_efficiency_met": False}
+    tight = {**base, "scaling_efficiency_ci95": [0.824, 0.801, 0.847], "scaling_efficiency_met": True}
+    assert "95 % interval 0.70-0.90: goal not shown" in mc_rows({"montecarlo": wide})[0][3]
+    assert "95 % interval 0.80-0.85: goal met" in mc_rows({"montecarlo": tight})[0][3]
+    assert "one round: no interval, no verdict" in mc_rows({"montecarlo": {**base, "rounds": 1}})[0][3]
