@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from firmware_model import arcs
@@ -70,6 +70,9 @@ def test_zero_length_arc_to_turns_in_place_as_the_oracle_says(xg, yg, w):
 @SETTINGS
 @given(xg=coord, yg=coord, d=length, theta=heading, w=disc, goal_line=st.booleans(),
        deadband=st.one_of(st.just(0.0), st.floats(0.0, 0.5)))
+# found by make test 2026-12-18: a straight drive past a goal almost abeam, its closest approach at
+# x = 6.1e-5 m, inside the oracle's first sample (1/4000 of the metre): the oracle reads 0, arcs the root
+@example(xg=6.103515625e-05, yg=0.0546875, d=1.0, theta=0.0, w=0.0, goal_line=False, deadband=0.0)
 def test_arc_until_to_agrees_with_the_oracle(xg, yg, d, theta, w, goal_line, deadband):
     goal = (xg, yg)
     rho = math.hypot(xg, yg)

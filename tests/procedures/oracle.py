@@ -126,6 +126,10 @@ def _roots(f, lo: float, hi: float, samples: int = SAMPLES) -> list[float]:
     return roots
 
 
+NO_MOTION = ("zero_distance", "inside_waydisc", "already_pointing", "moving_away")
+"""The ARC_UNTIL_TO outcomes where the policies keep the rover still."""
+
+
 @dataclass(frozen=True)
 class ArcUntilToOutcome:
     """What ARC_UNTIL_TO must do: the fraction of the arc driven and which condition ended it."""
@@ -135,7 +139,9 @@ class ArcUntilToOutcome:
 
     @property
     def moves(self) -> bool:
-        return self.fraction > 0.0
+        """The policies let the rover move. A closest approach inside the first sample moves it by less
+        than a sample, and its fraction (sample-resolved) reads 0."""
+        return self.reason not in NO_MOTION
 
 
 def arc_until_to(
