@@ -5,6 +5,8 @@ interval's lower end reaches it, as a scenario's rate in `vstb montecarlo`), and
 run (scheduling plus result transfer: the 1-worker job's wall time not spent inside its runs) as a
 fraction of the run time, goal <= 2 %. The same runs (the short T3.8 arcs, default dispersions,
 kinematic plant) in both jobs.
+The ceiling: a run needs its CPU whoever schedules it, so with the CPUs the 1-worker job keeps busy
+(`/proc/stat` around each job) two workers reach at most cpus / (2 x that), whatever Dask does.
 Each worker keeps one stack and resets it to each run's draw, so a job starts one stack per worker (the
 first run on a worker carries that start). The steady efficiency leaves those first runs out: a run's
 wall alone over its wall with two workers at once, what a long job converges to.
@@ -20,8 +22,11 @@ from __future__ import annotations
 import math
 import os
 import statistics
+import time
 from pathlib import Path
 from typing import Any
+
+import psutil
 
 from benchmarks.mctick import measure as measure_tick_cpu
 from firmware_model.geometry import CONTROL_TICK_S
@@ -67,9 +72,14 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     specs = plan_runs(tests, load_dispersions(), runs, seed=1, plant="kinematic")
     load_before = os.getloadavg()[0]
     jobs: dict[int, list[Any]] = {1: [], 2: []}
+    busy_s: dict[int, float] = {1: 0.0, 2: 0.0}
+    elapsed_s: dict[int, float] = {1: 0.0, 2: 0.0}
     for r in range(rounds):
         for workers in ((1, 2) if r % 2 == 0 else (2, 1)):
+            before, started = _machine_busy_s(), time.monotonic()
             jobs[workers].append(run_job(specs, cluster="local", workers=workers))
+            elapsed_s[workers] += time.monotonic() - started
+            busy_s[workers] += _machine_busy_s() - before
     tick = measure_tick_cpu(4 if quick else 12)
     one = [rec for job in jobs[1] for rec in job.records]
     two = [rec for job in jobs[2] for rec in job.records]
@@ -82,6 +92,7 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
     rate_2 = len(two) / wall_2 * 3600.0
     steady_1, steady_2 = _steady_run_wall_s(one), _steady_run_wall_s(two)
     by_round = [a.wall_s / (2.0 * b.wall_s) for a, b in zip(jobs[1], jobs[2], strict=True)]
+    cpus_busy_1, cpus_busy_2 = busy_s[1] / elapsed_s[1], busy_s[2] / elapsed_s[2]
     interval = mean_ci95(by_round)
     return {
         "runs": runs,
@@ -96,6 +107,8 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "scaling_efficiency_by_round": by_round,
         "scaling_efficiency_ci95": list(interval) if interval else None,
         "scaling_efficiency_met": interval[1] >= EFFICIENCY_GOAL if interval else None,
+        "cpus_busy": [cpus_busy_1, cpus_busy_2],
+        "efficiency_ceiling": min(1.0, cpus / (2.0 * cpus_busy_1)),
         "steady_run_wall_s": [steady_1, steady_2],
         "steady_scaling_efficiency": steady_1 / steady_2 if steady_1 and steady_2 else None,
         "dask_overhead_fraction": max(0.0, wall_1 - inside_s) / inside_s,
@@ -110,6 +123,12 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
         "load_average": [load_before, os.getloadavg()[0]],
         "cpus": os.cpu_count(),
     }
+
+
+def _machine_busy_s() -> float:
+    """CPU seconds this machine has spent busy (every CPU, every process) since boot."""
+    times = psutil.cpu_times()
+    return sum(times) - times.idle - getattr(times, "iowait", 0.0)
 
 
 def _steady_run_wall_s(records: list[dict[str, Any]]) -> float | None:
@@ -142,6 +161,16 @@ def table_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
          "2 x the 1-worker rate",
          f"{m['scaling_efficiency']:.3g} pooled (scaling efficiency, goal >= {EFFICIENCY_GOAL}; by round "
          f"{', '.join(f'{e:.2f}' for e in m.get('scaling_efficiency_by_round', []))}{spread})"),
+    ]
+    if "efficiency_ceiling" in m:
+        (one, two), ceiling = m["cpus_busy"], m["efficiency_ceiling"]
+        rows.append((
+            "Monte Carlo: the ceiling this machine puts on the efficiency (CPUs busy during the jobs)",
+            f"{one:.2f} of {m['cpus']} CPUs busy with 1 worker, {two:.2f} with 2",
+            f"{m['cpus']} CPUs / (2 x the CPUs 1 worker keeps busy)",
+            f"{ceiling:.3g} (the most 2 workers reach here, each run needing its CPU; measured "
+            f"{m['scaling_efficiency']:.3g} = {m['scaling_efficiency'] / ceiling:.0%} of it)"))
+    rows += [
         ("Monte Carlo: steady scaling efficiency (runs that started no stack)", steady_walls,
          "a run's wall alone", f"{steady:.3g}" if steady else "-"),
         ("Monte Carlo: Dask overhead per run (scheduling + result transfer)",

@@ -180,3 +180,17 @@ def test_the_efficiency_interval_is_students_t_and_the_goal_needs_its_lower_end(
     assert "95 % interval 0.70-0.90: goal not shown" in mc_rows({"montecarlo": wide})[0][3]
     assert "95 % interval 0.80-0.85: goal met" in mc_rows({"montecarlo": tight})[0][3]
     assert "one round: no interval, no verdict" in mc_rows({"montecarlo": {**base, "rounds": 1}})[0][3]
+
+
+def test_the_ceiling_row_says_what_two_workers_can_reach_with_the_cpus_one_keeps_busy() -> None:
+    from benchmarks.montecarlo import table_rows as mc_rows
+
+    m = {"load_average": [1.0, 1.0], "cpus": 2, "stacks_started": [1, 2], "runs": 24, "rounds": 5,
+         "runs_per_hour_1": 4000.0, "runs_per_hour_2": 6080.0, "scaling_efficiency": 0.76,
+         "scaling_efficiency_by_round": [0.7, 0.8], "scaling_efficiency_ci95": [0.75, 0.1, 1.4],
+         "scaling_efficiency_met": False, "cpus_busy": [1.25, 1.9], "efficiency_ceiling": 0.8,
+         "steady_scaling_efficiency": 0.8, "steady_run_wall_s": [0.9, 1.1], "dask_overhead_fraction": 0.01,
+         "mean_run_wall_s": 0.9}
+    row = next(r for r in mc_rows({"montecarlo": m}) if "ceiling" in r[0])
+    assert row[1] == "1.25 of 2 CPUs busy with 1 worker, 1.90 with 2"
+    assert row[3].startswith("0.8 (the most 2 workers reach here") and "measured 0.76 = 95% of it" in row[3]
