@@ -15,7 +15,8 @@ MAX_NICE = 19
 
 def thread_nice(native_id: int | None = None) -> int | None:
     """The nice value of a thread of this process (default: the calling thread); None where the OS
-    does not say (not Linux, or the thread is gone)."""
+    does not say (not Linux, or the thread is gone). Read from /proc/self/task, not getpriority(): a
+    thread id that ended may already name another process, which getpriority() would answer for."""
     tid = threading.get_native_id() if native_id is None else native_id
     try:
         with open(f"/proc/self/task/{tid}/stat", encoding="ascii") as stat:

@@ -178,10 +178,11 @@ def _messages_in_live_file(path) -> list[bytes]:
         for record in records:
             if isinstance(record, Message):
                 found.append(bytes(record.data))
-    except (EndOfFile, RecordLengthLimitExceeded):  # the live file ends mid-record or without a footer, or
-        pass  # in the chunk being written (its length is filled in when the chunk is done)
-    except OverflowError:  # between the chunk's two last writes: its length is in, its header still says
-        pass  # 2**64 - 1 (logs.review.chunk_header_filled_in); the next read finds it whole
+    # the live file ends mid-record or without a footer, or in the chunk being written (its length is
+    # filled in when it is done), or between that chunk's two last writes (its length in, its header still
+    # 2**64 - 1, logs.review.chunk_header_filled_in: OverflowError): the next read finds it whole
+    except (EndOfFile, RecordLengthLimitExceeded, OverflowError):
+        pass
     return found
 
 
