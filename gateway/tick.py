@@ -347,13 +347,15 @@ class Gateway:
         return reply
 
     def panic(self, client: str, source: str) -> dict[str, Any]:
-        """ESTOP on the bus now, from this thread; then latch the model and tell everyone."""
+        """ESTOP on the bus now, from this thread; then latch the model and tell everyone, and only then
+        release the held tick (under pace): as with a reset, the panic is heard before that tick."""
         self._send_estop(ESTOP_SOURCE_PANIC)
         with self._model_lock:
             events = self.model.panic(source or client)
-            ticks_done = self._release(1)
             latched_s = self._time_s
         self._emit(events)
+        with self._model_lock:
+            ticks_done = self._release(1)
         if ticks_done is not None:
             self._await_tick(ticks_done)
         return {"status": "latched", "time_s": latched_s}

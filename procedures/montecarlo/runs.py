@@ -24,6 +24,7 @@ import contextlib
 import dataclasses
 import math
 import multiprocessing.util
+import os
 import shutil
 import tempfile
 import threading
@@ -296,11 +297,17 @@ def _open_ground_session(stack: Stack, client_id: str) -> StackSession:
         return opener.submit(StackSession, stack, client_id=client_id).result()
 
 
+def stack_dir_prefix(plant: str, pid: int) -> str:
+    """The name a stack folder of worker process `pid` begins with (in the temp folder): a worker killed
+    (by its nanny, the OOM killer) cannot remove its own, and whoever cleans up after it finds them."""
+    return f"vstb-mc-stack-{plant}-{pid}-"
+
+
 def _start_stack(plant: str, run_id: int) -> KeptStack:
     """A new stack for `plant` in a folder of its own, with its session; tried twice."""
     reason = ""
     for attempt in (1, 2):
-        work_dir = Path(tempfile.mkdtemp(prefix=f"vstb-mc-stack-{plant}-"))
+        work_dir = Path(tempfile.mkdtemp(prefix=stack_dir_prefix(plant, os.getpid())))
         stack = nominal_stack(plant, work_dir)
         with _LIVE_LOCK:
             _LIVE_STACKS.add(stack)

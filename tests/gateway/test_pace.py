@@ -198,3 +198,35 @@ def test_a_reset_publishes_its_event_before_the_tick_it_releases_runs(make_rig):
     resetting.join(timeout=10.0)
     assert replies and replies[0]["status"] == "reset", replies
     assert resets_seen_by_tick == [1], "the released tick ran before the reset's event was published"
+
+
+def test_a_panic_publishes_its_event_before_the_tick_it_releases_runs(make_rig):
+    """Under pace a panic releases one held tick, as a reset does, and its `panic` event comes first: the
+    ground hears that the rover was stopped before the telemetry of the tick that shows it stopped."""
+    rig = make_rig()
+    rig.gateway.set_pace(True)
+    _sync_and_see_held(rig.testbed)
+    panics_seen_by_tick: list[int] = []
+    tick = rig.model.tick
+
+    def counting_tick(sensors):
+        panics_seen_by_tick.append(sum(e["kind"] == "panic" for e in rig.published.events))
+        return tick(sensors)
+
+    rig.model.tick = counting_tick
+    publish = rig.published.publish_event
+
+    def slow_publish(event: dict) -> None:  # a zenoh put that blocks a while (congestion, a loaded host)
+        time.sleep(0.2)
+        publish(event)
+
+    rig.published.publish_event = slow_publish
+    replies: list[dict] = []
+    panicking = threading.Thread(target=lambda: replies.append(rig.gateway.panic("tc", "test buddy")))
+    panicking.start()
+    frames = _finish(rig.testbed)  # the tick the panic released
+    panicking.join(timeout=10.0)
+    assert replies and replies[0]["status"] == "latched", replies
+    assert panics_seen_by_tick == [1], "the released tick ran before the panic's event was published"
+    estops = [f for f in frames if codec.name_of(f.arbitration_id) == "ESTOP"]
+    assert estops, "no ESTOP on the bus"

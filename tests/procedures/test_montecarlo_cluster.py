@@ -14,9 +14,11 @@ import contextlib
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Iterator
@@ -31,7 +33,13 @@ from procedures.matrix import DEFAULT_MATRIX, load_matrix
 from procedures.montecarlo import runs
 from procedures.montecarlo.dispersions import load_dispersions
 from procedures.montecarlo.runner import EVENT_TOPIC, open_client, run_job, run_task
-from procedures.montecarlo.runs import STACKS_STARTED, close_kept_stacks, plan_runs, select_tests
+from procedures.montecarlo.runs import (
+    STACKS_STARTED,
+    close_kept_stacks,
+    plan_runs,
+    select_tests,
+    stack_dir_prefix,
+)
 from vstb.cli import main as vstb_main
 from wire.priority import MAX_NICE, thread_nice
 
@@ -93,6 +101,15 @@ def _delete_namespaces_of(pid: int) -> None:
         name = line.split()[0] if line.split() else ""
         if name.startswith(f"vstb-{pid}-"):
             subprocess.run(["ip", "netns", "del", name], check=False)
+
+
+def _delete_stack_dirs_of(pid: int) -> list[Path]:
+    """Stack folders a killed worker left behind (runs.stack_dir_prefix names them); the ones removed."""
+    left = [p for plant in ("kinematic", "physics")
+            for p in Path(tempfile.gettempdir()).glob(stack_dir_prefix(plant, pid) + "*")]
+    for path in left:
+        shutil.rmtree(path, ignore_errors=True)
+    return left
 
 
 @pytest.fixture(autouse=True)
@@ -216,7 +233,9 @@ def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path:
         _end(orphans)
         if "pid" in killed:
             _delete_namespaces_of(killed["pid"])
+            left = _delete_stack_dirs_of(killed["pid"])
     assert "pid" in killed
+    assert left and not any(p.exists() for p in left), "the killed worker's stack folder, named by its pid"
     assert sorted(r["run_id"] for r in job.records) == list(range(RUNS))  # every run exactly once
     assert job.attempts[killed["run_id"]] >= 2 and job.retried >= 1
     rerun = next(r for r in job.records if r["run_id"] == killed["run_id"])
