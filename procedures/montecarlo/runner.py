@@ -86,10 +86,16 @@ ProgressFn = Callable[[dict[str, Any], int, int], None]
 """Called with (record, done, total) as each run comes back."""
 
 
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
-"""Dask config for the local workers: no statistical profiler (it samples every thread of the worker every
-10 ms, ~5 % of a Monte Carlo worker's CPU, for a dashboard that is off). A remote worker takes it from
-its environment: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False (README "Monte Carlo")."""
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.scheduler.worker-saturation": 1.0}
+"""Dask config for the local cluster. The workers: no statistical profiler (it samples every thread of the
+worker every 10 ms, ~5 % of a Monte Carlo worker's CPU, for a dashboard that is off). The scheduler: a
+worker of one thread holds one run at a time (Dask's default 1.1 rounds up to two, one waiting behind the
+one running), so the last runs go to whichever worker is free, not to one that queued them: with 24 runs
+on two workers the default split them 11/13 every time and one worker idled ~1 s at the end of a 12 s job
+(docs/benchmarks.md, "Sixth round"). A remote cluster takes them from its environment (README "Monte
+Carlo"): DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False on a worker,
+DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 on the scheduler."""
 
 
 def check_cluster(cluster: str) -> str:
@@ -107,7 +113,7 @@ def open_client(cluster: str, workers: int | None) -> tuple[Any, Any]:
     check_cluster(cluster)
     try:
         if cluster == "local":
-            with _children_ignore_sigint(), dask.config.set(WORKER_CONFIG):
+            with _children_ignore_sigint(), dask.config.set(LOCAL_CLUSTER_CONFIG):
                 local = LocalCluster(
                     n_workers=workers or os.cpu_count() or 1,
                     threads_per_worker=1,

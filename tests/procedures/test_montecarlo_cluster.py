@@ -19,10 +19,12 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import psutil
 import pytest
@@ -103,6 +105,36 @@ def _delete_namespaces_of(pid: int) -> None:
             subprocess.run(["ip", "netns", "del", name], check=False)
 
 
+@dataclasses.dataclass
+class _Held:
+    result: Any
+    most: int
+    samples: int
+
+
+def _most_tasks_a_worker_holds(client: Any, run: Callable[[], Any]) -> _Held:
+    """Call `run` (it computes on `client`) while sampling, on the scheduler, how many tasks each worker
+    holds (running or waiting there): what `run` returned, the most any sample saw, how many samples."""
+    most, samples, done = 0, 0, threading.Event()
+
+    def sample() -> None:
+        nonlocal most, samples
+        while not done.wait(0.05):
+            with contextlib.suppress(Exception):
+                counts = client.run_on_scheduler(
+                    lambda dask_scheduler: [len(ws.processing) for ws in dask_scheduler.workers.values()])
+                most, samples = max([most, *counts]), samples + 1
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    try:
+        result = run()
+    finally:
+        done.set()
+        sampler.join()
+    return _Held(result, most, samples)
+
+
 def _delete_stack_dirs_of(pid: int) -> list[Path]:
     """Stack folders a killed worker left behind (runs.stack_dir_prefix names them); the ones removed."""
     left = [p for plant in ("kinematic", "physics")
@@ -159,6 +191,11 @@ def test_two_local_workers_equal_sequential_runs_and_replay_is_exact(tmp_path: P
         # the workers run without Dask's statistical profiler (it samples their threads every 10 ms)
         profiling = client.run(lambda dask_worker: "profile" in dask_worker.periodic_callbacks)
         assert list(profiling.values()) == [False, False]
+        # a worker holds one task at a time (of a job with more than two a worker: Dask queues those on
+        # the scheduler), so the last go to whichever worker is free, none waits behind another's run
+        held = _most_tasks_a_worker_holds(
+            client, lambda: client.gather(client.map(time.sleep, [0.2] * 8, pure=False)))
+        assert held.most == 1 and held.samples > 2, held
         job = run_job(specs, client=client)
     finally:
         client.close()
@@ -208,8 +245,6 @@ def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path:
     orphans: list[psutil.Process] = []
     killed: dict[str, int] = {}
     try:
-        import threading
-
         def kill_first_started() -> None:
             deadline = time.monotonic() + 600  # a bound, not a timing: the first run starts long before
             while time.monotonic() < deadline:
