@@ -440,12 +440,20 @@ class Stack:
         self.stop()
 
 
+FIRST_POLL_S = 0.002
+"""`wait_for`'s first pause (s), doubled at each poll up to its interval: what a stack's caller waits for
+(a held tick, a reset's step) is mostly a tick or two away, a few ms at the speed of the physics."""
+
+
 def wait_for(predicate, timeout_s: float, interval_s: float = 0.02) -> bool:
-    """Poll `predicate()` until it is true or `timeout_s` of wall time passed; its last value."""
+    """Poll `predicate()` until it is true or `timeout_s` of wall time passed; its last value. The pauses
+    grow from FIRST_POLL_S to `interval_s`."""
     deadline = time.monotonic() + timeout_s
+    pause_s = min(FIRST_POLL_S, interval_s)
     while True:
         if predicate():
             return True
         if time.monotonic() >= deadline:
             return bool(predicate())
-        time.sleep(interval_s)
+        time.sleep(pause_s)
+        pause_s = min(2.0 * pause_s, interval_s)

@@ -27,6 +27,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 from firmware_model.geometry import CONTROL_TICK_S, wrap_angle
+from gateway.stack import FIRST_POLL_S
 from procedures.client import CommandReply, GroundClient, GroundClientError
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import Pose, SitePoint, pointing_error_rad
@@ -431,6 +432,7 @@ class Conductor:
         if not self.paced:
             return None
         deadline = time.monotonic() + PACE_CATCH_UP_WALL_S
+        pause_s = FIRST_POLL_S
         while True:  # an idle rover's clock holds at the next SYNC, which may be on its way
             try:
                 status = self.client.status()
@@ -446,7 +448,8 @@ class Conductor:
             if time.monotonic() > deadline:
                 raise WallClockTimeout("settle on the held tick", "the gateway to hold an idle rover's clock",
                                        f"status {str(status)[:200]}", self.log_path)
-            time.sleep(POLL_WALL_S)
+            time.sleep(pause_s)
+            pause_s = min(2.0 * pause_s, POLL_WALL_S)
         with self._cond:
             while not (self._caught_up(held[0]) and self._events_in(held[2])):
                 remaining = deadline - time.monotonic()

@@ -94,7 +94,7 @@ friction, sand resistance); a fixed slip fraction has no honest counterpart ther
 LOG_FLUSH_WAIT_S = 0.6
 """The longest wall wait for a failed run's verdict in the live MCAP: the gateway's recorder puts a
 verdict into the file at once (Recorder.flush_soon), and flushes at least every 0.25 s anyway."""
-LOG_POLL_S = 0.01
+LOG_POLL_S = 0.002
 """How often the live MCAP is read while waiting for it (s)."""
 VERDICT_TOPIC = "/verdicts"
 """Where the gateway logs a test's verdict: the last record of a run (everything the run logged was
