@@ -169,34 +169,43 @@ def test_an_advance_whose_tick_ran_before_a_testbed_restart_is_answered_ok(make_
     assert replies[0]["status"] == "ok", replies[0]
 
 
-def test_a_reset_publishes_its_event_before_the_tick_it_releases_runs(make_rig):
-    """Under pace a reset releases one held tick. Its `reset` event comes first: released before it, that
-    tick (its telemetry, the emulator's truth after it) could be heard and logged before the reset that
-    began the run, and a log split at reset events lost a run's first truth (seen under load)."""
-    rig = make_rig()
+def _release_held_tick_by(rig, request, kind: str) -> tuple[dict, list[int], list]:
+    """Under pace, with the tick held and event publishing slowed (a zenoh put that blocks a while:
+    congestion, a loaded host), call `request()` (it releases the held tick) from its own thread: its
+    reply, how many `kind` events were published when the released tick ran, and that tick's frames."""
     rig.gateway.set_pace(True)
     _sync_and_see_held(rig.testbed)
-    resets_seen_by_tick: list[int] = []
+    seen_by_tick: list[int] = []
     tick = rig.model.tick
 
     def counting_tick(sensors):
-        resets_seen_by_tick.append(sum(e["kind"] == "reset" for e in rig.published.events))
+        seen_by_tick.append(sum(e["kind"] == kind for e in rig.published.events))
         return tick(sensors)
 
     rig.model.tick = counting_tick
     publish = rig.published.publish_event
 
-    def slow_publish(event: dict) -> None:  # a zenoh put that blocks a while (congestion, a loaded host)
+    def slow_publish(event: dict) -> None:
         time.sleep(0.2)
         publish(event)
 
     rig.published.publish_event = slow_publish
     replies: list[dict] = []
-    resetting = threading.Thread(target=lambda: replies.append(rig.gateway.reset("tc")))
-    resetting.start()
-    _finish(rig.testbed)  # the tick the reset released
-    resetting.join(timeout=10.0)
-    assert replies and replies[0]["status"] == "reset", replies
+    requesting = threading.Thread(target=lambda: replies.append(request()))
+    requesting.start()
+    frames = _finish(rig.testbed)  # the tick the request released
+    requesting.join(timeout=10.0)
+    assert replies, "no reply"
+    return replies[0], seen_by_tick, frames
+
+
+def test_a_reset_publishes_its_event_before_the_tick_it_releases_runs(make_rig):
+    """Under pace a reset releases one held tick. Its `reset` event comes first: released before it, that
+    tick (its telemetry, the emulator's truth after it) could be heard and logged before the reset that
+    began the run, and a log split at reset events lost a run's first truth (seen under load)."""
+    rig = make_rig()
+    reply, resets_seen_by_tick, _ = _release_held_tick_by(rig, lambda: rig.gateway.reset("tc"), "reset")
+    assert reply["status"] == "reset", reply
     assert resets_seen_by_tick == [1], "the released tick ran before the reset's event was published"
 
 
@@ -204,29 +213,8 @@ def test_a_panic_publishes_its_event_before_the_tick_it_releases_runs(make_rig):
     """Under pace a panic releases one held tick, as a reset does, and its `panic` event comes first: the
     ground hears that the rover was stopped before the telemetry of the tick that shows it stopped."""
     rig = make_rig()
-    rig.gateway.set_pace(True)
-    _sync_and_see_held(rig.testbed)
-    panics_seen_by_tick: list[int] = []
-    tick = rig.model.tick
-
-    def counting_tick(sensors):
-        panics_seen_by_tick.append(sum(e["kind"] == "panic" for e in rig.published.events))
-        return tick(sensors)
-
-    rig.model.tick = counting_tick
-    publish = rig.published.publish_event
-
-    def slow_publish(event: dict) -> None:  # a zenoh put that blocks a while (congestion, a loaded host)
-        time.sleep(0.2)
-        publish(event)
-
-    rig.published.publish_event = slow_publish
-    replies: list[dict] = []
-    panicking = threading.Thread(target=lambda: replies.append(rig.gateway.panic("tc", "test buddy")))
-    panicking.start()
-    frames = _finish(rig.testbed)  # the tick the panic released
-    panicking.join(timeout=10.0)
-    assert replies and replies[0]["status"] == "latched", replies
+    reply, panics_seen_by_tick, frames = _release_held_tick_by(
+        rig, lambda: rig.gateway.panic("tc", "test buddy"), "panic")
+    assert reply["status"] == "latched", reply
     assert panics_seen_by_tick == [1], "the released tick ran before the panic's event was published"
-    estops = [f for f in frames if codec.name_of(f.arbitration_id) == "ESTOP"]
-    assert estops, "no ESTOP on the bus"
+    assert any(codec.name_of(f.arbitration_id) == "ESTOP" for f in frames), "no ESTOP on the bus"
