@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
+import time
+from pathlib import Path
 
 import pytest
 
@@ -45,5 +49,20 @@ def test_raising_a_priority_is_refused_with_the_reason() -> None:
 def test_a_thread_that_is_gone_has_no_nice_value() -> None:
     thread = threading.Thread(target=lambda: None)
     thread.start()
-    thread.join()
+    thread.join()  # Python's part is done; the OS thread may still be exiting for a moment after it
+    task = Path(f"/proc/self/task/{thread.native_id}")
+    deadline = time.monotonic() + 10.0  # a bound, not a timing: the kernel reaps it within microseconds
+    while task.exists() and time.monotonic() < deadline:
+        time.sleep(0.001)
     assert thread_nice(thread.native_id) is None
+
+
+def test_the_id_of_another_process_has_no_nice_value_here() -> None:
+    """A thread id names a thread of this process only: another process's id (as an ended thread's id
+    may become) has no answer, where getpriority() would give that process's value."""
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert thread_nice(other.pid) is None
+    finally:
+        other.kill()
+        other.wait()
