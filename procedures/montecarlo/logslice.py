@@ -18,7 +18,7 @@ from __future__ import annotations
 import io
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, KeysView
 from pathlib import Path
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
@@ -45,15 +45,25 @@ class LogTail:
         self.offset = MAGIC_BYTES
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
+        self.rescans = 0
+        """How often a take read the file again from its start for a definition (the goal is 0)."""
 
     def take(self) -> bytes:
         """The records completed since the last read, as they are in the file (chunks whole, with their
         message indexes), up to the end of the data section of a closed file; their schemas and channels
-        are kept (a later run's messages use them). Only chunks and definitions are parsed, every other
-        record is stepped over by its head."""
+        are kept (a later run's messages use them). A chunk is opened only when its message indexes name
+        a channel not known yet (or it has none yet): the recorder writes a channel's definition with its
+        first message. A channel still unknown after that had its definition in a chunk read before, and
+        the file is read again from its start for definitions (`rescans` counts it)."""
         data, end = self._complete()
-        for item in _definitions(data, end):
+        wanted = set()
+        for item in _definitions(data, end, self.channels.keys(), wanted):
             self._keep(item)
+        if wanted - self.channels.keys():
+            self.rescans += 1
+            everything, _ = self._complete(MAGIC_BYTES, self.offset + end)
+            for item in _definitions(everything, len(everything)):
+                self._keep(item)
         self.offset += end
         return data[:end]
 
@@ -66,13 +76,15 @@ class LogTail:
         """The ids of the channels seen on `topic`."""
         return {i for i, channel in self.channels.items() if channel.topic == topic}
 
-    def _complete(self) -> tuple[bytes, int]:
-        """The file from the offset on, and where its last complete data record ends (a record still
-        being written is left for the next read; a closed file's data section ends at DataEnd)."""
+    def _complete(self, offset: int | None = None, stop: int | None = None) -> tuple[bytes, int]:
+        """The file from `offset` (default: where the last read ended) to `stop` (default: its end), and
+        where its last complete data record ends (a record still being written is left for the next
+        read; a closed file's data section ends at DataEnd)."""
+        offset = self.offset if offset is None else offset
         try:
             with open(self.path, "rb") as f:
-                f.seek(self.offset)
-                data = f.read()
+                f.seek(offset)
+                data = f.read() if stop is None else f.read(stop - offset)
         except FileNotFoundError:
             return b"", 0
         end = 0
@@ -109,22 +121,45 @@ def _read(data: bytes, start: int, stop: int) -> ReadDataStream:
     return ReadDataStream(io.BytesIO(data[start:stop]))
 
 
-def _definitions(data: bytes, end: int) -> list[Schema | Channel]:
+def _definitions(data: bytes, end: int, known: KeysView[int] | None = None,
+                 wanted: set[int] | None = None) -> list[Schema | Channel]:
     """The schemas and channels in the records of `data[:end]`, at the top level or inside a chunk; every
-    other record (messages, their indexes) is stepped over by its head, unread."""
+    other record (messages, their indexes) is stepped over by its head, unread. With `known` (channel
+    ids), a chunk whose message indexes name only known channels is not opened, and `wanted` (given with
+    it) gains every channel id a message index or a top-level message names."""
     found: list[Schema | Channel] = []
-    for opcode, start, stop in _records(data, end):
-        if opcode not in _DEFINITION_OPCODES:
-            continue
-        body = _read(data, start, stop)
+    have = set(known) if known is not None else set()
+    records = list(_records(data, end))
+    for i, (opcode, start, stop) in enumerate(records):
         if opcode == Opcode.CHUNK:
-            stream, length = get_chunk_data_stream(Chunk.read(body))
-            found += _definitions(stream.read(length), length)
+            named = _indexed_channels(data, records, i + 1) if known is not None else None
+            if named is not None and named <= have:
+                continue
+            stream, length = get_chunk_data_stream(Chunk.read(_read(data, start, stop)))
+            inside = _definitions(stream.read(length), length)
+            have |= {item.id for item in inside if isinstance(item, Channel)}
+            found += inside
         elif opcode == Opcode.SCHEMA:
-            found.append(Schema.read(body))
-        else:
-            found.append(Channel.read(body))
+            found.append(Schema.read(_read(data, start, stop)))
+        elif opcode == Opcode.CHANNEL:
+            channel = Channel.read(_read(data, start, stop))
+            have.add(channel.id)
+            found.append(channel)
+        elif opcode in (Opcode.MESSAGE_INDEX, Opcode.MESSAGE) and wanted is not None:
+            wanted.add(_CHANNEL_ID.unpack_from(data, start)[0])
     return found
+
+
+def _indexed_channels(data: bytes, records: list[tuple[int, int, int]], at: int) -> set[int] | None:
+    """The channel ids of a chunk's message indexes, the records from `records[at]` on (the recorder writes
+    them right after their chunk); None when they run to the end of `records`, so some may be still to
+    come."""
+    named: set[int] = set()
+    for opcode, start, _stop in records[at:]:
+        if opcode != Opcode.MESSAGE_INDEX:
+            return named
+        named.add(_CHANNEL_ID.unpack_from(data, start)[0])
+    return None
 
 
 def logged_since(records: bytes, channel_ids: set[int], since_ns: int) -> bool:

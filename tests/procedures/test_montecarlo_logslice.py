@@ -188,3 +188,43 @@ def test_the_wait_for_a_verdict_sees_the_verdicts_channel_that_came_with_it(tmp_
         recorder.close()
     assert len(polls) <= 3, f"{len(polls)} polls after the verdict was in the file"
     assert logged_since(records, tail.channel_ids("/verdicts"), T0 + 500)
+
+
+def test_a_channel_defined_in_a_chunk_not_opened_is_found_by_reading_the_file_again(tmp_path: Path) -> None:
+    """A take opens only chunks whose message indexes name a channel it does not know. A writer may put a
+    channel's definition in a chunk of other channels' messages and its first message in the next: the
+    take that meets the message reads the file again from its start for the definition, and the run's
+    log reads alone with it."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    path = tmp_path / "live.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream, chunk_size=1 << 20)
+        writer.start(profile="", library="test")
+        schema = writer.register_schema("Note", "jsonschema", b"{}")
+        known = writer.register_channel("/known", "json", schema)
+        tail = LogTail(path)
+
+        def put(channel: int, count: int, t0: int, chunks: int = 1) -> bytes:
+            for c in range(chunks):
+                for i in range(count):
+                    t = t0 + 10 * c + i
+                    writer.add_message(channel, log_time=t, data=b'{"i": %d}' % i, publish_time=t)
+                writer.flush()
+            stream.flush()
+            return tail.take()
+
+        put(known, 5, T0)
+        assert {c.topic for c in tail.channels.values()} == {"/known"}
+        late = writer.register_channel("/late", "json", schema)  # in the next chunk, with /known's messages
+        put(known, 5, T0 + 100, chunks=2)  # a take's last chunk is opened (its indexes may be still to come)
+        assert tail.rescans == 0 and late not in tail.channels  # the chunk with the definition was not
+        records = put(late, 3, T0 + 200)
+        writer.finish()
+    assert tail.rescans == 1 and tail.channels[late].topic == "/late"
+    log = tmp_path / "run.mcap"
+    log.write_bytes(run_log(records, tail, since_ns=T0 + 200))
+    with open(log, "rb") as f:
+        seen = [(channel.topic, message.data) for _, channel, message in make_reader(f).iter_messages()]
+    assert seen == [("/late", b'{"i": %d}' % i) for i in range(3)]
