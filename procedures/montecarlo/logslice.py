@@ -57,7 +57,7 @@ class LogTail:
         first message. A channel still unknown after that had its definition in a chunk read before, and
         the file is read again from its start for definitions (`rescans` counts it)."""
         data, end = self._complete()
-        wanted = set()
+        wanted: set[int] = set()
         for item in _definitions(data, end, self.channels.keys(), wanted):
             self._keep(item)
         if wanted - self.channels.keys():
@@ -104,9 +104,6 @@ class LogTail:
             self.schemas[item.id] = item
         elif isinstance(item, Channel):
             self.channels[item.id] = item
-
-
-_DEFINITION_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL)
 
 
 def _records(data: bytes, end: int) -> Iterator[tuple[int, int, int]]:
