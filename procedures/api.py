@@ -27,7 +27,6 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 from firmware_model.geometry import CONTROL_TICK_S, wrap_angle
-from gateway.stack import FIRST_POLL_S
 from procedures.client import CommandReply, GroundClient, GroundClientError
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import Pose, SitePoint, pointing_error_rad
@@ -40,6 +39,9 @@ STALL_WALL_S = 20.0
 WALL_PER_SIM = 20.0
 """Wall-clock safety net of a wait: this many wall seconds per sim second (plus STALL_WALL_S)."""
 POLL_WALL_S = 0.05
+FIRST_POLL_WALL_S = 0.002
+"""`settle`'s first pause between status requests (s), doubled up to POLL_WALL_S: an idle rover's clock
+holds at the next SYNC, a tick away (a few ms at the speed of the physics)."""
 PACE_IDLE_WALL_S = 0.1
 """Under pace: wall seconds without sim-time progress after which a wait asks whether the gateway holds."""
 PACE_ADVANCE_TICKS = 1
@@ -432,7 +434,7 @@ class Conductor:
         if not self.paced:
             return None
         deadline = time.monotonic() + PACE_CATCH_UP_WALL_S
-        pause_s = FIRST_POLL_S
+        pause_s = FIRST_POLL_WALL_S
         while True:  # an idle rover's clock holds at the next SYNC, which may be on its way
             try:
                 status = self.client.status()
