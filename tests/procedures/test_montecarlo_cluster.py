@@ -43,6 +43,7 @@ from procedures.montecarlo.runs import (
     stack_dir_prefix,
 )
 from vstb.cli import main as vstb_main
+from vstb_sim.cli import PLANTS
 from wire.priority import MAX_NICE, thread_nice
 
 pytestmark = [pytest.mark.netns]
@@ -137,7 +138,7 @@ def _most_tasks_a_worker_holds(client: Any, run: Callable[[], Any]) -> _Held:
 
 def _delete_stack_dirs_of(pid: int) -> list[Path]:
     """Stack folders a killed worker left behind (runs.stack_dir_prefix names them); the ones removed."""
-    left = [p for plant in ("kinematic", "physics")
+    left = [p for plant in PLANTS
             for p in Path(tempfile.gettempdir()).glob(stack_dir_prefix(plant, pid) + "*")]
     for path in left:
         shutil.rmtree(path, ignore_errors=True)
