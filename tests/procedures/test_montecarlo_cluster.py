@@ -252,12 +252,15 @@ def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path:
                 events = [e for _, e in client.get_events(EVENT_TOPIC)]
                 if events:
                     pid, run_id = events[0]["pid"], events[0]["run_id"]
-                    time.sleep(3.0)  # let its stack come up, so the kill lands mid-run
-                    orphans.extend(_descendants(pid))
+                    # the kill lands mid-run: once the run's stack processes are there (its folder is
+                    # made before they start), not after a fixed wait a quick job may finish within
+                    while not (stack := _descendants(pid)) and time.monotonic() < deadline:
+                        time.sleep(0.01)
+                    orphans.extend(stack)
                     os.kill(pid, signal.SIGKILL)
                     killed.update(pid=pid, run_id=run_id)
                     return
-                time.sleep(0.2)
+                time.sleep(0.05)
 
         killer = threading.Thread(target=kill_first_started)
         killer.start()
