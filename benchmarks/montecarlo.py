@@ -126,9 +126,11 @@ def bench_montecarlo(work: Path, *, quick: bool) -> dict[str, Any]:
 
 
 def _machine_busy_s() -> float:
-    """CPU seconds this machine has spent busy (every CPU, every process) since boot."""
+    """CPU seconds this machine has spent busy (every CPU, every process) since boot. Linux counts a
+    guest's time in user and nice as well, so guest and guest_nice are not added again."""
     times = psutil.cpu_times()
-    return sum(times) - times.idle - getattr(times, "iowait", 0.0)
+    counted_twice = getattr(times, "guest", 0.0) + getattr(times, "guest_nice", 0.0)
+    return sum(times) - times.idle - getattr(times, "iowait", 0.0) - counted_twice
 
 
 def _steady_run_wall_s(records: list[dict[str, Any]]) -> float | None:
