@@ -27,12 +27,9 @@ import numpy as np
 from firmware_model.geometry import STEERED
 from procedures.errors import ProcedureError
 from procedures.tomlfile import read_toml
+from vstb_sim.terrain import MAX_SLOPE_DEG, TERRAIN_NAMES
 
 DEFAULT_DISPERSIONS = Path(__file__).resolve().parent.parent / "dispersions" / "marsyard.toml"
-TERRAIN_KINDS: tuple[str, ...] = ("flat", "slope", "rocks", "sand", "marsyard")
-"""The emulator's terrain names (vstb_sim.terrain.TERRAIN_NAMES; procedures may not import vstb_sim)."""
-MAX_SLOPE_DEG = 20.0
-"""The emulator's steepest slope (vstb_sim.terrain.MAX_SLOPE_DEG)."""
 MAX_TRUNCATION_TRIES = 10_000
 """Rejection draws allowed for a truncated normal before the file is called unusable."""
 
@@ -273,9 +270,9 @@ def parse_law(raw: Any, spec: FieldSpec, where: str) -> Law:
         if not isinstance(values, list) or not values:
             raise DispersionError(f"{where}: choice must be a non-empty list of terrain names")
         for name in values:
-            if name not in TERRAIN_KINDS:
+            if name not in TERRAIN_NAMES:
                 raise DispersionError(
-                    f"{where}: unknown terrain {name!r}: choose among {', '.join(TERRAIN_KINDS)}"
+                    f"{where}: unknown terrain {name!r}: choose among {', '.join(TERRAIN_NAMES)}"
                 )
         if "constant" in raw:
             return Law("constant", {"value": raw["constant"]})
