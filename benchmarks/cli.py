@@ -10,6 +10,7 @@ each one means.
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,8 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a small subset: a few campaign tests, shorter loads, fewer samples")
     p.add_argument("--only", action="append", default=[], metavar="SECTION",
-                   help="run only these sections (campaign, gateway, panic, arcs, mcap,"
-                        " montecarlo); repeatable")
+                   help="run only this section (campaign, gateway, montecarlo, ...); repeatable;"
+                        " an unknown name prints the list (benchmarks.run.SECTIONS)")
     p.add_argument("--work-dir", default=None, metavar="DIR",
                    help="where runs and logs go (default: a folder next to the JSON file)")
     p.set_defaults(func=run)
@@ -36,12 +37,13 @@ def run(args: argparse.Namespace) -> int:
 
     unknown = sorted(set(args.only) - set(SECTIONS))
     if unknown:
-        print(f"vstb bench: --only {', '.join(unknown)}: unknown section; sections are {', '.join(SECTIONS)}")
+        print(f"vstb bench: error: --only {', '.join(unknown)}: unknown section; sections are "
+              f"{', '.join(SECTIONS)}", file=sys.stderr)
         return 2
     try:
         run_benchmarks(args.json, args.markdown, quick=args.quick, only=args.only or None,
                        work_dir=args.work_dir)
     except BenchError as exc:
-        print(f"vstb bench: {exc}")
+        print(f"vstb bench: error: {exc}", file=sys.stderr)
         return 1
     return 0

@@ -91,7 +91,8 @@ def test_the_cli_refuses_an_unknown_section(tmp_path, capsys) -> None:
     args = parser.parse_args(["bench", "--json", str(tmp_path / "j"), "--markdown", str(tmp_path / "m"),
                               "--only", "warp"])
     assert args.func(args) == 2
-    assert "unknown section" in capsys.readouterr().out and not (tmp_path / "j").exists()
+    err = capsys.readouterr().err
+    assert "--only warp: unknown section" in err and "montecarlo" in err and not (tmp_path / "j").exists()
 
 
 def test_the_tick_path_splits_a_tick_on_the_wire_into_its_four_segments() -> None:
