@@ -108,9 +108,12 @@ class MobilityModel:
         if self._estop or self._faults:
             return self._stopped(), events
         try:
-            if self._active is not None and self._active.segment is not None:
+            moving = self._active is not None and self._active.segment is not None
+            if moving:
                 self._check_faults(sensors)
             wheels = self._run(events)
+            if not moving and self._active is not None and self._active.segment is not None:
+                self._check_faults(sensors)  # a command that starts on a fault already there never moves
             return self._setpoints(wheels), events
         except MotionFault as fault:
             events.extend(self._latch_fault(fault.reason, fault.detail))

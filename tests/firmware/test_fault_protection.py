@@ -82,6 +82,31 @@ def test_each_fault_stops_motion_and_latches(inject, reason, detail, plant):
     assert model.telemetry()["faults"] == []
 
 
+@pytest.mark.parametrize(
+    ("inject", "reason"),
+    [
+        (_set("drive_faults", frozenset({"stall"})), "drive_stall"),
+        (_set("drive_current_a", 20.0), "drive_overcurrent"),
+        (_set("steer_faults", frozenset({"overcurrent"})), "steer_overcurrent"),
+        (_set("imu_silent", True), "imu_stale"),
+        (_set("tilt_rad", math.radians(35.0)), "tilt"),
+        (_set("silent_drive", 2), "can_silence"),
+    ],  # a taut umbilical refuses the command when it is sent (test_executive_commands)
+)
+def test_a_command_that_starts_on_a_fault_already_there_never_turns_a_wheel(inject, reason, plant):
+    model = MobilityModel()
+    inject(plant)
+    for _ in range(40):  # an idle rover does not fault: the condition waits for a command
+        sp, _ = model.tick(plant.sensors())
+        plant.step(sp)
+    assert submit(model, "ARC", arc_length_m=1.0, delta_heading_rad=0.0).accepted  # straight: no steer first
+    sp, events = model.tick(plant.sensors())
+    assert [(e.kind, e.reason) for e in events if e.kind in ("started", "faulted")] == [
+        ("started", ""), ("faulted", reason)]
+    assert sp.drive_rate_rad_s == (0.0,) * 6 and not any(sp.drive_enable)
+    assert model.telemetry()["faults"] == [reason]
+
+
 def test_stall_needs_the_stall_time_not_one_slow_tick(plant):
     model = MobilityModel()
     injected_at = []
