@@ -83,6 +83,10 @@ from wire.transport import send_frames
 
 TESTBED_SILENT = "testbed silent"
 TESTBED_RESTARTED = "testbed restarted"
+PACE_HOLDER_LOST = "pace holder lost authority"
+"""Why a command held mid-motion (hold_busy) is stopped when its holder's authority ends: nobody is
+there to watch it drive on, so it does not resume on its own."""
+MODEL_TICK_FAILED = "model tick failed"
 DEFAULT_SILENCE_S = 1.0
 """Wall-clock bound on testbed silence before the gateway stops all motion."""
 DEFAULT_IMU_WAIT_S = 1.0
@@ -276,6 +280,8 @@ class Gateway:
         self._heard_since_back: set[str] = set()
         self._restarted = False
         """The next tick's Sensors carry testbed_restarted (the estimate re-baselines)."""
+        self._last_sync: tuple[int, float] | None = None
+        """Realtime: the previous SYNC's (TICK, sim time s), to see the testbed's clock go back."""
         self._last_telemetry: dict[str, Any] = {}
         self._start_wall = clock()
         self._id = {name: self.codec.frame_id(name) for name in ("SYNC", "ESTOP", "HAZARD")}
@@ -575,6 +581,8 @@ class Gateway:
             if self.config.clock == "lockstep":
                 self._check_continuity(decoded)
                 self._lockstep_tick(decoded)
+            else:
+                self._check_realtime_continuity(decoded)
         elif self.config.clock == "realtime" and self._testbed == "silent" and self._inputs.status_frames:
             self._testbed_back(restarted=False)
 
@@ -684,9 +692,20 @@ class Gateway:
         elif self._testbed == "silent":
             self._testbed_back(restarted=False)
 
+    def _check_realtime_continuity(self, sync: Decoded) -> None:
+        """Realtime: the gateway ticks on its own clock, but a SYNC whose tick or sim time went back from
+        the previous SYNC's is still a restarted testbed (an emulator reset or a new process): its
+        encoders start again at zero, and the command it was driving must not go on."""
+        low = int(sync.signals["TICK"])
+        time_s = float(sync.signals["SIM_TIME_MS"]) / 1000.0
+        last, self._last_sync = self._last_sync, (low, time_s)
+        if last is not None and (time_s < last[1] or last[0] - TICK_MODULO // 2 <= low < last[0]):
+            self._testbed_back(restarted=True, detail={"tick": low, "time_s": time_s,
+                                                       "last_tick": last[0], "last_time_s": last[1]})
+
     def _testbed_back(self, restarted: bool, detail: dict[str, Any] | None = None) -> None:
         """The testbed speaks again: refuse resets until every motion node reported; after a restart,
-        start the tick count and the encoder series again and latch the stop."""
+        start the encoder series (and, in lockstep, the tick count) again and latch the stop."""
         if restarted:
             self._send_estop(ESTOP_SOURCE_SILENCE)
         with self._model_lock:
@@ -695,7 +714,8 @@ class Gateway:
             if not restarted:
                 return
             self.stats.restarts += 1
-            self._tick, self._tick_high, self._run_until, self._done_tick = -1, 0, -1, -1
+            if self.config.clock == "lockstep":  # realtime ticks count the gateway's own clock
+                self._tick, self._tick_high, self._run_until, self._done_tick = -1, 0, -1, -1
             self._unwrap.reset()
             self._inputs.drive = [None] * len(WHEELS)  # unwrapped against the old series: not trusted
             self._restarted = True
@@ -721,6 +741,17 @@ class Gateway:
             return
         self._run_tick(tick, time_s, received_wall)
 
+    def _latch_model_failure(self, time_s: float, exc: Exception) -> list[Event]:
+        """A tick the model raised in: ESTOP on the bus, and the model aborted with the stop latched, so
+        the command it was running never resumes on a later tick that does not raise."""
+        self._send_estop(ESTOP_SOURCE_LATCHED)
+        reason = f"{MODEL_TICK_FAILED}: {exc!r}"
+        try:
+            with self._model_lock:
+                return self.model.abort(reason, {}, estop=True)
+        except Exception:  # the model cannot even abort: the ESTOP on the bus holds the rover
+            return [Event("faulted", time_s, reason=reason)]
+
     def _model_idle(self) -> bool:
         """No active command and an empty queue (model lock held)."""
         telemetry = self.model.telemetry()
@@ -732,7 +763,7 @@ class Gateway:
         tick, time_s = self._held
         valid = self._pace_valid
         if self._pace and valid is not None and not valid():
-            self.set_pace(False)
+            self._end_pace_of_lost_holder()
         with self._model_lock:
             release = (not self._pace or tick <= self._run_until
                        or (not self._hold_busy and not self._model_idle()))
@@ -744,6 +775,16 @@ class Gateway:
             self._run_tick(tick, time_s, now)
         elif now - self._last_hold_heartbeat >= HOLD_HEARTBEAT_S:
             self._send_hold_heartbeat(tick)
+
+    def _end_pace_of_lost_holder(self) -> None:
+        """The pace holder's authority ended (expired, or taken over): pace ends. A command it held
+        mid-motion (hold_busy) is stopped first, with a latched fault, so the held tick that now runs
+        sends zeros: it was paused by someone who is no longer there."""
+        with self._model_lock:
+            busy = self._hold_busy and not self._model_idle()
+            events = self.model.abort(PACE_HOLDER_LOST, {}) if busy else []
+        self._emit(events)  # heard before the released tick's telemetry, as with a panic
+        self.set_pace(False)
 
     def _wait_release(self, timeout_s: float) -> None:
         """While the held tick is still held, wait (at most `timeout_s` wall) for a ground request to
@@ -780,9 +821,9 @@ class Gateway:
                 self._tick, self._time_s = tick, time_s
                 setpoints, events = self.model.tick(sensors)
                 telemetry = self._telemetry()
-        except Exception as exc:  # a model bug must not take the bus down: stop and say why
+        except Exception as exc:  # a model bug must not take the bus down: stop, latch, and say why
             self.stats.tick_errors += 1
-            setpoints, events = Setpoints(), [Event("faulted", time_s, reason=f"model tick failed: {exc!r}")]
+            setpoints, events = Setpoints(), self._latch_model_failure(time_s, exc)
             telemetry = dict(self._last_telemetry)
         self._send_setpoints(setpoints, tick, heartbeat_state=self._heartbeat_state(telemetry, setpoints))
         self.stats.ticks += 1

@@ -114,6 +114,43 @@ def test_pace_ends_when_its_holder_loses_authority_and_the_held_tick_runs(make_r
     assert rig.testbed.step() and rig.gateway.stats.held_ticks == 1  # no more holds
 
 
+def test_a_command_held_mid_motion_stops_when_its_holder_loses_authority(make_rig):
+    """hold_busy paused the rover mid-command; the holder's authority then expires. Nobody is there to
+    watch it drive on: the command is stopped (a latched fault), and the held tick runs with zeros."""
+    rig = make_rig()
+    holds_authority = threading.Event()
+    holds_authority.set()
+    assert rig.gateway.set_pace(True, still_valid=holds_authority.is_set, hold_busy=True) is True
+    _sync_and_see_held(rig.testbed)
+    reply = rig.gateway.submit("tc", "ARC", ARC)
+    assert reply["status"] == "accepted"
+    _finish(rig.testbed)
+    _sync_and_see_held(rig.testbed)
+    for _ in range(20):  # drive: each tick held, then released by the holder
+        replies: list[dict] = []
+        advancing = threading.Thread(target=lambda got=replies: got.append(rig.gateway.advance(1)))
+        advancing.start()
+        _finish(rig.testbed)
+        for i, rate in enumerate(rig.testbed.wheel_rate_rad_s):  # the wheels turn as commanded
+            rig.testbed.wheel_angle_rad[i] += rate * rig.testbed.tick_s
+        _sync_and_see_held(rig.testbed)  # the advance is answered once the next tick is held
+        advancing.join(timeout=10.0)
+        assert replies and replies[0]["status"] == "ok", replies
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
+    assert rig.gateway.status()["held"] is True
+    holds_authority.clear()  # the conductor went quiet: its authority expired
+    _finish(rig.testbed)
+    assert rig.gateway.pace is False
+    assert rig.testbed.wheel_rate_rad_s == [0.0] * 6  # the released tick stopped the wheels
+    for _ in range(10):
+        rig.testbed.step()
+        assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
+    assert [(e["command_id"], e["reason"]) for e in faulted] == [
+        (reply["command_id"], "pace holder lost authority")]
+    assert rig.model.telemetry()["active"] is None
+
+
 def test_hold_busy_holds_a_running_command_until_the_holder_advances(make_rig):
     """A conductor acting mid-command (a 'during' step) needs the clock held while the rover drives."""
     rig = make_rig()

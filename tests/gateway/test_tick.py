@@ -281,6 +281,67 @@ def test_a_testbed_restarted_within_the_silence_bound_latches_the_stop(make_rig)
     assert rig.gateway.model.telemetry()["estop"] is True
 
 
+def _realtime_step(testbed) -> None:
+    """One tick of a realtime testbed: its burst and SYNC, the gateway's next answer (its own clock), the
+    wheels moved by what it commanded."""
+    testbed.send_burst()
+    testbed.send_sync()
+    testbed.collect(lambda m: m.arbitration_id == HEARTBEAT, timeout_s=2.0)
+    for i, rate in enumerate(testbed.wheel_rate_rad_s):
+        testbed.wheel_angle_rad[i] += rate * testbed.tick_s
+    testbed.tick += 1
+
+
+def test_a_realtime_testbed_whose_clock_goes_back_latches_the_stop(make_rig):
+    """An emulator reset (or a new emulator process) under the realtime clock: the encoders start again
+    at zero, and the command that was driving must stop, as in lockstep, not drive on from there."""
+    rig = make_rig(clock="realtime", tick_s=0.05, silence_s=30.0)
+    reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
+    for _ in range(30):
+        _realtime_step(rig.testbed)
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
+    _restart(rig.testbed)
+    _realtime_step(rig.testbed)
+    assert rig.testbed.estop is True  # the gateway put ESTOP on the bus at once
+    for _ in range(10):
+        _realtime_step(rig.testbed)
+        assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
+    assert [(e["command_id"], e["reason"]) for e in faulted] == [(reply["command_id"], "testbed restarted")]
+    assert faulted[0]["detail"]["tick"] == 0 and faulted[0]["detail"]["last_tick"] == 29
+    assert rig.gateway.model.telemetry()["estop"] is True and rig.gateway.stats.restarts == 1
+
+
+def test_a_tick_the_model_raised_in_stops_the_command_for_good(make_rig):
+    """A model bug is a fault like any other: ESTOP, the command gone, the stop latched; the next tick
+    that does not raise must not take the command up again."""
+    rig = make_rig(silence_s=30.0)
+    reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.0})
+    for _ in range(30):
+        rig.testbed.step()
+    assert any(abs(r) > 0 for r in rig.testbed.wheel_rate_rad_s)
+    real_tick = rig.model.tick
+    raised = []
+
+    def tick_once_broken(sensors):
+        if not raised:
+            raised.append(sensors.tick)
+            raise ZeroDivisionError("a model bug")
+        return real_tick(sensors)
+
+    rig.model.tick = tick_once_broken
+    frames = rig.testbed.step()
+    assert raised and ESTOP in [f.arbitration_id for f in frames] and rig.testbed.estop is True
+    for _ in range(10):
+        rig.testbed.step()
+        assert rig.testbed.wheel_rate_rad_s == [0.0] * 6
+    faulted = [e for e in rig.published.events if e["kind"] == "faulted"]
+    assert [e["command_id"] for e in faulted] == [reply["command_id"]]
+    assert faulted[0]["reason"] == "model tick failed: ZeroDivisionError('a model bug')"
+    telemetry = rig.model.telemetry()
+    assert telemetry["active"] is None and telemetry["estop"] is True and rig.gateway.stats.tick_errors == 1
+
+
 def test_a_reset_after_a_return_waits_for_every_motion_node(make_rig):
     rig = make_rig(silence_s=SILENCE_S)
     for _ in range(3):
