@@ -126,9 +126,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def build(args: argparse.Namespace):
     """Validate the arguments and build (plant, EmulatorConfig, FaultSchedule, obstacles, imu port)."""
-    from vstb_sim.emulator import EmulatorConfig
+    from vstb_sim.emulator import (
+        SEED_TEXT,
+        EmulatorConfig,
+        check_fault_time,
+        check_obstacle,
+        is_seed,
+    )
     from vstb_sim.faults import FaultSchedule, parse_fault
-    from vstb_sim.sensors import ImuConfig, VoConfig
+    from vstb_sim.sensors import ImuConfig, VoConfig, check_imu_error
     from vstb_sim.terrain import make_terrain
     from vstb_sim.umbilical import Umbilical
 
@@ -137,20 +143,30 @@ def build(args: argparse.Namespace):
         raise SimArgError(f"--zenoh {args.zenoh}: must be a port in 1..65535")
     if args.zenoh is not None and args.zenoh_config is not None:
         raise SimArgError("give --zenoh PORT or --zenoh-config FILE, not both")
+    if not is_seed(args.seed):
+        raise SimArgError(f"--seed {args.seed}: must be an integer in {SEED_TEXT}")
     start = _floats(args.start, 3, "--start", "X,Y,HEADING (m, m, rad)")
     anchor = _floats(args.anchor, 2, "--anchor", "X,Y (m)")
     gyro_bias = _floats(args.gyro_bias, 3, "--gyro-bias", "X,Y,Z (rad/s)")
     obstacles = []
     for text in args.obstacle:
         x, y, r = _floats(text, 3, "--obstacle", "X,Y,R (m)")
-        if r <= 0:
-            raise SimArgError(f"--obstacle {text!r}: radius must be > 0 m")
+        try:
+            check_obstacle(x, y, r, f"--obstacle {text!r}")
+        except ValueError as exc:
+            raise SimArgError(str(exc)) from None
         obstacles.append((x, y, r))
     if args.duration is not None and not args.duration > 0:
         raise SimArgError(f"--duration {args.duration}: must be > 0 s")
-    for name in ("gyro_noise", "accel_noise"):
-        if not getattr(args, name) >= 0:
-            raise SimArgError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 0")
+    for option, field, value in (
+        ("--gyro-noise", "gyro_noise_rad_s", args.gyro_noise),
+        ("--gyro-bias", "gyro_bias_rad_s", gyro_bias),
+        ("--accel-noise", "accel_noise_m_s2", args.accel_noise),
+    ):
+        try:
+            check_imu_error(field, value, what=option)
+        except ValueError as exc:
+            raise SimArgError(str(exc)) from None
     try:
         faults = FaultSchedule([parse_fault(f) for f in args.fault])
         terrain = make_terrain(args.terrain, seed=args.seed).rotated(args.terrain_rotation)
@@ -170,6 +186,11 @@ def build(args: argparse.Namespace):
         )
     except ValueError as exc:
         raise SimArgError(str(exc)) from None
+    for text, fault in zip(args.fault, faults.faults, strict=True):
+        try:
+            check_fault_time(fault)
+        except ValueError as exc:
+            raise SimArgError(f"--fault {text!r}: {exc}") from None
     if umbilical.distance_m(start[0], start[1]) > umbilical.length_m:
         raise SimArgError(
             f"--start {args.start} is beyond the cable ({args.cable_length} m) from --anchor {args.anchor}"
@@ -189,7 +210,7 @@ def build(args: argparse.Namespace):
         from vstb_sim.kinematic import check_calibration
         from vstb_sim.physics import DEFAULT_PHYSICS_STEP_S, PhysicsPlant
 
-        step = args.physics_step or DEFAULT_PHYSICS_STEP_S
+        step = DEFAULT_PHYSICS_STEP_S if args.physics_step is None else args.physics_step
         try:
             check_calibration("PhysicsPlant", args.wheel_radius_error, steer_offset)
         except ValueError as exc:
@@ -257,7 +278,7 @@ class PlantBuilder:
 
 RESET_PLANT_FIELDS: dict[str, tuple[str, str | int]] = {
     "terrain": ("terrain", "text"),
-    "terrain_seed": ("seed", "int"),
+    "terrain_seed": ("seed", "seed"),
     "terrain_rotation_rad": ("terrain_rotation", "number"),
     "cable_length_m": ("cable_length", "number"),
     "slip": ("slip", "number"),
@@ -268,12 +289,14 @@ RESET_PLANT_FIELDS: dict[str, tuple[str, str | int]] = {
     "gyro_noise_rad_s": ("gyro_noise", "number"),
 }
 """A reset's `plant` fields: each stands for one option of `vstb sim` (its attribute here) and is a
-text, an integer, a number, or that many numbers (a list). The rest of a run comes from the command line."""
+text, a seed (an integer in emulator.SEED_RANGE), a number, or that many numbers (a list). The rest of
+a run comes from the command line."""
 
 
 def _reset_value(name: str, value: object, kind: str | int) -> object:
     """A reset field as its option's value (numbers exact: lists become repr-joined text)."""
     from firmware_model.errors import quote
+    from vstb_sim.emulator import SEED_TEXT, is_seed
 
     def number(v: object) -> float:
         try:
@@ -288,10 +311,10 @@ def _reset_value(name: str, value: object, kind: str | int) -> object:
         if not isinstance(value, str):
             raise SimArgError(f"reset: plant field {name!r} must be a text, got {quote(value)}")
         return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**32:
+    if kind == "seed":
+        if not is_seed(value):
             raise SimArgError(
-                f"reset: plant field {name!r} must be an integer in 0..2**32-1, got {quote(value)}")
+                f"reset: plant field {name!r} must be an integer in {SEED_TEXT}, got {quote(value)}")
         return value
     if kind == "number":
         return number(value)

@@ -42,7 +42,7 @@ from firmware_model import geometry
 from firmware_model.errors import quote
 from vstb_sim.actuators import ActuatorLimits
 from vstb_sim.errors import SimInputError
-from vstb_sim.faults import FaultSchedule, make_fault
+from vstb_sim.faults import FaultSchedule, FaultSpec, make_fault
 from vstb_sim.nodes import (
     NodeConfig,
     hazard_frames,
@@ -85,6 +85,13 @@ _LENGTH_MAX_M = limits("UMBILICAL_STATUS", "LENGTH")[1]
 _TENSION_RANGE_N = limits("UMBILICAL_STATUS", "TENSION")
 OBSTACLE_RADIUS_RANGE_M = limits("HAZARD", "RADIUS")
 """An obstacle's radius must fit HAZARD.RADIUS: one out of range is refused, never clamped on the wire."""
+MAX_FAULT_TIME_S = limits("SYNC", "SIM_TIME_MS")[1] / 1000.0
+"""Latest fault time and longest fault duration (s, ~49.7 days): the sim time SYNC.SIM_TIME_MS carries
+before it wraps. A fault due later could never come at a time the testbed can name."""
+SEED_RANGE = range(2**32)
+"""The seeds a run takes (`--seed`, a reset's `seed` and `terrain_seed`)."""
+SEED_TEXT = f"{SEED_RANGE.start}..{SEED_RANGE.stop - 1}"
+"""SEED_RANGE as a reason quotes it."""
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -156,6 +163,8 @@ class EmulatorStats:
     mavlink_heartbeats_sent: int = 0
     control_requests: int = 0
     control_rejected: int = 0
+    imu_errors: int = 0
+    """IMU samples or VO fixes not sent because a value did not fit MAVLink (reported, first ten)."""
 
 
 class Emulator:
@@ -176,6 +185,10 @@ class Emulator:
         plant_factory: PlantFactory | None = None,
     ) -> None:
         self.plant = plant
+        self._next_plant = plant
+        """The plant a request queued now applies to: this one, or the one a queued reset swaps in."""
+        self._control_lock = threading.Lock()
+        """Held while a request that depends on `_next_plant` is checked and queued."""
         self._plant_factory = plant_factory
         self.resets = 0
         """Resets applied (each began a new run at tick 0)."""
@@ -350,7 +363,9 @@ class Emulator:
             }
         if action == "move_anchor":
             x, y = _number(request, "x"), _number(request, "y")
-            self._requests.put({"action": "move_anchor", "x": x, "y": y})
+            with self._control_lock:
+                self._check_tether(x, y)
+                self._requests.put({"action": "move_anchor", "x": x, "y": y})
             return {"status": "ok", "applies_at_tick": self.tick + 1, "anchor": [x, y]}
         if action == "inject_fault":
             at_s = request.get("at_s")
@@ -362,15 +377,12 @@ class Emulator:
                 at_s,
                 None if duration is None else _number(request, "duration_s"),
             )
+            check_fault_time(fault)
             self._requests.put({"action": "inject_fault", "fault": fault})
             return {"status": "ok", "fault": fault.as_dict()}
         if action == "add_obstacle":
             x, y, r = _number(request, "x"), _number(request, "y"), _number(request, "radius")
-            low, high = OBSTACLE_RADIUS_RANGE_M
-            if not low < r <= high:
-                raise SimInputError(
-                    f"add_obstacle: 'radius' must be in ({low:g}, {high:g}] m (HAZARD.RADIUS), "
-                    f"got {quote(r)}")
+            check_obstacle(x, y, r, "add_obstacle")
             self._requests.put({"action": "add_obstacle", "obstacle": (x, y, r)})
             return {"status": "ok", "obstacle": [x, y, r]}
         if action == "reset":
@@ -387,8 +399,8 @@ class Emulator:
             raise SimInputError(f"reset: 'start' must be [x_m, y_m, heading_rad], got {str(start)[:40]}")
         pose = tuple(_number({"action": "reset", "start": v}, "start") for v in start)
         seed = request.get("seed", self.config.seed)
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
-            raise SimInputError(f"reset: 'seed' must be an integer in 0..2**32-1, got {str(seed)[:40]}")
+        if not is_seed(seed):
+            raise SimInputError(f"reset: 'seed' must be an integer in {SEED_TEXT}, got {str(seed)[:40]}")
         params = request.get("plant")
         obstacles, imu = None, None  # None: the emulator's own (its command line's)
         if params is None:
@@ -399,10 +411,25 @@ class Emulator:
                 raise SimInputError(f"reset: 'plant' must be an object of plant fields (and the plant "
                                     f"factory must take them), got {quote(params)}")
             plant, obstacles, imu = run_start(pose, seed, params)  # a ValueError rejects the reset
-        self._requests.put({"action": "reset", "plant": plant, "seed": seed, "obstacles": obstacles,
-                            "imu": imu})
+        with self._control_lock:
+            self._next_plant = plant
+            self._requests.put({"action": "reset", "plant": plant, "seed": seed, "obstacles": obstacles,
+                                "imu": imu})
         reply = {"status": "ok", "applies_after_tick": self.tick, "start": list(pose), "seed": seed}
         return reply if params is None else {**reply, "plant": params}
+
+    def _check_tether(self, x_m: float, y_m: float) -> None:
+        """SimInputError unless an anchor at (x, y) (site frame, m) is within the cable's length of the
+        rover the request will apply to: the buddies cannot carry the anchor beyond where the cable
+        reaches, and the kinematic plant would pull the rover onto the circle (a 1e6 m jump in one tick;
+        1e200 m overflowed the terrain). Until it applies the rover moves at most a tick's drive (mm)."""
+        plant = self._next_plant
+        state, length = plant.state(), plant.umbilical.length_m
+        distance = math.hypot(x_m - state.x_m, y_m - state.y_m)
+        if not distance <= length:
+            raise SimInputError(
+                f"move_anchor: 'x', 'y' ({quote(x_m)}, {quote(y_m)}) are {distance:.6g} m from the rover at "
+                f"({state.x_m:.3f}, {state.y_m:.3f}) m: the anchor must be within the {length:g} m cable")
 
     def _start_pose(self) -> list[float]:
         start = getattr(self._plant_factory, "start", (0.0, 0.0, 0.0))
@@ -528,14 +555,26 @@ class Emulator:
                 self._imu.drop()
             else:
                 sample = self._imu.sample(state)
-                if self.imu_link is not None:
-                    self.imu_link.send_imu(sample)
-                self.stats.imu_sent += 1
+                if self.imu_link is None or self._send_mavlink("IMU sample", self.imu_link.send_imu, sample):
+                    self.stats.imu_sent += 1
         fix = self._vo.fix_if_due(state)
-        if fix is not None:
-            if self.imu_link is not None:
-                self.imu_link.send_vo_fix(fix)
+        if fix is not None and (
+            self.imu_link is None or self._send_mavlink("VO fix", self.imu_link.send_vo_fix, fix)
+        ):
             self.stats.vo_sent += 1
+
+    def _send_mavlink(self, what: str, send: Callable[[Any], None], item: Any) -> bool:
+        """Send one IMU sample or VO fix; False when a value does not fit MAVLink's float32 (e.g. from a
+        physics blow-up): say which, drop it, keep ticking, as `_send` does with a CAN frame."""
+        try:
+            send(item)
+        except OverflowError as exc:
+            self.stats.imu_errors += 1
+            if self.stats.imu_errors <= 10:
+                print(f"vstb sim: tick {self.tick}: {what} not sent: {exc}: {item}", file=sys.stderr,
+                      flush=True)
+            return False
+        return True
 
     def _send(self, name: str, signals: dict) -> None:
         """Encode a frame into this tick's burst (sent by `_send_burst`, closed by SYNC)."""
@@ -584,6 +623,35 @@ class Emulator:
 
 def _clamp(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
+
+
+def is_seed(value: object) -> bool:
+    """True for an integer (not a bool) in SEED_RANGE."""
+    return isinstance(value, int) and not isinstance(value, bool) and value in SEED_RANGE
+
+
+def check_obstacle(x_m: float, y_m: float, radius_m: float, what: str) -> None:
+    """SimInputError naming the field unless (x, y) is in the site (|x|, |y| <= geometry.MAX_SITE_COORD_M,
+    where goals may lie) and the radius fits HAZARD.RADIUS; `what` (the action or option) leads the reason."""
+    for key, value in (("x", x_m), ("y", y_m)):
+        if not abs(value) <= geometry.MAX_SITE_COORD_M:
+            raise SimInputError(
+                f"{what}: {key!r} must be within +-{geometry.MAX_SITE_COORD_M:g} m (the site, "
+                f"geometry.MAX_SITE_COORD_M), got {quote(value)}")
+    low, high = OBSTACLE_RADIUS_RANGE_M
+    if not low < radius_m <= high:
+        raise SimInputError(
+            f"{what}: 'radius' must be in ({low:g}, {high:g}] m (HAZARD.RADIUS), got {quote(radius_m)}")
+
+
+def check_fault_time(fault: FaultSpec) -> None:
+    """SimInputError naming the field unless the fault's time and duration are within MAX_FAULT_TIME_S."""
+    for key, value in (("at_s", fault.at_s), ("duration_s", fault.duration_s)):
+        if value is not None and not value <= MAX_FAULT_TIME_S:
+            hint = "; omit it for a fault that stays" if key == "duration_s" else ""
+            raise SimInputError(
+                f"fault {fault.kind}: {key!r} must be at most {MAX_FAULT_TIME_S:g} s (the sim time "
+                f"SYNC.SIM_TIME_MS carries{hint}), got {quote(value)}")
 
 
 def _number(request: dict, key: str) -> float:

@@ -12,9 +12,37 @@ import random
 from dataclasses import dataclass
 
 from firmware_model import geometry
+from firmware_model.errors import quote
 from firmware_model.interface import ImuSample, VoFix
 from vstb_sim.errors import SimInputError
-from vstb_sim.plant import PlantState, Vec3
+from vstb_sim.plant import GRAVITY_M_S2, PlantState, Vec3
+
+ACCEL_FULL_SCALE_M_S2 = 40.0 * GRAVITY_M_S2
+"""Full-scale specific force (m/s^2) of the IMU's accelerometers (an LN-200S-class IMU, +-40 g), the
+accelerometers' counterpart of the gyro's `geometry.IMU_GYRO_RANGE_RAD_S`."""
+IMU_ERROR_LIMITS: dict[str, tuple[float, str]] = {
+    "gyro_noise_rad_s": (geometry.IMU_GYRO_RANGE_RAD_S, "rad/s"),
+    "gyro_bias_rad_s": (geometry.IMU_GYRO_RANGE_RAD_S, "rad/s"),
+    "accel_noise_m_s2": (ACCEL_FULL_SCALE_M_S2, "m/s^2"),
+    "accel_bias_m_s2": (ACCEL_FULL_SCALE_M_S2, "m/s^2"),
+    "attitude_noise_rad": (math.pi, "rad"),
+}
+"""The largest |value| of each ImuConfig error field, and its unit: the full scale of its sensor (pi for
+the attitude). A larger error is no sensor's, and its readings would not fit the MAVLink link's float32
+fields (a 1e300 rad/s gyro noise once stopped the emulator at its first sample)."""
+
+
+def check_imu_error(field: str, value: float | Vec3, what: str | None = None) -> None:
+    """SimInputError unless `value` is an error the IMU could have for ImuConfig `field`: finite, within
+    the full scale of IMU_ERROR_LIMITS, a noise (1-sigma) >= 0; a bias is a vector of such numbers (either
+    sign). The reason names `what` (default the field: the CLI passes its option)."""
+    full_scale, unit = IMU_ERROR_LIMITS[field]
+    low = -full_scale if "_bias_" in field else 0.0
+    values = value if isinstance(value, tuple | list) else (value,)
+    if not all(isinstance(v, int | float) and math.isfinite(v) and low <= v <= full_scale for v in values):
+        raise SimInputError(
+            f"{what or field} must be {'numbers' if len(values) > 1 else 'a number'} in "
+            f"[{low:g}, {full_scale:g}] {unit} (what the IMU measures), got {quote(value)}")
 
 
 @dataclass(frozen=True)
@@ -27,6 +55,10 @@ class ImuConfig:
     accel_noise_m_s2: float = 0.01
     accel_bias_m_s2: Vec3 = (0.0, 0.0, 0.0)
     attitude_noise_rad: float = 2e-4
+
+    def __post_init__(self) -> None:
+        for name in IMU_ERROR_LIMITS:
+            check_imu_error(name, getattr(self, name))
 
     def ticks_per_sample(self, tick_s: float = geometry.CONTROL_TICK_S) -> int:
         """Whole ticks between samples; ValueError when the rate does not divide the tick rate."""

@@ -14,7 +14,10 @@ from dataclasses import dataclass
 
 from firmware_model.interface import UmbilicalStatus
 from vstb_sim.errors import SimInputError
+from wire.codec import limits
 
+MAX_CABLE_LENGTH_M = limits("UMBILICAL_STATUS", "LENGTH")[1]
+"""The longest cable UMBILICAL_STATUS.LENGTH can carry (m)."""
 DEFAULT_CABLE_LENGTH_M = 30.0
 
 
@@ -35,10 +38,9 @@ class Umbilical:
     """Within this distance of the full length the cable counts as taut (m)."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.length_m) and 0.0 < self.length_m <= 65.0):
-            raise SimInputError(
-                f"umbilical length must be in (0, 65] m (the UMBILICAL_STATUS range), got {self.length_m!r}"
-            )
+        if not (math.isfinite(self.length_m) and 0.0 < self.length_m <= MAX_CABLE_LENGTH_M):
+            raise SimInputError(f"umbilical length must be in (0, {MAX_CABLE_LENGTH_M:g}] m (the "
+                                f"UMBILICAL_STATUS.LENGTH range), got {self.length_m!r}")
         for name in ("anchor_x_m", "anchor_y_m"):
             if not math.isfinite(getattr(self, name)):
                 raise SimInputError(f"umbilical {name} must be finite, got {getattr(self, name)!r}")

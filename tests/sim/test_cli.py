@@ -76,6 +76,30 @@ def test_bad_arguments_exit_2_naming_the_problem(args, needle, capsys):
     assert "vstb sim: error:" in err and needle in err
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--gyro-bias", "1e300,0,0"], "--gyro-bias must be numbers in [-17.4533, 17.4533] rad/s"),
+        (["--gyro-noise", "1e300"], "--gyro-noise must be a number in [0, 17.4533] rad/s"),
+        (["--accel-noise", "1e300"], "--accel-noise must be a number in [0, 392.266] m/s^2"),
+        (["--plant", "physics", "--physics-step", "0"], "--physics-step 0.0: physics_step_s must be in (0, "),
+        (["--seed", "-1"], "--seed -1: must be an integer in 0..4294967295"),
+        (["--obstacle", "1e308,0,0.5"], "--obstacle '1e308,0,0.5': 'x' must be within +-1000 m"),
+        (["--fault", "crash@1e308"], "--fault 'crash@1e308': fault crash: 'at_s' must be at most"),
+    ],
+)
+def test_values_no_run_can_use_exit_2_before_the_ready_line(args, needle, capsys):
+    """These were taken: the IMU errors crashed the run at its first sample (a traceback, exit 1), a 0 s
+    physics step ran with the default one, seed -1 ran though a reset refuses it. --duration bounds
+    the run should one be taken again."""
+    argv = ["sim", "--can", "virtual:x", "--plant", "kinematic", "--imu", "udp:127.0.0.1:45999",
+            "--duration", "0.25", *args]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert "vstb sim ready" not in out
+    assert err.startswith("vstb sim: error: ") and needle in err, err
+
+
 def test_a_zenoh_session_that_cannot_open_exits_1_naming_it_not_the_usage_code(capsys):
     # nothing listens on the port: a start-up failure of the run, not a bad argument (that is exit 2)
     with socket.socket() as probe:

@@ -13,12 +13,14 @@ import can
 import pytest
 
 from firmware_model import geometry
-from vstb_sim.cli import PlantBuilder, build, register
-from vstb_sim.emulator import Emulator
+from firmware_model.interface import ImuSample
+from vstb_sim.cli import PlantBuilder, SimArgError, build, register
+from vstb_sim.emulator import SEED_RANGE, Emulator
 from vstb_sim.kinematic import KinematicPlant
 from vstb_sim.standin.commander import Commander
 from vstb_sim.terrain import make_terrain
 from wire.codec import Codec
+from wire.imu_link import ImuReceiver, ImuSender
 
 _channels = itertools.count()
 FIELDS = {
@@ -146,7 +148,7 @@ def test_a_plain_reset_goes_back_to_the_command_line_state(rigs) -> None:
     ({"steer_offset_rad": [0.1, 0.2]}, "'steer_offset_rad' must be a list of 4 numbers"),
     ({"steer_offset_rad": [0.9, 0.0, 0.0, 0.0]}, "steer_offset_rad must be 4 angles"),
     ({"wheel_radius_error": 0.7}, "wheel_radius_error must be within"),
-    ({"gyro_noise_rad_s": -1.0}, "--gyro-noise -1.0: must be >= 0"),
+    ({"gyro_noise_rad_s": -1.0}, "reset: plant gyro_noise_rad_s: --gyro-noise must be a number in [0, "),
     ({"cable_length_m": 0.0}, "cable"),
     ({"terrain_rotation_rad": float("nan")}, "'terrain_rotation_rad' must be a finite number"),
 ])
@@ -178,3 +180,101 @@ def test_a_turned_terrain_faces_a_rover_at_heading_0_as_the_unturned_one_at_head
     slope = make_terrain("slope:10")
     assert KinematicPlant(slope.rotated(-math.pi), start=(0.0, 0.0, 0.0)).state().pitch_rad == pytest.approx(
         -math.radians(10.0), abs=1e-9)  # facing downhill
+
+
+@pytest.fixture
+def imu_link(free_port):
+    """A real MAVLink IMU link on loopback (it packs float32, as the gateway's link does)."""
+    port = free_port()
+    with ImuReceiver(port) as receiver, ImuSender(port) as sender:
+        yield sender, receiver
+
+
+def _samples(receiver: ImuReceiver) -> list[ImuSample]:
+    return [s for s in receiver.poll() if isinstance(s, ImuSample)]
+
+
+@pytest.mark.parametrize(("plant", "why"), [
+    ({"gyro_noise_rad_s": 1e300},
+     "reset: plant gyro_noise_rad_s: --gyro-noise must be a number in [0, 17.4533] rad/s"),
+    ({"gyro_noise_rad_s": 17.5}, "--gyro-noise must be a number in [0, 17.4533] rad/s"),
+    ({"gyro_bias_rad_s": [1e300, 0.0, 0.0]},
+     "reset: plant gyro_bias_rad_s: --gyro-bias must be numbers in [-17.4533, 17.4533] rad/s"),
+    ({"gyro_bias_rad_s": [0.0, -18.0, 0.0]}, "--gyro-bias must be numbers in [-17.4533, 17.4533] rad/s"),
+])
+def test_a_gyro_error_beyond_the_imus_full_scale_is_refused_and_the_imu_goes_on(rigs, imu_link, plant, why):
+    """A 1e300 rad/s gyro noise or bias was answered ok, then the emulator died packing the first IMU
+    sample (OverflowError: float too large to pack with f format). The bound is the gyro's full scale."""
+    sender, receiver = imu_link
+    rig = rigs()
+    rig.emu.imu_link = sender
+    rig.run(2)
+    reply = rig.emu.control({"action": "reset", "plant": plant})
+    assert reply["status"] == "rejected" and why in reply["reason"], reply
+    rig.run(3)
+    assert rig.emu.tick == 5 and rig.emu.resets == 0
+    assert len(_samples(receiver)) == 5  # one a tick, before and after the refusal
+    assert rig.emu.stats.imu_errors == 0
+
+
+def test_a_gyro_error_at_full_scale_is_taken_and_its_samples_fit_the_link(rigs, imu_link) -> None:
+    sender, receiver = imu_link
+    rig = rigs()
+    rig.emu.imu_link = sender
+    full = geometry.IMU_GYRO_RANGE_RAD_S
+    reply = rig.emu.control({"action": "reset", "plant": {"gyro_bias_rad_s": [0.0, 0.0, -full],
+                                                          "gyro_noise_rad_s": full}})
+    assert reply["status"] == "ok", reply
+    rig.run(4)
+    assert rig.emu.resets == 1 and rig.emu.config.imu.gyro_noise_rad_s == full
+    assert len(_samples(receiver)) + receiver.stats.implausible == 4  # sent, every one (some beyond scale)
+
+
+def test_an_imu_sample_that_does_not_fit_mavlink_is_dropped_and_counted_not_fatal(rigs, imu_link) -> None:
+    """The last guard (e.g. a physics blow-up): the sample is not sent, SYNC's IMU_COUNT does not count it,
+    and the next one goes out."""
+    sender, receiver = imu_link
+    rig = rigs()
+    rig.emu.imu_link = sender
+    real = rig.emu._imu.sample
+    blown = [True]
+
+    def sample(state):
+        good = real(state)
+        if blown and blown.pop():
+            return ImuSample(good.time_s, (1e300, 0.0, 0.0), good.accel_m_s2, good.roll_rad, good.pitch_rad)
+        return good
+
+    rig.emu._imu.sample = sample  # type: ignore[method-assign]
+    rig.run(3)
+    assert rig.emu.tick == 3 and rig.emu.stats.imu_errors == 1 and rig.emu.stats.imu_sent == 2
+    assert [s.time_s for s in _samples(receiver)] == [0.125, 0.25]
+
+
+def test_an_anchor_behind_a_queued_reset_is_checked_against_the_reset_start(rigs) -> None:
+    """A move_anchor after a reset applies to the reset's rover: the cable must reach it there."""
+    rig = rigs()
+    rig.run(2)
+    assert rig.emu.control({"action": "move_anchor", "x": -25.0, "y": 0.0})["status"] == "ok"  # 25 m
+    assert rig.emu.control({"action": "reset", "start": [10.0, 0.0, 0.0]})["status"] == "ok"
+    reply = rig.emu.control({"action": "move_anchor", "x": -25.0, "y": 0.0})  # 35 m from (10, 0)
+    assert reply["status"] == "rejected", reply
+    assert "from the rover at (10.000, 0.000) m: the anchor must be within the 30 m cable" in reply["reason"]
+    rig.run(2)
+    assert rig.emu.resets == 1 and rig.emu.tick == 2  # ticks 0 and 1 of the new run
+    assert (rig.emu.plant.state().x_m, rig.emu.plant.state().y_m) == (10.0, 0.0)
+    assert rig.emu.plant.umbilical.anchor_x_m == 0.0  # the first move went to the run the reset ended
+
+
+@pytest.mark.parametrize("seed", [-1, SEED_RANGE.stop])
+def test_the_command_line_and_a_reset_refuse_the_same_seeds(rigs, seed) -> None:
+    """One range for --seed, a reset's seed and its terrain_seed (--seed -1 was taken, a reset's refused)."""
+    with pytest.raises(SimArgError, match=rf"--seed {seed}: must be an integer in 0\.\.4294967295"):
+        build(sim_args("--seed", str(seed)))
+    rig = rigs()
+    for reply in (rig.emu.control({"action": "reset", "seed": seed}),
+                  rig.emu.control({"action": "reset", "plant": {"terrain_seed": seed}})):
+        assert reply["status"] == "rejected", reply
+        assert "must be an integer in 0..4294967295" in reply["reason"], reply
+    assert build(sim_args("--seed", str(SEED_RANGE.stop - 1)))[1].seed == SEED_RANGE.stop - 1
+    assert rig.emu.control({"action": "reset", "seed": SEED_RANGE.stop - 1})["status"] == "ok"
