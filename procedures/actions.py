@@ -1,9 +1,10 @@
 """The steps a matrix may put around a test's command (`setup`, `during`, `teardown`), as one registry.
 
-`ACTIONS` maps each action name to its fields (required and optional, which of them are rover-frame
-points, any further check of the values) and to the function that performs it on a running stack.
-The matrix loader checks actions against it and the campaign runs them through `perform`; a new
-action is one entry. Points (`at`, `to`) are in the rover frame at the start of the test.
+`ACTIONS` maps each action name to its fields (each one's kind, whether it is required, its unit and
+sign or its choices) and to the function that performs it on a running stack. The matrix loader
+checks every field against it, so a bad value is rejected before any stack starts, and the campaign
+runs actions through `perform`; a new action is one entry. Points (`at`, `to`) are in the rover frame
+at the start of the test.
 """
 
 from __future__ import annotations
@@ -11,10 +12,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from firmware_model.commands import COMMAND_SPECS
-from procedures.api import ProcedureFailure
+from procedures.api import REPLY_OUTCOMES, ProcedureFailure
 from procedures.cases import Action
 from procedures.frames import Pose, RoverPoint, SitePoint, rover_to_site
 from procedures.session import StackSession
@@ -31,23 +32,27 @@ Performer = Callable[[StackSession, dict[str, Any], Pose, list[str]], None]
 
 
 @dataclass(frozen=True)
+class Field:
+    """One field an action takes: the TOML value the matrix must give for it (checked at load)."""
+
+    kind: Literal["number", "point", "name", "table"]
+    """`number`: finite, not a boolean; `point`: [x, y] m in the rover frame at the start of the test;
+    `name`: a non-empty string; `table`: a TOML table."""
+    required: bool = False
+    unit: str = ""
+    """For a number: what it counts, as the error message says it ("metres", "sim seconds")."""
+    sign: Literal["", ">= 0", "> 0"] = ""
+    """For a number: the sign it must have; empty for any finite number."""
+    choices: tuple[str, ...] = ()
+    """For a name: the only values allowed; empty for any."""
+
+
+@dataclass(frozen=True)
 class ActionSpec:
     """One action: the fields a matrix may give it, and what it does."""
 
-    required: frozenset[str]
-    optional: frozenset[str]
+    fields: dict[str, Field]
     perform: Performer
-    points: tuple[str, ...] = ()
-    """Fields that are [x, y] points in the rover frame at the start of the test."""
-    check: Callable[[dict[str, Any]], str | None] | None = None
-    """A further check of the field values: what is wrong, or None."""
-
-
-def _known_command(params: dict[str, Any]) -> str | None:
-    command = params["command"]
-    if command in COMMAND_SPECS:
-        return None
-    return f"unknown command {command!r}; known: {', '.join(COMMAND_SPECS)}"
 
 
 def _command(session: StackSession, p: dict[str, Any], start_truth: Pose, notes: list[str]) -> None:
@@ -122,18 +127,44 @@ def _wait(session: StackSession, p: dict[str, Any], start_truth: Pose, notes: li
     session.conductor.wait_sim_s(float(p["duration_s"]))
 
 
+_METRES_AT_LEAST_0 = Field("number", unit="metres", sign=">= 0")
+
 ACTIONS: dict[str, ActionSpec] = {
     "command": ActionSpec(
-        frozenset({"command"}), frozenset({"args", "outcome"}), _command, check=_known_command
+        {
+            "command": Field("name", required=True, choices=tuple(COMMAND_SPECS)),
+            "args": Field("table"),
+            "outcome": Field("name", choices=REPLY_OUTCOMES),
+        },
+        _command,
     ),
-    "add_obstacle": ActionSpec(frozenset({"at", "radius_m"}), frozenset(), _add_obstacle, points=("at",)),
-    "inject_fault": ActionSpec(frozenset({"fault"}), frozenset({"node", "duration_s"}), _inject_fault),
+    "add_obstacle": ActionSpec(
+        {
+            "at": Field("point", required=True),
+            "radius_m": Field("number", required=True, unit="metres", sign="> 0"),
+        },
+        _add_obstacle,
+    ),
+    "inject_fault": ActionSpec(
+        {  # the fault kinds and nodes are the emulator's: it names a wrong one when asked to inject it
+            "fault": Field("name", required=True),
+            "node": Field("name"),
+            "duration_s": Field("number", unit="sim seconds", sign="> 0"),
+        },
+        _inject_fault,
+    ),
     "walk_umbilical": ActionSpec(
-        frozenset(), frozenset({"slack_m", "to", "behind_m", "away_m"}), _walk_umbilical, points=("to",)
+        {
+            "slack_m": _METRES_AT_LEAST_0,
+            "to": Field("point"),
+            "behind_m": _METRES_AT_LEAST_0,
+            "away_m": _METRES_AT_LEAST_0,
+        },
+        _walk_umbilical,
     ),
-    "press_panic": ActionSpec(frozenset(), frozenset(), _press_panic),
-    "reset": ActionSpec(frozenset(), frozenset(), _reset),
-    "wait": ActionSpec(frozenset({"duration_s"}), frozenset(), _wait),
+    "press_panic": ActionSpec({}, _press_panic),
+    "reset": ActionSpec({}, _reset),
+    "wait": ActionSpec({"duration_s": Field("number", required=True, unit="sim seconds", sign="> 0")}, _wait),
 }
 """Every action of `setup`, `during` and `teardown`. `during` entries add `at_s` (sim seconds after the
 command was accepted)."""

@@ -62,6 +62,8 @@ STOPPED_RATE_RAD_S = 0.005
 encoder-rate jitter of a braked wheel on the physics plant (about 0.003 rad/s)."""
 ENDINGS = ("completed", "faulted", "rejected")
 """Event kinds that end a command."""
+REPLY_OUTCOMES: tuple[str, ...] = ("accepted", "rejected")
+"""The gateway's immediate answers to a command, as `send_and_assert` asserts them."""
 
 
 # ---- failures -------------------------------------------------------------------------
@@ -560,8 +562,9 @@ class Conductor:
         reason_contains: str | None = None,
     ) -> CommandReply:
         """Send a command and assert the gateway's immediate answer (accepted or rejected, and why)."""
-        if outcome not in ("accepted", "rejected"):
-            raise ProcedureArgumentError(f"outcome must be 'accepted' or 'rejected', not {outcome!r}")
+        if outcome not in REPLY_OUTCOMES:
+            raise ProcedureArgumentError(
+                f"outcome must be one of {', '.join(REPLY_OUTCOMES)}, not {outcome!r}")
         reply = self.send(command, args)
         step = f"send {command} {args or {}}"
         if reply.status != outcome:

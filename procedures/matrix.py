@@ -15,12 +15,13 @@ field, so a custom matrix can be fixed from the message alone.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from firmware_model.commands import COMMAND_SPECS
-from procedures.actions import ACTIONS
+from procedures.actions import ACTIONS, Field
 from procedures.cases import Action, TestCase
 from procedures.errors import ProcedureError
 from procedures.expectations import EXPECTATIONS
@@ -158,6 +159,35 @@ def _unknown(table: dict[str, Any], allowed: set[str], where: str, what: str) ->
         )
 
 
+_SIGN_HOLDS: dict[str, Callable[[float], bool]] = {
+    "": lambda value: True,
+    ">= 0": lambda value: value >= 0,
+    "> 0": lambda value: value > 0,
+}
+"""What each `Field.sign` of an action's number means."""
+
+
+def _action_field(value: Any, spec: Field, here: str, name: str) -> Any:
+    """One action field checked against its declaration in ACTIONS, as its performer takes it."""
+    if spec.kind == "point":
+        return _point(value, here, name)
+    if spec.kind == "number":
+        if not _number(value) or not _SIGN_HOLDS[spec.sign](value):
+            wanted = f"finite {spec.unit}" if spec.unit else "a finite number"
+            sign = f" {spec.sign}" if spec.sign else ""
+            raise MatrixError(f"{here}: field {name}: expected {wanted}{sign}, got {value!r}")
+        return float(value)
+    if spec.kind == "table":
+        if not isinstance(value, dict):
+            raise MatrixError(f"{here}: field {name}: expected a table, got {value!r}")
+        return dict(value)
+    if not isinstance(value, str) or not value:
+        raise MatrixError(f"{here}: field {name}: expected a non-empty string, got {value!r}")
+    if spec.choices and value not in spec.choices:
+        raise MatrixError(f"{here}: field {name}: {value!r} is not {_choices_text(spec.choices)}")
+    return value
+
+
 def _actions(raw: Any, where: str, name: str, timed: bool) -> tuple[Action, ...]:
     if raw is None:
         return ()
@@ -171,18 +201,13 @@ def _actions(raw: Any, where: str, name: str, timed: bool) -> tuple[Action, ...]
         kind = entry["action"]
         if kind not in ACTIONS:
             raise MatrixError(f"{here}: unknown action {kind!r}; known: {', '.join(ACTIONS)}")
-        spec = ACTIONS[kind]
-        params = {k: v for k, v in entry.items() if k not in ("action", "at_s")}
-        missing = sorted(spec.required - set(params))
+        fields = ACTIONS[kind].fields
+        given = {k: v for k, v in entry.items() if k not in ("action", "at_s")}
+        missing = sorted(key for key, spec in fields.items() if spec.required and key not in given)
         if missing:
             raise MatrixError(f"{here}: action {kind} needs field {', '.join(missing)}")
-        _unknown(params, spec.required | spec.optional, here, f"action {kind}")
-        problem = spec.check(params) if spec.check is not None else None
-        if problem is not None:
-            raise MatrixError(f"{here}: {problem}")
-        for point in spec.points:
-            if point in params:
-                params[point] = _point(params[point], here, point)
+        _unknown(given, set(fields), here, f"action {kind}")
+        params = {key: _action_field(value, fields[key], here, key) for key, value in given.items()}
         at_s = entry.get("at_s")
         if timed:
             if not _number(at_s) or at_s < 0:

@@ -107,7 +107,7 @@ def _test_of(data, sid: str, index: int = 0) -> dict:
         ),
         (
             lambda d: _test_of(d, "T3.12", 1)["setup"][0].update(command="FLY"),
-            "field setup[0]: unknown command 'FLY'",
+            "field setup[0]: field command: 'FLY' is not one of ARC, ARC_UNTIL,",
         ),
         (
             lambda d: _test_of(d, "T3.3").update(tolerances={"position_tol_m": -1}),
