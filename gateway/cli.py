@@ -25,6 +25,7 @@ from firmware_model.errors import finite_number
 from gateway.errors import GatewayError
 from gateway.ground import DEFAULT_AUTHORITY_TIMEOUT_S, Authority, GroundServer
 from gateway.tick import DEFAULT_IMU_WAIT_S, DEFAULT_SILENCE_S, Gateway, GatewayConfig
+from logs.paths import check_out_dir, check_out_file
 from logs.recorder import Recorder
 from wire.keys import DEFAULT_RIG
 from wire.transport import SPEC_HELP
@@ -49,10 +50,12 @@ def parse_imu_spec(spec: str, option: str = "--imu") -> int:
 
 
 def log_file_for(log: str) -> Path:
-    """The MCAP path for `--log`: a .mcap path is used as is, anything else is a folder for a new file."""
+    """The MCAP path for `--log`: a .mcap path is used as is, anything else is a folder for a new file;
+    GatewayArgError naming --log when that path cannot be written (a file where a folder is wanted)."""
     path = Path(log)
     if path.suffix == ".mcap":
-        return path
+        return check_out_file(path, "--log", GatewayArgError)
+    check_out_dir(path, "--log", GatewayArgError)
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return path / f"gateway-{stamp}-{os.getpid()}.mcap"
 

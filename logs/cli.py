@@ -11,6 +11,7 @@ from pathlib import Path
 
 from logs.errors import LogError
 from logs.export import CAN_LOG_FORMATS, export_can, export_tlog
+from logs.paths import check_out_dir, check_out_file
 from logs.review import ReviewError, format_text, review
 
 
@@ -44,7 +45,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if sum(x is not None for x in (args.export_can, args.export_tlog, args.foxglove)) > 1:
-        print("vstb review: give one of --export-can, --export-tlog and --foxglove", file=sys.stderr)
+        print("vstb review: error: give one of --export-can, --export-tlog and --foxglove", file=sys.stderr)
+        return 2
+    try:  # an output path that cannot be written is refused before the log is read
+        if args.plot is not None:
+            check_out_dir(args.plot, "--plot")
+        for option, value in (("--export-can", args.export_can), ("--export-tlog", args.export_tlog),
+                              ("--foxglove", args.foxglove)):
+            if value:
+                check_out_file(value, option)
+    except LogError as exc:
+        print(f"vstb review: error: {exc}", file=sys.stderr)
         return 2
     if args.foxglove is not None:
         return _foxglove(args.log, args.foxglove or None)
@@ -55,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         report = review(args.log, plot_dir=args.plot)
     except ReviewError as exc:
-        print(f"vstb review: {exc}", file=sys.stderr)
+        print(f"vstb review: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(report, indent=2))
@@ -70,7 +81,7 @@ def _export(log: str, out: str) -> int:
     try:
         result = export_can(log, out)
     except LogError as exc:
-        print(f"vstb review: {exc}", file=sys.stderr)
+        print(f"vstb review: error: {exc}", file=sys.stderr)
         return 2
     note = " (the log was cut short: frames of its complete chunks)" if result.truncated else ""
     print(f"exported {result.frames} CAN frames (rx {result.rx}, tx {result.tx}) to {result.path} "
@@ -82,7 +93,7 @@ def _export_tlog(log: str, out: str) -> int:
     try:
         result = export_tlog(log, out)
     except LogError as exc:
-        print(f"vstb review: {exc}", file=sys.stderr)
+        print(f"vstb review: error: {exc}", file=sys.stderr)
         return 2
     notes = []
     if result.malformed:
@@ -101,12 +112,12 @@ def _foxglove(log: str, out: str | None) -> int:
     folder = Path(log)
     if folder.is_dir():
         if out:
-            print("vstb review: --foxglove takes no FILE for a folder: each view goes beside its log",
+            print("vstb review: error: --foxglove takes no FILE for a folder: each view goes beside its log",
                   file=sys.stderr)
             return 2
         logs = sorted(p for p in folder.rglob("*.mcap") if not p.name.endswith(SUFFIX))
         if not logs:
-            print(f"vstb review: no .mcap logs under {folder}", file=sys.stderr)
+            print(f"vstb review: error: no .mcap logs under {folder}", file=sys.stderr)
             return 2
     else:
         logs = [folder]
@@ -115,7 +126,7 @@ def _foxglove(log: str, out: str | None) -> int:
         try:
             result = derive_foxglove(path, out)
         except LogError as exc:
-            print(f"vstb review: {exc}", file=sys.stderr)
+            print(f"vstb review: error: {exc}", file=sys.stderr)
             status = 2
             continue
         note = " (the log was cut short: from its complete chunks)" if result.truncated else ""

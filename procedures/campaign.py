@@ -21,6 +21,7 @@ from typing import Any
 
 from firmware_model.geometry import STEERED, TOP_SPEED_M_S, WHEEL_POSITION_M, wrap_angle
 from gateway.stack import Stack, StackError
+from logs.paths import check_out_dir
 from procedures.actions import perform, walk_anchor
 from procedures.api import ENDINGS, MotionAssertionError, ProcedureFailure
 from procedures.cases import TestCase
@@ -32,6 +33,7 @@ from procedures.matrix import DEFAULT_MATRIX, Matrix, Scenario, load_matrix
 from procedures.report import write_reports
 from procedures.results import CampaignResult, ProgressCallback, ProgressUpdate, TestResult
 from procedures.session import GATEWAY_ARGS, SIM_ARGS, StackSession
+from wire.transport import BusSpecError, parse_spec
 from wire.zenoh_auth import AuthFile
 
 CORNER_RADIUS_M = max(math.hypot(*WHEEL_POSITION_M[wheel]) for wheel in STEERED)
@@ -547,7 +549,8 @@ def run_campaign(
     Starts its own stacks (`jobs` workers, each with its own; `can` a bus spec such as
     "socketcan:can0" for all of them, default the Stack's choice), writes `out_dir/report.json`,
     `report.md` and `junit.xml` next to the MCAP logs in `out_dir/logs`, and returns the result.
-    MatrixError for a bad matrix or `only`; test failures are in the result, never raised.
+    MatrixError for a bad matrix or `only`, ProcedureArgumentError for an `out_dir` that is a file or a
+    `can` spec that does not parse, before any stack starts; test failures are in the result, never raised.
     `auth` (an --auth file, wire.zenoh_auth) makes every stack's zenoh router require sign-in; the
     conductor signs in as the file's first conductor.
     On SIGINT/SIGTERM (procedures.interrupt) or KeyboardInterrupt: every stack is stopped, the tests
@@ -557,10 +560,15 @@ def run_campaign(
     if jobs < 1:
         raise ProcedureArgumentError(f"jobs must be >= 1, got {jobs}")
     matrix = load_matrix(matrix_path or DEFAULT_MATRIX).select(only)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_out_dir(out_dir, "--out", ProcedureArgumentError)
+    if can is not None and can != "auto":  # the wire's own parser, before any stack starts
+        try:
+            parse_spec(can)
+        except BusSpecError as exc:
+            raise ProcedureArgumentError(f"--can {can}: {exc}") from None
     if auth is not None:
         AuthFile.load(auth)  # a bad file is a usage error before any stack starts
+    out.mkdir(parents=True, exist_ok=True)
     campaign = _Campaign(matrix, out, plant, seed, progress, can=can, auth=auth)
     wall_start = time.monotonic()
     workers = [_Worker(i + 1, campaign) for i in range(min(jobs, len(matrix.scenarios)) or 1)]

@@ -27,8 +27,9 @@ from rich.progress import Progress as RichProgress
 from rich.table import Column
 
 from gateway.stack import StackError
+from logs.paths import check_out_dir
 from procedures.campaign import run_campaign
-from procedures.errors import ProcedureError
+from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.interrupt import run_interruptible
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import TABLE_TITLES, report_dict, summary_line
@@ -175,8 +176,8 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 def _campaign_command(args: argparse.Namespace) -> int:
     try:
         result = _campaign(args, Path(args.out))
-    except (MatrixError, AuthFileError) as exc:
-        print(f"vstb campaign: {exc}", file=sys.stderr)
+    except (MatrixError, ProcedureArgumentError, AuthFileError) as exc:
+        print(f"vstb campaign: error: {exc}", file=sys.stderr)
         return 2
     print(campaign_summary(result))
     return 0 if result.passed else 1
@@ -197,11 +198,11 @@ def _wear_command(args: argparse.Namespace) -> int:
             jobs=args.jobs,
             auth=args.auth,
         )
-    except AuthFileError as exc:
-        print(f"vstb wear-study: {exc}", file=sys.stderr)
+    except (ProcedureArgumentError, AuthFileError) as exc:
+        print(f"vstb wear-study: error: {exc}", file=sys.stderr)
         return 2
     except (ProcedureError, StackError) as exc:
-        print(f"vstb wear-study: {exc}", file=sys.stderr)
+        print(f"vstb wear-study: error: {exc}", file=sys.stderr)
         return 1
     print(wear_table(study))
     print(percent_table(study))
@@ -219,9 +220,11 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     args.matrix, args.only = None, None
     try:
+        # the wear study's folder too: it starts only after the whole campaign
+        check_out_dir(out / "wear", "--out", ProcedureArgumentError)
         result = _campaign(args, out / "campaign")
-    except AuthFileError as exc:
-        print(f"vstb demo: {exc}", file=sys.stderr)
+    except (ProcedureArgumentError, AuthFileError) as exc:
+        print(f"vstb demo: error: {exc}", file=sys.stderr)
         return 2
     wear_ok = True
     try:

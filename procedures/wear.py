@@ -32,12 +32,15 @@ from typing import Any
 from firmware_model.commands import parse_command
 from firmware_model.wear import sequence_steer_minimum_deg
 from gateway.stack import Stack
+from logs.paths import check_out_dir
 from logs.review import read_log, summarize, wheel_tracks
 from procedures.api import Conductor
-from procedures.errors import ProcedureError
+from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import RoverPoint, rover_to_site
 from procedures.interrupt import Interrupted, as_interrupted, stop_stacks
 from procedures.session import GATEWAY_ARGS, client_options
+from vstb_sim.errors import SimInputError
+from vstb_sim.terrain import make_terrain
 from wire.zenoh_auth import AuthFile
 
 STEER_LIMIT_NOTE = (
@@ -472,14 +475,20 @@ def run_wear_study(
     """Run every method on every terrain (`jobs` at a time, each on its own stack), write wear.json,
     wear.md and the track PNGs into out_dir; return the result. `auth` (an --auth file,
     wire.zenoh_auth) makes every stack's router require sign-in, as for run_campaign; a bad file is
-    an AuthFileError before any stack starts."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    an AuthFileError, an out_dir that is a file or a terrain the emulator would refuse a
+    ProcedureArgumentError, before any stack starts."""
+    out = check_out_dir(out_dir, "--out", ProcedureArgumentError)
     terrains = tuple(terrains)
     if not terrains:
-        raise WearStudyError("wear study: no terrain given")
+        raise ProcedureArgumentError("--terrain: no terrain given")
+    for terrain in terrains:
+        try:
+            make_terrain(terrain)  # the emulator's own check: its names and the slope's range
+        except SimInputError as exc:
+            raise ProcedureArgumentError(f"--terrain {terrain}: {exc}") from None
     if auth is not None:
         AuthFile.load(auth)
+    out.mkdir(parents=True, exist_ok=True)
     wall_start = time.monotonic()
 
     def one(job: tuple[str, Method]) -> MethodResult:

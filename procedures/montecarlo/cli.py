@@ -16,12 +16,20 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from procedures.errors import ProcedureError
+from logs.paths import check_out_dir
+from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.interrupt import run_interruptible
 from procedures.matrix import DEFAULT_MATRIX, Matrix, MatrixError, parse_matrix
 from procedures.montecarlo.dispersions import DEFAULT_DISPERSIONS, load_dispersions
 from procedures.montecarlo.report import build_report, short, write_reports
-from procedures.montecarlo.runner import ClusterError, JobInterrupted, check_cluster, run_job, run_task
+from procedures.montecarlo.runner import (
+    ClusterError,
+    JobInterrupted,
+    check_cluster,
+    check_workers,
+    run_job,
+    run_task,
+)
 from procedures.montecarlo.runs import plan_runs, run_spec, select_tests
 from procedures.tomlfile import read_toml
 
@@ -45,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S")
     p.add_argument("--cluster", default="local", metavar="local|tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None, metavar="K",
-                   help="local cluster: worker processes (default one per core)")
+                   help="local cluster: worker processes, K >= 1 (default one per core)")
     p.add_argument("--wait-workers", type=int, default=0, metavar="K",
                    help="a remote cluster: wait until K workers have joined before submitting")
     p.add_argument("--required-rate", type=float, default=None, metavar="R",
@@ -67,13 +75,17 @@ def load_matrix_with_rates(path: str | Path) -> tuple[Matrix, float | None, dict
             )
         return float(value)
 
-    header = data.get("matrix") if isinstance(data.get("matrix"), dict) else {}
-    default = rate(header.pop("required_rate"), "[matrix]") if "required_rate" in header else None
-    per_scenario: dict[str, float] = {}
-    for raw in data.get("scenario") or []:
-        if isinstance(raw, dict) and "required_rate" in raw:
-            per_scenario[str(raw.get("id"))] = rate(raw.pop("required_rate"), f"scenario {raw.get('id')}:")
-    return parse_matrix(data, path), default, per_scenario
+    # Take the rates out (parse_matrix refuses keys it does not know) touching only tables of the shape
+    # the schema has; anything else is left for parse_matrix, the campaign's own check, to name.
+    header = data.get("matrix")
+    raw_default = header.pop("required_rate", None) if isinstance(header, dict) else None
+    scenarios = data.get("scenario")
+    raw_rates = [(raw.get("id"), raw.pop("required_rate")) for raw in scenarios
+                 if isinstance(raw, dict) and "required_rate" in raw] if isinstance(scenarios, list) else []
+    matrix = parse_matrix(data, path)
+    default = rate(raw_default, "[matrix]") if raw_default is not None else None
+    per_scenario = {str(sid): rate(value, f"scenario {sid}:") for sid, value in raw_rates}
+    return matrix, default, per_scenario
 
 
 class Progress:
@@ -160,6 +172,8 @@ def _montecarlo(args: argparse.Namespace) -> int:
         if args.seed < 0:
             raise MatrixError(f"--seed {args.seed}: expected >= 0")
         check_cluster(args.cluster)
+        check_workers(args.workers)
+        check_out_dir(args.out, "--out", ProcedureArgumentError)
         matrix, matrix_rate, scenario_rates = load_matrix_with_rates(args.matrix)
         dispersions = load_dispersions(args.dispersions)
         tests = select_tests(matrix)

@@ -280,12 +280,16 @@ def parse_law(raw: Any, spec: FieldSpec, where: str) -> Law:
         if not isinstance(weights_raw, list) or len(weights_raw) != len(values):
             raise DispersionError(f"{where}: weights must be a list as long as choice ({len(values)})")
         weights = [_number(w, where, "each weight") for w in weights_raw]
-        if any(w < 0 for w in weights) or sum(weights) <= 0:
-            raise DispersionError(f"{where}: weights must be >= 0 with a positive sum, got {weights_raw!r}")
         total = sum(weights)
+        if any(w < 0 for w in weights) or not 0 < total < math.inf:  # a sum beyond floats made them all 0
+            raise DispersionError(
+                f"{where}: weights must be >= 0 with a positive, finite sum, got {weights_raw!r}"
+            )
         return Law("choice", {"values": values, "weights": [w / total for w in weights]})
     if isinstance(raw, int | float) and not isinstance(raw, bool):
         value = _number(raw, where, "a constant")
+        if spec.kind == "int" and value != int(value):  # as integer laws' bounds: never truncated
+            raise DispersionError(f"{where}: an integer field's constant must be a whole number, got {raw!r}")
         _inside(spec, value, value, where)
         return Law("constant", {"value": int(value) if spec.kind == "int" else value})
     if not isinstance(raw, dict) or len({"uniform", "normal", "integer", "constant"} & set(raw)) != 1:

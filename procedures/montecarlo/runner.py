@@ -105,12 +105,21 @@ def check_cluster(cluster: str) -> str:
     raise ProcedureArgumentError(f"--cluster {cluster!r}: expected 'local' or tcp://HOST:PORT")
 
 
+def check_workers(workers: int | None) -> int | None:
+    """None (a local cluster: one worker per core) or K >= 1; ProcedureArgumentError (bad input)
+    otherwise: a LocalCluster of no workers never runs a task, so the job would wait forever."""
+    if workers is None or workers >= 1:
+        return workers
+    raise ProcedureArgumentError(f"--workers {workers}: expected a number of worker processes >= 1")
+
+
 def open_client(cluster: str, workers: int | None) -> tuple[Any, Any]:
     """(client, local cluster or None); ClusterError if it cannot start or be reached."""
     import dask
     from distributed import Client, LocalCluster
 
     check_cluster(cluster)
+    check_workers(workers)
     try:
         if cluster == "local":
             with _children_ignore_sigint(), dask.config.set(LOCAL_CLUSTER_CONFIG):

@@ -85,3 +85,19 @@ def test_bad_zenoh_options_exit_2_naming_them(tmp_path, capsys):
         assert code == 2, options
         assert needle in capsys.readouterr().err, options
         assert not list(log.iterdir()), "a bad option is refused before the log opens"
+
+
+@pytest.mark.parametrize(
+    ("log", "says"),
+    [("FILE", "--log {tmp}/FILE: is a file, not a folder"),
+     ("FILE/run.mcap", "--log {tmp}/FILE/run.mcap: {tmp}/FILE is a file, not a folder"),
+     ("DIR/run.mcap", "--log {tmp}/DIR/run.mcap: is a folder, not a file")],
+)
+def test_a_log_path_that_cannot_be_written_exits_2_naming_it_before_anything_opens(tmp_path, capsys, log,
+                                                                                  says):
+    (tmp_path / "FILE").write_text("a file, not a folder\n")
+    (tmp_path / "DIR" / "run.mcap").mkdir(parents=True)
+    code = vstb_main(["gateway", "--can", "virtual:log-path", "--imu", f"udp:127.0.0.1:{free_port()}",
+                      "--zenoh", str(free_port()), "--log", str(tmp_path / log)])
+    assert code == 2
+    assert capsys.readouterr().err == f"vstb gateway: error: {says.format(tmp=tmp_path)}\n"

@@ -233,9 +233,31 @@ def test_review_cli_exits_2_for_an_empty_file_a_directory_or_another_format(tmp_
     make(target)
     assert vstb_main(["review", str(target)]) == 2
     err = capsys.readouterr().err
-    assert f"vstb review: {target} {expected}" in err
+    assert f"vstb review: error: {target} {expected}" in err
     assert vstb_main(["review", str(target), "--export-can", str(tmp_path / "frames.asc")]) == 2
     assert expected in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("option", "target", "says"),
+    [
+        ("--plot", "FILE", "--plot {tmp}/FILE: is a file, not a folder"),
+        ("--plot", "FILE/plots", "--plot {tmp}/FILE/plots: {tmp}/FILE is a file, not a folder"),
+        ("--export-can", "FILE/c.log", "--export-can {tmp}/FILE/c.log: {tmp}/FILE is a file, not a folder"),
+        ("--export-can", "DIR", "--export-can {tmp}/DIR: is a folder, not a file"),
+        ("--export-tlog", "FILE/t.tlog",
+         "--export-tlog {tmp}/FILE/t.tlog: {tmp}/FILE is a file, not a folder"),
+        ("--foxglove", "FILE/v.mcap", "--foxglove {tmp}/FILE/v.mcap: {tmp}/FILE is a file, not a folder"),
+    ],
+)
+def test_review_cli_refuses_an_output_path_it_cannot_write_naming_the_option(tmp_path, capsys, option, target,
+                                                                               says):
+    log = tmp_path / "run.mcap"
+    _write_run(log)
+    (tmp_path / "FILE").write_text("a file, not a folder\n")
+    (tmp_path / "DIR").mkdir()
+    assert vstb_main(["review", str(log), option, str(tmp_path / target)]) == 2
+    assert capsys.readouterr().err == f"vstb review: error: {says.format(tmp=tmp_path)}\n"
 
 
 def test_wheel_tracks_follow_the_rover_geometry():

@@ -114,6 +114,10 @@ def test_a_field_left_out_is_its_nominal_value() -> None:
          ["wheel_radius_error", "mean"]),
         ("[imu]\ngyro_noise_rad_s = { uniform = [1e-4, 1e-5] }\n", ["imu.gyro_noise_rad_s", "low <= high"]),
         ("[terrain]\nseed = { uniform = [0, 10] }\n", ["terrain.seed", "integer"]),
+        ("[terrain]\nseed = 3.5\n", ["bad.toml", "terrain.seed", "must be a whole number, got 3.5"]),
+        ("[terrain]\nseed = { constant = 3.5 }\n", ["bad.toml", "terrain.seed", "whole number"]),
+        ("[terrain]\nkind = { choice = ['flat', 'sand'], weights = [1e308, 1e308] }\n",
+         ["bad.toml", "terrain.kind", "weights", "finite sum"]),
         ("[start]\nheading_rad = 'north'\n", ["start.heading_rad"]),
         ("[plant\nslip = 1\n", ["bad.toml", "not valid TOML"]),
     ],
@@ -125,6 +129,10 @@ def test_a_bad_file_names_the_file_and_the_field(tmp_path: Path, text: str, name
         load_dispersions(path)
     for name in names:
         assert name in str(err.value)
+
+
+def test_a_whole_constant_in_an_integer_field_is_that_integer() -> None:
+    assert parse_dispersions({"terrain": {"seed": 3.0}}, Path("mini.toml")).draw(0, 0).terrain_seed == 3
 
 
 def test_a_missing_file_is_named(tmp_path: Path) -> None:

@@ -108,6 +108,56 @@ def test_bad_input_exits_2_before_any_run(tmp_path: Path, capsys: pytest.Capture
     assert not (tmp_path / "out" / "montecarlo.json").exists()
 
 
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        (["--workers", "-1"], "--workers -1: expected a number of worker processes >= 1"),
+        (["--workers", "0"], "--workers 0: expected a number of worker processes >= 1"),
+        (["--matrix", "MATRIX"], "MATRIX: no [[scenario]] entries"),
+        (["--out", "FILE"], "--out FILE: is a file, not a folder"),
+        (["--out", "FILE/mc"], "--out FILE/mc: FILE is a file, not a folder"),
+        (["--dispersions", "WEIGHTS"], "WEIGHTS: field terrain.kind: weights must be >= 0 with a positive, "),
+        (["--dispersions", "SEED"], "SEED: field terrain.seed: an integer field's constant must be a whole "),
+    ],
+)
+def test_bad_workers_matrix_out_or_dispersions_exit_2_naming_them_before_any_cluster(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+        extra: list[str], says: str) -> None:
+    def no_cluster(*_args, **_kwargs):
+        raise AssertionError("a cluster or a run was started for bad input")
+
+    monkeypatch.setattr("procedures.montecarlo.cli.run_job", no_cluster)
+    monkeypatch.setattr("procedures.montecarlo.cli.run_task", no_cluster)
+    files = {"MATRIX": "scenario = 5\n", "FILE": "a file, not a folder\n",
+             "WEIGHTS": '[terrain]\nkind = { choice = ["flat", "sand"], weights = [1e308, 1e308] }\n',
+             "SEED": "[terrain]\nseed = 3.5\n"}
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+
+    def fill(text: str) -> str:  # each placeholder name -> its file under tmp_path
+        for name in files:
+            text = text.replace(name, str(tmp_path / name))
+        return text
+
+    out = tmp_path / "out"  # a later --out wins
+    status = vstb_main(["montecarlo", "--runs", "1", "--no-plots", "--out", str(out), *map(fill, extra)])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert err.startswith(f"vstb montecarlo: error: {fill(says)}"), err
+    assert err.count("\n") == 1 and not out.exists()
+
+
+def test_montecarlo_reads_a_matrix_through_the_campaigns_own_check(tmp_path: Path) -> None:
+    path = tmp_path / "m.toml"
+    for text in ("scenario = 5\n", "matrix = 1\nscenario = []\n", "[[scenario]]\nrequired_rate = 0.9\n"):
+        path.write_text(text)
+        with pytest.raises(MatrixError) as campaign:
+            load_matrix(path)
+        with pytest.raises(MatrixError) as montecarlo:
+            load_matrix_with_rates(path)
+        assert str(montecarlo.value) == str(campaign.value)
+
+
 def test_a_run_stopped_by_a_silent_emulator_is_run_once_more_on_a_new_stack_and_says_so(monkeypatch) -> None:
     from procedures.montecarlo import runs
 
