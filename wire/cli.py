@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import signal
 import socket
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import sys
 from firmware_model.errors import finite_number
 from wire.codec import DbcError
 from wire.imu_link import ImuLinkError
-from wire.loopback import LoopbackError, run_loopback
+from wire.loopback import LoopbackError, check_offer, run_loopback
 from wire.netns import NetnsError, PrivateNamespace, namespaces_supported
 from wire.transport import NETNS_ENV, SPEC_HELP, BusSpecError, resolve_spec, vcan0_present
 
@@ -51,9 +52,36 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     vcan.set_defaults(func=run_vcan_command)
 
 
+class _Stopped(BaseException):  # noqa: N818 - like KeyboardInterrupt: an ending, not an error
+    """SIGINT or SIGTERM during `vstb loopback`: unwinds the exchange so its namespace and stand-in go."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_stopped(signum: int, _frame: object) -> None:
+    raise _Stopped(signum)
+
+
 def run_loopback_command(args: argparse.Namespace) -> int:
-    """`vstb loopback`: make a private namespace when `auto` needs one, run, print, clean up."""
+    """`vstb loopback`: make a private namespace when `auto` needs one, run, print, clean up (also on
+    SIGINT/SIGTERM: exit 130/143)."""
+    previous = {signum: signal.signal(signum, _raise_stopped) for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
+        return _run_loopback(args)
+    except _Stopped as stopped:
+        name = signal.Signals(stopped.signum).name
+        print(f"vstb loopback: stopped by {name}; the stand-in and the namespace are gone", file=sys.stderr)
+        return 128 + stopped.signum
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _run_loopback(args: argparse.Namespace) -> int:
+    try:
+        check_offer(args.rate, args.seconds)  # before any namespace is made
         with contextlib.ExitStack() as stack:
             netns = None
             if args.can == "auto" and not vcan0_present() and resolve_spec("auto").startswith("virtual:"):

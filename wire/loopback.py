@@ -44,10 +44,12 @@ from wire.errors import WireError
 from wire.imu_link import ImuReceiver
 from wire.ports import free_port
 from wire.standin import COMMANDS_PER_TICK, READY_LINE
-from wire.transport import BusSpecError, open_bus, parse_spec, resolve_spec
+from wire.transport import SATURATED_BUS_FPS, BusSpecError, open_bus, parse_spec, resolve_spec
 
 FRAMES_PER_TICK = 2 * (COMMANDS_PER_TICK + 1)
 """11 frames each way per tick."""
+MAX_SECONDS = 3600.0
+"""The longest exchange `run_loopback` offers (s): an hour is a soak; a longer one is a typo."""
 START_ANGLE_RAD = limits(DRIVE_STATUS["LF"], "ANGLE")[1] - 5.0
 """The stand-in's wheels start 5 rad below the DRIVE_STATUS.ANGLE wrap, so a run crosses it."""
 RATE_TOLERANCE = 1.5e-4
@@ -335,6 +337,15 @@ def _stop(process: subprocess.Popen) -> None:
             process.wait(timeout=5.0)
 
 
+def check_offer(rate_fps: float, seconds: float) -> None:
+    """LoopbackError unless the offered rate (frames/s) fits a CAN bus and the duration (s) is sane."""
+    if not 0 < rate_fps <= SATURATED_BUS_FPS:
+        raise LoopbackError(f"rate {rate_fps:g} frames/s: must be above 0 and at most {SATURATED_BUS_FPS}, "
+                            "what a 1 Mbit/s CAN bus carries")
+    if not 0 < seconds <= MAX_SECONDS:
+        raise LoopbackError(f"seconds {seconds:g}: must be above 0 and at most {MAX_SECONDS:.0f}")
+
+
 def run_loopback(
     spec: str, rate_fps: float = 8000.0, seconds: float = 2.0, netns: str | None = None
 ) -> LoopbackSummary:
@@ -342,8 +353,7 @@ def run_loopback(
 
     The transport must reach another process: socketcan or udp_multicast, not virtual.
     """
-    if rate_fps <= 0 or seconds <= 0:
-        raise LoopbackError(f"rate ({rate_fps}) and seconds ({seconds}) must be positive")
+    check_offer(rate_fps, seconds)
     concrete = resolve_spec(spec, netns=netns)
     parsed = parse_spec(concrete)
     if parsed.interface == "virtual":

@@ -173,17 +173,21 @@ class PrivateNamespace:
             ["-n", self.name, "link", "set", "lo", "up"],
             ["-n", self.name, "route", "add", "224.0.0.0/4", "dev", "lo"],
         ]
-        for step in steps:
-            result = _ip(step)
-            if step[0] == "netns" and result.returncode == 0:
-                self.created = True
-            if result.returncode != 0:
-                self.delete()
-                raise NetnsError(
-                    f"cannot create network namespace {self.name!r}: `ip {' '.join(step)}` failed: "
-                    f"{result.stderr.strip() or result.returncode}; this needs root and a kernel "
-                    "with network namespaces (CONFIG_NET_NS)"
-                )
+        self.created = True  # a delete is owed from here on, also when a signal interrupts the add
+        try:
+            for step in steps:
+                result = _ip(step)
+                if result.returncode != 0:
+                    if step[0] == "netns":
+                        self.created = False  # the add failed: there is nothing of ours to delete
+                    raise NetnsError(
+                        f"cannot create network namespace {self.name!r}: `ip {' '.join(step)}` failed: "
+                        f"{result.stderr.strip() or result.returncode}; this needs root and a kernel "
+                        "with network namespaces (CONFIG_NET_NS)"
+                    )
+        except BaseException:
+            self.delete()
+            raise
         return self
 
     def delete(self) -> None:

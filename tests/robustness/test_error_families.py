@@ -49,7 +49,7 @@ def test_refusals_are_caught_by_family(tmp_path) -> None:
         open_bus("serial:/dev/ttyS0")
     with pytest.raises(WireError, match="DRIVE_CMD_LF.RATE_CMD"):
         Codec().encode("DRIVE_CMD_LF", {"RATE_CMD": 9.0, "ENABLE": 1, "TICK": 0})
-    with pytest.raises(WireError, match="must be positive"):
+    with pytest.raises(WireError, match="rate 0 frames/s: must be above 0"):
         run_loopback("virtual:x", rate_fps=0.0)
     with pytest.raises(GatewayError, match="unknown authority action"):
         Authority().request("tc", "steal")

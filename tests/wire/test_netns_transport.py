@@ -280,6 +280,32 @@ def test_namespace_deleted_on_exception() -> None:
     assert not os.path.exists(f"/run/netns/{name}")
 
 
+def test_a_signal_while_the_namespace_is_being_made_leaves_none_behind(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """SIGINT/SIGTERM (raised as an exception in the main thread) between `ip netns add` and the rest of
+    the set-up: the namespace was made but `with` never entered, so create() itself must delete it."""
+    from wire import netns
+
+    ok, reason = netns.namespaces_supported()
+    if not ok:
+        pytest.skip(reason)
+    real_ip = netns._ip
+    namespace = PrivateNamespace()
+
+    def interrupted_after_the_add(step):
+        if step[0] != "netns":
+            assert os.path.exists(f"/run/netns/{namespace.name}")  # the add really ran
+            raise KeyboardInterrupt
+        return real_ip(step)
+
+    monkeypatch.setattr(netns, "_ip", interrupted_after_the_add)
+    with pytest.raises(KeyboardInterrupt):
+        namespace.create()
+    monkeypatch.undo()
+    assert not os.path.exists(f"/run/netns/{namespace.name}") and namespace.created is False
+
+
 def test_enter_missing_namespace_error() -> None:
     with pytest.raises(NetnsError, match="does not exist"), enter_netns("vstb-never-made"):
         pass
