@@ -95,7 +95,26 @@ included, accepts)."""
 
 
 def _encode(message: Any) -> bytes:
-    return orjson.dumps(message, default=_json_default, option=_JSON_OPTIONS)
+    try:
+        return orjson.dumps(message, default=_json_default, option=_JSON_OPTIONS)
+    except TypeError as exc:
+        if "64-bit" not in str(exc):
+            raise
+        return orjson.dumps(_big_ints_as_text(message), default=_json_default, option=_JSON_OPTIONS)
+
+
+def _big_ints_as_text(value: Any) -> Any:
+    """`value` with every integer beyond 64 bits as its decimal text (orjson refuses them): only a bad
+    request carries one (a command's args), and its record, what was asked, must still be kept."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return value if -(2**63) <= value < 2**64 else str(value)
+    if isinstance(value, dict):
+        return {key: _big_ints_as_text(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_big_ints_as_text(item) for item in value]
+    return value
 
 
 def _json_default_or_str(value: Any) -> Any:
@@ -109,7 +128,12 @@ def encode_json(message: dict) -> bytes:
     """A message as the compact UTF-8 JSON the recorder writes (dataclasses, bytes, sets as in `record`;
     anything else as its str(), like the ground's payloads), for a producer that sends the same object
     elsewhere too (the gateway's telemetry: encoded once per tick, for zenoh and for the MCAP)."""
-    return orjson.dumps(message, default=_json_default_or_str, option=_JSON_OPTIONS)
+    try:
+        return orjson.dumps(message, default=_json_default_or_str, option=_JSON_OPTIONS)
+    except TypeError as exc:
+        if "64-bit" not in str(exc):
+            raise
+        return orjson.dumps(_big_ints_as_text(message), default=_json_default_or_str, option=_JSON_OPTIONS)
 
 
 @dataclass

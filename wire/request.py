@@ -52,6 +52,8 @@ def parse_request(payload: Any, *, allow_empty: bool = False) -> dict[str, Any]:
         raise RequestError(f"request is not JSON ({exc.msg} at char {exc.pos}): {quote(text)}") from None
     except RecursionError:
         raise RequestError("request JSON nests too deeply") from None
+    except ValueError as exc:  # an integer past Python's digit limit for conversion
+        raise RequestError(f"request has a number that cannot be read ({exc})") from None
     if not isinstance(obj, dict):
         raise RequestError(f"request must be a JSON object, got {type(obj).__name__}")
     return obj

@@ -173,6 +173,9 @@ def _montecarlo(args: argparse.Namespace) -> int:
             raise MatrixError(f"--seed {args.seed}: expected >= 0")
         check_cluster(args.cluster)
         check_workers(args.workers)
+        if args.wait_workers < 0:
+            raise ProcedureArgumentError(
+                f"--wait-workers {args.wait_workers}: expected a number of workers >= 0")
         check_out_dir(args.out, "--out", ProcedureArgumentError)
         matrix, matrix_rate, scenario_rates = load_matrix_with_rates(args.matrix)
         dispersions = load_dispersions(args.dispersions)

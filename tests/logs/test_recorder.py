@@ -150,6 +150,21 @@ def test_a_nan_is_recorded_as_null_so_strict_json_readers_keep_the_message(tmp_p
         {"time_s": 1.0, "pose": {"x": None, "y": None}, "ids": {"3": "a"}}
 
 
+def test_a_request_with_an_integer_beyond_64_bits_is_still_recorded(tmp_path):
+    """A bad command request may carry any JSON integer; the gateway rejects it, and its /commands record
+    (what was asked) must be kept: orjson refuses the integer, so it is written as its decimal text."""
+    path = tmp_path / "big.mcap"
+    request = {"kind": "request", "command": "ARC", "args": {"arc_length_m": 2**70, "list": [-(2**64), 7]},
+               "reply": {"status": "rejected"}}
+    with Recorder(path) as rec:
+        rec.record("/commands", request)
+    assert rec.stats.errors == 0
+    with open(path, "rb") as f:
+        (data,) = [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/commands"])]
+    assert data["args"] == {"arc_length_m": str(2**70), "list": [str(-(2**64)), 7]}
+    assert data["reply"] == {"status": "rejected"}
+
+
 def test_a_dataclass_is_recorded_as_its_fields_nested_ones_too(tmp_path):
     from dataclasses import asdict
 

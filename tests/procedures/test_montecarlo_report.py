@@ -113,6 +113,7 @@ def test_bad_input_exits_2_before_any_run(tmp_path: Path, capsys: pytest.Capture
     [
         (["--workers", "-1"], "--workers -1: expected a number of worker processes >= 1"),
         (["--workers", "0"], "--workers 0: expected a number of worker processes >= 1"),
+        (["--wait-workers", "-1"], "--wait-workers -1: expected a number of workers >= 0"),
         (["--matrix", "MATRIX"], "MATRIX: no [[scenario]] entries"),
         (["--out", "FILE"], "--out FILE: is a file, not a folder"),
         (["--out", "FILE/mc"], "--out FILE/mc: FILE is a file, not a folder"),

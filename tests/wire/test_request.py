@@ -29,6 +29,7 @@ def test_an_empty_payload_is_the_empty_object_only_where_allowed() -> None:
         (b"{not json", "not JSON (Expecting property name enclosed in double quotes at char 1)"),
         (b"[" * 20_000 + b"]" * 20_000, "nests too deeply"),
         (b"[1, 2]", "must be a JSON object, got list"),
+        (b'{"x": ' + b"9" * 5000 + b"}", "has a number that cannot be read (Exceeds the limit"),
         (b" " * (MAX_REQUEST_BYTES + 1), f"is {MAX_REQUEST_BYTES + 1} bytes; at most {MAX_REQUEST_BYTES}"),
     ],
 )
