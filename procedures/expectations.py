@@ -402,7 +402,8 @@ def _commanded_m(j: Judgement) -> float:
 def _less_distance(j: Judgement, want: Any) -> list[Check]:
     commanded, tol = _commanded_m(j), j.tol["distance_tol_m"]
     ok = (j.obs.path_m < commanded - tol) == want
-    expected = f"less than the commanded {commanded:.2f} m by more than {tol} m"
+    expected = (f"less than the commanded {commanded:.2f} m by more than {tol} m" if want
+                else f"no less than the commanded {commanded:.2f} m, within {tol} m")
     return [Check("less_distance", ok, expected, j.driven_seen)]
 
 

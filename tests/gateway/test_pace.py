@@ -32,6 +32,17 @@ def _sync_and_see_held(testbed) -> list:
     return frames
 
 
+def _holds(testbed, tick: int, count: int) -> list:
+    """The frames up to `count` more hold heartbeats for `tick`; asserts they came and nothing else did."""
+    frames: list = []
+    for _ in range(count):
+        got = testbed.collect(lambda f: _heartbeat(f, tick) == HEARTBEAT_HOLD, timeout_s=10.0)
+        assert got and _heartbeat(got[-1], tick) == HEARTBEAT_HOLD, got
+        frames += got
+    assert all(_heartbeat(f, tick) == HEARTBEAT_HOLD for f in frames), frames
+    return frames
+
+
 def _finish(testbed) -> list:
     """Collect the frames of the released tick up to its final heartbeat, and go to the next tick."""
     k = testbed.tick
@@ -47,8 +58,7 @@ def test_an_idle_paced_gateway_holds_the_tick_and_runs_it_only_on_an_accepted_co
     assert rig.gateway.set_pace(True) is True
     frames = _sync_and_see_held(rig.testbed)
     assert all(f.arbitration_id == HEARTBEAT_ID for f in frames)  # no setpoints: the tick did not run
-    more = rig.testbed.collect(timeout_s=0.3)  # holding goes on: only hold heartbeats
-    assert all(_heartbeat(f, 1) == HEARTBEAT_HOLD for f in more)
+    _holds(rig.testbed, 1, 2)  # holding goes on: hold heartbeats, and only those
     assert rig.gateway.stats.ticks == 1 and rig.gateway.status()["held"] is True
     reply = rig.gateway.submit("tc", "ARC", ARC)
     assert reply["status"] == "accepted"
@@ -68,8 +78,7 @@ def test_a_rejected_command_releases_nothing(make_rig):
     _sync_and_see_held(rig.testbed)
     reply = rig.gateway.submit("tc", "ARC", {"arc_length_m": 1.0e6, "delta_heading_rad": 0.0})
     assert reply["status"] == "rejected"
-    more = rig.testbed.collect(timeout_s=0.3)
-    assert all(_heartbeat(f, 0) == HEARTBEAT_HOLD for f in more)
+    _holds(rig.testbed, 0, 2)  # still held: hold heartbeats, and only those
     assert rig.gateway.stats.ticks == 0 and rig.gateway.status()["held"] is True
     assert rig.gateway.set_pace(False) is False  # pace off: the held tick runs
     _finish(rig.testbed)

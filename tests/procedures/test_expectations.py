@@ -60,6 +60,16 @@ def test_on_waydisc_and_pointing_pass_on_both_views() -> None:
     assert _failed(test, _obs(Pose(2.5, 0.0, 0.0))) == []
 
 
+def test_less_distance_fails_on_a_drive_of_the_full_length_and_says_what_it_saw() -> None:
+    assert _failed(_test({"less_distance": True}), _obs(Pose(2.95, 0.0, 0.0), path_m=2.95)) == [
+        "less_distance: expected less than the commanded 3.00 m by more than 0.1 m; "
+        "seen drove 2.950 m of truth track"]
+    assert _failed(_test({"less_distance": False}), _obs(Pose(2.5, 0.0, 0.0), path_m=2.5)) == [
+        "less_distance: expected no less than the commanded 3.00 m, within 0.1 m; "
+        "seen drove 2.500 m of truth track"]
+    assert _failed(_test({"less_distance": False}), _obs(Pose(2.95, 0.0, 0.0), path_m=2.95)) == []
+
+
 def test_waydisc_miss_is_reported_with_what_was_seen() -> None:
     failures = _failed(_test({"on_waydisc": True}), _obs(Pose(1.5, 0.0, 0.0)))
     assert failures == [

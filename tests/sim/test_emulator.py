@@ -11,7 +11,7 @@ from firmware_model import geometry
 from vstb_sim.emulator import CRASH_EXIT_CODE, EmulatorConfig
 from vstb_sim.faults import FaultSchedule, parse_fault
 from vstb_sim.kinematic import KinematicPlant
-from vstb_sim.nodes import FAULT_DEADMAN, FAULT_ESTOP, FAULT_STALL
+from vstb_sim.nodes import FAULT_DEADMAN, FAULT_ESTOP, FAULT_STALL, hazards_in_range
 from vstb_sim.sensors import VoConfig
 from vstb_sim.umbilical import Umbilical
 from wire.codec import frame_id
@@ -240,6 +240,15 @@ def test_hazards_in_rover_frame(make_rig):
     assert rig.cmd.received.hazards[0]["COUNT"] == 2
     ys = sorted(h["Y"] for h in rig.cmd.received.hazards)
     assert ys[0] == pytest.approx(-3.0, abs=1e-3)
+
+
+def test_hazards_are_reported_in_the_frame_of_a_rover_that_moved_and_turned() -> None:
+    """Rover at site (1, 2) heading +90 deg (facing +y, east): an obstacle 3 m east is straight ahead,
+    one 1 m north is on its left (rover y < 0, y to the right), one 1 m south on its right."""
+    seen = hazards_in_range([(1.0, 5.0, 0.3), (2.0, 2.0, 0.2), (0.0, 2.0, 0.4), (40.0, 2.0, 0.5)],
+                            1.0, 2.0, math.pi / 2, range_m=5.0)
+    assert [(round(o.x_m, 9), round(o.y_m, 9), o.radius_m) for o in seen] == [
+        (0.0, -1.0, 0.2), (0.0, 1.0, 0.4), (3.0, 0.0, 0.3)]  # nearest first; the far one unseen
 
 
 def test_vo_fixes_at_the_interval(make_rig):
