@@ -141,6 +141,7 @@ class _Process:
                 if self.ready_line is None and line.startswith(f"vstb {self.name} ready"):
                     self.ready_line = line
                     self._ready.set()
+        self.proc.stdout.close()  # here: closing it from another thread would wait for this read's lock
         self._ready.set()  # EOF: the process ended (ready_line stays None if it never got there)
 
     def stderr_tail(self, lines: int = 15) -> str:
@@ -180,7 +181,9 @@ class _Process:
         return self.proc.returncode
 
     def close(self) -> None:
-        if self.proc.stdout is not None:
+        """Close the stderr file; the stdout pipe too unless its reader still holds it (it closes it at
+        EOF: closing it under a blocked read would wait for the read)."""
+        if self.proc.stdout is not None and not self._reader.is_alive():
             self.proc.stdout.close()
         self._stderr.close()
 
@@ -412,7 +415,33 @@ class Stack:
 
     def stop(self) -> dict[str, int | None]:
         """Stop the emulator (SIGTERM), then the gateway (SIGINT: the MCAP closes with its summary),
-        each by PID with a SIGKILL fallback; delete the namespace if this Stack made it."""
+        each by PID with a SIGKILL fallback; delete the namespace if this Stack made it.
+
+        The stopping runs on a thread of its own, which a signal's exception cannot reach: a SIGINT or
+        SIGTERM that arrives meanwhile (procedures.interrupt raises in the main thread) is raised here
+        once the stop is complete, so a stack is never left half-stopped (the gateway running, its
+        namespace kept) by the interrupt that was stopping it. The SIGKILL fallbacks bound the wait."""
+        codes: dict[str, int | None] = {}
+        done = threading.Event()  # not Thread.join: one interrupted by a signal marks the thread ended
+
+        def stop_now() -> None:
+            try:
+                codes.update(self._stop_now())
+            finally:
+                done.set()
+
+        threading.Thread(target=stop_now, name="stack-stop", daemon=True).start()
+        interrupted: BaseException | None = None
+        while not done.is_set():
+            try:
+                done.wait()
+            except BaseException as exc:  # noqa: BLE001 - a signal's exception: finish the stop first
+                interrupted = interrupted or exc
+        if interrupted is not None:
+            raise interrupted
+        return codes
+
+    def _stop_now(self) -> dict[str, int | None]:
         codes: dict[str, int | None] = {}
         with self._stop_lock:
             self._stopped = True

@@ -5,6 +5,7 @@ A scripted testbed in this process plays the emulator, so these run before (and 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -13,7 +14,7 @@ from collections import Counter
 
 import pytest
 
-from gateway.stack import Stack, StackError, wait_for
+from gateway.stack import Stack, StackError, live_stacks, wait_for
 from logs.review import review
 from vstb_sim.standin.testbed import ScriptedTestbed
 from wire.codec import frame_id
@@ -140,3 +141,49 @@ def test_a_process_that_fails_to_start_is_named_with_its_stderr_and_cleaned_up(t
     namespaces = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
     assert f"vstb-{os.getpid()}-" not in namespaces
 
+
+
+class _Signalled(BaseException):  # noqa: N818 - stands for procedures.interrupt.Interrupted
+    """What a signal handler raises in the main thread (as procedures.interrupt does for SIGINT)."""
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+
+
+def test_a_signal_during_stop_is_raised_only_once_the_stack_is_stopped(tmp_path):
+    """An interrupt that lands while stop() waits for a slow emulator used to abandon the stop half
+    done: the gateway left running, the namespace kept, the stack no longer listed as live."""
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers run in the main thread only")
+    stack = Stack(run_dir=tmp_path).start()
+    pids, namespace = stack.pids, stack.netns
+
+    def raise_signalled(_signum, _frame):
+        raise _Signalled
+
+    previous = signal.signal(signal.SIGUSR1, raise_signalled)
+    os.kill(pids["sim"], signal.SIGSTOP)  # a starved emulator: the stop waits for it
+    timers = [threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGUSR1)),
+              threading.Timer(1.5, os.kill, (pids["sim"], signal.SIGCONT))]
+    try:
+        for timer in timers:
+            timer.start()
+        with pytest.raises(_Signalled):
+            stack.stop()
+        assert not _running(pids["sim"]) and not _running(pids["gateway"])
+        assert not os.path.exists(f"/run/netns/{namespace}")
+        assert stack not in live_stacks()
+    finally:
+        for timer in timers:
+            timer.cancel()
+        signal.signal(signal.SIGUSR1, previous)
+        for pid in pids.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+        stack.stop()
+        subprocess.run(["ip", "netns", "del", namespace], capture_output=True, check=False)
