@@ -3,7 +3,8 @@
 Exit status: 0 when every test passed (and the wear study ran), 1 when a test failed or the wear
 study could not run, 2 for a bad matrix or argument, 130 / 143 after SIGINT / SIGTERM (every stack
 stopped, a partial report marked `interrupted`: procedures.interrupt). A progress bar on a terminal,
-plain lines otherwise (CI logs). `vstb clean` deletes the namespaces that dead vstb processes left.
+plain lines otherwise (CI logs). `vstb clean` deletes the namespaces and Monte Carlo stack folders that
+dead vstb processes left.
 """
 
 from __future__ import annotations
@@ -30,12 +31,11 @@ from gateway.stack import StackError
 from logs.paths import check_out_dir
 from procedures.campaign import run_campaign
 from procedures.errors import ProcedureArgumentError, ProcedureError
-from procedures.interrupt import run_interruptible
+from procedures.interrupt import STACK_DIR_PREFIX, run_interruptible, sweep_stale
 from procedures.matrix import DEFAULT_MATRIX, MatrixError
 from procedures.report import TABLE_TITLES, report_dict, summary_line
 from procedures.results import CampaignResult, ProgressUpdate
 from procedures.wear import DEFAULT_TERRAINS, WearStudyResult, percent_table, run_wear_study, wear_table
-from wire.netns import sweep_stale_namespaces
 from wire.transport import SPEC_HELP
 from wire.zenoh_auth import AuthFileError
 
@@ -326,19 +326,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     clean = subparsers.add_parser(
         "clean",
-        help="delete the vstb-<pid>-* network namespaces that dead vstb processes left behind",
-        description="A campaign killed with SIGKILL cannot delete its namespace; this deletes every "
-        "vstb-<pid>-<n> namespace whose pid is no longer running (the campaign, wear-study and demo "
-        "commands do the same when they start).",
+        help="delete the vstb-<pid>-* network namespaces and Monte Carlo stack folders that dead vstb "
+        "processes left behind",
+        description="A campaign or Monte Carlo worker killed with SIGKILL cannot delete its namespace or "
+        "its stack folder; this deletes every vstb-<pid>-<n> namespace and every "
+        f"$TMPDIR/{STACK_DIR_PREFIX}<plant>-<pid>-* folder whose pid is no longer running (the campaign, "
+        "wear-study, demo and montecarlo commands do the same when they start).",
     )
     clean.set_defaults(func=run_clean)
 
 
 def run_clean(_args: argparse.Namespace) -> int:
-    """`vstb clean`: 0 when every stale namespace was deleted (or there was none), 1 otherwise."""
-    deleted, failed = sweep_stale_namespaces()
+    """`vstb clean`: 0 when everything stale was deleted (or there was nothing), 1 otherwise."""
+    deleted, removed, failed = sweep_stale()
     names = f": {' '.join(deleted)}" if deleted else ""
     print(f"vstb clean: deleted {len(deleted)} stale namespace(s){names}")
+    folders = f": {' '.join(removed)}" if removed else ""
+    print(f"vstb clean: removed {len(removed)} stale stack folder(s){folders}")
     for line in failed:
         print(f"vstb clean: could not delete {line}", file=sys.stderr)
     return 1 if failed else 0

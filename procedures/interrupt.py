@@ -17,13 +17,18 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
+import shutil
 import signal
+import subprocess
 import sys
+import tempfile
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
+from pathlib import Path
 
 from gateway.stack import stop_all_stacks
-from wire.netns import sweep_stale_namespaces
+from wire.netns import NAME_PREFIX, stale_namespaces, sweep_stale_namespaces
 
 HANDLED = (signal.SIGINT, signal.SIGTERM)
 
@@ -92,20 +97,93 @@ def stop_stacks(why: Interrupted) -> int:
     return stop_all_stacks(f"vstb was {why}")
 
 
+STACK_DIR_PREFIX = "vstb-mc-stack-"
+"""A Monte Carlo worker's stack folder, in the temp folder, is `vstb-mc-stack-<plant>-<pid>-<random>`
+(procedures.montecarlo.runs.stack_dir_prefix): the pid of the worker process that made it."""
+_STACK_DIR = re.compile(rf"^{re.escape(STACK_DIR_PREFIX)}[a-z]+-(\d+)-[A-Za-z0-9_]+$")
+
+
+def _pid_dead(pid: int) -> bool:
+    """True only when no process has this pid (a live one, even someone else's or a reused pid, is
+    never taken for dead)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # PermissionError: alive, another user's
+        return False
+    except (OverflowError, ValueError):  # no pid at all: not a folder of ours
+        return False
+    return False
+
+
+def stale_stack_dirs(pids: Collection[int] | None = None) -> list[Path]:
+    """The Monte Carlo stack folders whose worker is dead (of `pids` only, if given): a worker SIGKILLed
+    by its nanny or the OOM killer could not remove its own. A folder whose pid is alive is never stale."""
+    try:
+        entries = sorted(Path(tempfile.gettempdir()).iterdir())
+    except OSError:
+        return []
+    stale = []
+    for path in entries:
+        match = _STACK_DIR.match(path.name)
+        if match is None or path.is_symlink() or not path.is_dir():
+            continue
+        pid = int(match.group(1))
+        if pid != os.getpid() and (pids is None or pid in pids) and _pid_dead(pid):
+            stale.append(path)
+    return stale
+
+
+def sweep_stale_stack_dirs(pids: Collection[int] | None = None) -> tuple[list[str], list[str]]:
+    """Remove the stale stack folders (of `pids` only, if given); (removed, failed with the reason)."""
+    removed, failed = [], []
+    for path in stale_stack_dirs(pids):
+        shutil.rmtree(path, ignore_errors=True)
+        if path.exists():
+            failed.append(f"{path}: still there after removing it")
+        else:
+            removed.append(str(path))
+    return removed, failed
+
+
+def sweep_stale(pids: Collection[int] | None = None) -> tuple[list[str], list[str], list[str]]:
+    """Delete what dead vstb processes left behind (of `pids` only, if given: a job's dead workers):
+    their `vstb-<pid>-<n>` namespaces and their Monte Carlo stack folders; (namespaces deleted,
+    folders removed, failures with the reason). Only a pid that is no longer running counts."""
+    if pids is None:
+        deleted, failed = sweep_stale_namespaces()
+    else:
+        deleted, failed = [], []
+        wanted = {f"{NAME_PREFIX}{pid}-" for pid in pids}
+        for name in stale_namespaces():
+            if not any(name.startswith(prefix) for prefix in wanted):
+                continue
+            result = subprocess.run(["ip", "netns", "del", name], capture_output=True, text=True, check=False)
+            if result.returncode == 0:
+                deleted.append(name)
+            else:
+                failed.append(f"{name}: {result.stderr.strip() or result.returncode}")
+    removed, dir_failed = sweep_stale_stack_dirs(pids)
+    failures = [f"namespace {line}" for line in failed] + [f"stack folder {line}" for line in dir_failed]
+    return deleted, removed, failures
+
+
 def sweep_at_start(command: str) -> None:
-    """Delete the namespaces that dead vstb processes left behind (a SIGKILLed campaign). Quietly:
-    which ones there are depends on what else ran on the machine, and the command's own output must
-    not (`vstb clean` lists them); only a namespace that could not be deleted is named, on stderr."""
-    _deleted, failed = sweep_stale_namespaces()
+    """Delete the namespaces and Monte Carlo stack folders that dead vstb processes left behind (a
+    SIGKILLed campaign or worker). Quietly: which ones there are depends on what else ran on the
+    machine, and the command's own output must not (`vstb clean` lists them); only one that could not
+    be deleted is named, on stderr."""
+    _deleted, _removed, failed = sweep_stale()
     for line in failed:
-        print(f"vstb {command}: could not delete stale namespace {line}", file=sys.stderr)
+        print(f"vstb {command}: could not delete stale {line}", file=sys.stderr)
 
 
 def run_interruptible(
     command: str, body: Callable[[], int], exit_now: Callable[[int], None] = os._exit
 ) -> int:
-    """Sweep stale namespaces, run `body`; on SIGINT/SIGTERM stop every stack, print one line naming
-    the signal and the partial report, and end the process with 130/143 (see the module doc)."""
+    """Sweep stale namespaces and stack folders, run `body`; on SIGINT/SIGTERM stop every stack, print one
+    line naming the signal and the partial report, and end the process with 130/143 (see the module doc)."""
     sweep_at_start(command)
     previous = {sig: signal.getsignal(sig) for sig in HANDLED}
     if threading.current_thread() is not threading.main_thread():

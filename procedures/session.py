@@ -51,16 +51,22 @@ class StackSession:
         options = client_options(stack)
         if "credential" in options:  # signed in, the client id is the auth file's conductor
             client_id = options["credential"].user
-        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path,
-                                           **options)
-        # The buddies act for the conductor (moving the anchor, faults and obstacles need the
-        # authority holder, wire.keys), on their own session: the same client id.
-        self.buddy_client = GroundClient(stack.zenoh_port, client_id, **options)
-        self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
-        self.cable_length_m = self._cable_length()
         self.reset_request: dict[str, Any] = {}
         """Fields the emulator reset carries besides its action (start, seed, plant: DESIGN.md
         vstb/sim/control); empty, the emulator's own start state. Monte Carlo sets each run's draw here."""
+        self.conductor = Conductor.connect(stack.zenoh_port, client_id=client_id, log_path=self.log_path,
+                                           **options)
+        opened: list[Any] = [self.conductor]
+        try:  # a session that fails half-way closes what it opened: its callers only stop the stack
+            # The buddies act for the conductor (moving the anchor, faults and obstacles need the
+            # authority holder, wire.keys), on their own session: the same client id.
+            self.buddy_client = GroundClient(stack.zenoh_port, client_id, **options)
+            opened.append(self.buddy_client)
+            self.buddies = TestBuddies(self.buddy_client, log_path=self.log_path)
+            self.cable_length_m = self._cable_length()
+        except BaseException:
+            _close_all(opened)
+            raise
 
     def _cable_length(self) -> float:
         state = self.buddy_client.sim_control("state")
@@ -154,8 +160,14 @@ class StackSession:
     def close(self) -> float:
         """Close the clients and stop the stack; the sim time it reached."""
         sim_s = self.conductor.sim_time_s or 0.0
-        for closer in (self.conductor.close, self.buddy_client.close):
-            with contextlib.suppress(Exception):  # the stack may be dead already: stopping it matters
-                closer()
+        _close_all([self.conductor, self.buddy_client])
         self.stack.stop()
         return sim_s
+
+
+def _close_all(clients: list[Any]) -> None:
+    """Close each of `clients` (a Conductor gives its authority back), whatever the others do: the
+    stack may be dead already, and the rest still must close."""
+    for client in clients:
+        with contextlib.suppress(Exception):
+            client.close()

@@ -30,9 +30,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from procedures.errors import ProcedureArgumentError, ProcedureError
-from procedures.interrupt import Interrupted, as_interrupted
+from procedures.interrupt import Interrupted, as_interrupted, sweep_stale
 from procedures.montecarlo.runs import RunSpec, close_kept_stacks, execute_run, stop_live_stacks
-from wire.netns import sweep_stale_namespaces
 
 EVENT_TOPIC = "vstb-montecarlo-start"
 """Scheduler event topic: one event per run attempt, {"job", "run_id", "pid", "worker"}."""
@@ -56,7 +55,7 @@ def run_task(spec: RunSpec, job: str = "", reuse: bool = True) -> dict[str, Any]
         where = worker.address
     except ValueError:  # not on a worker (called directly)
         where = f"pid {os.getpid()}"
-    record = execute_run(spec, reuse=reuse)
+    record = execute_run(spec, reuse=reuse, job=job)
     record["worker"] = where
     return record
 
@@ -183,6 +182,8 @@ def run_job(
     own = client is None
     local = None
     stopped = False  # by a signal: the stacks were stopped already (close_kept_stacks would wait on a run)
+    worker_pids: set[int] = set()  # the processes that ran this job's runs (their start events)
+    token = uuid.uuid4().hex[:8]
     if own:
         client, local = open_client(cluster, workers)
     try:
@@ -194,7 +195,6 @@ def run_job(
                     f"--cluster {cluster}: fewer than {wait_workers} workers joined "
                     f"within {WAIT_WORKERS_S:.0f} s"
                 ) from exc
-        token = uuid.uuid4().hex[:8]
         ordered = sorted(specs, key=lambda s: s.run_id)
         wall_start = time.monotonic()
         futures = {
@@ -220,8 +220,8 @@ def run_job(
             client.cancel(list(futures))
             # the workers' stacks, also the one a run is using (close_kept_stacks would wait for that run)
             stacks = 0
-            with contextlib.suppress(Exception):
-                stacks = sum(int(n or 0) for n in client.run(stop_live_stacks).values())
+            with contextlib.suppress(Exception):  # and no run of this job starts a new one there
+                stacks = sum(int(n or 0) for n in client.run(stop_live_stacks, token).values())
             done = [records[s.run_id] for s in ordered if s.run_id in records]
             workers = 0
             with contextlib.suppress(Exception):
@@ -233,11 +233,12 @@ def run_job(
             raise stop from None
         wall_s = time.monotonic() - wall_start
         attempts: dict[int, int] = {}
-        for _, event in client.get_events(EVENT_TOPIC):
-            if isinstance(event, dict) and event.get("job") == token and isinstance(event.get("run_id"), int):
+        for event in _job_events(client, token):
+            if isinstance(event.get("run_id"), int):
                 run_id = int(event["run_id"])
                 if run_id in records:
                     attempts[run_id] = attempts.get(run_id, 0) + 1
+        worker_pids = _worker_pids(client, token)
         retried = sum(max(0, n - 1) for n in attempts.values())
         n_workers = len(client.scheduler_info().get("workers", {}))
         return JobResult(
@@ -262,5 +263,22 @@ def run_job(
                 local.close()
         if stopped and own:
             # a local worker ended by the signal itself (Ctrl-C reaches the whole process group) could not
-            # delete its stacks' namespaces; its pid is dead now, so they are stale
-            sweep_stale_namespaces()
+            # delete its stacks' namespaces and folders; its pid is dead now, so they are stale
+            sweep_stale()
+        elif own and local is not None and worker_pids:
+            # a local worker that died mid-job (SIGKILLed by its nanny, the OOM killer) left its stack's
+            # namespace and folder, named by its pid: gone with the job, only for pids no longer running
+            # (on a remote cluster the pids are other hosts')
+            sweep_stale(worker_pids)
+
+
+def _job_events(client: Any, token: str) -> list[dict[str, Any]]:
+    """The start events of job `token`'s run attempts (run_task logs one each)."""
+    return [event for _, event in client.get_events(EVENT_TOPIC)
+            if isinstance(event, dict) and event.get("job") == token]
+
+
+def _worker_pids(client: Any, token: str) -> set[int]:
+    """The pids of the worker processes that began a run of job `token`."""
+    return {int(e["pid"]) for e in _job_events(client, token)
+            if isinstance(e.get("pid"), int) and not isinstance(e.get("pid"), bool)}

@@ -38,6 +38,7 @@ from procedures.campaign import TestRunner
 from procedures.cases import TestCase
 from procedures.errors import ProcedureArgumentError, ProcedureError
 from procedures.frames import RoverPoint, pointing_error_rad
+from procedures.interrupt import STACK_DIR_PREFIX
 from procedures.matrix import Matrix
 from procedures.montecarlo.dispersions import Dispersions, Draw
 from procedures.montecarlo.logslice import LogTail, logged_since, run_log
@@ -115,10 +116,19 @@ class KeptStack:
 
     def stop(self) -> None:
         """Close the clients, stop the processes (the MCAP is closed), keep the folder until `remove`."""
-        with contextlib.suppress(Exception):
-            self.session.close()
-        with _LIVE_LOCK:
-            _LIVE_STACKS.discard(self.session.stack)
+        try:
+            with contextlib.suppress(Exception):
+                self.session.close()
+        finally:  # a signal's exception out of the stop (raised once the stop is complete) too
+            with _LIVE_LOCK:
+                _LIVE_STACKS.discard(self.session.stack)
+
+    def discard(self) -> None:
+        """Stop it and remove its folder, whatever interrupts the stop."""
+        try:
+            self.stop()
+        finally:
+            self.remove()
 
     def remove(self) -> None:
         shutil.rmtree(self.work_dir, ignore_errors=True)
@@ -131,20 +141,56 @@ _KEPT: dict[str, KeptStack] = {}
 _RUN_LOCK = threading.Lock()
 STACKS_STARTED = [0]
 """Stacks this process started for runs (kept or fresh): what reuse saves, counted."""
+_EPOCH = [0]
+"""How many times stop_live_stacks ran in this process: a run that began before the last one was
+abandoned (its job was interrupted, or its worker is closing) and may start no stack."""
+_ABANDONED_JOBS: set[str] = set()
+"""Jobs stop_live_stacks was called for: none of their runs may start a stack here, also one that
+begins after it (a task Dask had queued on this worker before the cancel reached it)."""
 
 
-def stop_live_stacks() -> int:
+@dataclass(frozen=True)
+class _Ticket:
+    """What a run was started under: the stop epoch, and its job's token ('' called directly)."""
+
+    epoch: int
+    job: str
+
+
+def _ticket(job: str) -> _Ticket:
+    with _LIVE_LOCK:
+        return _Ticket(_EPOCH[0], job)
+
+
+def _abandoned(ticket: _Ticket) -> bool:
+    """(_LIVE_LOCK held or not) True once the run's stacks were stopped under it: no new one for it."""
+    return ticket.epoch != _EPOCH[0] or (bool(ticket.job) and ticket.job in _ABANDONED_JOBS)
+
+
+class RunAbandoned(ProcedureError, RuntimeError):
+    """The run's stacks were stopped under it (its job was interrupted): it starts no new one."""
+
+
+ABANDONED_REASON = ("interrupted: this worker's stacks were stopped under the run (its job was "
+                    "interrupted, or the worker is closing); not rerun")
+
+
+def stop_live_stacks(job: str | None = None) -> int:
     """Stop every stack a run of this process still has, kept or in use (how many): a worker closing
     (its cluster shut down, the client interrupted) abandons the task's thread, and the stack's
-    processes would outlive it."""
+    processes would outlive it. From then on a run already going (and every run of `job`) starts no
+    new stack: it ends as interrupted, not rerun (on a remote cluster the worker, and a stack it kept,
+    outlive the job)."""
     with _LIVE_LOCK:
+        _EPOCH[0] += 1
+        if job:
+            _ABANDONED_JOBS.add(job)
         stacks = list(_LIVE_STACKS)
         _LIVE_STACKS.clear()
         kept = list(_KEPT.values())
         _KEPT.clear()
     for k in kept:  # its session first: it gives the authority back while the gateway still answers
-        k.stop()
-        k.remove()
+        k.discard()
     for stack in stacks:
         with contextlib.suppress(Exception):
             stack.stop()
@@ -162,8 +208,7 @@ def _drop_kept(plant: str) -> bool:
     with _LIVE_LOCK:
         kept = _KEPT.pop(plant, None)
     if kept is not None:
-        kept.stop()
-        kept.remove()
+        kept.discard()
     return kept is not None
 
 
@@ -290,26 +335,52 @@ def _open_ground_session(stack: Stack, client_id: str) -> StackSession:
     """The stack's session, opened on a thread of its own at GROUND_NICE: the threads the session starts
     inherit that priority, while the calling thread, which starts the next stack (a process inherits its
     starter's priority, and only privilege gives it back), keeps its own."""
-    with concurrent.futures.ThreadPoolExecutor(
+    opener = concurrent.futures.ThreadPoolExecutor(
         max_workers=1, thread_name_prefix="ground-session-open",
         initializer=lower_thread_priority, initargs=(GROUND_NICE,),
-    ) as opener:
-        return opener.submit(StackSession, stack, client_id=client_id).result()
+    )
+    future = opener.submit(StackSession, stack, client_id=client_id)
+    try:
+        return future.result()
+    except BaseException:
+        # a signal's exception here leaves the opener running: the session it may still make is closed
+        # once made (nobody else will hold it), so its zenoh session and keepalive do not outlive it
+        future.add_done_callback(_close_unclaimed)
+        raise
+    finally:
+        opener.shutdown(wait=False)
+
+
+def _close_unclaimed(future: concurrent.futures.Future) -> None:
+    """Close the clients of a session made for a caller that is gone (its stack is stopped apart)."""
+    if not future.cancelled() and future.exception() is None:
+        _close_clients(future.result())
+
+
+def _close_clients(session: StackSession) -> None:
+    for client in (session.conductor, session.buddy_client):
+        with contextlib.suppress(Exception):
+            client.close()
 
 
 def stack_dir_prefix(plant: str, pid: int) -> str:
     """The name a stack folder of worker process `pid` begins with (in the temp folder): a worker killed
-    (by its nanny, the OOM killer) cannot remove its own, and whoever cleans up after it finds them."""
-    return f"vstb-mc-stack-{plant}-{pid}-"
+    (by its nanny, the OOM killer) cannot remove its own; the stale sweep at every command's start and
+    `vstb clean` remove those whose pid is dead (procedures.interrupt.sweep_stale)."""
+    return f"{STACK_DIR_PREFIX}{plant}-{pid}-"
 
 
-def _start_stack(plant: str, run_id: int) -> KeptStack:
-    """A new stack for `plant` in a folder of its own, with its session; tried twice."""
+def _start_stack(plant: str, run_id: int, ticket: _Ticket | None = None) -> KeptStack:
+    """A new stack for `plant` in a folder of its own, with its session; tried twice. RunAbandoned
+    once stop_live_stacks ran under the run (`ticket`): no new stack for it."""
     reason = ""
     for attempt in (1, 2):
         work_dir = Path(tempfile.mkdtemp(prefix=stack_dir_prefix(plant, os.getpid())))
         stack = nominal_stack(plant, work_dir)
-        with _LIVE_LOCK:
+        with _LIVE_LOCK:  # with the check: a stop_live_stacks either sees this stack or refused it
+            if ticket is not None and _abandoned(ticket):
+                shutil.rmtree(work_dir, ignore_errors=True)
+                raise RunAbandoned(ABANDONED_REASON)
             _LIVE_STACKS.add(stack)
         STACKS_STARTED[0] += 1
         try:
@@ -318,12 +389,22 @@ def _start_stack(plant: str, run_id: int) -> KeptStack:
             assert stack.log_path is not None
             return KeptStack(session, LogTail(stack.log_path), work_dir, plant)
         except (StackError, ProcedureError, OSError) as exc:
-            stack.stop()
-            with _LIVE_LOCK:
-                _LIVE_STACKS.discard(stack)
-            shutil.rmtree(work_dir, ignore_errors=True)
+            _discard_stack(stack, work_dir)
             reason = f"the stack did not come up (attempt {attempt}) for run {run_id}: {exc}"
+        except BaseException:  # a signal's exception (Interrupted, KeyboardInterrupt): nothing is left
+            _discard_stack(stack, work_dir)
+            raise
     raise StackStartError(reason)
+
+
+def _discard_stack(stack: Stack, work_dir: Path) -> None:
+    """Stop a stack that did not become a kept one and remove its folder, whatever interrupts the stop."""
+    try:
+        stack.stop()
+    finally:
+        with _LIVE_LOCK:
+            _LIVE_STACKS.discard(stack)
+        shutil.rmtree(work_dir, ignore_errors=True)
 
 
 def _wheel_deg(telemetry: dict[str, Any] | None) -> float | None:
@@ -331,34 +412,48 @@ def _wheel_deg(telemetry: dict[str, Any] | None) -> float | None:
     return float(value) if isinstance(value, int | float) else None
 
 
-def execute_run(spec: RunSpec, reuse: bool = True) -> dict[str, Any]:
+def execute_run(spec: RunSpec, reuse: bool = True, job: str = "") -> dict[str, Any]:
     """Run one (test, draw) pair on this process's kept stack (`reuse`) or on a fresh one that is stopped
-    after it; its record (never raises for a failed run).
+    after it; its record (never raises for a failed run). `job`: the job's token (runner.run_task).
 
     A run whose stack died under it, or that failed for a testbed reason (a stack that did not come up,
     the gateway stopping the rover because the emulator fell silent or its IMU went stale: a starved
     machine, TESTBED_FAILURES) is run once more, on a new stack; `testbed_reruns` and `rerun_because` say
     so. A second testbed failure makes the run
     `inconclusive`: it says nothing about the flight software, and the rates leave it out (the report
-    lists it, with its replay command).
+    lists it, with its replay command). A run whose stacks stop_live_stacks stopped (an interrupted job)
+    is not rerun and starts no stack: inconclusive, its reason says it was interrupted.
     """
+    ticket = _ticket(job)
     wall_start = time.monotonic()
     with _RUN_LOCK:
-        record = _execute_once(spec, reuse)
+        record = _execute_once(spec, reuse, ticket)
         record["testbed_reruns"], record["rerun_because"] = 0, None
-        if testbed_failed(record) or record["stack_died"]:
+        if _abandoned(ticket):
+            _mark_abandoned(record)
+        elif testbed_failed(record) or record["stack_died"]:
             first = record["reason"] if not record["stack_died"] else f"the stack died: {record['reason']}"
             stacks = record["stacks_started"]
             _drop_kept(spec.plant)  # a testbed that failed once is not trusted with the rerun
-            record = _execute_once(spec, reuse)
+            record = _execute_once(spec, reuse, ticket)
             record["testbed_reruns"], record["rerun_because"] = 1, first
             record["stacks_started"] += stacks
-    record["inconclusive"] = testbed_failed(record) or record["stack_died"]
+            if _abandoned(ticket):
+                _mark_abandoned(record)
+    record["inconclusive"] = testbed_failed(record) or record["stack_died"] or _abandoned(ticket)
     record["wall_s"] = time.monotonic() - wall_start
     return record
 
 
-def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
+def _mark_abandoned(record: dict[str, Any]) -> None:
+    """The record of a run whose stacks were stopped under it: interrupted, whatever it saw then."""
+    seen = record["reason"]
+    if not seen.startswith(ABANDONED_REASON):
+        record["reason"] = ABANDONED_REASON + (f" (it saw: {seen})" if seen else "")
+    record["passed"] = False
+
+
+def _execute_once(spec: RunSpec, reuse: bool, ticket: _Ticket) -> dict[str, Any]:
     """One attempt at a run (execute_run's body)."""
     wall_start = time.monotonic()
     test = jittered(spec.test, spec.draw)
@@ -390,18 +485,41 @@ def _execute_once(spec: RunSpec, reuse: bool) -> dict[str, Any]:
         "stack_died": False,
         "stack_run": 0,
     }
+    if _abandoned(ticket):  # its job was interrupted before it began here
+        record["reason"] = ABANDONED_REASON
+        return record
     kept = _KEPT.get(spec.plant) if reuse else None
-    if kept is None:
-        try:
-            kept = _start_stack(spec.plant, spec.run_id)
-        except StackStartError as exc:
-            record["reason"] = str(exc)
-            record["wall_s"] = time.monotonic() - wall_start
-            return record
-        record["stacks_started"] = 1
-        if reuse:
+    try:
+        if kept is None:
+            try:
+                kept = _start_stack(spec.plant, spec.run_id, ticket)
+            except (StackStartError, RunAbandoned) as exc:
+                record["reason"] = str(exc)
+                record["wall_s"] = time.monotonic() - wall_start
+                return record
+            record["stacks_started"] = 1
             with _LIVE_LOCK:
-                _KEPT[spec.plant] = kept
+                abandoned = _abandoned(ticket)  # stopped while it started: a stack nobody would stop
+                if reuse and not abandoned:
+                    _KEPT[spec.plant] = kept
+            if abandoned:
+                kept.discard()
+                record["reason"] = ABANDONED_REASON
+                return record
+        return _run_on(kept, spec, test, record, reuse, wall_start)
+    except BaseException:
+        # interrupted (a signal's exception: a --replay's Ctrl-C) or a bug: a stack no longer kept has
+        # nobody else to stop it and remove its folder
+        with _LIVE_LOCK:
+            orphan = kept is not None and _KEPT.get(spec.plant) is not kept
+        if orphan:
+            kept.discard()
+        raise
+
+
+def _run_on(kept: KeptStack, spec: RunSpec, test: TestCase, record: dict[str, Any], reuse: bool,
+            wall_start: float) -> dict[str, Any]:
+    """The run on `kept` (stopped after it unless `reuse` and it is well); its record filled in."""
     session = kept.session
     session.reset_request = reset_request(spec)
     kept.tail.skip()  # what earlier runs logged is not this run's

@@ -274,7 +274,10 @@ def test_a_worker_killed_mid_job_loses_no_run_and_its_retry_is_counted(tmp_path:
             _delete_namespaces_of(killed["pid"])
             left = _delete_stack_dirs_of(killed["pid"])
     assert "pid" in killed
-    assert left and not any(p.exists() for p in left), "the killed worker's stack folder, named by its pid"
+    # the killed worker's stack folder, named by its pid: removed here, or already by another vstb
+    # command's start-up sweep (procedures.interrupt.sweep_stale: its pid is dead); either way none is left
+    assert not any(p.exists() for p in left), "the killed worker's stack folder, named by its pid"
+    assert not list(Path(tempfile.gettempdir()).glob(stack_dir_prefix("kinematic", killed["pid"]) + "*"))
     assert sorted(r["run_id"] for r in job.records) == list(range(RUNS))  # every run exactly once
     assert job.attempts[killed["run_id"]] >= 2 and job.retried >= 1
     rerun = next(r for r in job.records if r["run_id"] == killed["run_id"])
