@@ -235,16 +235,20 @@ class CommandInput(Input):
             self.cursor_position = len(self.value)
 
 
-class ConfirmReset(ModalScreen[bool]):
-    """Asks before a reset: a reset clears the panic latch, and the rover may then be commanded again."""
+class Confirm(ModalScreen[bool]):
+    """Asks a yes/no question: `y` or the yes button says yes; `n`, Escape or Enter (the Cancel button has
+    the focus) says no. F1 still panics while it is open (the app's priority binding)."""
 
     BINDINGS = [Binding("y", "answer(True)", "Yes"), Binding("n,escape", "answer(False)", "No")]
 
+    QUESTION = ""
+    YES = "Yes (y)"
+
     def compose(self) -> ComposeResult:
         with Vertical(id="confirm-box"):
-            yield Label("Reset the gateway? This clears the panic latch and the faults.", id="confirm-text")
+            yield Label(self.QUESTION, id="confirm-text")
             with Horizontal(id="confirm-buttons"):
-                yield Button("Reset (y)", variant="error", id="confirm-yes")
+                yield Button(self.YES, variant="error", id="confirm-yes")
                 yield Button("Cancel (n)", variant="primary", id="confirm-no")
 
     def on_mount(self) -> None:
@@ -260,6 +264,30 @@ class ConfirmReset(ModalScreen[bool]):
 
     def action_answer(self, answer: bool) -> None:
         self.dismiss(answer)
+
+
+class ConfirmReset(Confirm):
+    """Asks before a reset: a reset clears the panic latch, and the rover may then be commanded again."""
+
+    QUESTION = "Reset the gateway? This clears the panic latch and the faults."
+    YES = "Reset (y)"
+
+
+QUIT_WHILE = {
+    "procedure": "A procedure is running on this gateway. Quit? The console first sends a panic stop "
+    "and stops the procedure.",
+    "campaign": "A campaign is running. Quit? The console first stops its stacks (no report is written).",
+}
+
+
+class ConfirmQuit(Confirm):
+    """Asks before quitting while a job runs: yes stops the job first (JobsPanel.stop_job)."""
+
+    YES = "Stop it and quit (y)"
+
+    def __init__(self, job: str) -> None:
+        super().__init__()
+        self.QUESTION = QUIT_WHILE.get(job, f"A {job} is running. Quit? The console stops it first.")
 
 
 class ConsoleApp(App[int]):
@@ -305,6 +333,7 @@ class ConsoleApp(App[int]):
         self.telemetry: dict[str, Any] = {}
         self.redraws = 0
         """Panel redraws so far (one per new telemetry at most once per REDRAW_S, not one per tick)."""
+        self.quitting = False
 
     # ---- layout ---------------------------------------------------------------------
 
@@ -323,7 +352,13 @@ class ConsoleApp(App[int]):
                 yield Static("", id="wear", classes="panel")
                 yield RichLog(id="events", classes="panel", markup=True, wrap=False, max_lines=2000)
             with TabPane("Procedures (F7)", id="procedures"):
-                yield JobsPanel(self.campaign_runner, self.campaign_out, self.conductor_factory, id="jobs")
+                yield JobsPanel(
+                    self.campaign_runner,
+                    self.campaign_out,
+                    self.conductor_factory,
+                    panic=lambda: self.panic_now("quit while a procedure ran"),
+                    id="jobs",
+                )
         yield CommandInput(
             self.commands,
             placeholder="command, e.g. ARC_TO arc_length_m=3 waydisc_m=0.5   (Tab completes)",
@@ -345,6 +380,7 @@ class ConsoleApp(App[int]):
             for name in ("pose", "plot", "actuators", "active", "mode", "umbilical", "wear")
         }
         self.progress_bar = self.query_one("#progress", ProgressBar)
+        self.jobs = self.query_one("#jobs", JobsPanel)
         self.border_titles()
         self.link.on_telemetry(self.feed.push_telemetry)
         self.link.on_event(self.feed.push_event)
@@ -483,10 +519,15 @@ class ConsoleApp(App[int]):
         self.draw_statusbar(self.telemetry, time.monotonic())
         self.send_panic()
 
+    def panic_now(self, why: str = "") -> dict[str, Any]:
+        """The panic query F1 sends (blocking: off the UI thread), `why` added to its source."""
+        source = f"console:{self.link.client_id}" + (f" ({why})" if why else "")
+        return self.link.panic(source)
+
     @work(thread=True, group="panic")
     def send_panic(self) -> None:
         try:
-            answer = self.link.panic(f"console:{self.link.client_id}")
+            answer = self.panic_now()
         except Exception as exc:
             self.call_from_thread(
                 self.show_reply, f"[b reverse red] PANIC NOT ANSWERED [/] {escape(str(exc))}"
@@ -538,7 +579,7 @@ class ConsoleApp(App[int]):
             else:
                 self.show_reply("reset cancelled")
 
-        if isinstance(self.screen, ConfirmReset):
+        if isinstance(self.screen, Confirm):
             return
         self.push_screen(ConfirmReset(), confirmed)
 
@@ -554,6 +595,51 @@ class ConsoleApp(App[int]):
         reason = answer.get("reason")
         text = f"reset: [b {colour}]{escape(status)}[/]" + (f" {escape(str(reason))}" if reason else "")
         self.call_from_thread(self.show_reply, text)
+
+    def action_quit(self) -> None:
+        """Ctrl+Q: quit. While a job runs it asks first, and yes stops the job (the panic stop for a
+        procedure, the stacks for a campaign) before the app exits, so nothing goes on commanding a rover
+        once the screen, and F1 with it, is gone."""
+        if self.quitting:
+            return
+        job = self.jobs.active_job()
+        if job is None:
+            self.quitting = True
+            self.exit()
+            return
+        if isinstance(self.screen, ConfirmQuit):
+            return
+
+        def confirmed(answer: bool | None) -> None:
+            if answer:
+                self.quit_stopping_job(job)
+            else:
+                self.show_reply("quit cancelled")
+
+        self.push_screen(ConfirmQuit(job), confirmed)
+
+    def quit_stopping_job(self, job: str) -> None:
+        self.quitting = True
+        self.show_reply(f"[b red]quitting[/]: stopping the {escape(job)} first ...")
+        self.stop_job_and_exit()
+
+    @work(thread=True, group="quit")
+    def stop_job_and_exit(self) -> None:
+        """Stop the job, wait a bounded time for its thread, exit. The UI (and F1) stays up meanwhile."""
+        self.jobs.stop_and_wait("the operator quit the console")
+        self.call_from_thread(self.exit)
+
+    @property
+    def quit_notes(self) -> list[str]:
+        """What quitting did to a running job (the panic's answer, stacks stopped), for `vstb console` to
+        print once the screen is gone."""
+        jobs = getattr(self, "jobs", None)
+        return list(jobs.stop_notes) if jobs is not None else []
+
+    def job_left_running(self) -> bool:
+        """A job stopped on quit whose thread had not ended when the app returned."""
+        jobs = getattr(self, "jobs", None)
+        return jobs is not None and jobs.job_left_running()
 
     def action_show_tab(self, tab: str) -> None:
         """F6/F7: switch tabs. Focus moves first, to the command line (outside the tabs), because a

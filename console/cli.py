@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,8 +56,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Connect to the gateway and run the console until the operator quits."""
+def run(args: argparse.Namespace, exit_now: Callable[[int], None] = os._exit) -> int:
+    """Connect to the gateway and run the console until the operator quits.
+
+    Quitting while a job ran prints what stopping it did. A stopped job whose thread did not end in time
+    may be inside zenoh's native code, where an ordinary interpreter exit aborts (status 134, as
+    procedures.interrupt explains): then the process ends with `exit_now` (os._exit) once the link is
+    closed."""
     options: dict[str, Any] = {"rig": args.rig}
     try:
         if args.auth is not None:
@@ -83,6 +90,12 @@ def run(args: argparse.Namespace) -> int:
         app.run()
     finally:
         link.close()
+    for note in app.quit_notes:
+        print(f"vstb console: quit while a job ran: {note}", file=sys.stderr)
+    if app.job_left_running():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        exit_now(0)
     return 0
 
 

@@ -265,6 +265,13 @@ class GroundClient:
         if self.authority_lost is not None:
             raise AuthorityLostError(f"{self.client_id}: command authority lost: {self.authority_lost}")
 
+    def revoke_authority(self, reason: str) -> None:
+        """Declare the authority this client holds lost, as a refused keepalive would (once): every
+        Conductor wait on this client raises AuthorityLostError at once. For a supervisor ending the
+        procedure that commands through it (the console quitting while a procedure runs)."""
+        if self.authority_lost is None:
+            self._lose_authority(reason)
+
     def _lose_authority(self, reason: str) -> None:
         self.authority_lost = reason
         log.warning("authority for %s lost: %s", self.client_id, reason)

@@ -93,6 +93,12 @@ class FakeLink:
     def on_authority_lost(self, callback: Callable[[str], None]) -> None:
         self._lost_cbs.append(callback)
 
+    def revoke_authority(self, reason: str) -> None:
+        if self.authority_lost is None:
+            self.authority_lost = reason
+            for callback in list(self._lost_cbs):
+                callback(reason)
+
     def check_authority(self) -> None:
         if self.authority_lost is not None:
             raise AuthorityLostError(f"{self.client_id}: command authority lost: {self.authority_lost}")

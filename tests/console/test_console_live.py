@@ -17,6 +17,7 @@ import pytest
 from textual.pilot import Pilot
 from textual.widgets import Input
 
+from console import panels
 from console.app import ConsoleApp
 from console.commands import load_command_specs
 from gateway.stack import Stack
@@ -401,5 +402,61 @@ async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Pa
                     wall_s=LIVE_WALL_S,
                 )
                 assert "authority HELD" in screen.text(app)
+        finally:
+            link.close()
+
+
+QUIT_PROCEDURE = """
+from pathlib import Path
+
+
+def procedure(tc, report) -> None:
+    reply = tc.send_and_assert("ARC", {{"arc_length_m": {drive}, "delta_heading_rad": 0.0}})
+    report("driving", 0.1)
+    try:
+        tc.await_completion(reply.command_id, timeout_sim_s=1000.0)
+    except BaseException as exc:
+        Path({out!r}).write_text(type(exc).__name__)
+        raise
+    Path({out!r}).write_text("completed")
+"""
+
+
+async def test_quit_mid_procedure_latches_the_panic_and_ends_the_procedure(
+    tmp_path: Path, screen: Any
+) -> None:
+    out = tmp_path / "seen.txt"
+    path = tmp_path / "drive.py"
+    path.write_text(QUIT_PROCEDURE.format(drive=PANIC_DRIVE_M, out=str(out)))
+    with Stack(plant="kinematic", run_dir=tmp_path / "stack", gateway_args=GATEWAY_ARGS) as stack:
+        link = GroundClient(stack.zenoh_port, "console-live")
+        try:
+            app = ConsoleApp(
+                link,
+                load_command_specs(),
+                conductor_factory=lambda: Conductor.connect(
+                    stack.zenoh_port, client_id="console-live", take_authority=False
+                ),
+            )
+            async with app.run_test(size=SIZE) as pilot:
+                await take_authority(pilot, screen)
+                await pilot.press("f7")
+                app.query_one("#procedure-file", Input).value = str(path)
+                await pilot.click("#procedure-run")
+                await screen.until(pilot, lambda: "driving" in screen.text(app), "the drive",
+                                   steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
+                job = app.jobs.job
+                await pilot.press("ctrl+q")
+                await screen.until(pilot, lambda: "A procedure is running" in screen.text(app),
+                                   "the quit dialog", steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
+                await pilot.press("y")
+                await screen.until(pilot, lambda: not app.is_running, "the app exiting",
+                                   steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
+            assert job is not None
+            job.thread.join(LIVE_WALL_S)
+            assert not job.alive()
+            assert out.read_text() != "completed"  # the drive did not run to its end
+            assert app.quit_notes[0].startswith("panic latched"), app.quit_notes
+            assert panels.estop_latched(link.status())
         finally:
             link.close()

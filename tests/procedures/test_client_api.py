@@ -150,6 +150,30 @@ def test_a_refused_keepalive_reports_authority_lost_once(fake_gateway) -> None:
         assert client.authority_lost == lost[0]
 
 
+def test_revoked_authority_ends_a_conductor_wait_at_once_and_is_reported_once(fake_gateway) -> None:
+    """A supervisor (the console quitting) ends the procedure that commands through this client."""
+    lost: list[str] = []
+    with GroundClient(fake_gateway.port, "tc", on_authority_lost=lost.append) as client:
+        assert client.take_authority().status == "granted"
+        tc = Conductor(client)
+        waiting: list[BaseException] = []
+
+        def wait_forever() -> None:
+            try:
+                tc.wait_until("wait for nothing", lambda: False, timeout_sim_s=1e6)
+            except BaseException as exc:  # noqa: BLE001 - what ended the wait is the result
+                waiting.append(exc)
+
+        waiter = threading.Thread(target=wait_forever)
+        waiter.start()
+        client.revoke_authority("the console quit")
+        client.revoke_authority("a second time")
+        waiter.join(timeout=10.0)
+        assert not waiter.is_alive() and len(waiting) == 1 and isinstance(waiting[0], AuthorityLostError)
+        assert "command authority lost: the console quit" in str(waiting[0])
+        assert lost == ["the console quit"] and client.authority_lost == "the console quit"
+
+
 def test_second_client_is_refused_while_one_holds_authority(fake_gateway) -> None:
     with GroundClient(fake_gateway.port, "tc") as first, GroundClient(fake_gateway.port, "other") as second:
         assert first.take_authority().status == "granted"
