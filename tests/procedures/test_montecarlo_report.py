@@ -165,7 +165,7 @@ def test_a_run_stopped_by_a_silent_emulator_is_run_once_more_on_a_new_stack_and_
     attempts: list[bool] = []
     dropped: list[str] = []
 
-    def once(spec, reuse: bool) -> dict:
+    def once(spec, reuse: bool, ticket) -> dict:
         attempts.append(reuse)
         silent = len(attempts) == 1 or spec.name == "always silent"
         reason = "outcome: expected completed; seen faulted (testbed silent)" if silent else ""
@@ -191,7 +191,7 @@ def test_a_run_whose_stack_died_is_rerun_on_a_new_stack_and_counted(monkeypatch)
 
     attempts: list[int] = []
 
-    def once(spec, reuse: bool) -> dict:
+    def once(spec, reuse: bool, ticket) -> dict:
         attempts.append(1)
         died = len(attempts) == 1  # the first attempt's stack died under it (a rover-looking reason)
         return {"passed": not died, "reason": "on_waydisc (truth): 0.8 m" if died else "", "wall_s": 1.0,
