@@ -57,6 +57,19 @@ def _inject(live, kind: str, node: str | None) -> float:
     return float(reply["fault"]["at_s"])
 
 
+@pytest.fixture(autouse=True)
+def _rover_left_reset(request: pytest.FixtureRequest):
+    """After a test on the module's shared stack, even a failed one: no fault latched for the next."""
+    yield
+    if "live" not in request.fixturenames:
+        return
+    live = request.getfixturevalue("live")
+    status = live.client.status()
+    if status.get("faults") or status.get("estop"):
+        live.wait_sim(3.0)  # an injected fault is over
+        live.reset()
+
+
 def _check_stop(live, since: int, command_id: int, injected_s: float, reason: str, detail_key: str | None,
                 node: str | None, detect_s: float) -> None:
     faulted = live.wait_event(since, ("faulted",))
@@ -88,9 +101,14 @@ def test_a_stalled_steer_actuator_stops_the_steering_and_names_the_corner(live) 
     start = live.latest_truth()
     reply = live.client.command("ARC", {"arc_length_m": 2.0, "delta_heading_rad": 0.8})
     assert reply.accepted, reply
+    started = live.wait_event(since, ("started",))
     faulted = live.wait_event(since, ("faulted",))
     assert faulted["reason"] == "steer_stall" and faulted["detail"]["corner"].endswith("RF"), faulted
-    assert faulted["time_s"] - injected_s <= NODES.stall_time_s + 4 * CONTROL_TICK_S
+    # from when the corner was first told to steer: unpaced, the command reaches the gateway ticks
+    # after the injection, as many as the wall time between the two requests lets the clock run
+    steering_from_s = max(injected_s, started["time_s"])
+    assert faulted["time_s"] - steering_from_s <= NODES.stall_time_s + 4 * CONTROL_TICK_S, (
+        faulted, started, injected_s)
     tick = live.client.status()["tick"]
     live.wait_sim(1.0)
     steer = [f for t, f in live.tap.snapshot() if f.arbitration_id in STEER_STATUS_IDS]
