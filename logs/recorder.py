@@ -17,6 +17,7 @@ import collections
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -95,12 +96,17 @@ included, accepts)."""
 
 
 def _encode(message: Any) -> bytes:
+    return _dumps(message, _json_default)
+
+
+def _dumps(message: Any, default: Callable[[Any], Any]) -> bytes:
+    """orjson with our options; a message holding an integer beyond 64 bits is written with it as text."""
     try:
-        return orjson.dumps(message, default=_json_default, option=_JSON_OPTIONS)
+        return orjson.dumps(message, default=default, option=_JSON_OPTIONS)
     except TypeError as exc:
         if "64-bit" not in str(exc):
             raise
-        return orjson.dumps(_big_ints_as_text(message), default=_json_default, option=_JSON_OPTIONS)
+        return orjson.dumps(_big_ints_as_text(message), default=default, option=_JSON_OPTIONS)
 
 
 def _big_ints_as_text(value: Any) -> Any:
@@ -128,12 +134,7 @@ def encode_json(message: dict) -> bytes:
     """A message as the compact UTF-8 JSON the recorder writes (dataclasses, bytes, sets as in `record`;
     anything else as its str(), like the ground's payloads), for a producer that sends the same object
     elsewhere too (the gateway's telemetry: encoded once per tick, for zenoh and for the MCAP)."""
-    try:
-        return orjson.dumps(message, default=_json_default_or_str, option=_JSON_OPTIONS)
-    except TypeError as exc:
-        if "64-bit" not in str(exc):
-            raise
-        return orjson.dumps(_big_ints_as_text(message), default=_json_default_or_str, option=_JSON_OPTIONS)
+    return _dumps(message, _json_default_or_str)
 
 
 @dataclass

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import asyncio
 import re
-from collections.abc import AsyncIterator, Sequence
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator, Iterator, Sequence
+from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -365,45 +365,56 @@ def procedure(tc: Conductor, report) -> None:
 """
 
 
-async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Path, screen: Any) -> None:
-    path = tmp_path / "approach.py"
-    path.write_text(PROCEDURE)
+@contextmanager
+def _console_on_a_live_stack(tmp_path: Path) -> Iterator[tuple[ConsoleApp, GroundClient]]:
+    """A console (app, link) on a kinematic stack of its own, whose procedures connect as it does."""
     with Stack(plant="kinematic", run_dir=tmp_path / "stack", gateway_args=GATEWAY_ARGS) as stack:
         link = GroundClient(stack.zenoh_port, "console-live")
         try:
-            app = ConsoleApp(
+            yield ConsoleApp(
                 link,
                 load_command_specs(),
                 conductor_factory=lambda: Conductor.connect(
                     stack.zenoh_port, client_id="console-live", take_authority=False
                 ),
-            )
-            async with app.run_test(size=SIZE) as pilot:
-                await take_authority(pilot, screen)
-                await pilot.press("f7")
-                app.query_one("#procedure-file", Input).value = str(path)
-                await pilot.click("#procedure-run")
-                await screen.until(
-                    pilot,
-                    lambda: re.search(r"procedure (passed|failed)", screen.text(app)) is not None,
-                    "the procedure ending",
-                    steps=LIVE_STEPS,
-                    wall_s=LIVE_WALL_S,
-                )
-                assert "procedure passed" in screen.text(app), screen.text(app)
-                text = screen.text(app)
-                assert "ARC_TO with a 0.3 m waydisc" in text and "pointing at the goal" in text
-                await pilot.press("f6")
-                await screen.until(
-                    pilot,
-                    lambda: "waydisc 0.30 m" in screen.text(app),
-                    "the waydisc on the live tab",
-                    steps=LIVE_STEPS,
-                    wall_s=LIVE_WALL_S,
-                )
-                assert "authority HELD" in screen.text(app)
+            ), link
         finally:
             link.close()
+
+
+async def _start_procedure(pilot: Any, app: ConsoleApp, screen: Any, path: Path) -> None:
+    """Take authority, open the Procedures tab, and run the procedure file at `path`."""
+    await take_authority(pilot, screen)
+    await pilot.press("f7")
+    app.query_one("#procedure-file", Input).value = str(path)
+    await pilot.click("#procedure-run")
+
+
+async def test_a_procedure_runs_from_the_console_with_its_authority(tmp_path: Path, screen: Any) -> None:
+    path = tmp_path / "approach.py"
+    path.write_text(PROCEDURE)
+    with _console_on_a_live_stack(tmp_path) as (app, link):
+        async with app.run_test(size=SIZE) as pilot:
+            await _start_procedure(pilot, app, screen, path)
+            await screen.until(
+                pilot,
+                lambda: re.search(r"procedure (passed|failed)", screen.text(app)) is not None,
+                "the procedure ending",
+                steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
+            )
+            assert "procedure passed" in screen.text(app), screen.text(app)
+            text = screen.text(app)
+            assert "ARC_TO with a 0.3 m waydisc" in text and "pointing at the goal" in text
+            await pilot.press("f6")
+            await screen.until(
+                pilot,
+                lambda: "waydisc 0.30 m" in screen.text(app),
+                "the waydisc on the live tab",
+                steps=LIVE_STEPS,
+                wall_s=LIVE_WALL_S,
+            )
+            assert "authority HELD" in screen.text(app)
 
 
 QUIT_PROCEDURE = """
@@ -428,35 +439,21 @@ async def test_quit_mid_procedure_latches_the_panic_and_ends_the_procedure(
     out = tmp_path / "seen.txt"
     path = tmp_path / "drive.py"
     path.write_text(QUIT_PROCEDURE.format(drive=PANIC_DRIVE_M, out=str(out)))
-    with Stack(plant="kinematic", run_dir=tmp_path / "stack", gateway_args=GATEWAY_ARGS) as stack:
-        link = GroundClient(stack.zenoh_port, "console-live")
-        try:
-            app = ConsoleApp(
-                link,
-                load_command_specs(),
-                conductor_factory=lambda: Conductor.connect(
-                    stack.zenoh_port, client_id="console-live", take_authority=False
-                ),
-            )
-            async with app.run_test(size=SIZE) as pilot:
-                await take_authority(pilot, screen)
-                await pilot.press("f7")
-                app.query_one("#procedure-file", Input).value = str(path)
-                await pilot.click("#procedure-run")
-                await screen.until(pilot, lambda: "driving" in screen.text(app), "the drive",
-                                   steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
-                job = app.jobs.job
-                await pilot.press("ctrl+q")
-                await screen.until(pilot, lambda: "A procedure is running" in screen.text(app),
-                                   "the quit dialog", steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
-                await pilot.press("y")
-                await screen.until(pilot, lambda: not app.is_running, "the app exiting",
-                                   steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
-            assert job is not None
-            job.thread.join(LIVE_WALL_S)
-            assert not job.alive()
-            assert out.read_text() != "completed"  # the drive did not run to its end
-            assert app.quit_notes[0].startswith("panic latched"), app.quit_notes
-            assert panels.estop_latched(link.status())
-        finally:
-            link.close()
+    with _console_on_a_live_stack(tmp_path) as (app, link):
+        async with app.run_test(size=SIZE) as pilot:
+            await _start_procedure(pilot, app, screen, path)
+            await screen.until(pilot, lambda: "driving" in screen.text(app), "the drive",
+                               steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
+            job = app.jobs.job
+            await pilot.press("ctrl+q")
+            await screen.until(pilot, lambda: "A procedure is running" in screen.text(app),
+                               "the quit dialog", steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
+            await pilot.press("y")
+            await screen.until(pilot, lambda: not app.is_running, "the app exiting",
+                               steps=LIVE_STEPS, wall_s=LIVE_WALL_S)
+        assert job is not None
+        job.thread.join(LIVE_WALL_S)
+        assert not job.alive()
+        assert out.read_text() != "completed"  # the drive did not run to its end
+        assert app.quit_notes[0].startswith("panic latched"), app.quit_notes
+        assert panels.estop_latched(link.status())

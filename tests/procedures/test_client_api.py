@@ -34,6 +34,7 @@ from procedures.frames import (
     rover_to_site,
     site_to_rover,
 )
+from tests.procedures.ticker import Ticker
 from wire.keys import DEFAULT_KEYS as KEYS
 
 
@@ -45,37 +46,6 @@ def _wait_for(condition: Callable[[], bool], what: str, attempts: int = 400) -> 
             return
         event.wait(0.01)
     raise AssertionError(f"expected {what}; never seen after {attempts} polls")
-
-
-class Ticker:
-    """Publishes a tick every few milliseconds of wall time from a thread; `pose_at(t)` gives the pose."""
-
-    def __init__(
-        self,
-        gateway,
-        pose_at: Callable[[float], tuple[float, float, float]] = lambda t: (0, 0, 0),
-        tick_s: float = 0.125,
-    ) -> None:
-        self.gateway = gateway
-        self.pose_at = pose_at
-        self.tick_s = tick_s
-        self.time_s = 0.0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.002):
-            self.time_s += self.tick_s
-            x, y, heading = self.pose_at(self.time_s)
-            self.gateway.publish_tick(self.time_s, x, y, heading, wheel_deg=abs(x) * 100.0)
-
-    def __enter__(self) -> Ticker:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
 
 
 @pytest.fixture

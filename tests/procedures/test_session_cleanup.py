@@ -18,32 +18,10 @@ from procedures import session as session_module
 from procedures.api import ProcedureFailure
 from procedures.client import GroundClient, GroundClientError
 from procedures.session import StackSession
+from tests.procedures.ticker import Ticker
 from wire.keys import DEFAULT_KEYS as KEYS
 
 CLIENT_ID = "conductor-session-cleanup"
-
-
-class _Ticker:
-    """Telemetry every few ms from a thread (Conductor.connect waits for the first)."""
-
-    def __init__(self, gateway) -> None:
-        self.gateway = gateway
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        time_s = 0.0
-        while not self._stop.wait(0.005):
-            time_s += 0.125
-            self.gateway.publish_tick(time_s)
-
-    def __enter__(self) -> _Ticker:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
 
 
 @pytest.fixture
@@ -74,7 +52,7 @@ def test_a_session_that_fails_after_the_conductor_connected_closes_it(
         def no_buddy(*_args, **_kwargs):
             raise GroundClientError("tcp/127.0.0.1: cannot open the buddies' session (simulated)")
         monkeypatch.setattr(session_module, "GroundClient", no_buddy)
-    with _Ticker(fake_gateway):
+    with Ticker(fake_gateway):
         with pytest.raises((ProcedureFailure, GroundClientError)):
             StackSession(fake_stack, client_id=CLIENT_ID)
         assert fake_gateway.count(KEYS.authority, client=CLIENT_ID, action="take") == 1  # it did connect
