@@ -20,7 +20,6 @@ import os
 import re
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -28,7 +27,7 @@ from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 
 from gateway.stack import stop_all_stacks
-from wire.netns import NAME_PREFIX, stale_namespaces, sweep_stale_namespaces
+from wire.netns import pid_alive, sweep_stale_namespaces
 
 HANDLED = (signal.SIGINT, signal.SIGTERM)
 
@@ -103,20 +102,6 @@ STACK_DIR_PREFIX = "vstb-mc-stack-"
 _STACK_DIR = re.compile(rf"^{re.escape(STACK_DIR_PREFIX)}[a-z]+-(\d+)-[A-Za-z0-9_]+$")
 
 
-def _pid_dead(pid: int) -> bool:
-    """True only when no process has this pid (a live one, even someone else's or a reused pid, is
-    never taken for dead)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    except OSError:  # PermissionError: alive, another user's
-        return False
-    except (OverflowError, ValueError):  # no pid at all: not a folder of ours
-        return False
-    return False
-
-
 def stale_stack_dirs(pids: Collection[int] | None = None) -> list[Path]:
     """The Monte Carlo stack folders whose worker is dead (of `pids` only, if given): a worker SIGKILLed
     by its nanny or the OOM killer could not remove its own. A folder whose pid is alive is never stale."""
@@ -130,7 +115,7 @@ def stale_stack_dirs(pids: Collection[int] | None = None) -> list[Path]:
         if match is None or path.is_symlink() or not path.is_dir():
             continue
         pid = int(match.group(1))
-        if pid != os.getpid() and (pids is None or pid in pids) and _pid_dead(pid):
+        if pid != os.getpid() and (pids is None or pid in pids) and not pid_alive(pid):
             stale.append(path)
     return stale
 
@@ -151,19 +136,7 @@ def sweep_stale(pids: Collection[int] | None = None) -> tuple[list[str], list[st
     """Delete what dead vstb processes left behind (of `pids` only, if given: a job's dead workers):
     their `vstb-<pid>-<n>` namespaces and their Monte Carlo stack folders; (namespaces deleted,
     folders removed, failures with the reason). Only a pid that is no longer running counts."""
-    if pids is None:
-        deleted, failed = sweep_stale_namespaces()
-    else:
-        deleted, failed = [], []
-        wanted = {f"{NAME_PREFIX}{pid}-" for pid in pids}
-        for name in stale_namespaces():
-            if not any(name.startswith(prefix) for prefix in wanted):
-                continue
-            result = subprocess.run(["ip", "netns", "del", name], capture_output=True, text=True, check=False)
-            if result.returncode == 0:
-                deleted.append(name)
-            else:
-                failed.append(f"{name}: {result.stderr.strip() or result.returncode}")
+    deleted, failed = sweep_stale_namespaces(pids)
     removed, dir_failed = sweep_stale_stack_dirs(pids)
     failures = [f"namespace {line}" for line in failed] + [f"stack folder {line}" for line in dir_failed]
     return deleted, removed, failures

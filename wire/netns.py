@@ -17,7 +17,7 @@ import shutil
 import socket
 import subprocess
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 
 from wire.errors import WireError
 
@@ -110,18 +110,23 @@ NAME_PREFIX = "vstb-"
 """A PrivateNamespace is named `vstb-<pid of the process that made it>-<n>`."""
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """False only when no process has this pid: a live one, even someone else's or a reused pid, counts
+    as alive, so what it made is never taken for stale."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # alive, someone else's
+    except OSError:  # PermissionError: alive, someone else's
+        return True
+    except (OverflowError, ValueError):  # not a pid at all: nothing to take for dead
         return True
     return True
 
 
-def stale_namespaces() -> list[str]:
-    """Names of `vstb-<pid>-<n>` namespaces whose pid is no longer running (their maker died)."""
+def stale_namespaces(pids: Collection[int] | None = None) -> list[str]:
+    """Names of `vstb-<pid>-<n>` namespaces whose pid is no longer running (their maker died); of those
+    `pids` only, if given."""
     try:
         names = sorted(os.listdir(NETNS_DIR))
     except OSError:  # no namespace was ever made here
@@ -130,15 +135,18 @@ def stale_namespaces() -> list[str]:
     for name in names:
         pid_text, _, n_text = name.removeprefix(NAME_PREFIX).partition("-")
         ours = name.startswith(NAME_PREFIX) and pid_text.isdigit() and n_text.isdigit()
-        if ours and int(pid_text) != os.getpid() and not _pid_alive(int(pid_text)):
+        if not ours or (pids is not None and int(pid_text) not in pids):
+            continue
+        if int(pid_text) != os.getpid() and not pid_alive(int(pid_text)):
             stale.append(name)
     return stale
 
 
-def sweep_stale_namespaces() -> tuple[list[str], list[str]]:
-    """Delete every stale `vstb-<pid>-<n>` namespace; (deleted, failed with the reason)."""
+def sweep_stale_namespaces(pids: Collection[int] | None = None) -> tuple[list[str], list[str]]:
+    """Delete every stale `vstb-<pid>-<n>` namespace (of `pids` only, if given); (deleted, failed with
+    the reason)."""
     deleted, failed = [], []
-    for name in stale_namespaces():
+    for name in stale_namespaces(pids):
         result = _ip(["netns", "del", name])
         if result.returncode == 0:
             deleted.append(name)
