@@ -171,8 +171,11 @@ def _check_motion_matches(live, name: str, args: dict, command_id: int, start: d
     cmd = parse_command(name, args)
 
     def ended() -> bool:
-        return any(e.get("command_id") == command_id and e.get("kind") in ("completed", "faulted")
-                   for e in live.events_since(since))
+        """The command ended, and the truth of its last tick is in: the emulator's truth comes on its own
+        zenoh stream, which on a loaded machine can lag the gateway's events by a good many ticks."""
+        end = next((e for e in live.events_since(since) if e.get("command_id") == command_id
+                    and e.get("kind") in ("completed", "faulted")), None)
+        return end is not None and live.latest_truth()["time_s"] >= end["time_s"]
 
     def along() -> float:
         t = live.latest_truth()
