@@ -49,19 +49,29 @@ async def start_procedure(pilot: Any, app: ConsoleApp, path: Path, screen: Any) 
     await screen.until(pilot, lambda: "driving" in screen.text(app), "the procedure's first step")
 
 
-async def test_quit_while_a_procedure_runs_asks_then_panics_and_ends_the_procedure(
-    link: Any, screen: Any, tmp_path: Path
-) -> None:
+def _waiting_procedure_app(link: Any, tmp_path: Path) -> tuple[Path, Path, ConsoleApp]:
+    """(where the procedure writes what ended its wait, the procedure file, the app holding authority)."""
     out = tmp_path / "seen.txt"
     path = tmp_path / "proc.py"
     path.write_text(WAITING_PROCEDURE.format(out=str(out)))
     app = make_app(link, conductor_factory=lambda: Conductor(link))
     link.take_authority()
+    return out, path, app
+
+
+async def _open_quit_dialog(pilot: Any, app: ConsoleApp, screen: Any) -> None:
+    await pilot.press("ctrl+q")
+    await screen.until(pilot, lambda: "A procedure is running" in screen.text(app), "the quit dialog")
+
+
+async def test_quit_while_a_procedure_runs_asks_then_panics_and_ends_the_procedure(
+    link: Any, screen: Any, tmp_path: Path
+) -> None:
+    out, path, app = _waiting_procedure_app(link, tmp_path)
     async with app.run_test(size=SIZE) as pilot:
         await start_procedure(pilot, app, path, screen)
         job = app.jobs.job
-        await pilot.press("ctrl+q")
-        await screen.until(pilot, lambda: "A procedure is running" in screen.text(app), "the quit dialog")
+        await _open_quit_dialog(pilot, app, screen)
         assert link.panics == [] and job.alive()  # asking stops nothing
         await pilot.press("y")
         await screen.until(pilot, lambda: not app.is_running, "the app exiting")
@@ -76,15 +86,10 @@ async def test_quit_while_a_procedure_runs_asks_then_panics_and_ends_the_procedu
 async def test_quit_cancelled_keeps_the_procedure_running_and_f1_works_in_the_dialog(
     link: Any, screen: Any, tmp_path: Path
 ) -> None:
-    out = tmp_path / "seen.txt"
-    path = tmp_path / "proc.py"
-    path.write_text(WAITING_PROCEDURE.format(out=str(out)))
-    app = make_app(link, conductor_factory=lambda: Conductor(link))
-    link.take_authority()
+    out, path, app = _waiting_procedure_app(link, tmp_path)
     async with app.run_test(size=SIZE) as pilot:
         await start_procedure(pilot, app, path, screen)
-        await pilot.press("ctrl+q")
-        await screen.until(pilot, lambda: "A procedure is running" in screen.text(app), "the quit dialog")
+        await _open_quit_dialog(pilot, app, screen)
         await pilot.press("f1")
         await screen.until(pilot, lambda: link.panics == ["console:console-test"], "F1 in the dialog")
         await pilot.press("n")
